@@ -1,0 +1,61 @@
+"""The ``hydrotwin`` command: one entry point, one module per subcommand.
+
+Each module in ``adapters.commands`` exposes ``HELP`` (one line), ``add_arguments(parser)`` and
+``run(args) -> int``. The CLI only wires sources, the twin and sinks together.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from twin.params import ConfigError
+
+from .errors import UserError
+
+# Order is the order of ``hydrotwin --help``.
+COMMANDS = ("report", "simulate", "bench", "record", "play", "serve", "replay", "demo",
+            "calibrate", "import", "benchmark")
+
+
+def _load(name: str):
+    try:
+        return importlib.import_module(f"adapters.commands.{name.replace('-', '_')}_cmd")
+    except ModuleNotFoundError as exc:
+        if exc.name and exc.name.startswith("adapters.commands."):
+            return None
+        raise
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hydrotwin",
+        description="Digital twin of an open-circuit hydraulic actuator.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMANDS:
+        mod = _load(name)
+        if mod is None:
+            continue
+        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except (UserError, ConfigError) as exc:
+        print(f"hydrotwin {args.command}: error: {exc}", file=sys.stderr)
+        return getattr(exc, "exit_code", 2)
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,30 @@
+"""Reading configuration files from disk (the core parses text, this reads it)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from twin.params import Params, params_from_toml
+
+from .errors import UserError
+
+
+def read_text(path: str | Path, what: str = "file") -> str:
+    p = Path(path)
+    try:
+        return p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UserError(f"{p}: {what} not found") from None
+    except IsADirectoryError:
+        raise UserError(f"{p}: is a directory, expected a {what}") from None
+    except UnicodeDecodeError as exc:
+        raise UserError(f"{p}: not UTF-8 text at byte {exc.start}") from None
+    except OSError as exc:
+        raise UserError(f"{p}: cannot read: {exc.strerror}") from None
+
+
+def load_params(path: str | Path | None) -> Params:
+    """The paper's parameters, overlaid with the TOML file at ``path`` if given."""
+    if path is None:
+        return Params()
+    return params_from_toml(read_text(path, "config file"), str(path))

@@ -1,0 +1,42 @@
+"""One sensor sample of one actuator, as the twin sees it after decoding (SI inside).
+
+A value of NaN means the sensor gave nothing usable at this sample (dropout, a fault bit set,
+out of range); ``fault`` says which sensors and why, bit by bit (``SENSOR_BITS``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+# Sensor channels in wire order; the bit of each in ``Sample.fault`` is its index.
+SENSORS: tuple[str, ...] = (
+    "p_pump_pa", "p_cyl_pa", "p_tank_pa", "x_m", "q_pump_m3_per_s", "valve_cmd",
+    "t_oil_c", "n_shaft_rad_per_s", "tq_shaft_nm",
+)
+SENSOR_BITS: dict[str, int] = {name: 1 << i for i, name in enumerate(SENSORS)}
+
+NAN = math.nan
+
+
+@dataclass(slots=True)
+class Sample:
+    """Measured values at sender time ``t_s`` (s). ``valve_cmd`` is the spool command in
+    [-1, 1] (+ lifts, - lowers, 0 holds); ``n_shaft_rad_per_s`` the pump shaft speed."""
+
+    t_s: float
+    seq: int = 0
+    p_pump_pa: float = NAN
+    p_cyl_pa: float = NAN
+    p_tank_pa: float = NAN
+    x_m: float = NAN
+    q_pump_m3_per_s: float = NAN
+    valve_cmd: float = NAN
+    t_oil_c: float = NAN
+    n_shaft_rad_per_s: float = NAN
+    tq_shaft_nm: float = NAN
+    fault: int = 0  # OR of SENSOR_BITS for sensors the sender flagged faulty
+    actuator: str = field(default="")  # "machine/actuator" or "node<n>"
+
+    def values(self) -> tuple[float, ...]:
+        return tuple(getattr(self, n) for n in SENSORS)
