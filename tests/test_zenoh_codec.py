@@ -1,0 +1,231 @@
+"""Telemetry JSON contract: decoding into SI Samples, every reject reason, encoder round trip."""
+
+import json
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from adapters.zenoh_telemetry import (
+    FIELDS, MAX_PAYLOAD_BYTES, REJECT_REASONS, T_RESOLUTION_S, TelemetryDecoder, encode_samples,
+    sample_to_obj, telemetry_key,
+)
+from twin.sample import SENSOR_BITS, Sample
+
+KEY = "hydraulics/m1/boom/telemetry"
+GOOD = {"seq": 17, "t": 12.345, "p_pump_bar": 151.2, "p_cyl_bar": 148.9, "p_tank_bar": 1.1,
+        "x_mm": 212.5, "q_pump_lpm": 45.1, "valve_pct": -50.0, "t_oil_c": 40.2,
+        "n_rpm": 1500.0, "tq_nm": 87.3}
+
+
+def dec(payload, key=KEY, **kw):
+    d = TelemetryDecoder(**kw)
+    if isinstance(payload, (dict, list)):
+        payload = json.dumps(payload).encode()
+    return d, d.decode(key, payload)
+
+
+def test_good_sample_in_si():
+    d, out = dec(GOOD)
+    assert d.rejected_total == 0 and d.accepted == 1
+    (s,) = out
+    assert s.actuator == "m1/boom" and s.seq == 17 and s.t_s == 12.345
+    assert s.p_pump_pa == pytest.approx(151.2e5, rel=1e-15)
+    assert s.p_tank_pa == pytest.approx(1.1e5, rel=1e-15)
+    assert s.x_m == pytest.approx(0.2125, rel=1e-15)
+    assert s.q_pump_m3_per_s == pytest.approx(45.1e-3 / 60, rel=1e-15)
+    assert s.valve_cmd == pytest.approx(-0.5)
+    assert s.t_oil_c == pytest.approx(40.2)
+    assert s.n_shaft_rad_per_s == pytest.approx(1500 * 2 * math.pi / 60)
+    assert s.tq_shaft_nm == pytest.approx(87.3)
+    assert s.fault == 0
+
+
+def test_missing_and_null_are_dropouts_without_fault():
+    obj = {"seq": 1, "t": 0.5, "p_pump_bar": None, "x_mm": 10}
+    d, (s,) = dec(obj)
+    assert math.isnan(s.p_pump_pa) and math.isnan(s.q_pump_m3_per_s)
+    assert s.x_m == pytest.approx(0.01) and s.fault == 0 and d.rejected_total == 0
+
+
+def test_out_of_range_is_dropout_and_fault_bit():
+    obj = dict(GOOD, p_cyl_bar=-5.0, t_oil_c=1e300, valve_pct=100.5)
+    d, (s,) = dec(obj)
+    assert math.isnan(s.p_cyl_pa) and math.isnan(s.t_oil_c) and math.isnan(s.valve_cmd)
+    assert s.fault == SENSOR_BITS["p_cyl_pa"] | SENSOR_BITS["t_oil_c"] | SENSOR_BITS["valve_cmd"]
+    assert s.p_pump_pa == pytest.approx(151.2e5)
+    assert d.flagged["out_of_range"] == 3 and d.rejected_total == 0
+
+
+def test_sender_fault_bits_blank_the_sensor():
+    obj = dict(GOOD, fault=SENSOR_BITS["x_m"])
+    _, (s,) = dec(obj)
+    assert math.isnan(s.x_m) and s.fault == SENSOR_BITS["x_m"]
+
+
+def test_unknown_keys_are_ignored_but_counted():
+    d, (s,) = dec(dict(GOOD, humidity=3, extra={"a": 1}))
+    assert s.seq == 17 and d.flagged["unknown_key"] == 2 and d.rejected_total == 0
+
+
+def test_batch_keeps_good_objects():
+    batch = [dict(GOOD, seq=i, t=i * 0.01) for i in range(5)]
+    batch[2] = {"t": 1.0}  # missing seq
+    batch.insert(3, "text")
+    d, out = dec(batch)
+    assert [s.seq for s in out] == [0, 1, 3, 4]
+    assert d.rejected == {"missing_seq": 1, "not_object": 1}
+    assert "[2]" in d.last_reject or "[3]" in d.last_reject
+
+
+BIG_INT = "1" + "0" * 30
+REJECTS = [
+    (b"x" * (10 * 1024 * 1024), "too_large"),
+    (b'{"seq":1,"t":1,"p_pump_bar":"\xff"}', "not_utf8"),
+    (b"", "invalid_json"),
+    (b'{"seq":1,"t":', "invalid_json"),
+    (b"{'seq':1,'t':1}", "invalid_json"),
+    (b'{"seq":1,"t":1}garbage', "invalid_json"),
+    (b'{"seq":1,"t":NaN}', "nan_or_infinity"),
+    (b'{"seq":1,"t":1,"p_pump_bar":Infinity}', "nan_or_infinity"),
+    (b'{"seq":1,"t":1,"p_pump_bar":-Infinity}', "nan_or_infinity"),
+    (b'{"seq":1,"t":1,"x_mm":1e400}', "huge_number"),
+    (('{"seq":%s,"t":1}' % BIG_INT).encode(), "huge_number"),
+    (('{"seq":1,"t":1,"x_mm":%s}' % ("9" * 5000)).encode(), "huge_number"),
+    (b"[" * 200_000 + b"]" * 200_000, "too_deep"),
+    (b'{"seq":1,"seq":2,"t":1}', "duplicate_key"),
+    (b"42", "not_object"),
+    (b'"text"', "not_object"),
+    (b"null", "not_object"),
+    (b"[1]", "not_object"),
+    (b"[]", "empty_batch"),
+    (b'{"t":1.0}', "missing_seq"),
+    (b'{"seq":null,"t":1.0}', "missing_seq"),
+    (b'{"seq":1}', "missing_t"),
+    (b'{"seq":"1","t":1}', "wrong_type"),
+    (b'{"seq":1.0,"t":1}', "wrong_type"),
+    (b'{"seq":true,"t":1}', "wrong_type"),
+    (b'{"seq":1,"t":"1"}', "wrong_type"),
+    (b'{"seq":1,"t":1,"p_pump_bar":"150"}', "wrong_type"),
+    (b'{"seq":1,"t":1,"p_pump_bar":false}', "wrong_type"),
+    (b'{"seq":1,"t":1,"x_mm":[1]}', "wrong_type"),
+    (b'{"seq":1,"t":1,"fault":"x"}', "wrong_type"),
+    (b'{"seq":-1,"t":1}', "bad_seq"),
+    (b'{"seq":18446744073709551616,"t":1}', "bad_seq"),
+    (b'{"seq":1,"t":1e13}', "bad_t"),
+    (b'{"seq":1,"t":1,"fault":1024}', "bad_fault"),
+]
+
+
+@pytest.mark.parametrize("payload,reason", REJECTS, ids=[r for _, r in REJECTS])
+def test_rejects_by_reason(payload, reason):
+    d, out = dec(payload)
+    assert out == [] and d.rejected == {reason: 1}
+    assert reason in REJECT_REASONS
+    assert d.last_reject.startswith(KEY) and "\n" not in d.last_reject
+
+
+def test_every_reason_is_exercised():
+    assert {r for _, r in REJECTS} | {"bad_key", "batch_too_long"} == set(REJECT_REASONS)
+
+
+def test_too_large_is_rejected_before_parsing():
+    # exactly at the limit it is parsed (and here it is valid JSON padded with spaces)
+    body = json.dumps(GOOD).encode()
+    at_limit = body + b" " * (MAX_PAYLOAD_BYTES - len(body))
+    d, out = dec(at_limit)
+    assert len(out) == 1
+    d, out = dec(at_limit + b" ")
+    assert out == [] and d.rejected == {"too_large": 1}
+
+
+def test_batch_too_long():
+    d, out = dec([GOOD] * 11, max_batch=10)
+    assert out == [] and d.rejected == {"batch_too_long": 1}
+
+
+@pytest.mark.parametrize("key", ["hydraulics/m1/telemetry", "hydraulics/m1/a/b/telemetry",
+                                 "other/m1/a/telemetry", "hydraulics/m1/a/state"])
+def test_bad_key(key):
+    d, out = dec(GOOD, key=key)
+    assert out == [] and d.rejected == {"bad_key": 1}
+
+
+def test_counters_accumulate_and_summary():
+    d = TelemetryDecoder()
+    for p in (b"{", b"{", b"[]", json.dumps(GOOD).encode()):
+        d.decode(KEY, p)
+    assert d.messages == 4 and d.accepted == 1 and d.rejected == {"invalid_json": 2, "empty_batch": 1}
+    assert "invalid_json=2" in d.summary()
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=300))
+def test_random_bytes_never_crash(data):
+    d = TelemetryDecoder()
+    out = d.decode(KEY, data)
+    assert d.accepted == len(out)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=5),
+                    lambda c: st.lists(c, max_size=4) | st.dictionaries(
+                        st.sampled_from(["seq", "t", "x_mm", "p_pump_bar", "fault", "zz"]), c,
+                        max_size=6), max_leaves=20))
+def test_random_json_never_crashes(obj):
+    d = TelemetryDecoder()
+    d.decode(KEY, json.dumps(obj).encode())  # NaN/inf floats come out as NaN literals: rejected
+
+
+def _sample_strategy():
+    def val(f):
+        return st.one_of(st.just(math.nan), st.floats(f.lo, f.hi).map(lambda v, f=f: v * f.to_si))
+    return st.builds(
+        Sample, t_s=st.floats(-1e9, 1e9), seq=st.integers(0, 2**64 - 1),
+        actuator=st.just("m1/boom"),
+        **{f.attr: val(f) for f in FIELDS})
+
+
+@settings(max_examples=300, deadline=None)
+@given(_sample_strategy())
+def test_encode_decode_within_resolution(s):
+    d = TelemetryDecoder()
+    (back,) = d.decode(telemetry_key(s.actuator), encode_samples(s))
+    assert d.rejected_total == 0
+    assert back.seq == s.seq and back.actuator == s.actuator and back.fault == 0
+    assert abs(back.t_s - s.t_s) <= T_RESOLUTION_S / 2 * (1 + 1e-6) + abs(s.t_s) * 1e-15
+    for f in FIELDS:
+        a, b = getattr(s, f.attr), getattr(back, f.attr)
+        if math.isnan(a):
+            assert math.isnan(b)
+        else:
+            # half a resolution step at the edge unit, plus float rounding
+            tol = (f.resolution / 2 + abs(a / f.to_si) * 1e-14) * f.to_si * (1 + 1e-9)
+            assert abs(b - a) <= tol, (f.wire, a, b)
+
+
+def test_encode_batch_and_fault():
+    s1 = Sample(t_s=1.0, seq=1, x_m=0.1, actuator="m1/boom")
+    s2 = Sample(t_s=2.0, seq=2, x_m=0.2, fault=SENSOR_BITS["x_m"], actuator="m1/boom")
+    obj = json.loads(encode_samples([s1, s2]))
+    assert isinstance(obj, list) and obj[0]["x_mm"] == 100.0 and "fault" not in obj[0]
+    assert obj[1]["fault"] == SENSOR_BITS["x_m"]
+    d = TelemetryDecoder()
+    out = d.decode(KEY, encode_samples([s1, s2]))
+    assert [s.seq for s in out] == [1, 2] and out[1].fault == SENSOR_BITS["x_m"]
+
+
+def test_sample_to_obj_names_match_contract():
+    obj = sample_to_obj(Sample(t_s=0.0))
+    assert list(obj) == ["seq", "t", "p_pump_bar", "p_cyl_bar", "p_tank_bar", "x_mm",
+                         "q_pump_lpm", "valve_pct", "t_oil_c", "n_rpm", "tq_nm"]
+    assert all(obj[k] is None for k in list(obj)[2:])
+
+
+def test_keys():
+    assert telemetry_key("m1/boom") == "hydraulics/m1/boom/telemetry"
+    assert telemetry_key("node3") == "hydraulics/bench/node3/telemetry"
