@@ -1,0 +1,167 @@
+"""Real Zenoh sessions on loopback (scouting off): telemetry publish -> subscribe -> decode."""
+
+import json
+import math
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from adapters.zenoh_session import open_session
+from adapters.zenoh_telemetry import (
+    FIELDS, TelemetryDecoder, ZenohTelemetrySink, ZenohTelemetrySource, publish_json,
+)
+from twin.sample import Sample
+from zenoh_util import pair_options
+
+
+def make_sample(i: int, actuator: str = "m1/boom") -> Sample:
+    return Sample(t_s=0.01 * i, seq=i, p_pump_pa=150e5 + 1234.5 * i, p_cyl_pa=148e5,
+                  p_tank_pa=1.1e5, x_m=0.0001 * i, q_pump_m3_per_s=45.0 / 60000, valve_cmd=0.5,
+                  t_oil_c=40.0 + 0.001 * i, n_shaft_rad_per_s=157.08, tq_shaft_nm=87.3,
+                  actuator=actuator)
+
+
+def assert_close(a: Sample, b: Sample) -> None:
+    assert (a.seq, a.actuator, a.fault) == (b.seq, b.actuator, b.fault)
+    assert abs(a.t_s - b.t_s) <= 1e-6
+    for f in FIELDS:
+        va, vb = getattr(a, f.attr), getattr(b, f.attr)
+        assert abs(va - vb) <= (f.resolution / 2 * 1.001 + abs(va / f.to_si) * 1e-14) * f.to_si
+
+
+def drain(src, n, timeout_s=10.0):
+    out = []
+    while len(out) < n:
+        rec = src.recv(timeout_s)
+        if rec is None:
+            break
+        out.append(rec)
+    return out
+
+
+def test_round_trip_two_sessions_one_process():
+    listen, connect = pair_options()
+    with ZenohTelemetrySource(listen) as src, ZenohTelemetrySink(connect) as sink:
+        assert sink.wait_matching("m1/boom", 10)
+        sent = [make_sample(i) for i in range(200)]
+        for s in sent:
+            sink.send(s)
+        recs = drain(src, len(sent))
+    assert len(recs) == 200
+    assert all(r.key == "hydraulics/m1/boom/telemetry" for r in recs)
+    d = TelemetryDecoder()
+    got = [s for r in recs for s in d.decode_record(r)]
+    assert d.rejected_total == 0 and len(got) == 200
+    for a, b in zip(sent, got):
+        assert_close(a, b)
+    assert recs == sorted(recs, key=lambda r: r.rt)
+
+
+def test_batched_arrays_for_a_fleet():
+    listen, connect = pair_options()
+    fleet = [f"m{m}/a{a}" for m in range(3) for a in range(2)]
+    with ZenohTelemetrySource(listen) as src, ZenohTelemetrySink(connect) as sink:
+        assert all(sink.wait_matching(act, 10) for act in fleet)
+        batch = [make_sample(i, act) for i in range(10) for act in fleet]
+        sink.send_batch(batch)
+        recs = drain(src, len(fleet))
+    assert sorted(r.key for r in recs) == sorted(f"hydraulics/{a}/telemetry" for a in fleet)
+    assert all(isinstance(json.loads(r.payload), list) for r in recs)
+    d = TelemetryDecoder()
+    got = [s for r in recs for s in d.decode_record(r)]
+    assert len(got) == 60 and d.rejected_total == 0
+    for act in fleet:
+        mine = [s for s in got if s.actuator == act]
+        assert [s.seq for s in mine] == list(range(10))
+        for s in mine:
+            assert_close(make_sample(s.seq, act), s)
+
+
+def test_bad_payloads_over_the_wire_are_counted_not_fatal():
+    listen, connect = pair_options()
+    key = "hydraulics/m1/boom/telemetry"
+    bad = [b"{", b'{"seq":1,"t":NaN}', b"x" * (10 * 1024 * 1024), b'{"t":1}', b"\xff\xfe",
+           b'{"seq":1,"t":1,"x_mm":1e999}']
+    with ZenohTelemetrySource(listen) as src, ZenohTelemetrySink(connect) as sink:
+        assert sink.wait_matching(key=key)
+        for p in bad:
+            sink.put_raw(key, p)
+        sink.send(make_sample(7))
+        recs = drain(src, len(bad) + 1, timeout_s=20)
+    assert len(recs) == len(bad) + 1
+    assert len(recs[2].payload) == 10 * 1024 * 1024  # arrived whole, then refused unparsed
+    d = TelemetryDecoder()
+    got = [s for r in recs for s in d.decode_record(r)]
+    assert [s.seq for s in got] == [7]
+    assert d.rejected == {"invalid_json": 1, "nan_or_infinity": 1, "too_large": 1,
+                          "missing_seq": 1, "not_utf8": 1, "huge_number": 1}
+
+
+def test_publish_json_twin_state_and_alarm():
+    listen, connect = pair_options()
+    with ZenohTelemetrySource(listen, "hydraulics/*/*/twin/*") as src, open_session(connect) as s:
+        pub_probe = s.declare_publisher("hydraulics/m1/boom/twin/state")
+        from zenoh_util import wait_until
+        assert wait_until(lambda: pub_probe.matching_status)
+        publish_json(s, "hydraulics/m1/boom/twin/state", {"t": 1.0, "eta_v": 0.93, "x": math.nan})
+        publish_json(s, "hydraulics/m1/boom/twin/alarm", {"alarm": "leak", "level": (1, 2)})
+        pub_probe.undeclare()
+        recs = drain(src, 2)
+    assert [r.key for r in recs] == ["hydraulics/m1/boom/twin/state", "hydraulics/m1/boom/twin/alarm"]
+    assert json.loads(recs[0].payload) == {"t": 1.0, "eta_v": 0.93, "x": None}
+    assert json.loads(recs[1].payload) == {"alarm": "leak", "level": [1, 2]}
+
+
+PUBLISHER = textwrap.dedent("""
+    import sys
+    from adapters.zenoh_session import SessionOptions
+    from adapters.zenoh_telemetry import ZenohTelemetrySink
+    from twin.sample import Sample
+    ep, n = sys.argv[1], int(sys.argv[2])
+    with ZenohTelemetrySink(SessionOptions(mode="client", connect=(ep,))) as sink:
+        if not sink.wait_matching("m9/arm", 20):
+            sys.exit(4)
+        for i in range(n):
+            sink.send(Sample(t_s=i * 0.001, seq=i, x_m=i * 1e-4, p_pump_pa=1e5 * (i % 300),
+                             actuator="m9/arm"))
+        sink.send_batch([Sample(t_s=1.0, seq=n + k, actuator="m9/arm") for k in range(3)])
+    print("sent", n)
+""")
+
+
+def test_round_trip_between_two_processes():
+    listen, _ = pair_options()
+    ep = listen.listen[0]
+    n = 500
+    with ZenohTelemetrySource(listen) as src:
+        proc = subprocess.Popen([sys.executable, "-c", PUBLISHER, ep, str(n)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            recs = drain(src, n + 1, timeout_s=30)
+            out, err = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert proc.returncode == 0, err
+    assert out.strip() == f"sent {n}"
+    d = TelemetryDecoder()
+    got = [s for r in recs for s in d.decode_record(r)]
+    assert d.rejected_total == 0
+    assert [s.seq for s in got] == list(range(n + 3))
+    for s in got[:n]:
+        assert s.x_m == pytest.approx(s.seq * 1e-4, abs=5e-7)
+        assert s.p_pump_pa == pytest.approx(1e5 * (s.seq % 300), abs=50)
+        assert s.actuator == "m9/arm"
+
+
+def test_source_iteration_ends_on_idle_and_duration():
+    listen, connect = pair_options()
+    with ZenohTelemetrySource(listen, idle_s=0.3) as src, ZenohTelemetrySink(connect) as sink:
+        assert sink.wait_matching("m1/boom")
+        sink.send(make_sample(1))
+        assert [r.key for r in src] == ["hydraulics/m1/boom/telemetry"]
+    with ZenohTelemetrySource(listen, duration_s=0.2) as src:
+        assert list(src) == []
