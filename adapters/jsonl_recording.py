@@ -1,6 +1,6 @@
 """Zenoh telemetry recordings: JSON lines, ``.jsonl`` or ``.jsonl.gz``.
 
-Format ``hydrotwin-zenoh-jsonl`` version 1, UTF-8, one JSON object per line, ``\\n`` ends each:
+Format ``hydrotwin-zenoh-jsonl`` version 1, ASCII (non-ASCII as \\uXXXX), one JSON object per line, ``\\n`` ends each:
 
   line 1, header: ``{"format":"hydrotwin-zenoh-jsonl","version":1,"created":<Unix s>,
                     "created_utc":"2025-...Z","segment":<0,1,..>, ...caller's extra fields}``
@@ -81,8 +81,8 @@ def _record_line(rt: float, key: str, payload: bytes) -> bytes:
         rec["payload"] = bytes(payload).decode("utf-8")
     except UnicodeDecodeError:
         rec["payload_b64"] = base64.b64encode(bytes(payload)).decode("ascii")
-    return json.dumps(rec, separators=(",", ":"), ensure_ascii=False,
-                      allow_nan=False).encode("utf-8") + b"\n"
+    # ASCII only (\uXXXX escapes): no U+2028 or other character a line splitter could cut on
+    return json.dumps(rec, separators=(",", ":"), allow_nan=False).encode("ascii") + b"\n"
 
 
 class JsonlRecordingWriter:
@@ -328,6 +328,10 @@ class JsonlRecordingReader:
                         skipping = False
                         continue
                     n += 1
+                    if len(line) > self.max_line_bytes:
+                        self._damage(f"{self.path}:{n}",
+                                     f"line longer than {self.max_line_bytes} bytes; skipped")
+                        continue
                     yield n, line, True
             if buf and not skipping:
                 n += 1
