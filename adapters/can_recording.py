@@ -1,0 +1,578 @@
+"""CAN recordings: candump ``.log`` / ``.log.gz``, Vector ``.asc`` / ``.blf``, ASAM ``.mf4``.
+
+Like python-can: one writer and one reader interface, the implementation chosen by the suffix;
+the frames go through python-can's own writers (CanutilsLogWriter, ASCWriter, BLFWriter,
+MF4Writer), and its readers are wrapped so that damage is reported, never raised.
+
+Writing (:class:`CanRecordingWriter`): a background thread flushes every ``flush_interval_s``
+(0.5 s), so a ``kill -9`` loses at most about the last second for ``.log``, ``.log.gz`` (gzip
+``Z_SYNC_FLUSH``), ``.asc`` (no ``End TriggerBlock`` then: reported as truncation) and ``.blf``
+(the pending container is compressed and written at each flush; the header's counts stay
+unfinished, which python-can's reader ignores). ``.mf4`` cannot be flushed: asammdf writes the
+file on close, so a ``kill -9`` loses the whole open segment; bound the loss with time rotation
+(``rotate_s=1`` loses at most 1 s, at one file per second). Rotation by size (bytes written, as
+the writer estimates it) and/or time starts segment ``<stem>.001<suffix>``, ``.002``, ...
+
+Reading (:func:`open_reader`): iterate ``can.Message``s of a file and its rotated segments in order;
+``reader.damage`` lists each damaged place as ``file:line`` (text formats; the bad line is skipped
+and reading goes on) or ``file@byte offset`` (binary and gzip; reading stops there).
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import os
+import re
+import struct
+import threading
+import time
+import zlib
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+from can.io.asc import ASC_MESSAGE_REGEX, ASC_TRIGGER_REGEX, ASCReader, ASCWriter
+from can.io.blf import (LOG_CONTAINER, LOG_CONTAINER_STRUCT, NO_COMPRESSION, OBJ_HEADER_BASE_STRUCT,
+                        ZLIB_DEFLATE, BLFReader, BLFWriter)
+from can.io.canutils import CanutilsLogWriter
+
+from .address import CAN_FORMATS, file_format
+from .errors import UserError
+from .recording_base import Damage
+
+CAN_ERR_FLAG = 0x20000000
+CAN_EFF_FLAG = 0x80000000
+_CHUNK = 64 * 1024
+
+
+def can_format(path: str | Path) -> str:
+    fmt = file_format(str(path))
+    if fmt not in CAN_FORMATS:
+        raise UserError(f"{path}: not a CAN recording (suffixes: .log .log.gz .asc .blf .mf4)")
+    return fmt
+
+
+def _suffix(path: Path) -> str:
+    return "." + can_format(path)
+
+
+def segment_path(path: str | Path, n: int) -> Path:
+    """Segment ``n`` of a rotated recording: 0 is ``path`` itself, then ``<stem>.001<suffix>``."""
+    path = Path(path)
+    if n == 0:
+        return path
+    suf = _suffix(path)
+    return path.with_name(f"{path.name[: -len(suf)]}.{n:03d}{suf}")
+
+
+def segment_paths(path: str | Path) -> list[Path]:
+    """``path`` and its rotated segments that exist, in order (stops at the first gap)."""
+    out = [Path(path)]
+    n = 1
+    while (p := segment_path(path, n)).exists():
+        out.append(p)
+        n += 1
+    return out
+
+
+# ------------------------------------------------------------------------------------- writing
+class _Segment:
+    """One open file with its python-can writer and how to flush it."""
+
+    def __init__(self, path: Path, fmt: str, overwrite: bool) -> None:
+        self.fmt = fmt
+        mode = "wb" if overwrite else "xb"
+        try:
+            self.raw = open(path, mode)
+        except FileExistsError:
+            raise UserError(f"{path}: exists (choose another name or overwrite)") from None
+        except OSError as exc:
+            raise UserError(f"{path}: cannot write: {exc.strerror}") from None
+        self.gz = None
+        if fmt == "log":
+            self.text = io.TextIOWrapper(self.raw, encoding="ascii", newline="\n")
+            self.writer = CanutilsLogWriter(self.text, channel="can0")
+        elif fmt == "log.gz":
+            self.gz = gzip.GzipFile(filename=path.name[:-3], mode="wb", fileobj=self.raw)
+            self.text = io.TextIOWrapper(self.gz, encoding="ascii", newline="\n")
+            self.writer = CanutilsLogWriter(self.text, channel="can0")
+        elif fmt == "asc":
+            self.text = io.TextIOWrapper(self.raw, encoding="ascii", newline="\n")
+            self.writer = ASCWriter(self.text, channel=1)
+        elif fmt == "blf":
+            self.writer = BLFWriter(self.raw)
+        elif fmt == "mf4":
+            try:
+                from can.io.mf4 import MF4Writer
+                self.writer = MF4Writer(self.raw)
+            except (ImportError, NotImplementedError) as exc:
+                self.raw.close()
+                raise UserError(f"{path}: .mf4 needs asammdf: {exc}") from None
+        self.start = time.monotonic()
+
+    def write(self, msg: can.Message) -> None:
+        if self.fmt in ("log", "log.gz"):
+            msg.channel = "can0"  # the bus's channel name (a multicast group...) is no ifname
+        self.writer.on_message_received(msg)
+
+    def size(self) -> int:
+        if self.gz is not None:
+            return self.raw.tell()
+        try:
+            return self.writer.file_size()
+        except (OSError, ValueError, AttributeError):
+            return 0
+
+    def flush(self) -> None:
+        fmt = self.fmt
+        if fmt in ("log", "asc"):
+            self.text.flush()
+        elif fmt == "log.gz":
+            self.text.flush()
+            self.gz.flush(zlib.Z_SYNC_FLUSH)
+        elif fmt == "blf":
+            w = self.writer
+            while w._buffer_size > 0:  # python-can's container writer (one container per call)
+                w._flush()
+            self.raw.flush()
+        # mf4: nothing can be flushed (see module docstring)
+
+    def close(self) -> None:
+        self.writer.stop()  # python-can writers flush, finish (ASC trailer, BLF header, MF4 save) and close
+        if not self.raw.closed:
+            self.raw.close()
+
+
+class CanRecordingWriter:
+    """Write ``can.Message``s to ``path`` in the format of its suffix; thread-safe; a context
+    manager. ``rotate_bytes`` / ``rotate_s``: new segment after that size or time."""
+
+    def __init__(self, path: str | Path, *, rotate_bytes: int | None = None,
+                 rotate_s: float | None = None, flush_interval_s: float = 0.5,
+                 overwrite: bool = False) -> None:
+        self.path = Path(path)
+        self.fmt = can_format(self.path)
+        self.rotate_bytes = rotate_bytes
+        self.rotate_s = rotate_s
+        self.flush_interval_s = flush_interval_s
+        self.overwrite = overwrite
+        self.segment = -1
+        self.paths: list[Path] = []
+        self.records = 0
+        self._seg_records = 0
+        self._lock = threading.Lock()
+        self._seg: _Segment | None = None
+        self._closed = False
+        self._dirty = False
+        self._open_next()
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_loop, name="can-rec-flush", daemon=True)
+        self._flusher.start()
+
+    def _open_next(self) -> None:
+        if self._seg is not None:
+            self._seg.close()
+            self._seg = None
+        self.segment += 1
+        p = segment_path(self.path, self.segment)
+        self._seg = _Segment(p, self.fmt, self.overwrite)
+        self.paths.append(p)
+        self._seg_records = 0
+
+    def _due_rotation(self) -> bool:
+        if self.rotate_s is not None and time.monotonic() - self._seg.start >= self.rotate_s:
+            return True
+        return (self.rotate_bytes is not None and self._seg_records % 64 == 0
+                and self._seg.size() >= self.rotate_bytes)
+
+    def write(self, msg: can.Message) -> None:
+        with self._lock:
+            if self._closed:
+                raise ValueError("write to a closed recording")
+            if self._seg_records and self._due_rotation():
+                self._open_next()
+            self._seg.write(msg)
+            self._seg_records += 1
+            self.records += 1
+            self._dirty = True
+
+    __call__ = write  # usable as a can.Listener-like callable
+
+    def flush(self) -> None:
+        with self._lock:
+            if self._seg is not None and not self._closed:
+                self._seg.flush()
+                self._dirty = False
+
+    def _flush_loop(self) -> None:
+        while not self._stop.wait(self.flush_interval_s):
+            with self._lock:
+                if self._closed:
+                    return
+                try:
+                    if self.rotate_s is not None and self._seg_records and self._due_rotation():
+                        self._open_next()  # time rotation also while the bus is quiet
+                    elif self._dirty:
+                        self._seg.flush()
+                        self._dirty = False
+                except (OSError, ValueError):
+                    pass  # reported by the next write or close
+
+    def close(self) -> None:
+        self._stop.set()
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            if self._seg is not None:
+                self._seg.close()
+                self._seg = None
+        if self._flusher is not threading.current_thread():
+            self._flusher.join(timeout=5)
+
+    def __enter__(self) -> CanRecordingWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# ------------------------------------------------------------------------------------- reading
+class _FileReader:
+    """Base of the per-format readers of one file: ``damage`` fills during iteration."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.damage: list[Damage] = []
+
+    def _damage(self, where: str, reason: str) -> None:
+        self.damage.append(Damage(where, reason))
+
+    def __iter__(self) -> Iterator[can.Message]:
+        raise NotImplementedError
+
+
+_LOG_RE = re.compile(r"^\((\d+(?:\.\d*)?)\)\s+(\S+)\s+([0-9A-Fa-f]{1,8})#(\S*?)(?:\s+([RT]))?$")
+_HEX_RE = re.compile(r"^(?:[0-9A-Fa-f]{2})*$")
+
+
+def parse_log_line(line: str) -> can.Message:
+    """One candump ``-L`` line (as python-can's CanutilsLogWriter and can-utils write it);
+    ValueError says what is wrong."""
+    m = _LOG_RE.match(line)
+    if m is None:
+        raise ValueError("not a candump -L line '(time) iface id#data'")
+    ts, chan, ids, data, direction = m.groups()
+    can_id = int(ids, 16)
+    is_rx = direction != "T"
+    if can_id & CAN_ERR_FLAG and len(ids) == 8:
+        return can.Message(timestamp=float(ts), is_error_frame=True, channel=chan, is_rx=is_rx)
+    ext = len(ids) > 3
+    if ext and len(ids) != 8 or not ext and can_id > 0x7FF:
+        raise ValueError(f"bad CAN id {ids!r}")
+    kw = dict(timestamp=float(ts), arbitration_id=can_id & 0x1FFFFFFF, is_extended_id=ext,
+              channel=chan, is_rx=is_rx)
+    if data[:1] == "#":  # CAN FD: ##<flags><data>
+        if len(data) < 2 or data[1] not in "0123456789ABCDEFabcdef" or not _HEX_RE.match(data[2:]):
+            raise ValueError("bad CAN FD data")
+        flags = int(data[1], 16)
+        payload = bytes.fromhex(data[2:])
+        if len(payload) > 64:
+            raise ValueError("CAN FD data longer than 64 bytes")
+        return can.Message(data=payload, is_fd=True, bitrate_switch=bool(flags & 1),
+                           error_state_indicator=bool(flags & 2), **kw)
+    if data[:1] in ("R", "r"):
+        dlc = int(data[1:]) if data[1:].isdigit() else 0
+        if data[1:] and not data[1:].isdigit() or dlc > 8:
+            raise ValueError("bad remote frame length")
+        return can.Message(is_remote_frame=True, dlc=dlc, **kw)
+    if not _HEX_RE.match(data) or len(data) > 16:
+        raise ValueError("bad data bytes (expected up to 8 bytes as hex pairs)")
+    return can.Message(data=bytes.fromhex(data), **kw)
+
+
+class LogFileReader(_FileReader):
+    """candump ``.log`` / ``.log.gz``, parsed line by line: a bad line is reported and skipped."""
+
+    def _lines(self) -> Iterator[tuple[int, bytes, bool]]:
+        """(line number, line bytes, complete?) — gzip decoded in chunks to locate damage."""
+        gz = self.path.name.lower().endswith(".gz")
+        with open(self.path, "rb") as f:
+            d = zlib.decompressobj(16 + zlib.MAX_WBITS) if gz else None
+            buf = b""
+            lineno = 0
+            offset = 0
+            while True:
+                chunk = f.read(_CHUNK)
+                if d is not None:
+                    if not chunk:
+                        if not d.eof:
+                            if offset == 0:
+                                self._damage(f"{self.path}@0", "empty gzip file")
+                            else:
+                                self._damage(f"{self.path}@{offset}", "gzip stream truncated")
+                        out = b""
+                    else:
+                        out, bad, exc = inflate_until_error(d, chunk)
+                        if bad is not None:
+                            self._damage(f"{self.path}@{offset + bad}", f"corrupt gzip data ({exc})")
+                            chunk = b""
+                        else:
+                            if d.eof and d.unused_data:
+                                # a second gzip member (concatenated files): decode it too
+                                rest = d.unused_data
+                                d = zlib.decompressobj(16 + zlib.MAX_WBITS)
+                                out += d.decompress(rest)
+                else:
+                    out = chunk
+                offset += len(chunk)
+                buf += out
+                *lines, buf = buf.split(b"\n")
+                for line in lines:
+                    lineno += 1
+                    yield lineno, line, True
+                if not chunk:
+                    break
+            if buf:
+                yield lineno + 1, buf, False
+
+    def __iter__(self) -> Iterator[can.Message]:
+        for lineno, raw, complete in self._lines():
+            if not complete:
+                self._damage(f"{self.path}:{lineno}", "truncated last line (no newline)")
+                continue
+            try:
+                line = raw.decode("ascii").strip()
+            except UnicodeDecodeError:
+                self._damage(f"{self.path}:{lineno}", "not ASCII text")
+                continue
+            if not line:
+                continue
+            try:
+                yield parse_log_line(line)
+            except ValueError as exc:
+                self._damage(f"{self.path}:{lineno}", str(exc))
+
+
+def inflate_until_error(d, data: bytes) -> tuple[bytes, int | None, Exception | None]:
+    """Decompress ``data`` with zlib object ``d``: (output, None, None), or on corrupt data the
+    output up to the damage, the offset in ``data`` (to 16 bytes) where it fails, the error."""
+    before = d.copy()
+    try:
+        return d.decompress(data), None, None
+    except zlib.error as exc:
+        out = []
+        for i in range(0, len(data), 16):
+            try:
+                out.append(before.decompress(data[i:i + 16]))
+            except zlib.error:
+                return b"".join(out), i, exc
+        return b"".join(out), 0, exc
+
+
+class AscFileReader(_FileReader):
+    """Vector ``.asc`` through python-can's ASCReader, line by line: a line that is neither a
+    known header/event line nor a valid frame is reported; a missing ``End TriggerBlock`` too."""
+
+    _KNOWN = re.compile(r"^(date |base |internal events|no internal events|Begin Triggerblock|"
+                        r"End TriggerBlock|//|\d+\.\d+\s+Start of measurement)", re.IGNORECASE)
+
+    def __iter__(self) -> Iterator[can.Message]:
+        try:
+            text = open(self.path, "rb")
+        except OSError as exc:
+            self._damage(f"{self.path}:0", f"cannot read: {exc.strerror}")
+            return
+        with text:
+            # relative timestamps off: times are absolute (from the 'Begin Triggerblock' date)
+            rd = ASCReader(io.StringIO(""), relative_timestamp=False)
+            rd.base, rd.timestamps_format, rd.internal_events_logged = "hex", "absolute", True
+            rd.start_time = 0.0
+            ended = False
+            lineno = 0
+            for lineno, raw in enumerate(text, 1):
+                if not raw.endswith(b"\n"):
+                    self._damage(f"{self.path}:{lineno}", "truncated last line (no newline)")
+                    continue
+                try:
+                    line = raw.decode("ascii").strip()
+                except UnicodeDecodeError:
+                    self._damage(f"{self.path}:{lineno}", "not ASCII text")
+                    continue
+                if not line:
+                    continue
+                if line.lower().startswith("end triggerblock"):
+                    ended = True
+                if line.lower().startswith("base "):
+                    parts = line.split()
+                    if len(parts) >= 4:
+                        rd.base, rd.timestamps_format = parts[1], parts[3]
+                    continue
+                if tm := ASC_TRIGGER_REGEX.match(line):
+                    try:
+                        rd.start_time = rd._datetime_to_timestamp(tm.group("datetime_string"))
+                    except (ValueError, IndexError) as exc:
+                        self._damage(f"{self.path}:{lineno}", f"bad date ({exc})")
+                    continue
+                if self._KNOWN.match(line):
+                    continue
+                msg = None
+                try:
+                    if ASC_MESSAGE_REGEX.match(line):
+                        ts, channel, rest = line.split(None, 2)
+                        kw = {"timestamp": float(ts) + rd.start_time}
+                        if channel == "CANFD":
+                            kw["is_fd"] = True
+                            msg = rd._process_fd_can_frame(rest, kw)
+                        elif channel.isdigit():
+                            kw["channel"] = int(channel) - 1
+                            msg = rd._process_classic_can_frame(rest, kw)
+                except (ValueError, IndexError, KeyError, TypeError) as exc:
+                    self._damage(f"{self.path}:{lineno}", f"bad frame ({exc})")
+                    continue
+                if msg is None:
+                    self._damage(f"{self.path}:{lineno}", "not an ASC frame or known event line")
+                    continue
+                yield msg
+            if not ended:
+                self._damage(f"{self.path}:{lineno}", "truncated: no 'End TriggerBlock'")
+
+
+class BlfFileReader(_FileReader):
+    """Vector ``.blf`` through python-can's BLFReader, each container checked: a bad object
+    signature, a size beyond the end of the file, bad zlib data or an object cut off at the end
+    is reported with its byte offset, and reading stops there."""
+
+    def __iter__(self) -> Iterator[can.Message]:
+        try:
+            f = open(self.path, "rb")
+        except OSError as exc:
+            self._damage(f"{self.path}@0", f"cannot read: {exc.strerror}")
+            return
+        with f:
+            size = os.fstat(f.fileno()).st_size
+            try:
+                rd = BLFReader(f)
+            except Exception as exc:  # BLFParseError, struct.error on a short header
+                self._damage(f"{self.path}@0", f"bad BLF file header ({type(exc).__name__}: {exc})")
+                return
+            base = OBJ_HEADER_BASE_STRUCT
+            while True:
+                pos = f.tell()
+                head = f.read(base.size)
+                if not head:
+                    break
+                if len(head) < base.size:
+                    self._damage(f"{self.path}@{pos}", "truncated object header")
+                    return
+                sig, _, _, obj_size, obj_type = base.unpack(head)
+                if sig != b"LOBJ" or obj_size < base.size:
+                    self._damage(f"{self.path}@{pos}", "bad object signature or size")
+                    return
+                cut = pos + obj_size > size
+                obj = f.read(obj_size - base.size)
+                f.read(obj_size % 4)
+                if obj_type != LOG_CONTAINER:
+                    if cut:
+                        self._damage(f"{self.path}@{pos}", "object cut off by end of file")
+                        return
+                    continue
+                if len(obj) < LOG_CONTAINER_STRUCT.size:
+                    self._damage(f"{self.path}@{pos}", "container cut off by end of file")
+                    return
+                method, usize = LOG_CONTAINER_STRUCT.unpack_from(obj)
+                payload = obj[LOG_CONTAINER_STRUCT.size:]
+                problem = None
+                if method == ZLIB_DEFLATE:
+                    data, bad, exc = inflate_until_error(zlib.decompressobj(), payload)
+                    if bad is not None:
+                        problem = (pos + base.size + LOG_CONTAINER_STRUCT.size + bad, f"bad zlib data ({exc})")
+                elif method == NO_COMPRESSION:
+                    data = payload
+                else:
+                    self._damage(f"{self.path}@{pos}", f"unknown compression method {method}")
+                    return
+                if problem is None and cut:
+                    problem = (size, f"container at byte {pos} cut off by end of file")
+                elif problem is None and len(data) != usize:
+                    problem = (pos, f"container holds {len(data)} bytes, header says {usize}")
+                try:
+                    # frames complete up to the damage; python-can keeps a split object in _tail
+                    yield from list(rd._parse_container(data))
+                except (ValueError, struct.error) as exc:
+                    problem = problem or (pos, f"bad object in container ({exc})")
+                if problem is not None:
+                    self._damage(f"{self.path}@{problem[0]}", problem[1])
+                    return
+            if rd._tail:
+                self._damage(f"{self.path}@{size}", f"last object incomplete ({len(rd._tail)} bytes)")
+
+
+class Mf4FileReader(_FileReader):
+    """ASAM ``.mf4`` through python-can's MF4Reader (asammdf). MF4 is not a stream: a file that
+    asammdf cannot open is reported as damaged at byte 0 and gives no frames."""
+
+    def __iter__(self) -> Iterator[can.Message]:
+        try:
+            from can.io.mf4 import MF4Reader
+        except ImportError as exc:
+            self._damage(f"{self.path}@0", f"cannot read .mf4 without asammdf ({exc})")
+            return
+        try:
+            if os.path.getsize(self.path) == 0:
+                raise ValueError("empty file")
+            rd = MF4Reader(str(self.path))
+        except Exception as exc:  # asammdf raises many kinds on damaged files
+            self._damage(f"{self.path}@0", f"not a readable MF4 file ({type(exc).__name__}: {exc})")
+            return
+        n = 0
+        try:
+            for msg in rd:
+                n += 1
+                yield msg
+        except Exception as exc:
+            self._damage(f"{self.path}@?", f"MF4 data unreadable after {n} frames ({type(exc).__name__}: {exc})")
+        finally:
+            try:
+                rd.stop()
+            except Exception:
+                pass
+
+
+_READERS = {"log": LogFileReader, "log.gz": LogFileReader, "asc": AscFileReader,
+            "blf": BlfFileReader, "mf4": Mf4FileReader}
+
+
+class CanRecordingReader:
+    """Frames of a recording and its rotated segments, in order; ``damage`` fills as read."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.fmt = can_format(self.path)
+        if not self.path.exists():
+            raise UserError(f"{self.path}: no such file")
+        self.paths = segment_paths(self.path)
+        self.damage: list[Damage] = []
+        self.records = 0
+
+    def __iter__(self) -> Iterator[can.Message]:
+        for p in self.paths:
+            r = _READERS[self.fmt](p)
+            try:
+                for msg in r:
+                    self.records += 1
+                    yield msg
+            finally:
+                self.damage.extend(r.damage)
+
+
+def open_reader(path: str | Path) -> CanRecordingReader:
+    """The reader of a CAN recording (format by suffix); UserError for a bad suffix/missing file."""
+    return CanRecordingReader(path)
+
+
+def read_recording(path: str | Path) -> tuple[list[can.Message], list[Damage]]:
+    """All frames up to damage, and the damage."""
+    r = open_reader(path)
+    return list(r), r.damage
