@@ -25,6 +25,8 @@ from .errors import UserError
 
 MODES = ("peer", "client", "router")
 DEFAULT_LISTEN = ("tcp/127.0.0.1:0",)
+# a suggested rendezvous on loopback: the serving side listens here, the others connect here
+LOCAL_ENDPOINT = "tcp/127.0.0.1:7447"
 LOOPBACK_HOSTS = ("127.", "[::1]", "localhost")
 
 
@@ -146,6 +148,10 @@ def unsafe_settings(cfg) -> list[str]:
     wide = [ep for ep in listen if not is_loopback_endpoint(ep)]
     if wide:
         out.append(f"Zenoh listens beyond loopback on {', '.join(wide)}")
+    connect = _endpoints_for_mode(json.loads(cfg.get_json("connect/endpoints")), mode)
+    far = [ep for ep in connect if not is_loopback_endpoint(ep)]
+    if far:
+        out.append(f"Zenoh connects beyond loopback to {', '.join(far)}")
     return out
 
 

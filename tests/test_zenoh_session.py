@@ -141,3 +141,10 @@ def test_loopback_endpoint_check():
     assert not is_loopback_endpoint("tcp/0.0.0.0:7447")
     assert not is_loopback_endpoint("tcp/[::]:0")
     assert not is_loopback_endpoint("tcp/192.168.1.2:7447")
+
+
+def test_connect_beyond_loopback_warns():
+    warnings = []
+    zenoh_config(SessionOptions(mode="client", connect=("tcp/10.0.0.5:7447",)),
+                 warn=warnings.append)
+    assert warnings == ["Zenoh connects beyond loopback to tcp/10.0.0.5:7447"]
