@@ -497,11 +497,14 @@ class BlfFileReader(_FileReader):
                     problem = (size, f"container at byte {pos} cut off by end of file")
                 elif problem is None and len(data) != usize:
                     problem = (pos, f"container holds {len(data)} bytes, header says {usize}")
+                got = []
                 try:
                     # frames complete up to the damage; python-can keeps a split object in _tail
-                    yield from list(rd._parse_container(data))
-                except (ValueError, struct.error) as exc:
-                    problem = problem or (pos, f"bad object in container ({exc})")
+                    for m in rd._parse_container(data):
+                        got.append(m)
+                except Exception as exc:  # BLFParseError, struct.error, ValueError
+                    problem = problem or (pos, f"bad object in container ({type(exc).__name__}: {exc})")
+                yield from got
                 if problem is not None:
                     self._damage(f"{self.path}@{problem[0]}", problem[1])
                     return
@@ -525,6 +528,9 @@ class Mf4FileReader(_FileReader):
             rd = MF4Reader(str(self.path))
         except Exception as exc:  # asammdf raises many kinds on damaged files
             self._damage(f"{self.path}@0", f"not a readable MF4 file ({type(exc).__name__}: {exc})")
+            rd = None
+        if rd is None:
+            _quiet_collect()  # asammdf's half-built MDF4 complains in __del__
             return
         n = 0
         try:
@@ -532,12 +538,23 @@ class Mf4FileReader(_FileReader):
                 n += 1
                 yield msg
         except Exception as exc:
-            self._damage(f"{self.path}@?", f"MF4 data unreadable after {n} frames ({type(exc).__name__}: {exc})")
+            self._damage(f"{self.path}@0", f"MF4 data unreadable (not locatable) after {n} frames ({type(exc).__name__}: {exc})")
         finally:
             try:
                 rd.stop()
             except Exception:
                 pass
+
+
+def _quiet_collect() -> None:
+    import gc
+    import sys
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda _u: None
+    try:
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
 
 
 _READERS = {"log": LogFileReader, "log.gz": LogFileReader, "asc": AscFileReader,

@@ -1,0 +1,201 @@
+"""CAN recordings: round trips through every format, independent readers, damage located."""
+
+from __future__ import annotations
+
+import gzip
+import shutil
+import subprocess
+import time
+
+import can
+import cantools
+import pytest
+
+from adapters.can_codec import encode, encode_drive
+from adapters.can_layout import DBC_PATH
+from adapters.can_recording import CanRecordingWriter, open_reader, read_recording, segment_paths
+from twin.sample import Sample
+
+FORMATS = ["log", "log.gz", "asc", "blf", "mf4"]
+# absolute timestamp precision per format (s): candump 1 us; ASC's header date holds ms only
+# (times relative to the first frame are to 1 us); BLF 1 ns; MF4 float64 seconds
+ABS_TOL = {"log": 1e-6, "log.gz": 1e-6, "asc": 1e-3, "blf": 1e-6, "mf4": 1e-6}
+REL_TOL = {"log": 2e-6, "log.gz": 2e-6, "asc": 2e-6, "blf": 2e-6, "mf4": 2e-6}
+
+
+def frames(n=3000, t0=None):
+    t0 = time.time() if t0 is None else t0
+    out = []
+    for i in range(n):
+        s = Sample(t_s=t0 + i * 1e-3, seq=i, p_pump_pa=100e5 + i, p_cyl_pa=50e5, p_tank_pa=1e5, x_m=0.1,
+                   q_pump_m3_per_s=1e-3, valve_cmd=0.3, t_oil_c=40.0, n_shaft_rad_per_s=150.0, tq_shaft_nm=30.0)
+        out += encode(s, 1)
+        if i % 10 == 0:
+            out.append(encode_drive(s, 1, i // 10, timestamp=s.t_s + 2e-4))
+    t = out[-1].timestamp
+    out.append(can.Message(timestamp=t + 0.01, arbitration_id=0x1ABCDEF, data=b"\x01\x02", is_extended_id=True))
+    out.append(can.Message(timestamp=t + 0.02, arbitration_id=0x181, is_remote_frame=True, dlc=8,
+                           is_extended_id=False))
+    out.append(can.Message(timestamp=t + 0.03, is_error_frame=True))
+    out.append(can.Message(timestamp=t + 0.04, arbitration_id=0x181, data=bytes(range(12)), is_fd=True,
+                           is_extended_id=False))
+    return out
+
+
+def same_frame(a: can.Message, b: can.Message) -> bool:
+    if a.is_error_frame or b.is_error_frame:
+        return a.is_error_frame == b.is_error_frame
+    return (a.arbitration_id == b.arbitration_id and a.is_extended_id == b.is_extended_id
+            and a.is_remote_frame == b.is_remote_frame and a.is_fd == b.is_fd
+            and (a.is_remote_frame or bytes(a.data) == bytes(b.data)))
+
+
+def write(path, msgs, **kw):
+    with CanRecordingWriter(path, **kw) as w:
+        for m in msgs:
+            w.write(m)
+    return w
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_round_trip_every_format(tmp_path, fmt):
+    msgs = frames()
+    p = tmp_path / f"rec.{fmt}"
+    write(p, msgs)
+    got, damage = read_recording(p)
+    assert damage == []
+    assert len(got) == len(msgs)
+    assert all(same_frame(a, b) for a, b in zip(msgs, got))
+    assert max(abs(a.timestamp - b.timestamp) for a, b in zip(msgs, got)) <= ABS_TOL[fmt]
+    rel = max(abs((a.timestamp - msgs[0].timestamp) - (b.timestamp - got[0].timestamp)) for a, b in zip(msgs, got))
+    assert rel <= REL_TOL[fmt]
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_python_can_logreader_reads_what_we_wrote(tmp_path, fmt):
+    msgs = frames(500)
+    p = tmp_path / f"rec.{fmt}"
+    write(p, msgs)
+    theirs = list(can.LogReader(str(p)))
+    ours, _ = read_recording(p)
+    assert len(theirs) == len(ours) == len(msgs)
+    assert all(same_frame(a, b) for a, b in zip(theirs, ours))
+
+
+def test_log_decoded_by_cantools(tmp_path):
+    msgs = frames(200)
+    p = tmp_path / "rec.log"
+    write(p, msgs)
+    db = cantools.database.load_file(str(DBC_PATH))
+    n = 0
+    for m in can.LogReader(str(p)):
+        if m.arbitration_id == 0x181 and not m.is_extended_id and not m.is_remote_frame and len(m.data) == 8:
+            d = db.decode_message(0x181, m.data)
+            assert d["p_pump"] == pytest.approx(100.0, abs=0.02) and d["status"] == 0
+            n += 1
+    assert n == 200
+
+
+@pytest.mark.skipif(shutil.which("log2asc") is None, reason="can-utils not installed")
+def test_can_utils_log2asc_reads_our_log(tmp_path):
+    msgs = [m for m in frames(300) if not (m.is_fd or m.is_error_frame)]
+    p = tmp_path / "rec.log"
+    write(p, msgs)
+    out = tmp_path / "conv.asc"
+    subprocess.run(["log2asc", "-I", str(p), "-O", str(out), "can0"], check=True, timeout=60)
+    got = [m for m in can.ASCReader(str(out))]
+    assert len(got) == len(msgs)
+    assert all(same_frame(a, b) for a, b in zip(msgs, got))
+
+
+# ---------------------------------------------------------------------------------- damage
+@pytest.mark.parametrize("fmt", ["log", "asc"])
+def test_text_garbage_lines_reported_by_line_number_and_skipped(tmp_path, fmt):
+    msgs = frames(300)
+    p = tmp_path / f"rec.{fmt}"
+    write(p, msgs)
+    lines = p.read_bytes().split(b"\n")
+    k = len(lines) // 2
+    lines[k] = b"\xffgarbage\x00line"
+    lines[k + 3] = b"(12.5) can0 181#ZZ"
+    p.write_bytes(b"\n".join(lines))
+    got, damage = read_recording(p)
+    assert [d.where for d in damage] == [f"{p}:{k + 1}", f"{p}:{k + 4}"]
+    assert len(got) == len(msgs) - 2
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_truncated_file_read_up_to_damage(tmp_path, fmt):
+    msgs = frames(3000)
+    p = tmp_path / f"rec.{fmt}"
+    write(p, msgs, flush_interval_s=0.05)
+    data = p.read_bytes()
+    cut = len(data) * 2 // 3
+    q = tmp_path / f"cut.{fmt}"
+    q.write_bytes(data[:cut])
+    got, damage = read_recording(q)
+    assert damage, "truncation must be reported"
+    assert all(same_frame(a, b) for a, b in zip(msgs, got))  # a prefix of what was written
+    if fmt == "mf4":  # MF4 is not a stream: all or nothing (documented)
+        assert got == [] and damage[0].where == f"{q}@0"
+        return
+    assert 0 < len(got) < len(msgs)
+    if fmt in ("log", "asc"):
+        nl = data[:cut].count(b"\n")
+        assert damage[0].where == f"{q}:{nl + 1}"
+    else:
+        off = int(damage[0].where.rsplit("@", 1)[1])
+        assert 0 < off <= cut
+
+
+@pytest.mark.parametrize("fmt", ["log.gz", "blf", "mf4"])
+def test_corrupt_binary_reported_with_offset(tmp_path, fmt):
+    msgs = frames(3000, t0=1.7e9)
+    p = tmp_path / f"rec.{fmt}"
+    write(p, msgs)
+    data = bytearray(p.read_bytes())
+    i = len(data) // 2
+    data[i:i + 64] = b"\xa5" * 64
+    q = tmp_path / f"bad.{fmt}"
+    q.write_bytes(bytes(data))
+    got, damage = read_recording(q)
+    assert damage
+    off = int(damage[0].where.rsplit("@", 1)[1])
+    assert 0 <= off <= len(data)
+    if fmt != "mf4":  # frames before the damaged place are read
+        assert len(got) > 0 and all(same_frame(a, b) for a, b in zip(msgs[:100], got[:100]))
+
+
+def test_rotation_by_size_and_time(tmp_path):
+    msgs = frames(3000)
+    p = tmp_path / "rot.log"
+    w = write(p, msgs, rotate_bytes=50_000)
+    assert len(w.paths) > 2 and segment_paths(p) == w.paths
+    got, damage = read_recording(p)
+    assert damage == [] and len(got) == len(msgs) and all(same_frame(a, b) for a, b in zip(msgs, got))
+    q = tmp_path / "rot.blf"
+    with CanRecordingWriter(q, rotate_s=0.2) as w:
+        for m in msgs[:50]:
+            w.write(m)
+        time.sleep(0.45)  # quiet bus: the flusher rotates on time
+        for m in msgs[50:100]:
+            w.write(m)
+    assert len(w.paths) >= 2
+    got, damage = read_recording(q)
+    assert damage == [] and len(got) == 100
+
+
+def test_gzip_log_is_plain_gzip(tmp_path):
+    msgs = frames(100)
+    p = tmp_path / "a.log.gz"
+    write(p, msgs)
+    text = gzip.decompress(p.read_bytes()).decode()
+    assert text.count("\n") == len(msgs) and text.startswith("(")
+
+
+def test_reader_is_one_interface(tmp_path):
+    for fmt in FORMATS:
+        p = tmp_path / f"x.{fmt}"
+        write(p, frames(10))
+        r = open_reader(p)
+        assert sum(1 for _ in r) == 25 and r.damage == [] and r.records == 25
