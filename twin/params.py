@@ -39,6 +39,7 @@ class Cylinder:
     damping_n_s_per_m: float = 1000.0  # B of Table I
     end_stop_stiffness_n_per_m: float = 2e8
     end_stop_damping_n_s_per_m: float = 2e5
+    end_stop_damping_depth_m: float = 1e-4  # plant: damping ramps in over this penetration
 
     @property
     def area_m2(self) -> float:
@@ -65,6 +66,7 @@ class Fluid:
     viscosity_ref_temp_c: float = 40.0  # T_0 of Eq. (7)
     alpha_per_c: float = 0.02  # Eq. (7) viscosity-temperature coefficient
     cavitation_floor_pa: float = -0.95e5  # gauge; vapour pressure of the oil near vacuum
+    cavitation_coeff_m3_per_s_pa: float = 1e-7  # plant: make-up flow per Pa below the floor
     tank_pressure_pa: float = 0.0
 
 
@@ -87,6 +89,15 @@ class Relief:
     crack_pa: float = 180e5
     override_pa: float = 5e5  # pressure rise above cracking that passes the full pump flow
     full_flow_m3_per_s: float = 48.39e-3 / 60.0
+    smoothing_pa: float = 0.25e5  # plant: softplus width of the cracking corner (solver-friendly)
+
+
+@dataclass(frozen=True)
+class Unloader:
+    """Plant: unloading (dump) valve, pump line to tank while idle (a few bar at full flow)."""
+
+    area_m2: float = 47e-6  # C_d from Valve: 3 bar drop at 45 L/min
+    time_constant_s: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -108,6 +119,7 @@ class Thermal:
     cooler_conductance_w_per_k: float = 650.0  # cooler UA at full capacity
     ambient_c: float = 25.0
     initial_c: float = 40.0
+    thermostat_c: float = -50.0  # plant: cooler bypassed below this, fully on 2 K above
 
 
 @dataclass(frozen=True)
@@ -156,6 +168,7 @@ class Params:
     fluid: Fluid = field(default_factory=Fluid)
     pump: Pump = field(default_factory=Pump)
     relief: Relief = field(default_factory=Relief)
+    unloader: Unloader = field(default_factory=Unloader)
     valve: Valve = field(default_factory=Valve)
     thermal: Thermal = field(default_factory=Thermal)
     efficiency: EfficiencyMap = field(default_factory=EfficiencyMap)
@@ -164,7 +177,7 @@ class Params:
 
 
 # Fields that may be zero or negative; every other numeric field must be > 0.
-_SIGNED = {"cavitation_floor_pa", "tank_pressure_pa", "ambient_c", "initial_c",
+_SIGNED = {"cavitation_floor_pa", "tank_pressure_pa", "ambient_c", "initial_c", "thermostat_c",
            "viscosity_ref_temp_c", "ref_temp_c",
            "leak_coeff_m3_per_s_pa", "k_p", "k_temp", "k_mu", "laminar_dp_pa"}
 _NON_NEGATIVE = {"leak_coeff_m3_per_s_pa", "k_p", "k_temp", "k_mu", "laminar_dp_pa",
@@ -255,6 +268,6 @@ def as_dict(obj: Any) -> dict[str, Any]:
     return obj
 
 
-__all__ = ["Params", "Cylinder", "Load", "Fluid", "Pump", "Relief", "Valve", "Thermal",
+__all__ = ["Params", "Cylinder", "Load", "Fluid", "Pump", "Relief", "Unloader", "Valve", "Thermal",
            "EfficiencyMap", "DesignPoint", "Accumulator", "ConfigError",
            "params_from_toml", "params_from_dict", "as_dict", "UNITS"]
