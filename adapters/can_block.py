@@ -52,7 +52,7 @@ def flags_of(msgs) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.n
         ids[i] = m.arbitration_id
         d = m.data
         k = min(len(d), 8)
-        dlc[i] = len(d) if m.dlc == len(d) else -1
+        dlc[i] = m.dlc if m.is_remote_frame else (len(d) if m.dlc == len(d) else -1)
         buf[8 * i: 8 * i + k] = d[:k]
         ts[i] = m.timestamp
         fl[i] = ((FLAG_EXTENDED if m.is_extended_id else 0) | (FLAG_REMOTE if m.is_remote_frame else 0)

@@ -593,3 +593,67 @@ def read_recording(path: str | Path) -> tuple[list[can.Message], list[Damage]]:
     """All frames up to damage, and the damage."""
     r = open_reader(path)
     return list(r), r.damage
+
+
+def read_log_arrays(path: str | Path):
+    """Fast path for replay: a candump ``.log``/``.log.gz`` (and its segments) straight into the
+    arrays of ``can_block.decode_block``: ``(ids, data[N,8], dlc, timestamps, flags), damage``.
+    Same lines accepted and same damage as :class:`LogFileReader`, without ``can.Message``s."""
+    import numpy as np
+
+    from .can_block import FLAG_ERROR, FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE
+    if can_format(path) not in ("log", "log.gz"):
+        raise UserError(f"{path}: read_log_arrays reads .log / .log.gz only")
+    ts: list[float] = []
+    ids: list[int] = []
+    dl: list[int] = []
+    fl: list[int] = []
+    buf = bytearray()
+    damage: list[Damage] = []
+    zero8 = bytes(8)
+    for p in segment_paths(path):
+        r = LogFileReader(p)
+        for lineno, raw, complete in r._lines():
+            if not complete:
+                r._damage(f"{p}:{lineno}", "truncated last line (no newline)")
+                continue
+            parts = raw.split()
+            if not parts:
+                continue
+            try:  # the common line: (ts) iface iii#hex [R|T]
+                if len(parts) in (3, 4) and parts[0][:1] == b"(" and parts[0][-1:] == b")":
+                    idh, sep, dh = parts[2].partition(b"#")
+                    if (sep and len(idh) == 3 and len(dh) <= 16 and dh[:1] not in (b"#", b"R", b"r")
+                            and (len(parts) == 3 or parts[3] in (b"R", b"T"))):
+                        can_id = int(idh, 16)
+                        d = bytes.fromhex(dh.decode("ascii"))
+                        if can_id <= 0x7FF:
+                            t = float(parts[0][1:-1])
+                            ts.append(t)
+                            ids.append(can_id)
+                            dl.append(len(d))
+                            fl.append(0)
+                            buf += d + zero8[len(d):]
+                            continue
+            except (ValueError, UnicodeDecodeError):
+                pass
+            try:
+                m = parse_log_line(raw.decode("ascii").strip())
+            except UnicodeDecodeError:
+                r._damage(f"{p}:{lineno}", "not ASCII text")
+                continue
+            except ValueError as exc:
+                r._damage(f"{p}:{lineno}", str(exc))
+                continue
+            d = bytes(m.data or b"")[:8]
+            ts.append(m.timestamp)
+            ids.append(m.arbitration_id)
+            dl.append(len(m.data or b"") if not m.is_remote_frame else m.dlc)
+            fl.append((FLAG_EXTENDED if m.is_extended_id else 0) | (FLAG_REMOTE if m.is_remote_frame else 0)
+                      | (FLAG_ERROR if m.is_error_frame else 0) | (FLAG_FD if m.is_fd else 0))
+            buf += d + zero8[len(d):]
+        damage.extend(r.damage)
+    n = len(ts)
+    arrays = (np.array(ids, np.int64), np.frombuffer(bytes(buf), np.uint8).reshape(n, 8),
+              np.array(dl, np.int64), np.array(ts, np.float64), np.array(fl, np.uint8))
+    return arrays, damage

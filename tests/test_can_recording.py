@@ -199,3 +199,26 @@ def test_reader_is_one_interface(tmp_path):
         write(p, frames(10))
         r = open_reader(p)
         assert sum(1 for _ in r) == 25 and r.damage == [] and r.records == 25
+
+
+def test_read_log_arrays_equals_reader_path(tmp_path):
+    import numpy as np
+
+    from adapters.can_assembler import SampleAssembler
+    from adapters.can_block import decode_block, flags_of
+    from adapters.can_recording import read_log_arrays
+    msgs = frames(500)
+    p = tmp_path / "f.log.gz"
+    write(p, msgs)
+    with gzip.open(p, "ab") as f:  # a second gzip member with odd and bad lines
+        f.write(b"(5.0) can0 FFF#00\n(5.1) can0 181#001\n(5.2) can0 18100000#01 R\n(5.3) can0 181#R8 T\n"
+                b"garbage\n(5.4) can0 181#0102030405060708090A\n(5.5) can0 7FF# R\n")
+    arrays, damage = read_log_arrays(p)
+    reader = open_reader(p)
+    ref = flags_of(list(reader))
+    assert all(np.array_equal(a, b) for a, b in zip(arrays, ref))
+    assert damage == reader.damage and len(damage) == 4
+    blk = decode_block(*arrays[:4], node=1, flags=arrays[4])
+    asm = SampleAssembler(1)
+    out = list(asm.feed_all(read_recording(p)[0]))
+    assert len(blk) == len(out) == 500 and blk.rejects == +asm.rejects
