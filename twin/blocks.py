@@ -1,0 +1,162 @@
+"""Fast samples averaged into blocks: the rate the estimator runs at (multi-rate design).
+
+The sensors stream at 1 kHz; leakage, payload and efficiencies change over seconds. A block
+holds ``block_samples`` consecutive samples of one actuator (by sequence number, so lost samples
+leave a gap instead of shifting later blocks) and carries, per sensor channel, a robust mean
+(outliers beyond ``spike_sigma`` of the block median are dropped and counted), the number of
+valid readings, and whether the channel is faulty: flagged by the sender (NaN / fault bit) or
+stuck (unchanged for longer than its ``stuck_s``). Blocks are identical however the samples are
+chunked on the way in, so a live run and a replay of its recording give the same blocks.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .sample import SENSORS
+
+N_CH = len(SENSORS)
+CH = {name: i for i, name in enumerate(SENSORS)}
+
+
+@dataclass(frozen=True)
+class BlockConfig:
+    block_samples: int = 20  # 20 ms at 1 kHz: the estimator runs at 50 Hz
+    sample_period_s: float = 1e-3
+    spike_sigma: float = 6.0
+    # a reading unchanged for longer than this is stuck; 0 disables the check for a channel
+    stuck_s: tuple[float, ...] = (0.03, 0.03, 0.0, 0.03, 0.03, 0.0, 0.15, 0.15, 0.15)
+    # a reading may legitimately repeat at the bottom of its range (a sensor clipped at 0)
+    stuck_exempt: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -999.0, 0.0, 0.0)
+    # noise floor per channel used for the spike test (SI), so a quiet sensor is not all spikes
+    spike_floor: tuple[float, ...] = (2e5, 2e5, 2e5, 0.5e-3, 2e-5, 0.05, 0.5, 2.0, 2.0)
+
+
+@dataclass
+class Block:
+    """One block of one actuator. Arrays are indexed by channel (``SENSORS`` order)."""
+
+    t_s: float  # time of the last sample in the block
+    t_mid_s: float  # mean time of its samples: the time the block means belong to
+    first_seq: int  # unwrapped sequence number of the block's first slot
+    expected: int  # samples the block should hold
+    received: int  # samples it got
+    mean: np.ndarray  # robust mean per channel, NaN where no valid reading
+    count: np.ndarray  # valid readings per channel
+    faulty: np.ndarray  # bool per channel: sender-flagged or stuck in this block
+    stuck: np.ndarray  # bool per channel: stuck at the block's end
+    spikes: int = 0
+
+
+@dataclass
+class BlockBuilder:
+    """Feeds chunks of consecutive samples of one actuator, returns finished blocks."""
+
+    config: BlockConfig = field(default_factory=BlockConfig)
+
+    def __post_init__(self) -> None:
+        self._buf_seq = np.empty(0, dtype=np.int64)
+        self._buf_t = np.empty(0)
+        self._buf_v = np.empty((0, N_CH))
+        self._buf_f = np.empty((0, N_CH), dtype=bool)
+        self._last_val = np.full(N_CH, np.nan)
+        self._last_change_t = np.full(N_CH, -np.inf)
+        self._spikes_total = 0
+
+    @property
+    def spikes_total(self) -> int:
+        return self._spikes_total
+
+    def feed(self, seq: np.ndarray, t_s: np.ndarray, values: np.ndarray,
+             faulty: np.ndarray | None = None) -> list[Block]:
+        """``seq`` unwrapped (monotonic) sample numbers, ``values`` (n, N_CH) SI, NaN = no
+        reading; ``faulty`` (n, N_CH) sender fault bits. Returns the blocks completed."""
+        values = np.asarray(values, dtype=float).reshape(-1, N_CH)
+        if faulty is None:
+            faulty = np.isnan(values)
+        else:
+            faulty = np.asarray(faulty, dtype=bool).reshape(-1, N_CH) | np.isnan(values)
+        self._buf_seq = np.concatenate([self._buf_seq, np.asarray(seq, dtype=np.int64)])
+        self._buf_t = np.concatenate([self._buf_t, np.asarray(t_s, dtype=float)])
+        self._buf_v = np.concatenate([self._buf_v, values])
+        self._buf_f = np.concatenate([self._buf_f, faulty])
+        if len(self._buf_seq) == 0:
+            return []
+        n = self.config.block_samples
+        block_id = self._buf_seq // n
+        # a block is complete once a sample of a later block has arrived
+        last_complete = block_id[-1] - 1
+        done = block_id <= last_complete
+        if not done.any():
+            return []
+        k = int(np.count_nonzero(done))
+        out = self._make_blocks(self._buf_seq[:k], self._buf_t[:k], self._buf_v[:k],
+                                self._buf_f[:k])
+        self._buf_seq, self._buf_t = self._buf_seq[k:], self._buf_t[k:]
+        self._buf_v, self._buf_f = self._buf_v[k:], self._buf_f[k:]
+        return out
+
+    def flush(self) -> list[Block]:
+        """Finish the partial block at the end of a stream."""
+        if len(self._buf_seq) == 0:
+            return []
+        out = self._make_blocks(self._buf_seq, self._buf_t, self._buf_v, self._buf_f)
+        self._buf_seq = np.empty(0, dtype=np.int64)
+        self._buf_t = np.empty(0)
+        self._buf_v = np.empty((0, N_CH))
+        self._buf_f = np.empty((0, N_CH), dtype=bool)
+        return out
+
+    def _stuck_flags(self, t: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """Per sample and channel: unchanged for longer than the channel's stuck time."""
+        cfg = np.asarray(self.config.stuck_s)
+        prev = np.vstack([self._last_val[None, :], v[:-1]])
+        exempt = v == np.asarray(self.config.stuck_exempt)[None, :]
+        changed = ((v != prev) | exempt) & ~np.isnan(v)
+        # time of the last change at or before each sample, carried across chunks
+        idx = np.where(changed, np.arange(len(t))[:, None], -1)
+        last_idx = np.maximum.accumulate(idx, axis=0)
+        t_change = np.where(last_idx >= 0, t[np.clip(last_idx, 0, None)], self._last_change_t[None, :])
+        stuck = (cfg[None, :] > 0) & ((t[:, None] - t_change) > cfg[None, :]) & ~np.isnan(v)
+        # remember for the next chunk
+        valid_rows = ~np.isnan(v)
+        for c in range(N_CH):
+            rows = np.flatnonzero(valid_rows[:, c])
+            if len(rows):
+                self._last_val[c] = v[rows[-1], c]
+        self._last_change_t = t_change[-1].copy()
+        return stuck
+
+    def _make_blocks(self, seq, t, v, f) -> list[Block]:
+        """All blocks of a run of samples at once: scatter into (blocks, slots, channels)."""
+        n = self.config.block_samples
+        stuck = self._stuck_flags(t, v, f)
+        bad = f | stuck
+        bid = seq // n
+        uniq, inv = np.unique(bid, return_inverse=True)
+        nb = len(uniq)
+        grid = np.full((nb, n, N_CH), np.nan)
+        grid[inv, seq % n] = np.where(bad, np.nan, v)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(grid, axis=1)
+            mad = np.nanmedian(np.abs(grid - med[:, None, :]), axis=1) * 1.4826
+        scale = np.maximum(np.nan_to_num(mad), np.asarray(self.config.spike_floor))
+        spike = np.abs(grid - med[:, None, :]) > self.config.spike_sigma * scale[:, None, :]
+        clean = np.where(spike, np.nan, grid)
+        cnt = np.count_nonzero(~np.isnan(clean), axis=1)
+        total = np.nansum(clean, axis=1)
+        mean = np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)
+        nsp = np.count_nonzero(spike, axis=(1, 2))
+        self._spikes_total += int(nsp.sum())
+        any_bad = np.zeros((nb, N_CH), dtype=bool)
+        np.logical_or.at(any_bad, inv, bad)
+        received = np.bincount(inv, minlength=nb)
+        last = np.r_[np.flatnonzero(inv[1:] != inv[:-1]), len(seq) - 1]
+        t_mid = np.bincount(inv, weights=t, minlength=nb) / received
+        return [Block(t_s=float(t[last[i]]), t_mid_s=float(t_mid[i]), first_seq=int(uniq[i] * n), expected=n,
+                      received=int(received[i]), mean=mean[i], count=cnt[i], faulty=any_bad[i],
+                      stuck=stuck[last[i]], spikes=int(nsp[i])) for i in range(nb)]

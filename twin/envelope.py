@@ -1,0 +1,246 @@
+"""The efficiency-envelope monitor: estimates against the map and the zones, as events.
+
+Expected efficiency comes from the map of Eqs. (7)-(9) at the measured pump pressure and oil
+temperature (the paper's map, or one calibrated on a healthy machine). A departure is raised
+when the estimated eta_o stays more than ``eff_tol`` below it for ``eff_debounce_s`` of loaded
+operation inside the map's validity range, and cleared with hysteresis. Zones: oil temperature
+and pump pressure warnings and alarms; leakage referred to 40 C against its healthy baseline.
+
+Departure from the paper: the envelope is the map itself with tolerance bands, not the paper's
+prose (its "peak at the design point" and "below 75 % beyond 210 bar" do not follow from its
+equations, NOTES.md). The paper's map is only trusted between 30 and 70 C: it is fitted at
+40 C and, read linearly, gives eta_v = 1 near 26 C, above what a real pump reaches.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from . import physics as ph
+from .blocks import Block
+from .estimator import Estimate
+from .params import EfficiencyMap, Fluid
+from .sample import SENSORS
+
+KINDS = ("leakage", "efficiency", "over_temperature", "over_pressure", "sensor_fault", "stale")
+# TWIN_STATE flag bit of each kind (the DBC documents the same bits)
+FLAG_BITS = {kind: 1 << i for i, kind in enumerate(KINDS)}
+
+
+@dataclass(frozen=True)
+class EnvelopeConfig:
+    eff_tol: float = 0.03  # fraction: 3 %-points below the map
+    eff_hysteresis: float = 0.01
+    eff_debounce_s: float = 5.0  # of loaded operation
+    loaded_min_pa: float = 100e5
+    map_p_range_pa: tuple[float, float] = (100e5, 220e5)
+    map_t_range_c: tuple[float, float] = (30.0, 70.0)
+    temp_warn_c: float = 55.0
+    temp_alarm_c: float = 65.0
+    temp_hysteresis_c: float = 2.0
+    temp_debounce_s: float = 0.5
+    pressure_warn_pa: float = 200e5
+    pressure_alarm_pa: float = 210e5
+    pressure_hysteresis_pa: float = 5e5
+    pressure_debounce_s: float = 0.2
+    leak_warn_ratio: float = 5.0
+    leak_alarm_ratio: float = 10.0
+    leak_clear_fraction: float = 0.8
+    leak_debounce_s: float = 0.5
+    clear_s: float = 2.0
+    sensor_clear_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class Event:
+    t: float
+    actuator: str
+    kind: str
+    state: str  # raised | cleared
+    severity: str  # warning | alarm
+    value: float
+    expected: float
+    message: str
+    sensor: str | None = None
+
+    def as_dict(self) -> dict:
+        d = {"t": round(self.t, 6), "actuator": self.actuator, "kind": self.kind,
+             "state": self.state, "severity": self.severity, "value": _num(self.value),
+             "expected": _num(self.expected), "message": self.message}
+        if self.sensor is not None:
+            d["sensor"] = self.sensor
+        return d
+
+
+def _num(x: float):
+    return None if x is None or not math.isfinite(x) else round(float(x), 9)
+
+
+@dataclass
+class Debounced:
+    """A condition that must hold for ``on_s`` to raise and fail for ``off_s`` to clear."""
+
+    on_s: float
+    off_s: float
+    active: bool = False
+    _since: float = math.nan
+
+    def update(self, t: float, cond: bool | None, dt: float = 0.0) -> str | None:
+        """``cond`` None means no verdict now (timer paused). Returns 'raised'/'cleared'."""
+        if cond is None:
+            return None
+        want = cond if not self.active else not cond
+        if not want:
+            self._since = math.nan
+            return None
+        if not math.isfinite(self._since):
+            self._since = 0.0
+        self._since += dt
+        if self._since + 1e-9 >= (self.on_s if not self.active else self.off_s):
+            self.active = not self.active
+            self._since = math.nan
+            return "raised" if self.active else "cleared"
+        return None
+
+
+@dataclass
+class EnvelopeMonitor:
+    """One actuator's monitor: feed it each block and estimate, collect events."""
+
+    actuator: str
+    emap: EfficiencyMap
+    fluid: Fluid
+    config: EnvelopeConfig = field(default_factory=EnvelopeConfig)
+
+    def __post_init__(self) -> None:
+        c = self.config
+        self.eff = Debounced(c.eff_debounce_s, c.eff_debounce_s)
+        self.temp = {"warning": Debounced(c.temp_debounce_s, c.clear_s),
+                     "alarm": Debounced(c.temp_debounce_s, c.clear_s)}
+        self.pres = {"warning": Debounced(c.pressure_debounce_s, c.clear_s),
+                     "alarm": Debounced(c.pressure_debounce_s, c.clear_s)}
+        self.leak = {"warning": Debounced(c.leak_debounce_s, c.clear_s),
+                     "alarm": Debounced(c.leak_debounce_s, c.clear_s)}
+        self.sensor = {name: Debounced(0.0, c.sensor_clear_s) for name in SENSORS}
+        self.stale_active = False
+        self._t_last = math.nan
+        self.expected_eta_o = math.nan
+        self.counts = {k: 0 for k in KINDS}
+
+    @property
+    def flags(self) -> int:
+        bits = 0
+        if any(d.active for d in self.leak.values()):
+            bits |= FLAG_BITS["leakage"]
+        if self.eff.active:
+            bits |= FLAG_BITS["efficiency"]
+        if any(d.active for d in self.temp.values()):
+            bits |= FLAG_BITS["over_temperature"]
+        if any(d.active for d in self.pres.values()):
+            bits |= FLAG_BITS["over_pressure"]
+        if any(d.active for d in self.sensor.values()):
+            bits |= FLAG_BITS["sensor_fault"]
+        if self.stale_active:
+            bits |= FLAG_BITS["stale"]
+        return bits
+
+    def active(self) -> list[str]:
+        return [k for k in KINDS if self.flags & FLAG_BITS[k]]
+
+    def _event(self, t, kind, state, severity, value, expected, message, sensor=None) -> Event:
+        if state == "raised":
+            self.counts[kind] += 1
+        return Event(t, self.actuator, kind, state, severity, value, expected, message, sensor)
+
+    def expected(self, p_pa: float, t_c: float) -> float:
+        """eta_o the map expects at this pump pressure and oil temperature (Eqs. 7-9, 6)."""
+        return float(ph.efficiency_map(p_pa, t_c, self.emap, self.fluid)[2])
+
+    def stale(self, t: float, is_stale: bool, what: str = "telemetry") -> list[Event]:
+        """The service reports silence of an actuator's input (or its end)."""
+        if is_stale == self.stale_active:
+            return []
+        self.stale_active = is_stale
+        state = "raised" if is_stale else "cleared"
+        msg = f"{what} silent" if is_stale else f"{what} resumed"
+        return [self._event(t, "stale", state, "warning", math.nan, math.nan, msg)]
+
+    def update(self, block: Block, est: Estimate | None, baseline_leak_40c: float) -> list[Event]:
+        c = self.config
+        t = block.t_s
+        dt = 0.0 if not math.isfinite(self._t_last) else max(0.0, min(t - self._t_last, 1.0))
+        self._t_last = t
+        out: list[Event] = []
+
+        # sensor faults: sender-flagged, stuck, or silent for the whole block
+        for i, name in enumerate(SENSORS):
+            bad = bool(block.faulty[i]) or block.count[i] == 0
+            d = self.sensor[name]
+            before = d.active
+            st = d.update(t, bad, dt)
+            if st:
+                why = "stuck" if block.stuck[i] else "no valid reading"
+                msg = f"{_label(name)} {why}" if st == "raised" else f"{_label(name)} healthy again"
+                out.append(self._event(t, "sensor_fault", st, "warning", 1.0 if not before else 0.0,
+                                       0.0, msg, sensor=_label(name)))
+
+        p = block.mean[SENSORS.index("p_pump_pa")]
+        temp = block.mean[SENSORS.index("t_oil_c")]
+        if math.isfinite(temp):
+            for sev, lim in (("warning", c.temp_warn_c), ("alarm", c.temp_alarm_c)):
+                d = self.temp[sev]
+                cond = temp > lim if not d.active else temp > lim - c.temp_hysteresis_c
+                st = d.update(t, cond, dt)
+                if st:
+                    out.append(self._event(t, "over_temperature", st, sev, temp, lim,
+                                           f"oil {temp:.1f} C {'above' if st == 'raised' else 'back below'} {lim:g} C"))
+        if math.isfinite(p):
+            for sev, lim in (("warning", c.pressure_warn_pa), ("alarm", c.pressure_alarm_pa)):
+                d = self.pres[sev]
+                cond = p > lim if not d.active else p > lim - c.pressure_hysteresis_pa
+                st = d.update(t, cond, dt)
+                if st:
+                    out.append(self._event(t, "over_pressure", st, sev, p / 1e5, lim / 1e5,
+                                           f"pump {p / 1e5:.1f} bar {'above' if st == 'raised' else 'back below'} {lim / 1e5:g} bar"))
+        if est is None:
+            return out
+
+        # efficiency departure, only in loaded operation inside the map's range
+        verdict: bool | None = None
+        in_range = (math.isfinite(p) and math.isfinite(temp)
+                    and c.map_p_range_pa[0] <= p <= c.map_p_range_pa[1]
+                    and c.map_t_range_c[0] <= temp <= c.map_t_range_c[1]
+                    and p > c.loaded_min_pa and math.isfinite(est.eta_o))
+        sensors_ok = not (self.flags & FLAG_BITS["sensor_fault"])
+        if in_range and sensors_ok:
+            exp = self.expected(p, temp)
+            self.expected_eta_o = exp
+            limit = exp - c.eff_tol + (c.eff_hysteresis if self.eff.active else 0.0)
+            verdict = est.eta_o < limit
+        st = self.eff.update(t, verdict, dt)
+        if st:
+            exp = self.expected_eta_o
+            out.append(self._event(t, "efficiency", st, "alarm", est.eta_o, exp,
+                                   f"eta_o {100 * est.eta_o:.1f} % vs map {100 * exp:.1f} % at "
+                                   f"{p / 1e5:.0f} bar, {temp:.0f} C"))
+
+        # leakage against the healthy baseline (referred to 40 C, so warm oil is not a leak)
+        if math.isfinite(baseline_leak_40c) and baseline_leak_40c > 0 and sensors_ok:
+            ratio = est.leak_coeff_40c / baseline_leak_40c
+            for sev, lim in (("warning", c.leak_warn_ratio), ("alarm", c.leak_alarm_ratio)):
+                d = self.leak[sev]
+                cond = ratio > lim if not d.active else ratio > lim * c.leak_clear_fraction
+                st = d.update(t, cond, dt)
+                if st:
+                    out.append(self._event(t, "leakage", st, sev, ratio, lim,
+                                           f"leakage {ratio:.1f}x baseline (C_t40 {est.leak_coeff_40c:.3g} m3/(s Pa))"))
+        return out
+
+
+def _label(name: str) -> str:
+    """Sensor label at the edge: ``p_pump_pa`` -> ``p_pump``."""
+    for suffix in ("_pa", "_m3_per_s", "_m", "_c", "_rad_per_s", "_nm"):
+        if name.endswith(suffix):
+            return name[: -len(suffix)]
+    return name

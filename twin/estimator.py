@@ -1,0 +1,422 @@
+"""Extended Kalman filter around the circuit physics, run on blocks of samples.
+
+State vector ``x`` (``STATE`` gives the names):
+
+====  ==========  ==================================================================
+ i    name        meaning, unit
+====  ==========  ==================================================================
+ 0    x_m         piston position from the bottom end stop, m
+ 1    v           piston velocity, m/s
+ 2    a           piston acceleration, m/s^2 (white-jerk kinematics)
+ 3    payload     load mass m of Eq. (3), kg (slow random walk)
+ 4    ln_ct40     ln of the cylinder leakage coefficient C_t referred to 40 C,
+                  ln(m3/(s Pa)) (random walk; the log keeps C_t positive)
+ 5    ln_cp40     ln of the pump leakage coefficient C_p referred to 40 C (random walk)
+ 6    eta_m       pump mechanical efficiency (random walk)
+ 7    flow_gain   gain of the pump flow meter (random walk, near 1)
+====  ==========  ==================================================================
+
+Inputs (known each block): valve command (which equations apply), shaft speed n (theoretical
+pump flow Q_th = D n), oil temperature T (viscosity ratio of Eq. (7): C(T) = C_40 mu(40)/mu(T)),
+pump pressure p_s (pump leakage and shaft torque).
+
+Measurements ``z`` (block means, noise variance divided by the number of readings), applied one
+at a time so each has its own innovation gate:
+
+1. position            z_x  = x
+2. cap pressure        z_pA = (m (g + a) + B v) / A_p                     Eq. (3)
+3. pump flow           z_q  = g_q (Q_th - C_p(T) p_s)                     pump, eta_v = Q_p/Q_th
+4. shaft torque        z_tq = D p_s / (2 pi eta_m)                        Eq. (5) on the shaft
+5. continuity (hold)   0    = Q_A - A_p v - C_t(T) p_A - V(x)/beta dp_A/dt Eqs. (1)+(2)
+
+Equation 5 is used only while the valve is closed (Q_A = 0: the piston hangs on its trapped oil,
+creeps at C_t p_A / A_p, or decays in pressure against a stop). While lifting, the pump's whole
+delivery minus an unmeasured relief flow reaches the cylinder and the relief cracks within a bar
+of the steady lift pressure, so Eq. (1) there would read relief flow as leakage; and a 1 %-class
+flow meter cannot resolve 0.1 L/min of leakage out of 45 L/min (NOTES.md). The flow-meter gain is
+separable from pump leakage because the leakage vanishes at low pressure (pump unloaded at idle).
+
+Departure from the paper: Eq. (2) carries the leakage term; eta_v and eta_m are estimated from
+the pump's own flow and torque rather than taken from the Eqs. (8)-(9) map, which is what the
+envelope monitor compares them against.
+
+Robustness: Joseph-form updates keep P symmetric positive definite; an innovation whose
+normalised square exceeds ``gate`` is rejected (spikes), unless ``gate_reset`` consecutive ones
+are, which means the plant changed (a seal failed): then the states it informs get their
+variance re-inflated and the measurement is taken. Dropped or faulty channels skip their
+update (predict-only); values are clamped to physical ranges; never NaN.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .blocks import CH, Block
+from .params import Params
+
+STATE = ("x_m", "v", "a", "payload", "ln_ct40", "ln_cp40", "eta_m", "flow_gain")
+IX, IV, IA, IM, ICT, ICP, IEM, IG = range(8)
+MEAS = ("stop", "x", "p_cyl", "q_pump", "tq_shaft", "continuity")
+# variance a state is re-opened to when its measurement disagrees persistently
+RESET_VAR = {IX: 1e-4, IV: 0.1, IA: 10.0, IM: 300.0**2, ICT: 2.0**2, ICP: 1.0**2,
+             IEM: 0.05**2, IG: 0.02**2}
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Noise levels (1 sigma, SI) of the sensors and process; defaults match a 1 %-class bench."""
+
+    sigma_x_m: float = 0.05e-3
+    sigma_p_pa: float = 0.625e5  # 0.25 % of 250 bar
+    sigma_q_rel: float = 0.01
+    sigma_tq_nm: float = 0.2
+    sigma_n_rad_s: float = 0.1
+    sigma_p_model_pa: float = 0.2e5  # seal friction and the like, not in Eq. (3)
+    sigma_cont_m3_s: float = 2e-8  # continuity model error while the valve is closed
+    jerk_psd: float = 500.0  # (m/s^3)^2 / Hz
+    q_payload: float = 10.0**2  # kg^2/s
+    q_ln_ct: float = 0.03**2  # 1/s
+    q_ln_cp: float = 0.01**2
+    q_eta_m: float = 0.001**2
+    q_gain: float = 1e-4**2
+    gate: float = 25.0  # NIS threshold (5 sigma)
+    gate_x: float = 400.0  # position: block means are robust already; transients are large
+    gate_reset: int = 15  # consecutive rejections that mean the plant changed
+    settle_s: float = 0.3  # after a valve change, before continuity is trusted
+    closed_cmd: float = 0.005  # |valve command| below this is closed
+    stop_margin_m: float = 1.5e-3
+    sigma_v_stop_m_s: float = 0.02e-3
+    min_p_torque_pa: float = 20e5  # below this the torque says little about eta_m
+    dpdt_blocks: int = 10  # blocks in the regression for dp_A/dt
+    init_sigma_payload_kg: float = 200.0
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The twin's estimate at one block (SI), with one-sigma uncertainties."""
+
+    t_s: float
+    x_m: float
+    v_m_per_s: float
+    payload_kg: float
+    payload_sigma_kg: float
+    leak_coeff: float  # C_t at the current oil temperature
+    leak_coeff_40c: float
+    leak_log_sigma: float  # sigma of ln C_t (relative uncertainty)
+    pump_leak_coeff_40c: float
+    eta_v: float  # at the current pump pressure and temperature
+    eta_v_sigma: float
+    eta_m: float
+    eta_m_sigma: float
+    eta_o: float
+    eta_o_sigma: float
+    flow_gain: float
+    p_pump_pa: float
+    p_cyl_pa: float
+    t_oil_c: float
+    valve_cmd: float
+    loaded: bool
+    informative_hold: bool  # the continuity equation was applied this block
+    rejected: tuple[str, ...] = ()
+
+
+class Estimator:
+    """One actuator's filter. ``step(block)`` returns an ``Estimate`` (or None before the first
+    block with a position reading)."""
+
+    def __init__(self, params: Params, config: EstimatorConfig | None = None) -> None:
+        self.p = params
+        self.cfg = config or EstimatorConfig()
+        self.x = np.zeros(8)
+        self.P = np.eye(8)
+        self.started = False
+        self.t_last = math.nan
+        self._reject_run = dict.fromkeys(MEAS, 0)
+        self.rejects = dict.fromkeys(MEAS, 0)
+        self._valve_prev = 0.0
+        self._t_valve_change = -math.inf
+        self._p_hist: list[tuple[float, float]] = []
+        self._last_good = np.full(len(CH), np.nan)
+        cyl, pump = params.cylinder, params.pump
+        self.area = cyl.area_m2
+        self.d_per_rad = pump.displacement_m3_per_rev / (2.0 * math.pi)
+
+    # -- helpers -------------------------------------------------------------------------
+    def _mu_ratio(self, t_c: float) -> float:
+        """mu(40 C) / mu(T) from Eq. (7): leakage at T is C_40 times this."""
+        fl = self.p.fluid
+        return math.exp(fl.alpha_per_c * (t_c - fl.viscosity_ref_temp_c))
+
+    def _init(self, b: Block) -> None:
+        cyl, pump = self.p.cylinder, self.p.pump
+        x0 = b.mean[CH["x_m"]]
+        self.x[:] = [x0, 0.0, 0.0, self.p.load.mass_kg, math.log(cyl.leak_coeff_m3_per_s_pa),
+                     math.log(pump.leak_coeff_m3_per_s_pa), self.p.efficiency.eta_m0, 1.0]
+        self.P = np.diag([1e-6, 1e-2, 1.0, self.cfg.init_sigma_payload_kg**2, 1.5**2, 0.7**2,
+                          0.05**2, 0.02**2])
+        self.started = True
+        self.t_last = b.t_mid_s
+
+    def _predict(self, dt: float) -> None:
+        c = self.cfg
+        F = np.eye(8)
+        F[IX, IV] = dt
+        F[IX, IA] = 0.5 * dt * dt
+        F[IV, IA] = dt
+        self.x = F @ self.x
+        q = np.zeros((8, 8))
+        j = c.jerk_psd
+        q[:3, :3] = j * np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6],
+                                  [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+                                  [dt**3 / 6, dt**2 / 2, dt]])
+        q[IM, IM] = c.q_payload * dt
+        q[ICT, ICT] = c.q_ln_ct * dt
+        q[ICP, ICP] = c.q_ln_cp * dt
+        q[IEM, IEM] = c.q_eta_m * dt
+        q[IG, IG] = c.q_gain * dt
+        self.P = F @ self.P @ F.T + q
+
+    def _update(self, name: str, y: float, H: np.ndarray, R: float, informs: tuple[int, ...],
+                gate: float | None = None) -> bool:
+        """Scalar update with innovation ``y`` (z - h(x)); returns True if applied."""
+        if not (math.isfinite(y) and math.isfinite(R)):
+            return False
+        PHt = self.P @ H
+        S = float(H @ PHt) + R
+        if not S > 0:
+            return False
+        if y * y / S > (self.cfg.gate if gate is None else gate):
+            self._reject_run[name] += 1
+            self.rejects[name] += 1
+            if self._reject_run[name] < self.cfg.gate_reset:
+                return False
+            # persistent disagreement: the plant changed; re-open the states this informs
+            for i in informs:
+                self.P[i, i] = max(self.P[i, i], RESET_VAR[i])
+            PHt = self.P @ H
+            S = float(H @ PHt) + R
+        self._reject_run[name] = 0
+        K = PHt / S
+        self.x = self.x + K * y
+        I_KH = np.eye(8) - np.outer(K, H)
+        self.P = I_KH @ self.P @ I_KH.T + R * np.outer(K, K)
+        self.P = 0.5 * (self.P + self.P.T)
+        self._clamp()
+        return True
+
+    def _clamp(self) -> None:
+        x = self.x
+        x[IM] = min(max(x[IM], 0.0), 1e6)
+        x[ICT] = min(max(x[ICT], math.log(1e-15)), math.log(1e-9))
+        x[ICP] = min(max(x[ICP], math.log(1e-15)), math.log(1e-9))
+        x[IEM] = min(max(x[IEM], 0.05), 1.0)
+        x[IG] = min(max(x[IG], 0.5), 1.5)
+
+    def _sanitise(self) -> None:
+        self._clamp()
+        if not np.all(np.isfinite(self.x)) or not np.all(np.isfinite(self.P)):
+            self.started = False  # re-initialise on the next block with a position
+            return
+        d = np.diag(self.P)
+        if np.any(d <= 0):
+            self.P += np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
+
+    def _dpdt(self, t: float, p: float) -> tuple[float, float]:
+        """Slope of the last blocks' cap pressure (least squares) and its 1-sigma noise."""
+        h = self._p_hist
+        if math.isfinite(p):
+            h.append((t, p))
+        n = self.cfg.dpdt_blocks
+        del h[:-n]
+        if len(h) < n:
+            return math.nan, math.nan
+        ts = np.array([a for a, _ in h])
+        ps = np.array([b for _, b in h])
+        tc = ts - ts.mean()
+        sxx = float(tc @ tc)
+        if sxx <= 0:
+            return math.nan, math.nan
+        slope = float(tc @ (ps - ps.mean())) / sxx
+        sigma_block = self.cfg.sigma_p_pa / math.sqrt(20.0)
+        return slope, sigma_block / math.sqrt(sxx)
+
+    # -- the step --------------------------------------------------------------------------
+    def step(self, b: Block) -> Estimate | None:
+        c, cyl, fl = self.cfg, self.p.cylinder, self.p.fluid
+        m = b.mean
+        cnt = np.maximum(b.count, 1)
+        if not self.started:
+            if not math.isfinite(m[CH["x_m"]]):
+                return None
+            self._init(b)
+        dt = b.t_mid_s - self.t_last
+        if not math.isfinite(dt) or dt <= 0:
+            dt = 1e-3 * b.expected
+        dt = min(dt, 5.0)
+        self.t_last = b.t_mid_s
+        self._predict(dt)
+
+        # inputs, held over dropouts
+        for name in ("t_oil_c", "n_shaft_rad_per_s", "p_pump_pa", "valve_cmd"):
+            if math.isfinite(m[CH[name]]):
+                self._last_good[CH[name]] = m[CH[name]]
+        t_oil = self._last_good[CH["t_oil_c"]]
+        n_rad = self._last_good[CH["n_shaft_rad_per_s"]]
+        p_s = m[CH["p_pump_pa"]]
+        valve = self._last_good[CH["valve_cmd"]]
+        valve = 0.0 if not math.isfinite(valve) else valve
+        if abs(valve - self._valve_prev) > c.closed_cmd:
+            self._t_valve_change = b.t_s
+        self._valve_prev = valve
+        r_mu = self._mu_ratio(t_oil) if math.isfinite(t_oil) else 1.0
+        rejected: list[str] = []
+        x = self.x
+        stroke = cyl.stroke_m
+        z = m[CH["x_m"]]
+        x_now = z if math.isfinite(z) else x[IX]
+        at_stop = x_now < c.stop_margin_m or x_now > stroke - c.stop_margin_m
+
+        # 0. on an end stop the piston stands still (the stop's compliance is microns)
+        if at_stop:
+            H = np.zeros(8)
+            H[IV] = 1.0
+            self._update("stop", 0.0 - self.x[IV], H, c.sigma_v_stop_m_s**2, (), math.inf)
+            H = np.zeros(8)
+            H[IA] = 1.0
+            self._update("stop", 0.0 - self.x[IA], H, 1e-2, (), math.inf)
+
+        # 1. position
+        if math.isfinite(z):
+            H = np.zeros(8)
+            H[IX] = 1.0
+            if not self._update("x", z - self.x[IX], H, c.sigma_x_m**2 / cnt[CH["x_m"]],
+                                (IX, IV, IA), c.gate_x):
+                rejected.append("x")
+
+        # 2. cap pressure through Eq. (3)
+        z = m[CH["p_cyl_pa"]]
+        if math.isfinite(z) and not at_stop:
+            x = self.x
+            g = self.p.load.gravity_m_per_s2
+            B = cyl.damping_n_s_per_m
+            h = (x[IM] * (g + x[IA]) + B * x[IV]) / self.area
+            H = np.zeros(8)
+            H[IV] = B / self.area
+            H[IA] = x[IM] / self.area
+            H[IM] = (g + x[IA]) / self.area
+            R = c.sigma_p_pa**2 / cnt[CH["p_cyl_pa"]] + c.sigma_p_model_pa**2
+            if not self._update("p_cyl", z - h, H, R, (IM,)):
+                rejected.append("p_cyl")
+
+        # 3. pump flow: g_q (Q_th - C_p(T) p_s)
+        z = m[CH["q_pump_m3_per_s"]]
+        if math.isfinite(z) and math.isfinite(n_rad) and math.isfinite(p_s):
+            x = self.x
+            q_th = self.d_per_rad * n_rad
+            cp = math.exp(x[ICP]) * r_mu
+            q_p = q_th - cp * p_s
+            h = x[IG] * q_p
+            H = np.zeros(8)
+            H[ICP] = -x[IG] * cp * p_s
+            H[IG] = q_p
+            R = ((c.sigma_q_rel * abs(z)) ** 2 / cnt[CH["q_pump_m3_per_s"]]
+                 + (x[IG] * cp * c.sigma_p_pa) ** 2 / cnt[CH["p_pump_pa"]]
+                 + (x[IG] * self.d_per_rad * c.sigma_n_rad_s) ** 2)
+            if not self._update("q_pump", z - h, H, R, (ICP, IG)):
+                rejected.append("q_pump")
+
+        # 4. shaft torque: D p_s / (2 pi eta_m)
+        z = m[CH["tq_shaft_nm"]]
+        if math.isfinite(z) and math.isfinite(p_s) and p_s > c.min_p_torque_pa:
+            em = self.x[IEM]
+            h = self.d_per_rad * p_s / em
+            H = np.zeros(8)
+            H[IEM] = -self.d_per_rad * p_s / (em * em)
+            R = (c.sigma_tq_nm**2 / cnt[CH["tq_shaft_nm"]]
+                 + (self.d_per_rad * c.sigma_p_pa / em) ** 2 / cnt[CH["p_pump_pa"]])
+            if not self._update("tq_shaft", z - h, H, R, (IEM,)):
+                rejected.append("tq_shaft")
+
+        # 5. continuity while the valve is closed: Eqs. (1)+(2) with Q_A = 0
+        p_a = m[CH["p_cyl_pa"]]
+        dpdt, s_dpdt = self._dpdt(b.t_s, p_a)
+        informative = False
+        closed = abs(valve) < c.closed_cmd and (b.t_s - self._t_valve_change) > c.settle_s
+        if closed and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5:
+            x = self.x
+            ct = math.exp(x[ICT]) * r_mu
+            vol = cyl.dead_volume_m3 + self.area * x[IX]
+            comp = vol / fl.bulk_modulus_pa
+            h = -self.area * x[IV] - ct * p_a - comp * dpdt
+            H = np.zeros(8)
+            H[IV] = -self.area
+            H[ICT] = -ct * p_a
+            R = (comp * s_dpdt) ** 2 + c.sigma_cont_m3_s**2 + (ct * c.sigma_p_pa) ** 2 / cnt[CH["p_cyl_pa"]]
+            informative = self._update("continuity", 0.0 - h, H, R, (ICT,))
+            if not informative:
+                rejected.append("continuity")
+
+        self._sanitise()
+        if not self.started:
+            return None
+        return self._estimate(b, t_oil, r_mu, p_s, n_rad, valve, informative, tuple(rejected))
+
+    def _estimate(self, b, t_oil, r_mu, p_s, n_rad, valve, informative, rejected) -> Estimate:
+        x, P = self.x, self.P
+        ct40 = math.exp(x[ICT])
+        cp40 = math.exp(x[ICP])
+        p_use = p_s if math.isfinite(p_s) else 0.0
+        q_th = self.d_per_rad * n_rad if math.isfinite(n_rad) and n_rad > 0 else math.nan
+        if math.isfinite(q_th):
+            leak_frac = cp40 * r_mu * p_use / q_th
+            eta_v = min(max(1.0 - leak_frac, 1e-6), 1.0)
+            s_ev = abs(leak_frac) * math.sqrt(P[ICP, ICP])
+        else:
+            eta_v, s_ev = math.nan, math.nan
+        em = x[IEM]
+        s_em = math.sqrt(P[IEM, IEM])
+        eta_o = eta_v * em
+        # d eta_o = eta_m d eta_v + eta_v d eta_m (independent to first order)
+        s_eo = math.sqrt((em * s_ev) ** 2 + (eta_v * s_em) ** 2) if math.isfinite(eta_v) else math.nan
+        return Estimate(
+            t_s=b.t_mid_s, x_m=float(x[IX]), v_m_per_s=float(x[IV]), payload_kg=float(x[IM]),
+            payload_sigma_kg=math.sqrt(P[IM, IM]), leak_coeff=ct40 * r_mu, leak_coeff_40c=ct40,
+            leak_log_sigma=math.sqrt(P[ICT, ICT]), pump_leak_coeff_40c=cp40, eta_v=eta_v,
+            eta_v_sigma=s_ev, eta_m=float(em), eta_m_sigma=s_em, eta_o=eta_o, eta_o_sigma=s_eo,
+            flow_gain=float(x[IG]), p_pump_pa=float(p_s), p_cyl_pa=float(b.mean[CH["p_cyl_pa"]]),
+            t_oil_c=float(t_oil), valve_cmd=float(valve),
+            loaded=bool(math.isfinite(p_s) and p_s > 100e5), informative_hold=informative,
+            rejected=rejected)
+
+
+@dataclass
+class Baseline:
+    """The healthy machine's leakage, learned over an opening period or loaded from a file."""
+
+    leak_coeff_40c: float = math.nan
+    samples: list[float] = field(default_factory=list)
+    learn_s: float = 30.0
+    t_start: float = math.nan
+    fixed: bool = False
+
+    @property
+    def ready(self) -> bool:
+        return math.isfinite(self.leak_coeff_40c)
+
+    def observe(self, est: Estimate) -> None:
+        if self.fixed or self.ready:
+            return
+        if not math.isfinite(self.t_start):
+            self.t_start = est.t_s
+        if est.informative_hold and est.leak_log_sigma < 0.5:
+            self.samples.append(math.log(est.leak_coeff_40c))
+        if est.t_s - self.t_start >= self.learn_s and len(self.samples) >= 10:
+            # the later half: the filter has converged from its prior by then
+            tail = self.samples[len(self.samples) // 2:]
+            self.leak_coeff_40c = math.exp(float(np.median(tail)))
+
+    def as_dict(self) -> dict:
+        return {"leak_coeff_40c_m3_per_s_pa": self.leak_coeff_40c}

@@ -1,0 +1,204 @@
+"""The twin pipeline for many actuators: samples in, blocks, estimates and events out.
+
+Pure computation: sources and sinks live in ``adapters``. Data flows one way:
+samples (decoded by an adapter) -> ``BlockBuilder`` -> ``Estimator`` -> ``Baseline`` and
+``EnvelopeMonitor`` -> ``Output`` for the sinks. Feeding the same samples, in any chunking,
+gives the same outputs: live runs and replays agree.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .blocks import N_CH, Block, BlockBuilder, BlockConfig
+from .envelope import EnvelopeConfig, EnvelopeMonitor, Event
+from .estimator import Baseline, Estimate, Estimator, EstimatorConfig
+from .params import Params
+from .sample import Sample
+
+
+@dataclass(frozen=True)
+class TwinConfig:
+    """Everything that tunes the twin; the defaults suit a 1 kHz bench of the DBC contract."""
+
+    block: BlockConfig = field(default_factory=BlockConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
+    baseline_learn_s: float = 30.0
+    baseline_leak_40c: float | None = None  # from a baseline file: skips learning
+    stale_s: float = 0.5
+    seq_modulus: int = 256
+
+
+@dataclass
+class Output:
+    """What one block produced for one actuator."""
+
+    actuator: str
+    block: Block
+    estimate: Estimate | None
+    events: list[Event]
+    flags: int
+    baseline_leak_40c: float
+    expected_eta_o: float
+
+
+class SeqUnwrapper:
+    """Wrapping sequence numbers to a monotonic count; duplicates and going back rejected."""
+
+    def __init__(self, modulus: int) -> None:
+        self.modulus = modulus
+        self.last: int | None = None
+        self.value = 0
+
+    def push(self, seq: int) -> int | None:
+        """The unwrapped number, or None for a repeated or backwards sample."""
+        if self.last is None:
+            self.last = seq
+            self.value = seq
+            return self.value
+        if self.modulus:
+            delta = (seq - self.last) % self.modulus
+            if delta == 0 or delta > self.modulus // 2:
+                return None
+        else:
+            delta = seq - self.last
+            if delta <= 0:
+                return None
+        self.last = seq
+        self.value += delta
+        return self.value
+
+    def push_many(self, seq: np.ndarray) -> np.ndarray:
+        """Vectorised ``push``: unwrapped numbers, -1 where a sample is rejected."""
+        out = np.empty(len(seq), dtype=np.int64)
+        for i, s in enumerate(seq.tolist()):
+            u = self.push(int(s))
+            out[i] = -1 if u is None else u
+        return out
+
+
+class ActuatorTwin:
+    """One actuator: block builder, filter, baseline, monitor."""
+
+    def __init__(self, name: str, params: Params, config: TwinConfig) -> None:
+        self.name = name
+        self.params = params
+        self.config = config
+        self.blocks = BlockBuilder(config.block)
+        self.estimator = Estimator(params, config.estimator)
+        fixed = config.baseline_leak_40c is not None
+        self.baseline = Baseline(leak_coeff_40c=config.baseline_leak_40c if fixed else math.nan,
+                                 learn_s=config.baseline_learn_s, fixed=fixed)
+        self.monitor = EnvelopeMonitor(name, params.efficiency, params.fluid, config.envelope)
+        self.seq = SeqUnwrapper(config.seq_modulus)
+        self.rejects: Counter[str] = Counter()
+        self.samples = 0
+        self.last_t = math.nan
+        self.last_estimate: Estimate | None = None
+        self.blocks_done = 0
+
+    def feed_arrays(self, seq: np.ndarray, t_s: np.ndarray, values: np.ndarray,
+                    faulty: np.ndarray | None = None) -> list[Output]:
+        """Consecutive samples: raw ``seq`` (wrapping), sender time, (n, channels) values."""
+        u = self.seq.push_many(np.asarray(seq))
+        keep = u >= 0
+        n_bad = int(np.count_nonzero(~keep))
+        if n_bad:
+            self.rejects["seq_repeat"] += n_bad
+        if not keep.any():
+            return []
+        t_s = np.asarray(t_s, dtype=float)[keep]
+        values = np.asarray(values, dtype=float).reshape(-1, N_CH)[keep]
+        if faulty is not None:
+            faulty = np.asarray(faulty, dtype=bool).reshape(-1, N_CH)[keep]
+        self.samples += int(keep.sum())
+        self.last_t = float(t_s[-1])
+        return self._run(self.blocks.feed(u[keep], t_s, values, faulty))
+
+    def feed(self, sample: Sample) -> list[Output]:
+        vals = np.array([sample.values()], dtype=float)
+        f = np.array([[bool(sample.fault >> i & 1) for i in range(N_CH)]])
+        return self.feed_arrays(np.array([sample.seq]), np.array([sample.t_s]), vals, f)
+
+    def flush(self) -> list[Output]:
+        return self._run(self.blocks.flush())
+
+    def stale(self, t: float, is_stale: bool) -> list[Event]:
+        return self.monitor.stale(t, is_stale)
+
+    def _run(self, blocks: list[Block]) -> list[Output]:
+        out = []
+        for b in blocks:
+            resumed = self.monitor.stale(b.t_s, False) if self.monitor.stale_active else []
+            est = self.estimator.step(b)
+            if est is not None:
+                self.baseline.observe(est)
+                self.last_estimate = est
+            events = resumed + self.monitor.update(b, est, self.baseline.leak_coeff_40c)
+            self.blocks_done += 1
+            out.append(Output(self.name, b, est, events, self.monitor.flags,
+                              self.baseline.leak_coeff_40c, self.monitor.expected_eta_o))
+        return out
+
+    def summary(self) -> dict:
+        e = self.last_estimate
+        d = {"samples": self.samples, "blocks": self.blocks_done,
+             "rejected": dict(sorted(self.rejects.items())),
+             "alarms": {k: v for k, v in sorted(self.monitor.counts.items()) if v},
+             "baseline_leak_coeff_40c": _f(self.baseline.leak_coeff_40c)}
+        if e is not None:
+            d.update({"leak_coeff": _f(e.leak_coeff), "leak_coeff_40c": _f(e.leak_coeff_40c),
+                      "payload_kg": _f(e.payload_kg), "eta_v": _f(e.eta_v), "eta_m": _f(e.eta_m),
+                      "eta_o": _f(e.eta_o), "flow_gain": _f(e.flow_gain)})
+        return d
+
+
+def _f(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(f"{x:.6g}")
+
+
+class Twin:
+    """Many actuators, each with its own filter, created on first sight."""
+
+    def __init__(self, params: Params, config: TwinConfig | None = None,
+                 params_for: dict[str, Params] | None = None) -> None:
+        self.params = params
+        self.config = config or TwinConfig()
+        self.params_for = params_for or {}
+        self.actuators: dict[str, ActuatorTwin] = {}
+
+    def actuator(self, name: str) -> ActuatorTwin:
+        a = self.actuators.get(name)
+        if a is None:
+            a = ActuatorTwin(name, self.params_for.get(name, self.params), self.config)
+            self.actuators[name] = a
+        return a
+
+    def feed(self, sample: Sample) -> list[Output]:
+        return self.actuator(sample.actuator).feed(sample)
+
+    def feed_arrays(self, name: str, seq, t_s, values, faulty=None) -> list[Output]:
+        return self.actuator(name).feed_arrays(seq, t_s, values, faulty)
+
+    def check_stale(self, now_s: float) -> list[Event]:
+        """Raise or clear stale for actuators silent for ``stale_s`` of source time."""
+        out: list[Event] = []
+        for a in self.actuators.values():
+            if math.isfinite(a.last_t):
+                out += a.stale(now_s, now_s - a.last_t > self.config.stale_s)
+        return out
+
+    def flush(self) -> list[Output]:
+        out: list[Output] = []
+        for a in self.actuators.values():
+            out += a.flush()
+        return out
+
+    def summary(self) -> dict:
+        return {name: a.summary() for name, a in sorted(self.actuators.items())}
+
