@@ -88,7 +88,8 @@ seed = 7
     assert sc.extra["sensor_fault"][0] == {"sensor": "p_pump", "kind": "stuck", "at_s": 3}
     assert len(sc.extra["sensor_fault"]) == 2 and sc.extra["bench"] == {"seed": 7}
     assert "phase" not in sc.extra and "params" not in sc.extra
-    assert "sensor_fault" not in load_builtin("sensor-faults").extra  # added later by the bench
+    sf = load_builtin("sensor-faults")
+    assert isinstance(sf.extra.get("sensor_fault", []), list) and not sf.faults  # healthy plant
 
 
 def test_units_and_overrides():

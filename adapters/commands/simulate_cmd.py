@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from twin.integrate import NewtonFailure
 from twin.plant import phase_names, simulate
 from twin.scenario import Scenario, parse_scenario
 from twin.scenarios import load_builtin, names
@@ -109,7 +110,10 @@ def run(args) -> int:
     if args.every < 1:
         raise UserError(f"--every: must be >= 1, got {args.every}")
     t0 = time.perf_counter()
-    arrays = simulate(params, scenario, duration)
+    try:
+        arrays = simulate(params, scenario, duration)
+    except NewtonFailure as exc:  # parameters the solver cannot integrate (e.g. absurd values)
+        raise UserError(f"scenario '{scenario.name}': simulation failed: {exc}") from None
     wall = time.perf_counter() - t0
     if args.out == "-":
         rows = write_csv(sys.stdout, arrays, args.every)
