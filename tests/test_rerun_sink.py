@@ -1,0 +1,440 @@
+"""The Rerun sink: real .rrd files read back with Rerun's own reader and checked by its CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ["RERUN_ANALYTICS"] = "0"
+
+rr = pytest.importorskip("rerun")
+
+from adapters import rerun_sink as rs  # noqa: E402
+from adapters.rerun_sink import RerunSink, actuator_root, efficiency_mesh  # noqa: E402
+from twin import physics as ph  # noqa: E402
+from twin.blocks import CH, N_CH, Block  # noqa: E402
+from twin.envelope import FLAG_BITS, Event  # noqa: E402
+from twin.estimator import Estimate  # noqa: E402
+from twin.params import Params  # noqa: E402
+from twin.sample import SENSORS  # noqa: E402
+from twin.service import ActuatorTwin, Output, TwinConfig  # noqa: E402
+
+BLOCK_FIELDS = {f.name for f in dataclasses.fields(Block)}
+RERUN = Path(sys.executable).with_name("rerun")
+P = Params()
+NAME = "bench/arm"
+ROOT = "/actuators/bench/arm"
+
+
+# -- synthetic outputs ---------------------------------------------------------------------
+def make_output(k: int, name: str = NAME, events=(), flags: int = 0) -> Output:
+    """Block k (t = 0.02 (k + 1) s) of a lift at 180 bar / 45 C with a smooth position."""
+    t = 0.02 * (k + 1)
+    mean = np.full(N_CH, np.nan)
+    x = 0.25 + 0.2 * math.sin(0.5 * t)
+    mean[CH["x_m"]] = x
+    mean[CH["p_pump_pa"]] = 180e5 + 1e5 * math.sin(t)
+    mean[CH["p_cyl_pa"]] = 17.5e5 + 0.2e5 * math.cos(t)
+    mean[CH["p_tank_pa"]] = 0.5e5
+    mean[CH["q_pump_m3_per_s"]] = 45e-3 / 60.0
+    mean[CH["valve_cmd"]] = 1.0
+    mean[CH["t_oil_c"]] = 45.0 + 0.01 * k
+    mean[CH["n_shaft_rad_per_s"]] = P.pump.speed_rad_per_s
+    mean[CH["tq_shaft_nm"]] = 105.0 + math.sin(t)
+    kw = dict(t_s=t, first_seq=20 * k, expected=20, received=20, mean=mean,
+              count=np.full(N_CH, 20), faulty=np.zeros(N_CH, bool), stuck=np.zeros(N_CH, bool))
+    if "t_mid_s" in BLOCK_FIELDS:
+        kw["t_mid_s"] = t - 0.0095
+    block = Block(**kw)
+    est = Estimate(t_s=t, x_m=x + 1e-4, v_m_per_s=0.1 * math.cos(0.5 * t), payload_kg=500.0 + k * 0.01,
+                   payload_sigma_kg=5.0, leak_coeff=1.1e-12, leak_coeff_40c=1.0e-12, leak_log_sigma=0.2,
+                   pump_leak_coeff_40c=3.14e-12, eta_v=0.93, eta_v_sigma=0.005, eta_m=0.88,
+                   eta_m_sigma=0.004, eta_o=0.93 * 0.88, eta_o_sigma=0.006, flow_gain=1.0,
+                   p_pump_pa=mean[CH["p_pump_pa"]], p_cyl_pa=mean[CH["p_cyl_pa"]], t_oil_c=45.0,
+                   valve_cmd=1.0, loaded=True, informative_hold=False)
+    return Output(name, block, est, list(events), flags, 1.0e-12, 0.82)
+
+
+def read_rrd(path) -> tuple[dict, dict]:
+    """(temporal, static): entity -> {column: list} (temporal rows sorted by t, t in seconds)."""
+    temporal: dict[str, dict[str, list]] = {}
+    static: dict[str, dict[str, list]] = {}
+    for chunk in rr.chunk.RrdReader(str(path)).stream():
+        d = chunk.to_record_batch().to_pydict()
+        d.pop("rerun.controls.RowId", None)
+        target = static if chunk.is_static else temporal
+        e = target.setdefault(chunk.entity_path, {})
+        for k, v in d.items():
+            e.setdefault(k, []).extend(v)
+    for e in temporal.values():
+        if "t" in e:
+            ts = [x.total_seconds() for x in e["t"]]
+            order = np.argsort(ts, kind="stable")
+            for k in list(e):
+                e[k] = [e[k][i] for i in order]
+            e["t"] = [ts[i] for i in order]
+    return temporal, static
+
+
+def scalars(temporal, entity) -> tuple[np.ndarray, np.ndarray]:
+    e = temporal[entity]
+    return np.array(e["t"]), np.array([v[0] for v in e["Scalars:scalars"]])
+
+
+def verify(path) -> subprocess.CompletedProcess:
+    return subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True,
+                          timeout=60, env={**os.environ, "RERUN_ANALYTICS": "0"})
+
+
+def expected_slots(ts, hz):
+    """First block of each 1/hz slot of data time (the sink's decimation)."""
+    keep, last = [], None
+    for i, t in enumerate(ts):
+        s = math.floor(t * hz + 1e-9)
+        if s != last:
+            keep.append(i)
+            last = s
+    return keep
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rr") / "synthetic.rrd"
+    outs = [make_output(k) for k in range(300)]
+    ev_raise = Event(2.0, NAME, "leakage", "raised", "alarm", 12.0, 10.0,
+                     "leakage 12.0x baseline (C_t40 1.2e-11 m3/(s Pa))")
+    ev_warn = Event(2.5, NAME, "over_temperature", "raised", "warning", 56.0, 55.0, "oil 56.0 C above 55 C")
+    ev_clear = Event(4.0, NAME, "leakage", "cleared", "alarm", 7.0, 10.0, "leakage 7.0x baseline")
+    outs[99].events.append(ev_raise)
+    outs[99].flags = FLAG_BITS["leakage"]
+    outs[124].events.append(ev_warn)
+    outs[199].events.append(ev_clear)
+    sink = RerunSink(path=path, params=P, source="synthetic-test", flush_every=64)
+    for o in outs:
+        sink.push(o)
+    sink.close()
+    temporal, static = read_rrd(path)
+    return path, outs, temporal, static, sink
+
+
+# -- tests ---------------------------------------------------------------------------------
+def test_actuator_root_nests_and_escapes():
+    assert actuator_root("bench/arm") == ROOT
+    assert actuator_root("node7") == "/actuators/node7"
+    assert actuator_root("my crane/arm 2").startswith("/actuators/")
+
+
+def test_file_verifies_with_rerun_cli(synthetic):
+    path = synthetic[0]
+    r = verify(path)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_entities_exist(synthetic):
+    _, _, temporal, static, _ = synthetic
+    for sub in ("signals/position_mm/measured", "signals/position_mm/estimated",
+                "signals/cap_pressure_bar/upper", "signals/pump_flow_lpm/lower",
+                "signals/torque_nm/estimated", "leakage/current", "leakage/ref_40c", "leakage/baseline",
+                "payload/estimated", "payload/upper", "efficiency/eta_o", "efficiency/eta_o_map",
+                "efficiency/eta_v_map", "losses/bars", "events", "map/operating_point", "map/trail",
+                "cylinder/piston"):
+        assert f"{ROOT}/{sub}" in temporal, sub
+    for sub in ("map/surface", "map/axes", "cylinder/barrel", "cylinder/piston/rod"):
+        assert f"{ROOT}/{sub}" in static, sub
+
+
+def test_series_values_at_decimated_times(synthetic):
+    _, outs, temporal, _, _ = synthetic
+    ts = [o.block.t_s for o in outs]
+    keep = expected_slots(ts, 10.0)
+    t, y = scalars(temporal, f"{ROOT}/signals/position_mm/measured")
+    np.testing.assert_allclose(t, [ts[i] for i in keep], atol=1e-9)
+    np.testing.assert_allclose(y, [outs[i].block.mean[CH["x_m"]] * 1e3 for i in keep], rtol=1e-12)
+    t, y = scalars(temporal, f"{ROOT}/payload/upper")
+    np.testing.assert_allclose(y, [outs[i].estimate.payload_kg + 5.0 for i in keep], rtol=1e-12)
+    # Eq. (3) through an independent function: (m g + B v) / A_p
+    t, y = scalars(temporal, f"{ROOT}/signals/cap_pressure_bar/estimated")
+    cyl = P.cylinder
+    want = [ph.static_load_pressure(outs[i].estimate.payload_kg, P.load.gravity_m_per_s2, cyl.area_m2,
+                                    cyl.damping_n_s_per_m, outs[i].estimate.v_m_per_s) / 1e5 for i in keep]
+    np.testing.assert_allclose(y, want, rtol=1e-9)
+    # map values against the physics at the block's pressure and temperature
+    t, y = scalars(temporal, f"{ROOT}/efficiency/eta_v_map")
+    b = [outs[i].block for i in keep]
+    want = ph.efficiency_map(np.array([x.mean[CH["p_pump_pa"]] for x in b]),
+                             np.array([x.mean[CH["t_oil_c"]] for x in b]), P.efficiency, P.fluid)[0]
+    np.testing.assert_allclose(y, want, rtol=1e-6)
+    # C_t in mL/min per bar
+    t, y = scalars(temporal, f"{ROOT}/leakage/ref_40c")
+    np.testing.assert_allclose(y, 1.0e-12 * 1e6 * 60 * 1e5, rtol=1e-12)
+
+
+def test_no_wall_clock_timelines(synthetic):
+    _, _, temporal, _, _ = synthetic
+    for e in temporal.values():
+        assert "log_time" not in e and "log_tick" not in e
+
+
+def test_events_as_text_log_with_levels(synthetic):
+    _, _, temporal, _, _ = synthetic
+    e = temporal[f"{ROOT}/events"]
+    rows = list(zip(e["t"], [v[0] for v in e["TextLog:level"]], [v[0] for v in e["TextLog:text"]]))
+    assert (2.0, "ERROR") in [(t, lv) for t, lv, _ in rows]
+    assert any(lv == "ERROR" and "leakage raised" in tx and "12.0x baseline" in tx for _, lv, tx in rows)
+    assert any(lv == "WARN" and "over_temperature raised" in tx for _, lv, tx in rows)
+    assert any(t == 4.0 and lv == "INFO" and "leakage cleared" in tx for t, lv, tx in rows)
+
+
+def test_mesh_is_the_efficiency_map(synthetic):
+    _, _, _, static, _ = synthetic
+    m = static[f"{ROOT}/map/surface"]
+    verts = np.array(m["Mesh3D:vertex_positions"][0])
+    tris = np.array(m["Mesh3D:triangle_indices"][0])
+    n_p, n_t = rs.MAP_GRID
+    assert verts.shape == (n_p * n_t, 3)
+    assert tris.shape == (2 * (n_p - 1) * (n_t - 1), 3)
+    assert tris.max() == n_p * n_t - 1
+    # corner vertices: eta_o from the physics at 100 bar / 25 C and 220 bar / 70 C
+    for p_bar, t_c, i in ((100, 25, 0), (220, 70, n_p * n_t - 1)):
+        eta = float(ph.efficiency_map(p_bar * 1e5, t_c, P.efficiency, P.fluid)[2])
+        np.testing.assert_allclose(verts[i], rs.map_xyz(p_bar, t_c, eta), rtol=1e-6, atol=1e-7)
+    assert len(efficiency_mesh(P)[0]) == n_p * n_t
+
+
+def test_operating_point_and_piston(synthetic):
+    _, outs, temporal, _, _ = synthetic
+    ts = [o.block.t_s for o in outs]
+    keep = expected_slots(ts, 5.0)
+    e = temporal[f"{ROOT}/cylinder/piston"]
+    z = [v[0][2] for v in e["Transform3D:translation"]]
+    np.testing.assert_allclose(z, [outs[i].estimate.x_m for i in keep], rtol=1e-6)
+    e = temporal[f"{ROOT}/map/operating_point"]
+    pos = np.array([v[0] for v in e["Points3D:positions"]])
+    o = outs[keep[3]]
+    want = rs.map_xyz(o.estimate.p_pump_pa / 1e5, o.estimate.t_oil_c, o.estimate.eta_o)
+    np.testing.assert_allclose(pos[3], want, rtol=1e-6)
+    # load box red while the leakage flag is set
+    e = temporal[f"{ROOT}/cylinder/piston/load"]
+    cols = {t: c[0] for t, c in zip(e["t"], e["Boxes3D:colors"])}
+    t_flag = outs[99].block.t_s
+    assert cols[t_flag] != cols[ts[keep[0]]]
+
+
+def test_loss_bars_follow_table_iii(synthetic):
+    _, outs, temporal, _, _ = synthetic
+    e = temporal[f"{ROOT}/losses/bars"]
+    ts = [o.block.t_s for o in outs]
+    by_t = dict(zip(ts, outs))
+    assert len(e["t"]) == len(expected_slots(ts, 1.0))
+    t0 = e["t"][2]
+    o = by_t[t0]
+    est = o.estimate
+    q_th = P.pump.displacement_m3_per_rev / (2 * math.pi) * o.block.mean[CH["n_shaft_rad_per_s"]]
+    p_in = q_th * est.p_pump_pa / est.eta_m
+    f, lk = ph.loss_split(p_in, est.eta_v, est.eta_m)
+    q = o.block.mean[CH["q_pump_m3_per_s"]]
+    thr = q * (est.p_pump_pa - o.block.mean[CH["p_cyl_pa"]])
+    to_cyl = q * o.block.mean[CH["p_cyl_pa"]]
+    tensor = e["BarChart:values"][2][0]
+    assert tensor["shape"] == [4]
+    bars = tensor["buffer"]
+    np.testing.assert_allclose(bars, np.array([f, lk, thr, to_cyl]) / 1e3, rtol=1e-9)
+    for name, want in (("friction", f), ("leakage", lk), ("throttling", thr), ("to_cylinder", to_cyl)):
+        t, y = scalars(temporal, f"{ROOT}/losses/kw/{name}")
+        np.testing.assert_allclose(y[list(t).index(t0)], want / 1e3, rtol=1e-9)
+
+
+def test_blueprint_and_ids(synthetic, tmp_path):
+    path, _, _, _, sink = synthetic
+    reader = rr.chunk.RrdReader(str(path))
+    recs = reader.recordings()
+    assert len(recs) == 1 and recs[0].application_id == "hydrotwin"
+    assert recs[0].recording_id == sink.recording_id
+    assert reader.blueprints(), "no blueprint in the file"
+    bp_entities = {c.entity_path for c in reader.stream(store=reader.blueprints()[-1])}
+    assert any("view" in e for e in bp_entities)
+    # same input -> same recording id; different input -> different
+    a = RerunSink(path=tmp_path / "a.rrd", source="synthetic-test")
+    b = RerunSink(path=tmp_path / "b.rrd", source="other")
+    a.close()
+    b.close()
+    assert a.recording_id == sink.recording_id != b.recording_id
+
+
+def test_full_rate_keeps_every_block(tmp_path):
+    outs = [make_output(k) for k in range(60)]
+    path = tmp_path / "full.rrd"
+    with RerunSink(path=path, full_rate=True) as sink:
+        sink.push_many(outs)
+    t, y = scalars(read_rrd(path)[0], f"{ROOT}/signals/torque_nm/measured")
+    np.testing.assert_allclose(t, [o.block.t_s for o in outs], atol=1e-9)
+    np.testing.assert_allclose(y, [o.block.mean[CH["tq_shaft_nm"]] for o in outs])
+
+
+def test_same_input_same_data(tmp_path):
+    outs = [make_output(k) for k in range(120)]
+    dumps = []
+    for i in range(2):
+        p = tmp_path / f"d{i}.rrd"
+        with RerunSink(path=p, source="same") as s:
+            s.push_many(outs)
+        temporal, static = read_rrd(p)
+        dumps.append({e: {k: [str(x) for x in v] for k, v in d.items()} for e, d in temporal.items()})
+    assert dumps[0] == dumps[1]
+
+
+def test_close_is_idempotent_and_drops_late_pushes(tmp_path):
+    path = tmp_path / "c.rrd"
+    s = RerunSink(path=path)
+    s.push(make_output(0))
+    s.close()
+    s.close()
+    s.push(make_output(1))
+    assert s.dropped_after_close == 1
+    assert verify(path).returncode == 0
+
+
+def test_close_from_sigterm_handler(tmp_path):
+    path = tmp_path / "sig.rrd"
+    s = RerunSink(path=path, flush_every=10_000)
+    old = signal.signal(signal.SIGTERM, lambda *_: s.close())
+    try:
+        for k in range(100):
+            s.push(make_output(k))
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert s.closed
+    s.close()
+    assert verify(path).returncode == 0
+    t, _ = scalars(read_rrd(path)[0], f"{ROOT}/payload/estimated")
+    assert len(t) == len(expected_slots([0.02 * (k + 1) for k in range(100)], 10.0))
+
+
+def test_outputs_without_estimate_and_several_actuators(tmp_path):
+    path = tmp_path / "multi.rrd"
+    outs = []
+    for k in range(50):
+        a = make_output(k, "crane/boom")
+        a.estimate = None
+        outs += [a, make_output(k, "node3")]
+    with RerunSink(path=path) as s:
+        s.push_many(outs)
+    temporal, _ = read_rrd(path)
+    assert "/actuators/crane/boom/signals/position_mm/measured" in temporal
+    assert "/actuators/crane/boom/payload/estimated" not in temporal
+    assert "/actuators/node3/payload/estimated" in temporal
+    assert verify(path).returncode == 0
+
+
+def test_real_twin_outputs(tmp_path):
+    """A tiny twin fed synthetic sample arrays: a loaded hold, the pump idling."""
+    n = 3000
+    t = 1e-3 * np.arange(1, n + 1)
+    rng = np.random.default_rng(3)
+    v = np.zeros((n, N_CH))
+    area = P.cylinder.area_m2
+    v[:, CH["p_cyl_pa"]] = P.load.mass_kg * P.load.gravity_m_per_s2 / area + rng.normal(0, 0.3e5, n)
+    v[:, CH["p_pump_pa"]] = 3e5 + rng.normal(0, 0.3e5, n)
+    v[:, CH["p_tank_pa"]] = 0.5e5 + rng.normal(0, 0.02e5, n)
+    v[:, CH["x_m"]] = 0.2 + rng.normal(0, 0.05e-3, n)
+    v[:, CH["q_pump_m3_per_s"]] = P.pump.theoretical_flow_m3_per_s * (1 + rng.normal(0, 0.01, n))
+    v[:, CH["valve_cmd"]] = 0.0 + rng.normal(0, 1e-4, n)
+    v[:, CH["t_oil_c"]] = 40.0 + rng.normal(0, 0.05, n)
+    v[:, CH["n_shaft_rad_per_s"]] = P.pump.speed_rad_per_s + rng.normal(0, 0.1, n)
+    v[:, CH["tq_shaft_nm"]] = 2.0 + rng.normal(0, 0.2, n)
+    twin = ActuatorTwin(NAME, P, TwinConfig())
+    outs = twin.feed_arrays(np.arange(n) % 256, t, v) + twin.flush()
+    assert len(outs) >= 140
+    path = tmp_path / "twin.rrd"
+    with RerunSink(path=path, params=P) as s:
+        s.push_many(outs)
+    temporal, _ = read_rrd(path)
+    keep = expected_slots([o.block.t_s for o in outs], 10.0)
+    with_est = [outs[i] for i in keep if outs[i].estimate is not None]
+    tt, y = scalars(temporal, f"{ROOT}/payload/estimated")
+    np.testing.assert_allclose(tt, [o.block.t_s for o in with_est], atol=1e-9)
+    np.testing.assert_allclose(y, [o.estimate.payload_kg for o in with_est], rtol=1e-12)
+    assert verify(path).returncode == 0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.skipif(not RERUN.exists(), reason="rerun CLI not installed")
+def test_grpc_stream_to_loopback_server(tmp_path):
+    """``url=`` mode against ``rerun --serve-grpc --bind 127.0.0.1`` that saves what it receives."""
+    port = _free_port()
+    saved = tmp_path / "server.rrd"
+    env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    srv = subprocess.Popen([str(RERUN), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
+                            "--save", str(saved)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                           env=env)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            with socket.socket() as c:
+                if c.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.1)
+        else:
+            pytest.fail("rerun server did not listen")
+        listening = subprocess.run(["ss", "-ltnH", f"sport = :{port}"], capture_output=True,
+                                   text=True).stdout if shutil.which("ss") else ""
+        for line in listening.splitlines():  # local address column: loopback only
+            assert line.split()[3].startswith("127.0.0.1:"), line
+        outs = [make_output(k) for k in range(100)]
+        outs[10].events.append(Event(0.22, NAME, "efficiency", "raised", "alarm", 0.7, 0.82, "eta_o low"))
+        with RerunSink(url=f"rerun+http://127.0.0.1:{port}/proxy", source="grpc-test") as s:
+            s.push_many(outs)
+        temporal = {}
+        for _ in range(100):  # the server writes as it receives
+            time.sleep(0.1)
+            try:
+                temporal, _ = read_rrd(saved)
+            except Exception:  # noqa: BLE001 - partially written
+                continue
+            if f"{ROOT}/payload/estimated" in temporal and f"{ROOT}/events" in temporal:
+                break
+        t, y = scalars(temporal, f"{ROOT}/payload/estimated")
+        keep = expected_slots([o.block.t_s for o in outs], 10.0)
+        np.testing.assert_allclose(y, [outs[i].estimate.payload_kg for i in keep])
+        assert temporal[f"{ROOT}/events"]["TextLog:level"][0][0] == "ERROR"
+    finally:
+        srv.send_signal(signal.SIGINT)
+        try:
+            srv.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            srv.kill()
+            srv.wait()
+
+
+def test_close_does_not_hang_without_server():
+    port = _free_port()  # nothing listens here
+    s = RerunSink(url=f"rerun+http://127.0.0.1:{port}/proxy", flush_timeout_s=1.0)
+    s.push_many(make_output(k) for k in range(30))
+    s.close()  # bounded by flush_timeout_s; must return
+    assert s.closed
+
+
+def test_needs_exactly_one_destination(tmp_path):
+    with pytest.raises(ValueError):
+        RerunSink()
+    with pytest.raises(ValueError):
+        RerunSink(path=tmp_path / "x.rrd", url="rerun+http://127.0.0.1:1/proxy")
+    assert SENSORS  # the channel order the synthetic blocks use
