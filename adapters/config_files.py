@@ -28,3 +28,13 @@ def load_params(path: str | Path | None) -> Params:
     if path is None:
         return Params()
     return params_from_toml(read_text(path, "config file"), str(path))
+
+
+def load_config(path: str | Path | None):
+    """(Params, TwinConfig): the paper's defaults overlaid with the TOML file at ``path``."""
+    from twin.config import config_from_toml
+    from twin.service import TwinConfig
+
+    if path is None:
+        return Params(), TwinConfig()
+    return config_from_toml(read_text(path, "config file"), str(path))

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -32,6 +32,9 @@ class TwinConfig:
     baseline_leak_40c: float | None = None  # from a baseline file: skips learning
     stale_s: float = 0.5
     seq_modulus: int = 256
+    # "seq": sample time from the sequence counter (t0 + n * sample period), immune to bus and
+    # playback timing jitter, so a live run and a replay agree; "sender": the samples' own time.
+    clock: str = "seq"
 
 
 @dataclass
@@ -101,10 +104,15 @@ class ActuatorTwin:
         self.last_t = math.nan
         self.last_estimate: Estimate | None = None
         self.blocks_done = 0
+        self._t0: float | None = None
+        self._u0 = 0
+        self._raw_last: tuple[float, float] | None = None
+        self._pending_events: list[Event] = []
 
     def feed_arrays(self, seq: np.ndarray, t_s: np.ndarray, values: np.ndarray,
-                    faulty: np.ndarray | None = None) -> list[Output]:
-        """Consecutive samples: raw ``seq`` (wrapping), sender time, (n, channels) values."""
+                    faulty: np.ndarray | None = None, clock: str | None = None) -> list[Output]:
+        """Consecutive samples: raw ``seq`` (wrapping), sender time, (n, channels) values.
+        ``clock`` overrides the configured time base for this source ("seq" or "sender")."""
         u = self.seq.push_many(np.asarray(seq))
         keep = u >= 0
         n_bad = int(np.count_nonzero(~keep))
@@ -112,13 +120,31 @@ class ActuatorTwin:
             self.rejects["seq_repeat"] += n_bad
         if not keep.any():
             return []
-        t_s = np.asarray(t_s, dtype=float)[keep]
+        t_raw = np.asarray(t_s, dtype=float)[keep]
+        t_s = t_raw
+        if (clock or self.config.clock) == "seq":
+            if self._t0 is None:
+                self._t0, self._u0 = float(t_raw[0]), int(u[keep][0])
+            t_s = self._t0 + (u[keep] - self._u0) * self.config.block.sample_period_s
+        self._gap_events(t_raw, t_s)
         values = np.asarray(values, dtype=float).reshape(-1, N_CH)[keep]
         if faulty is not None:
             faulty = np.asarray(faulty, dtype=bool).reshape(-1, N_CH)[keep]
         self.samples += int(keep.sum())
         self.last_t = float(t_s[-1])
         return self._run(self.blocks.feed(u[keep], t_s, values, faulty))
+
+    def _gap_events(self, t_raw: np.ndarray, t_twin: np.ndarray) -> None:
+        """Silences longer than ``stale_s`` inside the data (a replayed outage) become a stale
+        raise at its start plus ``stale_s`` and a clear when samples resume."""
+        if self._raw_last is not None:
+            t_raw = np.concatenate([[self._raw_last[0]], t_raw])
+            t_twin = np.concatenate([[self._raw_last[1]], t_twin])
+        self._raw_last = (float(t_raw[-1]), float(t_twin[-1]))
+        for g in np.flatnonzero(np.diff(t_raw) > self.config.stale_s):
+            gap = float(t_raw[g + 1] - t_raw[g])
+            self._pending_events += self.monitor.stale(float(t_twin[g]) + self.config.stale_s, True)
+            self._pending_events += self.monitor.stale(float(t_twin[g]) + gap, False)
 
     def feed(self, sample: Sample) -> list[Output]:
         vals = np.array([sample.values()], dtype=float)
@@ -134,7 +160,9 @@ class ActuatorTwin:
     def _run(self, blocks: list[Block]) -> list[Output]:
         out = []
         for b in blocks:
-            resumed = self.monitor.stale(b.t_s, False) if self.monitor.stale_active else []
+            resumed, self._pending_events = self._pending_events, []
+            if self.monitor.stale_active:
+                resumed += self.monitor.stale(b.t_s, False)
             est = self.estimator.step(b)
             if est is not None:
                 self.baseline.observe(est)
@@ -170,20 +198,36 @@ class Twin:
         self.params = params
         self.config = config or TwinConfig()
         self.params_for = params_for or {}
+        self.baselines: dict[str, float] = {}  # actuator -> healthy C_t at 40 C, skips learning
         self.actuators: dict[str, ActuatorTwin] = {}
 
     def actuator(self, name: str) -> ActuatorTwin:
         a = self.actuators.get(name)
         if a is None:
-            a = ActuatorTwin(name, self.params_for.get(name, self.params), self.config)
+            cfg = self.config
+            if name in self.baselines:
+                cfg = replace(cfg, baseline_leak_40c=self.baselines[name])
+            a = ActuatorTwin(name, self.params_for.get(name, self.params), cfg)
             self.actuators[name] = a
         return a
+
+    def _gap_events(self, t_raw: np.ndarray, t_twin: np.ndarray) -> None:
+        """Silences longer than ``stale_s`` inside the data (a replayed outage) become a stale
+        raise at its start plus ``stale_s`` and a clear when samples resume."""
+        if self._raw_last is not None:
+            t_raw = np.concatenate([[self._raw_last[0]], t_raw])
+            t_twin = np.concatenate([[self._raw_last[1]], t_twin])
+        self._raw_last = (float(t_raw[-1]), float(t_twin[-1]))
+        for g in np.flatnonzero(np.diff(t_raw) > self.config.stale_s):
+            gap = float(t_raw[g + 1] - t_raw[g])
+            self._pending_events += self.monitor.stale(float(t_twin[g]) + self.config.stale_s, True)
+            self._pending_events += self.monitor.stale(float(t_twin[g]) + gap, False)
 
     def feed(self, sample: Sample) -> list[Output]:
         return self.actuator(sample.actuator).feed(sample)
 
-    def feed_arrays(self, name: str, seq, t_s, values, faulty=None) -> list[Output]:
-        return self.actuator(name).feed_arrays(seq, t_s, values, faulty)
+    def feed_arrays(self, name: str, seq, t_s, values, faulty=None, clock=None) -> list[Output]:
+        return self.actuator(name).feed_arrays(seq, t_s, values, faulty, clock)
 
     def check_stale(self, now_s: float) -> list[Event]:
         """Raise or clear stale for actuators silent for ``stale_s`` of source time."""

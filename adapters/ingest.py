@@ -1,0 +1,203 @@
+"""Decode what a source delivers into per-actuator sample columns for the twin.
+
+One protocol, interchangeable implementations chosen by what the address carries:
+
+- ``CanDecoder``: ``can.Message``s of any number of nodes -> ``SampleColumns`` per node, through
+  one ``SampleAssembler`` per node id seen (frames of no node are counted, never a crash).
+- ``ZenohDecoder``: Zenoh records -> ``SampleColumns`` per actuator key, through the JSON
+  ``TelemetryDecoder``.
+- ``can_log_columns``: a candump ``.log`` read straight into arrays and decoded per node with
+  the vectorised ``decode_block`` (the replay fast path; same samples and rejects as above).
+
+Each decoder keeps ``rejects`` (reason -> count) and ``frames`` (records taken in).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from typing import Iterable, Iterator, Protocol
+
+import numpy as np
+
+from twin.sample import SENSORS, Sample
+
+from .can_assembler import SampleAssembler
+from .can_block import SampleBlock, decode_block
+from .can_layout import BASE_IDS, NODE_MAX, NODE_MIN
+
+N_CH = len(SENSORS)
+# frame-level reasons decode_block counts for every node it is asked about: count them once
+_FRAME_LEVEL = ("error_frame", "remote_frame", "fd_frame", "extended_id", "unknown_id")
+
+
+@dataclass
+class SampleColumns:
+    """Consecutive samples of one actuator as arrays (what ``ActuatorTwin.feed_arrays`` takes)."""
+
+    actuator: str
+    seq: np.ndarray
+    t_s: np.ndarray
+    values: np.ndarray  # (n, len(SENSORS)) SI, NaN = no reading
+    faulty: np.ndarray  # (n, len(SENSORS)) sender fault bits
+    clock: str = "sender"  # CAN frames carry no sender time: their sample clock is the seq
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+
+def columns_from_samples(actuator: str, samples: list[Sample], clock: str = "sender") -> SampleColumns:
+    n = len(samples)
+    vals = np.array([s.values() for s in samples], dtype=float).reshape(n, N_CH)
+    fault = np.array([s.fault for s in samples], dtype=np.int64)
+    bits = (fault[:, None] >> np.arange(N_CH)[None, :]) & 1
+    return SampleColumns(actuator, np.array([s.seq for s in samples], dtype=np.int64),
+                         np.array([s.t_s for s in samples], dtype=float), vals, bits.astype(bool),
+                         clock)
+
+
+def columns_from_block(block: SampleBlock) -> SampleColumns:
+    vals = np.column_stack([block.values[n] for n in SENSORS]) if len(block) else np.empty((0, N_CH))
+    bits = (block.fault.astype(np.int64)[:, None] >> np.arange(N_CH)[None, :]) & 1
+    return SampleColumns(block.actuator, block.seq.astype(np.int64), block.t_s, vals,
+                         bits.astype(bool), "seq")
+
+
+class Decoder(Protocol):
+    rejects: Counter
+    frames: int
+
+    def feed(self, record) -> list[Sample]: ...
+
+    def flush(self) -> list[Sample]: ...
+
+
+class Batcher:
+    """Collects decoded samples per actuator and hands them on as columns every ``n`` samples
+    (the twin's blocks do not depend on the chunking, so this only saves per-sample overhead)."""
+
+    def __init__(self, n: int = 20, clock: str = "sender") -> None:
+        self.n = n
+        self.clock = clock
+        self._pending: dict[str, list[Sample]] = {}
+
+    def add(self, samples: Iterable[Sample]) -> list[SampleColumns]:
+        out = []
+        for s in samples:
+            lst = self._pending.setdefault(s.actuator, [])
+            lst.append(s)
+            if len(lst) >= self.n:
+                out.append(columns_from_samples(s.actuator, lst, self.clock))
+                self._pending[s.actuator] = []
+        return out
+
+    def drain(self) -> list[SampleColumns]:
+        out = [columns_from_samples(a, lst, self.clock) for a, lst in self._pending.items() if lst]
+        self._pending = {}
+        return out
+
+
+def _node_of(arbitration_id: int) -> int | None:
+    base, node = arbitration_id & ~0x7F, arbitration_id & 0x7F
+    if base in BASE_IDS and NODE_MIN <= node <= NODE_MAX and arbitration_id <= 0x7FF:
+        return node
+    return None
+
+
+class CanDecoder:
+    """Frames of a bus or recording, any nodes, into samples (one assembler per node)."""
+
+    def __init__(self, nodes: Iterable[int] | None = None, drive_max_age_s: float = 0.05) -> None:
+        self.only = set(nodes) if nodes else None
+        self.drive_max_age_s = drive_max_age_s
+        self.assemblers: dict[int, SampleAssembler] = {}
+        self._rejects: Counter = Counter()
+        self.frames = 0
+
+    @property
+    def rejects(self) -> Counter:
+        total = Counter(self._rejects)
+        for a in self.assemblers.values():
+            total.update({k: v for k, v in a.rejects.items() if k != "other_node"})
+        return total
+
+    def feed(self, msg) -> list[Sample]:
+        self.frames += 1
+        if msg.is_error_frame:
+            self._rejects["error_frame"] += 1
+            return []
+        node = None if msg.is_extended_id else _node_of(msg.arbitration_id)
+        if node is None:
+            self._rejects["extended_id" if msg.is_extended_id else "unknown_id"] += 1
+            return []
+        if self.only is not None and node not in self.only:
+            self._rejects["other_node"] += 1
+            return []
+        a = self.assemblers.get(node)
+        if a is None:
+            a = self.assemblers[node] = SampleAssembler(node, self.drive_max_age_s)
+        return list(a.feed(msg))
+
+    def flush(self) -> list[Sample]:
+        out: list[Sample] = []
+        for a in self.assemblers.values():
+            out += a.flush()
+        return out
+
+
+class ZenohDecoder:
+    """Zenoh telemetry records into samples (actuator = machine/actuator of the key)."""
+
+    def __init__(self) -> None:
+        from .zenoh_telemetry import TelemetryDecoder
+
+        self.inner = TelemetryDecoder()
+        self.frames = 0
+
+    @property
+    def rejects(self) -> Counter:
+        return Counter(self.inner.rejected)
+
+    def feed(self, record) -> list[Sample]:
+        self.frames += 1
+        return self.inner.decode_record(record)
+
+    def flush(self) -> list[Sample]:
+        return []
+
+
+def can_array_columns(ids, data, dlc, ts, flags, nodes: Iterable[int] | None = None,
+                      drive_max_age_s: float = 0.05) -> tuple[list[SampleColumns], Counter]:
+    """Vectorised decode of frame arrays of any nodes into columns per node, and the rejects."""
+    ids = np.asarray(ids, np.int64)
+    base = ids & ~0x7F
+    nid = ids & 0x7F
+    ours = np.isin(base, np.fromiter(BASE_IDS, np.int64)) & (nid >= NODE_MIN) & (ids <= 0x7FF)
+    found = sorted(int(n) for n in np.unique(nid[ours]))
+    if nodes:
+        found = [n for n in found if n in set(nodes)]
+    rejects: Counter = Counter()
+    cols: list[SampleColumns] = []
+    for i, node in enumerate(found or [NODE_MIN]):
+        blk = decode_block(ids, data, dlc, ts, node, flags, drive_max_age_s)
+        for k, v in blk.rejects.items():
+            if k == "other_node" or (k in _FRAME_LEVEL and i > 0):
+                continue
+            rejects[k] += v
+        if found and len(blk):
+            cols.append(columns_from_block(blk))
+    if nodes:
+        rejects["other_node"] += int(np.count_nonzero(ours & ~np.isin(nid, list(found))))
+    return cols, rejects
+
+
+def iter_chunks(records: Iterator, n: int) -> Iterator[list]:
+    """Lists of up to ``n`` records."""
+    chunk: list = []
+    for r in records:
+        chunk.append(r)
+        if len(chunk) >= n:
+            yield chunk
+            chunk = []
+    if chunk:
+        yield chunk

@@ -1,0 +1,89 @@
+"""Sample columns from any recording, chosen by file suffix (one reader interface).
+
+``.log``/``.log.gz``: read into frame arrays and decoded per node at once (fast path);
+``.asc``/``.blf``/``.mf4``: python-can's readers through ``CanRecordingReader``;
+``.jsonl``/``.jsonl.gz``: Zenoh telemetry records. Damage is collected, never raised:
+the caller reports it and exits 3 after processing the rest.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+from typing import Iterator
+
+from .address import parse_address
+from .errors import UserError
+from .ingest import Batcher, CanDecoder, SampleColumns, ZenohDecoder, can_array_columns
+from .pipeline import interleave
+
+
+class ReplaySource:
+    def __init__(self, path: str | Path, nodes: list[int] | None = None, chunk: int = 1000) -> None:
+        self.path = Path(path)
+        if not self.path.exists():
+            raise UserError(f"{self.path}: recording not found")
+        addr = parse_address(str(path))
+        if addr.kind != "file":
+            raise UserError(f"{path}: not a recording file")
+        self.fmt = addr.fmt
+        self.nodes = nodes
+        self.chunk = chunk
+        self.frames = 0
+        self.rejects: Counter = Counter()
+        self.damage: list = []
+        self.kind = addr.carries
+        self.span_s: float | None = None  # known up front for the .log fast path
+
+    def __iter__(self) -> Iterator[tuple[float, SampleColumns]]:
+        """(record time of the chunk's first sample, columns), in time order."""
+        if self.fmt in ("log", "log.gz"):
+            yield from self._log_fast()
+        elif self.kind == "can":
+            yield from self._records(self._can_records(), CanDecoder(self.nodes), "seq",
+                                     lambda m: m.timestamp)
+        else:
+            yield from self._records(self._zenoh_records(), ZenohDecoder(), "sender",
+                                     lambda r: r.rt)
+
+    def _log_fast(self):
+        from .can_recording import read_log_arrays
+
+        (ids, data, dlc, ts, flags), damage = read_log_arrays(self.path)
+        self.damage += damage
+        self.frames = len(ids)
+        if len(ts):
+            self.span_s = float(ts.max() - ts.min())
+        cols, rejects = can_array_columns(ids, data, dlc, ts, flags, self.nodes)
+        self.rejects.update(rejects)
+        for c in interleave(cols, self.chunk):
+            yield float(c.t_s[0]), c
+
+    def _can_records(self):
+        from .can_recording import open_reader
+
+        reader = open_reader(self.path)
+        try:
+            yield from reader
+        finally:
+            self.damage += reader.damage
+
+    def _zenoh_records(self):
+        from .jsonl_recording import JsonlRecordingReader, segment_paths
+
+        for p in segment_paths(self.path):
+            reader = JsonlRecordingReader(p)
+            try:
+                yield from reader
+            finally:
+                self.damage += reader.damage
+
+    def _records(self, records, decoder, clock: str, t_of):
+        batcher = Batcher(self.chunk, clock)
+        for rec in records:
+            self.frames += 1
+            for c in batcher.add(decoder.feed(rec)):
+                yield t_of(rec), c
+        for c in batcher.add(decoder.flush()) + batcher.drain():
+            yield float(c.t_s[-1]), c
+        self.rejects.update(decoder.rejects)

@@ -1,0 +1,112 @@
+"""One config file for the whole twin: circuit parameters plus how the twin estimates and judges.
+
+Sections ``[cylinder]``, ``[pump]``, ... are ``twin.params`` (see there). Twin sections:
+``[twin]`` (``TwinConfig``: baseline learning time, stale timeout, clock), ``[envelope]``
+(tolerances, zones, leakage multiples), ``[estimator]`` (noise levels, gates), ``[blocks]``
+(averaging). Keys carry units where they have one (``temp_warn_c = 55``,
+``pressure_alarm_bar = 210``, ``eff_debounce_s = 5``); two-element ranges are lists
+(``map_t_range_c = [30, 70]``). Every bad key or value is one line naming the file and key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import fields, replace
+from typing import Any
+
+from .blocks import BlockConfig
+from .envelope import EnvelopeConfig
+from .estimator import EstimatorConfig
+from .params import ConfigError, Params, params_from_dict
+from .service import TwinConfig
+from .units import dimension, split_unit, to_si
+
+TWIN_SECTIONS = {"twin": None, "envelope": EnvelopeConfig, "estimator": EstimatorConfig,
+                 "blocks": BlockConfig}
+_SIGNED = {"temp_warn_c", "temp_alarm_c", "map_t_range_c", "stuck_exempt"}
+_CHOICES = {"clock": ("seq", "sender")}
+
+
+def _convert(raw: Any, unit: str | None, qual: str, where: str, signed: bool) -> float:
+    if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+        raise ConfigError(f"{where}: {qual}: expected a number, got {raw!r}")
+    if not math.isfinite(raw):
+        raise ConfigError(f"{where}: {qual}: value must be finite, got {raw}")
+    v = to_si(float(raw), unit) if unit else float(raw)
+    if not signed and v < 0:
+        raise ConfigError(f"{where}: {qual}: must not be negative, got {raw}")
+    return v
+
+
+def _fill(obj: Any, table: dict[str, Any], where: str, section: str) -> Any:
+    by_base: dict[str, tuple[str, str | None]] = {}
+    for f in fields(obj):
+        base, unit = split_unit(f.name)
+        by_base[base if unit else f.name] = (f.name, unit)
+    updates: dict[str, Any] = {}
+    for key, raw in table.items():
+        qual = f"{section}.{key}"
+        base, unit = split_unit(key)
+        if key in by_base and by_base[key][1] is None:
+            fname, si_unit = by_base[key]
+            unit = None
+        elif unit and base in by_base and by_base[base][1]:
+            fname, si_unit = by_base[base]
+            if dimension(unit) != dimension(si_unit):
+                raise ConfigError(f"{where}: {qual}: unit '{unit}' is a {dimension(unit)}, "
+                                  f"expected a {dimension(si_unit)} (e.g. {base}_{si_unit})")
+        elif key in by_base:
+            raise ConfigError(f"{where}: {qual}: missing unit (write e.g. {key}_{by_base[key][1]})")
+        else:
+            raise ConfigError(f"{where}: {qual}: unknown key (known: {', '.join(sorted(by_base))})")
+        default = getattr(obj, fname)
+        signed = fname in _SIGNED
+        if fname in _CHOICES:
+            if raw not in _CHOICES[fname]:
+                raise ConfigError(f"{where}: {qual}: must be one of {', '.join(_CHOICES[fname])}")
+            updates[fname] = raw
+        elif isinstance(default, tuple):
+            if not isinstance(raw, list) or len(raw) != len(default):
+                raise ConfigError(f"{where}: {qual}: expected a list of {len(default)} numbers")
+            updates[fname] = tuple(_convert(r, unit, qual, where, signed) for r in raw)
+        elif isinstance(default, int) and not isinstance(default, bool):
+            if isinstance(raw, bool) or not isinstance(raw, int) or raw <= 0:
+                raise ConfigError(f"{where}: {qual}: expected a positive whole number, got {raw!r}")
+            updates[fname] = raw
+        elif default is None or isinstance(default, float):
+            updates[fname] = _convert(raw, unit, qual, where, signed)
+        else:
+            raise ConfigError(f"{where}: {qual}: cannot be set from a config file")
+    return replace(obj, **updates)
+
+
+def config_from_dict(doc: dict[str, Any], where: str = "<config>") -> tuple[Params, TwinConfig]:
+    """(Params, TwinConfig) from a parsed TOML document."""
+    param_doc = {k: v for k, v in doc.items() if k not in TWIN_SECTIONS}
+    params = params_from_dict(param_doc, where)
+    cfg = TwinConfig()
+    for name in TWIN_SECTIONS:
+        table = doc.get(name)
+        if table is None:
+            continue
+        if not isinstance(table, dict):
+            raise ConfigError(f"{where}: {name}: expected a table [{name}]")
+        if name == "twin":
+            cfg = _fill(cfg, table, where, name)
+        else:
+            attr = {"envelope": "envelope", "estimator": "estimator", "blocks": "block"}[name]
+            cfg = replace(cfg, **{attr: _fill(getattr(cfg, attr), table, where, name)})
+    e = cfg.envelope
+    if e.temp_alarm_c < e.temp_warn_c or e.pressure_alarm_pa < e.pressure_warn_pa \
+            or e.leak_alarm_ratio < e.leak_warn_ratio:
+        raise ConfigError(f"{where}: envelope: an alarm limit is below its warning limit")
+    return params, cfg
+
+
+def config_from_toml(text: str, where: str = "<config>") -> tuple[Params, TwinConfig]:
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: invalid TOML: {exc}") from None
+    return config_from_dict(doc, where)
