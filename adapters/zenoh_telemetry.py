@@ -258,8 +258,9 @@ class TelemetryDecoder:
         s = Sample(t_s=float(t), seq=seq, actuator=actuator)
         for f in FIELDS:
             v = item.get(f.wire)
-            if v is None:
-                continue  # dropout
+            if v is None:  # a missing or null field is a dropout of that sensor (the contract)
+                fault |= SENSOR_BITS[f.attr]
+                continue
             if not _is_num(v):
                 raise _Reject("wrong_type", f"{f.wire} is {type(v).__name__}")
             lo, hi = self.ranges[f.wire]

@@ -42,11 +42,14 @@ def test_good_sample_in_si():
     assert s.fault == 0
 
 
-def test_missing_and_null_are_dropouts_without_fault():
+def test_missing_and_null_are_dropouts_with_their_fault_bit():
+    # the contract: a missing or null field is a dropout of that sensor
     obj = {"seq": 1, "t": 0.5, "p_pump_bar": None, "x_mm": 10}
     d, (s,) = dec(obj)
     assert math.isnan(s.p_pump_pa) and math.isnan(s.q_pump_m3_per_s)
-    assert s.x_m == pytest.approx(0.01) and s.fault == 0 and d.rejected_total == 0
+    assert s.x_m == pytest.approx(0.01) and d.rejected_total == 0
+    assert s.fault & SENSOR_BITS["p_pump_pa"] and s.fault & SENSOR_BITS["q_pump_m3_per_s"]
+    assert not s.fault & SENSOR_BITS["x_m"]
 
 
 def test_out_of_range_is_dropout_and_fault_bit():
@@ -196,7 +199,9 @@ def test_encode_decode_within_resolution(s):
     d = TelemetryDecoder()
     (back,) = d.decode(telemetry_key(s.actuator), encode_samples(s))
     assert d.rejected_total == 0
-    assert back.seq == s.seq and back.actuator == s.actuator and back.fault == 0
+    # a NaN goes out as null, and null on the wire is a dropout: its fault bit comes back set
+    dropped = sum(SENSOR_BITS[f.attr] for f in FIELDS if math.isnan(getattr(s, f.attr)))
+    assert back.seq == s.seq and back.actuator == s.actuator and back.fault == dropped
     assert abs(back.t_s - s.t_s) <= T_RESOLUTION_S / 2 * (1 + 1e-6) + abs(s.t_s) * 1e-15
     for f in FIELDS:
         a, b = getattr(s, f.attr), getattr(back, f.attr)
@@ -216,7 +221,9 @@ def test_encode_batch_and_fault():
     assert obj[1]["fault"] == SENSOR_BITS["x_m"]
     d = TelemetryDecoder()
     out = d.decode(KEY, encode_samples([s1, s2]))
-    assert [s.seq for s in out] == [1, 2] and out[1].fault == SENSOR_BITS["x_m"]
+    others = sum(SENSOR_BITS[f.attr] for f in FIELDS if f.attr != "x_m")  # null: dropouts
+    assert [s.seq for s in out] == [1, 2] and out[0].fault == others
+    assert out[1].fault == others | SENSOR_BITS["x_m"] and math.isnan(out[1].x_m)
 
 
 def test_sample_to_obj_names_match_contract():

@@ -46,7 +46,7 @@ class Block:
     received: int  # samples it got
     mean: np.ndarray  # robust mean per channel, NaN where no valid reading
     count: np.ndarray  # valid readings per channel
-    faulty: np.ndarray  # bool per channel: sender-flagged or stuck in this block
+    faulty: np.ndarray  # bool per channel: sender-flagged or stuck in this block (not: missing)
     stuck: np.ndarray  # bool per channel: stuck at the block's end
     spikes: int = 0
 
@@ -75,10 +75,11 @@ class BlockBuilder:
         """``seq`` unwrapped (monotonic) sample numbers, ``values`` (n, N_CH) SI, NaN = no
         reading; ``faulty`` (n, N_CH) sender fault bits. Returns the blocks completed."""
         values = np.asarray(values, dtype=float).reshape(-1, N_CH)
+        # NaN alone is a missing reading (a lost frame); only the sender's bit says "faulty"
         if faulty is None:
-            faulty = np.isnan(values)
+            faulty = np.zeros(values.shape, dtype=bool)
         else:
-            faulty = np.asarray(faulty, dtype=bool).reshape(-1, N_CH) | np.isnan(values)
+            faulty = np.asarray(faulty, dtype=bool).reshape(-1, N_CH)
         self._buf_seq = np.concatenate([self._buf_seq, np.asarray(seq, dtype=np.int64)])
         self._buf_t = np.concatenate([self._buf_t, np.asarray(t_s, dtype=float)])
         self._buf_v = np.concatenate([self._buf_v, values])
@@ -87,8 +88,8 @@ class BlockBuilder:
             return []
         n = self.config.block_samples
         block_id = self._buf_seq // n
-        # a block is complete once a sample of a later block has arrived
-        last_complete = block_id[-1] - 1
+        # a block is complete once its last slot or a sample of a later block has arrived
+        last_complete = block_id[-1] - (0 if self._buf_seq[-1] % n == n - 1 else 1)
         done = block_id <= last_complete
         if not done.any():
             return []

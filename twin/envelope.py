@@ -173,14 +173,14 @@ class EnvelopeMonitor:
         self._t_last = t
         out: list[Event] = []
 
-        # sensor faults: sender-flagged, stuck, or silent for the whole block
+        # sensor faults: flagged by the sender or stuck (a lost frame is not a sensor fault)
         for i, name in enumerate(SENSORS):
-            bad = bool(block.faulty[i]) or block.count[i] == 0
+            bad = bool(block.faulty[i])
             d = self.sensor[name]
             before = d.active
             st = d.update(t, bad, dt)
             if st:
-                why = "stuck" if block.stuck[i] else "no valid reading"
+                why = "stuck" if block.stuck[i] else "reported faulty by the sender"
                 msg = f"{_label(name)} {why}" if st == "raised" else f"{_label(name)} healthy again"
                 out.append(self._event(t, "sensor_fault", st, "warning", 1.0 if not before else 0.0,
                                        0.0, msg, sensor=_label(name)))
