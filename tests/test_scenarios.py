@@ -114,15 +114,18 @@ heat_capacity_kj_per_k = 200
 
 
 def test_schedule_cycles_ramps_and_unloading():
+    # nominal: lift 0-2.2, hold 2.2-4.2, lower 4.2-7.2, hold 7.2-9.2, lower 9.2-12.7,
+    # idle 12.7-14.7 (pump unloaded), then again
     sc = load_builtin("nominal")
     s = Schedule(sc, 500.0)
-    t = np.array([0.0, 0.075, 0.15, 1.0, 2.2 + 0.075, 3.0, 4.2 + 0.15, 10.7, 12.69, 12.7 + 0.075,
-                  12.7 * 3 + 1.0])
+    t = np.array([0.0, 0.075, 0.15, 1.0, 2.2 + 0.075, 3.0, 4.2 + 0.15, 8.0, 10.0, 13.0, 14.69,
+                  14.7 + 0.075, 14.7 * 3 + 1.0])
     i = s.inputs(t)
-    np.testing.assert_allclose(i.valve_cmd, [0, 0.5, 1, 1, 0.5, 0, -1, -1, 0, 0.5, 1], atol=1e-9)
-    np.testing.assert_array_equal(i.unload_cmd, [0, 0, 0, 0, 0, 0, 0, 1, 1, 0, 0])
-    np.testing.assert_array_equal(i.phase_code, [0, 0, 0, 0, 1, 1, 2, 3, 3, 0, 0])
-    np.testing.assert_array_equal(i.cycle_index, [0] * 9 + [1, 3])
+    np.testing.assert_allclose(i.valve_cmd, [0, 0.5, 1, 1, 0.5, 0, -1, 0, -1, 0, 0, 0.5, 1],
+                               atol=1e-9)
+    np.testing.assert_array_equal(i.unload_cmd, [0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 0, 0])
+    np.testing.assert_array_equal(i.phase_code, [0, 0, 0, 0, 1, 1, 2, 1, 2, 3, 3, 0, 0])
+    np.testing.assert_array_equal(i.cycle_index, [0] * 11 + [1, 3])
 
 
 def test_schedule_without_repeat_holds_last_phase():
