@@ -511,7 +511,7 @@ def run_bench(bench: Bench, encoder, sinks: Sequence[Callable], *,
     if paced and not speed > 0:
         raise ValueError("speed must be > 0")
     if chunk_s is None:
-        chunk_s = 0.05 if paced else 1.0
+        chunk_s = 0.02 if paced else 1.0  # paced: small chunks, the plant thread holds the GIL less
     stats = BenchStats(paced=paced)
     late = array("d")
     sent = 0
