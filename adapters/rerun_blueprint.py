@@ -22,10 +22,10 @@ TITLES = {
     "eff": "Efficiency vs map",
     "leak": "Leakage C_t vs baseline",
     "payload": "Payload",
-    "pos": "Position: measured vs estimated",
-    "pcyl": "Cap pressure: measured vs estimated",
-    "flow": "Pump flow: measured vs estimated",
-    "tq": "Shaft torque: measured vs estimated",
+    "pos": "Position mm: measured (blue) vs estimated (orange) +-1 sigma",
+    "pcyl": "Cap pressure bar: measured vs Eq. (3) estimate",
+    "flow": "Pump flow L/min: measured vs estimate",
+    "tq": "Shaft torque N m: measured vs Eq. (5) estimate",
     "map": "Efficiency map (Fig. 2) and operating point",
     "cyl": "Cylinder",
     "loss": "Loss split kW: friction | leakage | throttling | to cylinder",
@@ -33,7 +33,8 @@ TITLES = {
 }
 
 
-def _trend(origin: str, sub: str, title: str, window: bool = True) -> rrb.TimeSeriesView:
+def _trend(origin: str, sub: str, title: str, window: bool = True,
+           legend: bool = True) -> rrb.TimeSeriesView:
     kw = {}
     if window:
         kw["time_ranges"] = rrb.VisibleTimeRange(
@@ -42,7 +43,8 @@ def _trend(origin: str, sub: str, title: str, window: bool = True) -> rrb.TimeSe
             end=rrb.TimeRangeBoundary.cursor_relative(),
         )
     return rrb.TimeSeriesView(origin=f"{origin}/{sub}", name=title,
-                              plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.LeftBottom), **kw)
+                              plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightBottom, visible=legend),
+                              **kw)
 
 
 def actuator_tab(name: str, origin: str) -> rrb.Container:
@@ -54,18 +56,22 @@ def actuator_tab(name: str, origin: str) -> rrb.Container:
         name="Health",
     )
     signals = rrb.Grid(
-        _trend(origin, "signals/position_mm", TITLES["pos"]),
-        _trend(origin, "signals/cap_pressure_bar", TITLES["pcyl"]),
-        _trend(origin, "signals/pump_flow_lpm", TITLES["flow"]),
-        _trend(origin, "signals/torque_nm", TITLES["tq"]),
+        _trend(origin, "signals/position_mm", TITLES["pos"], legend=False),
+        _trend(origin, "signals/cap_pressure_bar", TITLES["pcyl"], legend=False),
+        _trend(origin, "signals/pump_flow_lpm", TITLES["flow"], legend=False),
+        _trend(origin, "signals/torque_nm", TITLES["tq"], legend=False),
         grid_columns=2,
         name="Measured vs estimated",
     )
     three_d = rrb.Horizontal(
-        rrb.Spatial3DView(origin=f"{origin}/map", name=TITLES["map"],
-                          background=[24, 24, 28]),
-        rrb.Spatial3DView(origin=f"{origin}/cylinder", name=TITLES["cyl"],
-                          background=[24, 24, 28]),
+        rrb.Spatial3DView(origin=f"{origin}/map", name=TITLES["map"], background=[24, 24, 28],
+                          eye_controls=rrb.EyeControls3D(position=(2.0, -1.4, 1.9),
+                                                         look_target=(0.5, 0.5, 0.45),
+                                                         eye_up=(0.0, 0.0, 1.0))),
+        rrb.Spatial3DView(origin=f"{origin}/cylinder", name=TITLES["cyl"], background=[24, 24, 28],
+                          eye_controls=rrb.EyeControls3D(position=(1.1, -1.1, 0.55),
+                                                         look_target=(0.0, 0.0, 0.4),
+                                                         eye_up=(0.0, 0.0, 1.0))),
         column_shares=[3, 2],
     )
     right = rrb.Vertical(

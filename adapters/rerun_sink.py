@@ -63,7 +63,7 @@ APPLICATION_ID = "hydrotwin"
 MAP_P_BAR = (100.0, 220.0)
 MAP_T_C = (25.0, 70.0)
 MAP_ETA_BASE = 0.70
-MAP_Z_SCALE = 3.0
+MAP_Z_SCALE = 5.0
 MAP_GRID = (25, 19)  # pressure x temperature vertices
 
 # unit factors at the edge
