@@ -75,6 +75,7 @@ qemu_args=(
 start=$(date +%s.%N)
 timeout -k 5 "$timeout_s" "$qemu" "${qemu_args[@]}" </dev/null >"$xfer/qemu.out" 2>&1 &
 qpid=$!
+trap 'kill -TERM "$qpid" 2>/dev/null' INT TERM   # timeout(1) passes it on to qemu
 if [ "$quiet" = 0 ]; then
     tail -n +1 --pid="$qpid" -f "$log" 2>/dev/null | tr -d '\r' &
     tpid=$!
@@ -93,7 +94,7 @@ elif [ "$qrc" = 124 ] || [ "$qrc" = 137 ]; then
 else
     rc=125
     echo "vm run: VM stopped (qemu exit $qrc) before the command finished after ${elapsed}s (console: $log)" >&2
-    [ -s "$xfer/qemu.out" ] && sed 's/^/qemu: /' "$xfer/qemu.out" >&2
+    [ -s "$xfer/qemu.out" ] && grep -v "sercon-port" "$xfer/qemu.out" | sed "s/^/qemu: /" >&2
 fi
 # Keep the temp dir only when it holds the log of a failed run.
 case "$log" in
