@@ -28,7 +28,9 @@ class BlockConfig:
     sample_period_s: float = 1e-3
     spike_sigma: float = 6.0
     # a reading unchanged for longer than this is stuck; 0 disables the check for a channel
-    stuck_s: tuple[float, ...] = (0.03, 0.03, 0.0, 0.03, 0.03, 0.0, 0.15, 0.15, 0.15)
+    # (fast channels: 30 readings; drive channels at 100 Hz: 7 readings, so a 7 % chance of a
+    # repeat at 0.25 rpm resolution still gives under one false "stuck" a day)
+    stuck_s: tuple[float, ...] = (0.03, 0.03, 0.0, 0.03, 0.03, 0.0, 0.065, 0.065, 0.065)
     # a reading may legitimately repeat at the bottom of its range (a sensor clipped at 0)
     stuck_exempt: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -999.0, 0.0, 0.0)
     # noise floor per channel used for the spike test (SI), so a quiet sensor is not all spikes

@@ -25,7 +25,9 @@ from .units import dimension, split_unit, to_si
 TWIN_SECTIONS = {"twin": None, "envelope": EnvelopeConfig, "estimator": EstimatorConfig,
                  "blocks": BlockConfig}
 _SIGNED = {"temp_warn_c", "temp_alarm_c", "map_t_range_c", "stuck_exempt"}
-_CHOICES = {"clock": ("seq", "sender")}
+_CHOICES = {"clock": ("seq", "sender"), "circuit": ("actuator", "pump")}
+_EDGE_SENSORS = ("p_pump", "p_cyl", "p_tank", "x", "q_pump", "valve_cmd", "t_oil", "n_shaft",
+                 "tq_shaft")
 
 
 def _convert(raw: Any, unit: str | None, qual: str, where: str, signed: bool) -> float:
@@ -66,6 +68,11 @@ def _fill(obj: Any, table: dict[str, Any], where: str, section: str) -> Any:
             if raw not in _CHOICES[fname]:
                 raise ConfigError(f"{where}: {qual}: must be one of {', '.join(_CHOICES[fname])}")
             updates[fname] = raw
+        elif fname == "absent_sensors":
+            if not isinstance(raw, list) or any(r not in _EDGE_SENSORS for r in raw):
+                raise ConfigError(f"{where}: {qual}: expected a list of sensor names "
+                                  f"({', '.join(_EDGE_SENSORS)})")
+            updates[fname] = tuple(raw)
         elif isinstance(default, tuple):
             if not isinstance(raw, list) or len(raw) != len(default):
                 raise ConfigError(f"{where}: {qual}: expected a list of {len(default)} numbers")

@@ -50,6 +50,9 @@ class EnvelopeConfig:
     leak_debounce_s: float = 0.5
     clear_s: float = 2.0
     sensor_clear_s: float = 1.0
+    # sensors this machine does not have (edge names, e.g. "x", "p_cyl" on a pump rig): their
+    # missing readings are not faults
+    absent_sensors: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -175,6 +178,8 @@ class EnvelopeMonitor:
 
         # sensor faults: flagged by the sender or stuck (a lost frame is not a sensor fault)
         for i, name in enumerate(SENSORS):
+            if _label(name) in c.absent_sensors:
+                continue
             bad = bool(block.faulty[i])
             d = self.sensor[name]
             before = d.active

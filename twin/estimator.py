@@ -92,6 +92,9 @@ class EstimatorConfig:
     min_p_torque_pa: float = 20e5  # below this the torque says little about eta_m
     dpdt_blocks: int = 10  # blocks in the regression for dp_A/dt
     init_sigma_payload_kg: float = 200.0
+    # "actuator": pump, valve and cylinder; "pump": a pump circuit without the cylinder (a test
+    # rig): the cylinder states are frozen and only the pump's equations (3, 4) are used
+    circuit: str = "actuator"
 
 
 @dataclass(frozen=True)
@@ -153,6 +156,7 @@ class Estimator:
     def _init(self, b: Block) -> None:
         cyl, pump = self.p.cylinder, self.p.pump
         x0 = b.mean[CH["x_m"]]
+        x0 = x0 if math.isfinite(x0) else 0.0
         self.x[:] = [x0, 0.0, 0.0, self.p.load.mass_kg, math.log(cyl.leak_coeff_m3_per_s_pa),
                      math.log(pump.leak_coeff_m3_per_s_pa), self.p.efficiency.eta_m0, 1.0]
         self.P = np.diag([1e-6, 1e-2, 1.0, self.cfg.init_sigma_payload_kg**2, 1.5**2, 0.7**2,
@@ -169,11 +173,12 @@ class Estimator:
         self.x = F @ self.x
         q = np.zeros((8, 8))
         j = c.jerk_psd
-        q[:3, :3] = j * np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6],
-                                  [dt**4 / 8, dt**3 / 3, dt**2 / 2],
-                                  [dt**3 / 6, dt**2 / 2, dt]])
-        q[IM, IM] = c.q_payload * dt
-        q[ICT, ICT] = c.q_ln_ct * dt
+        if c.circuit == "actuator":
+            q[:3, :3] = j * np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6],
+                                      [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+                                      [dt**3 / 6, dt**2 / 2, dt]])
+            q[IM, IM] = c.q_payload * dt
+            q[ICT, ICT] = c.q_ln_ct * dt
         q[ICP, ICP] = c.q_ln_cp * dt
         q[IEM, IEM] = c.q_eta_m * dt
         q[IG, IG] = c.q_gain * dt
@@ -248,8 +253,9 @@ class Estimator:
         c, cyl, fl = self.cfg, self.p.cylinder, self.p.fluid
         m = b.mean
         cnt = np.maximum(b.count, 1)
+        pump_only = c.circuit == "pump"
         if not self.started:
-            if not math.isfinite(m[CH["x_m"]]):
+            if not pump_only and not math.isfinite(m[CH["x_m"]]):
                 return None
             self._init(b)
         dt = b.t_mid_s - self.t_last
@@ -275,12 +281,12 @@ class Estimator:
         rejected: list[str] = []
         x = self.x
         stroke = cyl.stroke_m
-        z = m[CH["x_m"]]
+        z = m[CH["x_m"]] if not pump_only else math.nan
         x_now = z if math.isfinite(z) else x[IX]
         at_stop = x_now < c.stop_margin_m or x_now > stroke - c.stop_margin_m
 
         # 0. on an end stop the piston stands still (the stop's compliance is microns)
-        if at_stop:
+        if at_stop and not pump_only:
             H = np.zeros(8)
             H[IV] = 1.0
             self._update("stop", 0.0 - self.x[IV], H, c.sigma_v_stop_m_s**2, (), math.inf)
@@ -297,7 +303,7 @@ class Estimator:
                 rejected.append("x")
 
         # 2. cap pressure through Eq. (3)
-        z = m[CH["p_cyl_pa"]]
+        z = m[CH["p_cyl_pa"]] if not pump_only else math.nan
         if math.isfinite(z) and not at_stop:
             x = self.x
             g = self.p.load.gravity_m_per_s2
@@ -341,7 +347,7 @@ class Estimator:
                 rejected.append("tq_shaft")
 
         # 5. continuity while the valve is closed: Eqs. (1)+(2) with Q_A = 0
-        p_a = m[CH["p_cyl_pa"]]
+        p_a = m[CH["p_cyl_pa"]] if not pump_only else math.nan
         dpdt, s_dpdt = self._dpdt(b.t_s, p_a)
         informative = False
         closed = abs(valve) < c.closed_cmd and (b.t_s - self._t_valve_change) > c.settle_s
