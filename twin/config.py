@@ -3,9 +3,10 @@
 Sections ``[cylinder]``, ``[pump]``, ... are ``twin.params`` (see there). Twin sections:
 ``[twin]`` (``TwinConfig``: baseline learning time, stale timeout, clock), ``[envelope]``
 (tolerances, zones, leakage multiples), ``[estimator]`` (noise levels, gates), ``[blocks]``
-(averaging). Keys carry units where they have one (``temp_warn_c = 55``,
-``pressure_alarm_bar = 210``, ``eff_debounce_s = 5``); two-element ranges are lists
-(``map_t_range_c = [30, 70]``). Every bad key or value is one line naming the file and key.
+(averaging), ``[verdicts]`` (per-cycle efficiency verdicts, ``twin.verdicts``). Keys carry
+units where they have one (``temp_warn_c = 55``, ``pressure_alarm_bar = 210``,
+``eff_debounce_s = 5``); two-element ranges are lists (``map_t_range_c = [30, 70]``).
+Every bad key or value is one line naming the file and key.
 """
 
 from __future__ import annotations
@@ -21,9 +22,10 @@ from .estimator import EstimatorConfig
 from .params import ConfigError, Params, params_from_dict
 from .service import TwinConfig
 from .units import dimension, split_unit, to_si
+from .verdicts import VerdictConfig
 
 TWIN_SECTIONS = {"twin": None, "envelope": EnvelopeConfig, "estimator": EstimatorConfig,
-                 "blocks": BlockConfig}
+                 "blocks": BlockConfig, "verdicts": VerdictConfig}
 _SIGNED = {"temp_warn_c", "temp_alarm_c", "map_t_range_c", "stuck_exempt"}
 _CHOICES = {"clock": ("seq", "sender"), "circuit": ("actuator", "pump")}
 _EDGE_SENSORS = ("p_pump", "p_cyl", "p_tank", "x", "q_pump", "valve_cmd", "t_oil", "n_shaft",
@@ -102,7 +104,8 @@ def config_from_dict(doc: dict[str, Any], where: str = "<config>") -> tuple[Para
         if name == "twin":
             cfg = _fill(cfg, table, where, name)
         else:
-            attr = {"envelope": "envelope", "estimator": "estimator", "blocks": "block"}[name]
+            attr = {"envelope": "envelope", "estimator": "estimator", "blocks": "block",
+                    "verdicts": "verdicts"}[name]
             cfg = replace(cfg, **{attr: _fill(getattr(cfg, attr), table, where, name)})
     e = cfg.envelope
     if e.temp_alarm_c < e.temp_warn_c or e.pressure_alarm_pa < e.pressure_warn_pa \

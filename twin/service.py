@@ -19,6 +19,7 @@ from .envelope import EnvelopeConfig, EnvelopeMonitor, Event
 from .estimator import Baseline, Estimate, Estimator, EstimatorConfig
 from .params import Params
 from .sample import Sample
+from .verdicts import CycleVerdicts, VerdictConfig
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,8 @@ class TwinConfig:
     # "seq": sample time from the sequence counter (t0 + n * sample period), immune to bus and
     # playback timing jitter, so a live run and a replay agree; "sender": the samples' own time.
     clock: str = "seq"
+    # per-cycle efficiency verdicts of a machine repeating a load cycle (off unless cycle_s > 0)
+    verdicts: VerdictConfig = field(default_factory=VerdictConfig)
 
 
 @dataclass
@@ -108,6 +111,9 @@ class ActuatorTwin:
         self._u0 = 0
         self._raw_last: tuple[float, float] | None = None
         self._pending_events: list[Event] = []
+        self.verdicts = (CycleVerdicts(name, params.efficiency, params.fluid, config.envelope.eff_tol,
+                                       config.verdicts) if config.verdicts.cycle_s > 0 else None)
+        self._last_block = None
 
     def feed_arrays(self, seq: np.ndarray, t_s: np.ndarray, values: np.ndarray,
                     faulty: np.ndarray | None = None, clock: str | None = None) -> list[Output]:
@@ -152,7 +158,15 @@ class ActuatorTwin:
         return self.feed_arrays(np.array([sample.seq]), np.array([sample.t_s]), vals, f)
 
     def flush(self) -> list[Output]:
-        return self._run(self.blocks.flush())
+        out = self._run(self.blocks.flush())
+        if self.verdicts is not None:  # the last cycle's verdict rides on the last output
+            final = self.verdicts.finish()
+            if final and out:
+                out[-1].events.extend(final)
+            elif final and self._last_block is not None:
+                out.append(Output(self.name, self._last_block, None, final, self.monitor.flags,
+                                  self.baseline.leak_coeff_40c, self.monitor.expected_eta_o))
+        return out
 
     def stale(self, t: float, is_stale: bool) -> list[Event]:
         return self.monitor.stale(t, is_stale)
@@ -168,6 +182,9 @@ class ActuatorTwin:
                 self.baseline.observe(est)
                 self.last_estimate = est
             events = resumed + self.monitor.update(b, est, self.baseline.leak_coeff_40c)
+            if self.verdicts is not None:
+                events += self.verdicts.update(b)
+            self._last_block = b
             self.blocks_done += 1
             out.append(Output(self.name, b, est, events, self.monitor.flags,
                               self.baseline.leak_coeff_40c, self.monitor.expected_eta_o))
@@ -179,6 +196,8 @@ class ActuatorTwin:
              "rejected": dict(sorted(self.rejects.items())),
              "alarms": {k: v for k, v in sorted(self.monitor.counts.items()) if v},
              "baseline_leak_coeff_40c": _f(self.baseline.leak_coeff_40c)}
+        if self.verdicts is not None:
+            d["cycles"] = self.verdicts.summary()
         if e is not None:
             d.update({"leak_coeff": _f(e.leak_coeff), "leak_coeff_40c": _f(e.leak_coeff_40c),
                       "payload_kg": _f(e.payload_kg), "eta_v": _f(e.eta_v), "eta_m": _f(e.eta_m),

@@ -1,0 +1,161 @@
+"""One efficiency verdict per load cycle: measured eta_o against the (calibrated) map.
+
+A machine that repeats a load cycle (the UCI test rig: 60 s) is judged cycle by cycle. In each
+block the twin measures the overall efficiency directly, Eqs. (4)-(6):
+
+    eta_o = P_h / P_in = p q / (tq n)
+
+and compares it with what the map of Eqs. (7)-(9) expects at that pressure and oil temperature.
+Only informative blocks count (``PointSelector``): flow delivered (``q >= q_min``), pressure in
+``[p_min, p_max]`` (below the relief valve's cracking pressure: while the relief is open its flow
+is not measured, so p q is not the pump's hydraulic power), steady (pressure and flow changed
+little since the previous block: accumulator charge and discharge transients are not the pump's
+steady efficiency). At the end of a cycle the mean departure eta_o - eta_map over its informative
+blocks is the cycle's statistic; it is flagged when below ``-eff_tol`` (the envelope's band, which
+``twin.calibration`` sets to a multiple of the healthy cycles' spread). Fewer than
+``min_informative`` informative blocks: the cycle is ``undetermined``.
+
+The cycle of a block is ``floor(t / cycle_s)`` of its sender time (the recording keeps the
+rig's cycle numbers in its time base). Pure computation: no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import physics as ph
+from .blocks import CH, Block
+from .envelope import Event
+from .params import EfficiencyMap, Fluid
+
+
+@dataclass(frozen=True)
+class VerdictConfig:
+    cycle_s: float = 0.0  # 0: no per-cycle verdicts
+    q_min_m3_per_s: float = 5e-3 / 60.0  # 5 L/min
+    p_min_pa: float = 100e5
+    p_max_pa: float = 180e5  # below the relief valve
+    dp_max_pa: float = 2e5  # change since the previous block
+    dq_max_m3_per_s: float = 0.3e-3 / 60.0
+    min_informative: int = 5
+    keep_list: int = 100000  # verdicts listed in the summary (the counts are always complete)
+
+
+@dataclass(frozen=True)
+class Point:
+    """One informative block: sender time, pressure, oil temperature, measured eta_o."""
+
+    t_s: float
+    p_pa: float
+    t_c: float
+    eta_o: float
+
+
+class PointSelector:
+    """Decides which blocks are informative and measures eta_o in them (Eqs. 4-6)."""
+
+    def __init__(self, config: VerdictConfig) -> None:
+        self.cfg = config
+        self._prev: tuple[float, float] | None = None
+
+    def feed(self, b: Block) -> Point | None:
+        c = self.cfg
+        m = b.mean
+        p, q = m[CH["p_pump_pa"]], m[CH["q_pump_m3_per_s"]]
+        t_c, tq, n = m[CH["t_oil_c"]], m[CH["tq_shaft_nm"]], m[CH["n_shaft_rad_per_s"]]
+        prev, self._prev = self._prev, (p, q)
+        if not all(math.isfinite(v) for v in (p, q, t_c, tq, n)) or prev is None:
+            return None
+        if not (q >= c.q_min_m3_per_s and c.p_min_pa <= p <= c.p_max_pa and tq * n > 0):
+            return None
+        if not (abs(p - prev[0]) <= c.dp_max_pa and abs(q - prev[1]) <= c.dq_max_m3_per_s):
+            return None
+        return Point(b.t_mid_s, float(p), float(t_c), float(ph.hydraulic_power(q, p) / (tq * n)))
+
+
+@dataclass(frozen=True)
+class VerdictEvent(Event):
+    """An ``Event`` of kind ``cycle_verdict`` with the cycle, its statistic and point count."""
+
+    cycle: int = -1
+    departure: float = math.nan
+    informative: int = 0
+
+    def as_dict(self) -> dict:
+        d = super().as_dict()
+        d["cycle"] = self.cycle
+        d["departure"] = None if not math.isfinite(self.departure) else round(self.departure, 6)
+        d["informative"] = self.informative
+        return d
+
+
+@dataclass
+class CycleVerdicts:
+    """One actuator's per-cycle verdicts: ``update(block)`` each block, ``finish()`` at the end."""
+
+    actuator: str
+    emap: EfficiencyMap
+    fluid: Fluid
+    eff_tol: float
+    config: VerdictConfig = field(default_factory=VerdictConfig)
+
+    def __post_init__(self) -> None:
+        self.selector = PointSelector(self.config)
+        self._cycle: int | None = None
+        self._dep: list[float] = []
+        self._eta: list[float] = []
+        self._exp: list[float] = []
+        self._t_last = math.nan
+        self.verdicts: list[dict] = []
+        self.counts = {"flagged": 0, "passed": 0, "undetermined": 0}
+
+    def expected(self, p_pa: float, t_c: float) -> float:
+        return float(ph.efficiency_map(p_pa, t_c, self.emap, self.fluid)[2])
+
+    def update(self, b: Block) -> list[Event]:
+        cyc = int(math.floor(b.t_mid_s / self.config.cycle_s))
+        out = []
+        if self._cycle is not None and cyc != self._cycle:
+            out += self.finish()
+        self._cycle = cyc
+        self._t_last = b.t_s
+        pt = self.selector.feed(b)
+        if pt is not None:
+            e = self.expected(pt.p_pa, pt.t_c)
+            self._eta.append(pt.eta_o)
+            self._exp.append(e)
+            self._dep.append(pt.eta_o - e)
+        return out
+
+    def finish(self) -> list[Event]:
+        """Close the current cycle (end of a cycle or of the stream): its verdict event."""
+        if self._cycle is None:
+            return []
+        n = len(self._dep)
+        cyc, self._cycle = self._cycle, None
+        if n >= self.config.min_informative:
+            dep = float(np.mean(self._dep))
+            eta, exp = float(np.mean(self._eta)), float(np.mean(self._exp))
+            state = "flagged" if dep < -self.eff_tol else "passed"
+            msg = (f"cycle {cyc}: eta_o {100 * eta:.1f} % vs map {100 * exp:.1f} % "
+                   f"({100 * dep:+.2f} pt, band {100 * self.eff_tol:.2f} pt, {n} s informative)")
+        else:
+            dep = eta = exp = math.nan
+            state = "undetermined"
+            msg = f"cycle {cyc}: {n} informative blocks, fewer than {self.config.min_informative}"
+        self._dep, self._eta, self._exp = [], [], []
+        self.counts[state] += 1
+        if len(self.verdicts) < self.config.keep_list:
+            self.verdicts.append({"cycle": cyc, "verdict": state,
+                                  "departure": None if math.isnan(dep) else round(dep, 6),
+                                  "informative": n})
+        sev = "alarm" if state == "flagged" else "info"
+        return [VerdictEvent(self._t_last, self.actuator, "cycle_verdict", state, sev, eta, exp,
+                             msg, cycle=cyc, departure=dep, informative=n)]
+
+    def summary(self) -> dict:
+        return {"cycle_s": self.config.cycle_s, "eff_tol": self.eff_tol, **self.counts,
+                "verdicts": self.verdicts}
