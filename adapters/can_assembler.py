@@ -5,7 +5,9 @@ Rules (``decode_block`` in ``can_block`` follows the same ones, vectorised):
 - Frames are checked in this order; the first reason that applies is counted in ``rejects`` and
   the frame is dropped: ``error_frame``, ``remote_frame``, ``fd_frame``, ``extended_id``,
   ``unknown_id`` (not an id of the contract), ``other_node`` (a contract id of another node),
-  ``twin_state`` (a TWIN_STATE frame: the twin's own output), ``wrong_length`` (not 8 bytes).
+  ``twin_state`` (a TWIN_STATE frame: the twin's own output), ``wrong_length`` (not 8 bytes),
+  ``bad_time`` (a NaN or infinite receive time: a damaged record; one would poison every later
+  clamped time).
 - ``time_backwards``: a frame older than the newest frame seen so far is counted and kept, with
   its time clamped to the newest time (samples stay in time order).
 - Each of the three streams (pressure, motion, drive) has its own 8-bit seq: a seq equal to the
@@ -43,7 +45,7 @@ _EMPTY: tuple = ()
 
 # reason names (stable strings)
 REASONS = ("error_frame", "remote_frame", "fd_frame", "extended_id", "unknown_id", "other_node",
-           "twin_state", "wrong_length", "time_backwards", "seq_repeat", "seq_skip", "fault_bit",
+           "twin_state", "wrong_length", "bad_time", "time_backwards", "seq_repeat", "seq_skip", "fault_bit",
            "out_of_range", "status_reserved", "half_sample", "drive_missing", "drive_stale")
 
 KIND_P, KIND_M, KIND_D = 0, 1, 2
@@ -179,6 +181,9 @@ class SampleAssembler:
             self.rejects["wrong_length"] += 1
             return _EMPTY
         t = msg.timestamp
+        if not math.isfinite(t):
+            self.rejects["bad_time"] += 1
+            return _EMPTY
         if t < self._last_t:
             self.rejects["time_backwards"] += 1
             t = self._last_t

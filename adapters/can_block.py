@@ -132,6 +132,9 @@ def decode_block(ids, data, dlc, timestamps, node: int, flags=None,
     wl = rest & (dlc != 8)
     rej["wrong_length"] += int(np.count_nonzero(wl))
     rest &= ~wl
+    bt = rest & ~np.isfinite(ts)
+    rej["bad_time"] += int(np.count_nonzero(bt))
+    rest &= ~bt
 
     idx = np.flatnonzero(rest)
     kind = np.full(len(idx), -1, np.int64)

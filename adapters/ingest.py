@@ -29,6 +29,8 @@ from .can_layout import BASE_IDS, NODE_MAX, NODE_MIN
 N_CH = len(SENSORS)
 # frame-level reasons decode_block counts for every node it is asked about: count them once
 _FRAME_LEVEL = ("error_frame", "remote_frame", "fd_frame", "extended_id", "unknown_id")
+_FRAME_FLAGS = (("is_error_frame", "error_frame"), ("is_remote_frame", "remote_frame"),
+                ("is_fd", "fd_frame"), ("is_extended_id", "extended_id"))
 
 
 @dataclass
@@ -123,12 +125,14 @@ class CanDecoder:
 
     def feed(self, msg) -> list[Sample]:
         self.frames += 1
-        if msg.is_error_frame:
-            self._rejects["error_frame"] += 1
-            return []
-        node = None if msg.is_extended_id else _node_of(msg.arbitration_id)
+        # the assembler's order of frame checks: error, remote, FD, extended, then the id
+        for flag, reason in _FRAME_FLAGS:
+            if getattr(msg, flag):
+                self._rejects[reason] += 1
+                return []
+        node = _node_of(msg.arbitration_id)
         if node is None:
-            self._rejects["extended_id" if msg.is_extended_id else "unknown_id"] += 1
+            self._rejects["unknown_id"] += 1
             return []
         if self.only is not None and node not in self.only:
             self._rejects["other_node"] += 1
@@ -183,11 +187,14 @@ def can_array_columns(ids, data, dlc, ts, flags, nodes: Iterable[int] | None = N
         for k, v in blk.rejects.items():
             if k == "other_node" or (k in _FRAME_LEVEL and i > 0):
                 continue
+            if not found and k not in _FRAME_LEVEL:  # NODE_MIN only stood in for the frame checks
+                continue
             rejects[k] += v
         if found and len(blk):
             cols.append(columns_from_block(blk))
     if nodes:
-        rejects["other_node"] += int(np.count_nonzero(ours & ~np.isin(nid, list(found))))
+        plain = ours if flags is None else ours & (np.asarray(flags) == 0)  # flagged: counted above
+        rejects["other_node"] += int(np.count_nonzero(plain & ~np.isin(nid, list(found))))
     return cols, rejects
 
 
