@@ -1,9 +1,14 @@
 """``hydrotwin record``: traffic of a bus into a recording, until SIGINT/SIGTERM or --duration.
 
 Sources and writers are looked up by what the address carries (``Address.kind`` / ``carries``):
-``SOURCES[kind](address)`` gives an object with ``recv(timeout) -> record | None`` and ``close()``;
-``WRITERS[carries](path, rotate_bytes=, rotate_s=, overwrite=)`` a writer with ``write(record)``
-and ``close()``. The CAN pair is registered here; a Zenoh source/writer registers the same way.
+``SOURCES[kind](address, args)`` gives an object with ``recv(timeout) -> record | None`` and
+``close()``; ``WRITERS[carries](path, rotate_bytes=, rotate_s=, overwrite=, header=)`` a writer
+with ``write(record)`` and ``close()``.
+
+- CAN: python-can frames (receive timestamps by the interface) into .log .log.gz .asc .blf .mf4.
+- Zenoh: every sample on the key expression as a raw ``ZenohRecord`` (``rt`` = receive time,
+  Unix s; key; payload bytes as received) into .jsonl / .jsonl.gz (``adapters.jsonl_recording``);
+  the session comes from the ``--zenoh-*`` options (default: loopback only, no scouting).
 """
 
 from __future__ import annotations
@@ -18,14 +23,18 @@ from ..address import Address, parse_address
 from ..can_bus import open_bus
 from ..can_recording import CanRecordingWriter
 from ..errors import UserError
+from ..zenoh_session import add_zenoh_arguments, options_from_args
 
-HELP = "Record a bus (CAN) into a file: .log .log.gz .asc .blf .mf4; rotation; stops cleanly."
+HELP = ("Record a bus into a file: CAN to .log .log.gz .asc .blf .mf4, Zenoh to .jsonl .jsonl.gz; "
+        "rotation; stops cleanly.")
 
 
 class CanSource:
     """Frames of a python-can bus."""
 
-    def __init__(self, addr: Address) -> None:
+    header: dict = {}
+
+    def __init__(self, addr: Address, args=None) -> None:
         self.bus = open_bus(addr)
 
     def recv(self, timeout: float):
@@ -35,19 +44,50 @@ class CanSource:
         self.bus.shutdown()
 
 
-SOURCES: dict[str, Callable[[Address], object]] = {"can": CanSource}
-WRITERS: dict[str, Callable[..., object]] = {"can": CanRecordingWriter}
+class ZenohSource:
+    """Raw Zenoh samples on a key expression, stamped with their receive time."""
+
+    def __init__(self, addr: Address, args=None) -> None:
+        from ..zenoh_telemetry import ZenohTelemetrySource
+
+        opts = options_from_args(args) if args is not None else None
+        self.key_expr = addr.key_expr
+        self.inner = ZenohTelemetrySource(opts, addr.key_expr)
+        self.header = {"source": "hydrotwin record", "key_expr": addr.key_expr}
+
+    def recv(self, timeout: float):
+        return self.inner.recv(timeout)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def _can_writer(path, *, header=None, **kw):
+    return CanRecordingWriter(path, **kw)
+
+
+def _zenoh_writer(path, *, header=None, **kw):
+    from ..jsonl_recording import JsonlRecordingWriter
+
+    return JsonlRecordingWriter(path, header=header, **kw)
+
+
+SOURCES: dict[str, Callable[..., object]] = {"can": CanSource, "zenoh": ZenohSource}
+WRITERS: dict[str, Callable[..., object]] = {"can": _can_writer, "zenoh": _zenoh_writer}
 
 
 def add_arguments(p) -> None:
     p.add_argument("--from", dest="source", required=True, metavar="ADDRESS",
-                   help="bus to record, e.g. can:socketcan:vcan0, can:virtual:bench")
-    p.add_argument("--out", required=True, metavar="FILE", help="recording; the suffix chooses the format")
+                   help="bus to record, e.g. can:socketcan:vcan0, can:virtual:bench, "
+                        "zenoh:hydraulics/**")
+    p.add_argument("--out", required=True, metavar="FILE", help="recording; the suffix chooses the format "
+                   "(CAN: .log .log.gz .asc .blf .mf4; Zenoh: .jsonl .jsonl.gz)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--rotate-size", type=float, metavar="MB", help="new segment FILE.001... every MB (10^6 bytes)")
     g.add_argument("--rotate-time", type=float, metavar="S", help="new segment every S seconds")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--overwrite", action="store_true", help="replace an existing FILE")
+    add_zenoh_arguments(p)
 
 
 def record(source, writer, *, stop: threading.Event, duration_s: float | None = None) -> int:
@@ -90,11 +130,12 @@ def run(args) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             old.append((sig, signal.signal(sig, lambda *_: stop.set())))
     try:
-        source = SOURCES[src.kind](src)
+        source = SOURCES[src.kind](src, args)
         try:
             writer = WRITERS[src.kind](
                 out.path, rotate_bytes=None if args.rotate_size is None else int(args.rotate_size * 1e6),
-                rotate_s=args.rotate_time, overwrite=args.overwrite)
+                rotate_s=args.rotate_time, overwrite=args.overwrite,
+                header=getattr(source, "header", None) or None)
             try:
                 n = record(source, writer, stop=stop, duration_s=args.duration)
             finally:
