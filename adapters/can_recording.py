@@ -326,6 +326,8 @@ class LogFileReader(_FileReader):
                                 out += d.decompress(rest)
                 else:
                     out = chunk
+                    if not chunk and offset == 0:
+                        self._damage(f"{self.path}@0", "empty file")
                 offset += len(chunk)
                 buf += out
                 *lines, buf = buf.split(b"\n")
@@ -623,12 +625,15 @@ def read_log_arrays(path: str | Path):
             try:  # the common line: (ts) iface iii#hex [R|T]
                 if len(parts) in (3, 4) and parts[0][:1] == b"(" and parts[0][-1:] == b")":
                     idh, sep, dh = parts[2].partition(b"#")
+                    tsb = parts[0][1:-1]
+                    # int()/float() also take "+1", "1_0", "nan", "1e3": the reader's regex does not
                     if (sep and len(idh) == 3 and len(dh) <= 16 and dh[:1] not in (b"#", b"R", b"r")
-                            and (len(parts) == 3 or parts[3] in (b"R", b"T"))):
+                            and (len(parts) == 3 or parts[3] in (b"R", b"T")) and idh.isalnum()
+                            and tsb[:1].isdigit() and tsb.replace(b".", b"", 1).isdigit()):
                         can_id = int(idh, 16)
                         d = bytes.fromhex(dh.decode("ascii"))
                         if can_id <= 0x7FF:
-                            t = float(parts[0][1:-1])
+                            t = float(tsb)
                             ts.append(t)
                             ids.append(can_id)
                             dl.append(len(d))
