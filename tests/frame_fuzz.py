@@ -45,13 +45,15 @@ def bench_frames(seconds: float = 2.0, node: int = 1, seed: int = 0, start: floa
     return out
 
 
-def junk_frame(rng: random.Random, t: float) -> can.Message:
-    """One random frame: any id (11 or 29 bit), length 0..8 or CAN FD, error/remote."""
+def junk_frame(rng: random.Random, t: float, nodes: tuple[int, ...] = ()) -> can.Message:
+    """One random frame: any id (11 or 29 bit), length 0..8 or CAN FD, error/remote. A third
+    carry an id of the contract (of one of ``nodes`` mostly, if given) with random data."""
     kind = rng.random()
     ext = rng.random() < 0.25
     aid = rng.getrandbits(29 if ext else 11)
     if rng.random() < 0.3:  # an id of the contract (some node), random payload
-        aid = rng.choice(list(_KINDS) + [LAYOUT[TWIN_STATE].base_id]) + rng.randrange(128)
+        node = rng.choice(nodes) if nodes and rng.random() < 0.95 else rng.randrange(128)
+        aid = rng.choice(list(_KINDS) + [LAYOUT[TWIN_STATE].base_id]) + node
         ext = rng.random() < 0.05
     if kind < 0.05:
         return can.Message(timestamp=t, is_error_frame=True, arbitration_id=aid, is_extended_id=ext)
@@ -66,10 +68,11 @@ def junk_frame(rng: random.Random, t: float) -> can.Message:
     return can.Message(timestamp=t, arbitration_id=aid, is_extended_id=ext, data=rng.randbytes(n))
 
 
-def reference_checks(msgs) -> tuple[Counter, int]:
-    """Independent reference of the frame checks: (frame-level reasons, kept drive frames)."""
+def reference_checks(msgs, last: dict | None = None) -> tuple[Counter, int]:
+    """Independent reference of the frame checks: (frame-level reasons, kept drive frames).
+    ``last`` (node, stream) -> seq carries the state across calls."""
     rej: Counter = Counter()
-    last: dict[tuple[int, int], int] = {}
+    last = {} if last is None else last
     kept_drive = 0
     for m in msgs:
         if m.is_error_frame:
