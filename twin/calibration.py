@@ -52,7 +52,7 @@ class CalibrationRefused(ValueError):
 
 @dataclass(frozen=True)
 class FitConfig:
-    band_k: float = 4.0  # eff_tol = band_k robust sigmas of the residual
+    band_k: float = 6.0  # eff_tol = band_k robust sigmas of the per-cycle residual (tails are not Gaussian)
     min_points: int = 20
     min_groups: int = 5  # cycles needed for a band of per-cycle means
     p_spread_min_pa: float = 5e5  # 5th-95th percentile range
