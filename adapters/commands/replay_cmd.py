@@ -82,3 +82,9 @@ def print_result(summary: dict, out=sys.stdout) -> None:
             return format(v, fmt) if v is not None else "-"
         print(f"{name:<14} {g('leak_coeff_40c', '>16.3e')} {ratio:>10} {g('payload_kg', '>10.1f')} "
               f"{g('eta_v', '>6.3f')} {g('eta_m', '>6.3f')} {g('eta_o', '>6.3f')}  {alarms}", file=out)
+    for name, a in summary["actuators"].items():
+        c = a.get("cycles")
+        if c:
+            print(f"{name}: cycle verdicts: {c['flagged']} flagged, {c['passed']} passed, "
+                  f"{c['undetermined']} undetermined (band {100 * c['eff_tol']:.2f} %-points)",
+                  file=out)
