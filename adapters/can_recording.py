@@ -24,7 +24,6 @@ import gzip
 import io
 import os
 import re
-import struct
 import threading
 import time
 import zlib

@@ -74,6 +74,15 @@ class CanLiveSource:
         _say(f"{self.address}: bus back")
         return None
 
+    def send(self, msg) -> None:
+        """Send on the same bus (TWIN_STATE back onto the bus the telemetry came from)."""
+        if self.bus is None:
+            raise OSError(f"{self.address}: bus is down")
+        self.bus.send(msg)
+
+    def shutdown(self) -> None:
+        self.close()
+
     def close(self) -> None:
         self.closed = True
         if self.bus is not None:

@@ -61,7 +61,7 @@ STATE = ("x_m", "v", "a", "payload", "ln_ct40", "ln_cp40", "eta_m", "flow_gain")
 IX, IV, IA, IM, ICT, ICP, IEM, IG = range(8)
 MEAS = ("stop", "x", "p_cyl", "q_pump", "tq_shaft", "continuity")
 # variance a state is re-opened to when its measurement disagrees persistently
-RESET_VAR = {IX: 1e-4, IV: 0.1, IA: 10.0, IM: 300.0**2, ICT: 2.0**2, ICP: 1.0**2,
+RESET_VAR = {IX: 1e-4, IV: 0.1, IA: 10.0, IM: 300.0**2, ICT: 1.0**2, ICP: 1.0**2,
              IEM: 0.05**2, IG: 0.02**2}
 
 
@@ -78,19 +78,22 @@ class EstimatorConfig:
     sigma_cont_m3_s: float = 2e-8  # continuity model error while the valve is closed
     jerk_psd: float = 500.0  # (m/s^3)^2 / Hz
     q_payload: float = 10.0**2  # kg^2/s
-    q_ln_ct: float = 0.03**2  # 1/s
+    q_ln_ct: float = 0.1**2  # 1/s: a 10 s gap between holds re-opens it by about 30 %
     q_ln_cp: float = 0.01**2
     q_eta_m: float = 0.001**2
     q_gain: float = 1e-4**2
     gate: float = 25.0  # NIS threshold (5 sigma)
     gate_x: float = 400.0  # position: block means are robust already; transients are large
+    gate_continuity: float = 100.0  # spikes are gone from block means; a leak's change is not one
     gate_reset: int = 15  # consecutive rejections that mean the plant changed
     settle_s: float = 0.3  # after a valve change, before continuity is trusted
     closed_cmd: float = 0.005  # |valve command| below this is closed
     stop_margin_m: float = 1.5e-3
     sigma_v_stop_m_s: float = 0.02e-3
+    stop_force_margin: float = 0.15  # the cap force must exceed (or fall short of) the weight by this
     min_p_torque_pa: float = 20e5  # below this the torque says little about eta_m
     dpdt_blocks: int = 10  # blocks in the regression for dp_A/dt
+    max_log_step: float = 0.7  # largest change of ln C per update
     init_sigma_payload_kg: float = 200.0
     # "actuator": pump, valve and cylinder; "pump": a pump circuit without the cylinder (a test
     # rig): the cylinder states are frozen and only the pump's equations (3, 4) are used
@@ -103,6 +106,7 @@ class Estimate:
 
     t_s: float
     x_m: float
+    x_sigma_m: float
     v_m_per_s: float
     payload_kg: float
     payload_sigma_kg: float
@@ -145,6 +149,7 @@ class Estimator:
         self._last_good = np.full(len(CH), np.nan)
         cyl, pump = params.cylinder, params.pump
         self.area = cyl.area_m2
+        self.cfg_block_period = 1e-3  # s per sample slot (blocks carry their sample count)
         self.d_per_rad = pump.displacement_m3_per_rev / (2.0 * math.pi)
 
     # -- helpers -------------------------------------------------------------------------
@@ -205,7 +210,12 @@ class Estimator:
             S = float(H @ PHt) + R
         self._reject_run[name] = 0
         K = PHt / S
-        self.x = self.x + K * y
+        dx = K * y
+        # a linearised step in a log state beyond one e-fold overshoots: take it in stages
+        big = max(abs(dx[ICT]), abs(dx[ICP]))
+        if big > self.cfg.max_log_step:
+            dx *= self.cfg.max_log_step / big
+        self.x = self.x + dx
         I_KH = np.eye(8) - np.outer(K, H)
         self.P = I_KH @ self.P @ I_KH.T + R * np.outer(K, K)
         self.P = 0.5 * (self.P + self.P.T)
@@ -229,24 +239,26 @@ class Estimator:
         if np.any(d <= 0):
             self.P += np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
 
-    def _dpdt(self, t: float, p: float) -> tuple[float, float]:
-        """Slope of the last blocks' cap pressure (least squares) and its 1-sigma noise."""
+    def _dpdt(self, t: float, p: float) -> tuple[float, float, float]:
+        """Slope of the last blocks' cap pressure (least squares), its 1-sigma noise, and the
+        mean pressure of the window: the slope belongs to the window's centre, and so does the
+        mean, which keeps a fast exponential decay (a big leak against a stop) unbiased."""
         h = self._p_hist
         if math.isfinite(p):
             h.append((t, p))
         n = self.cfg.dpdt_blocks
         del h[:-n]
         if len(h) < n:
-            return math.nan, math.nan
+            return math.nan, math.nan, math.nan
         ts = np.array([a for a, _ in h])
         ps = np.array([b for _, b in h])
         tc = ts - ts.mean()
         sxx = float(tc @ tc)
         if sxx <= 0:
-            return math.nan, math.nan
+            return math.nan, math.nan, math.nan
         slope = float(tc @ (ps - ps.mean())) / sxx
         sigma_block = self.cfg.sigma_p_pa / math.sqrt(20.0)
-        return slope, sigma_block / math.sqrt(sxx)
+        return slope, sigma_block / math.sqrt(sxx), float(ps.mean())
 
     # -- the step --------------------------------------------------------------------------
     def step(self, b: Block) -> Estimate | None:
@@ -283,7 +295,19 @@ class Estimator:
         stroke = cyl.stroke_m
         z = m[CH["x_m"]] if not pump_only else math.nan
         x_now = z if math.isfinite(z) else x[IX]
-        at_stop = x_now < c.stop_margin_m or x_now > stroke - c.stop_margin_m
+        # pinned on an end stop: near it, with the cap force pressing it there (so a piston
+        # that starts to creep off the top stop as its trapped pressure decays is not pinned)
+        p_cap = m[CH["p_cyl_pa"]]
+        weight = x[IM] * self.p.load.gravity_m_per_s2
+        if math.isfinite(p_cap):
+            up = p_cap * self.area
+            at_top = x_now > stroke - c.stop_margin_m and up > weight * (1 + c.stop_force_margin)
+            at_bottom = x_now < c.stop_margin_m and up < weight * (1 - c.stop_force_margin)
+        else:
+            at_top = x_now > stroke - c.stop_margin_m
+            at_bottom = x_now < c.stop_margin_m
+        at_stop = at_top or at_bottom
+        near_stop = x_now < c.stop_margin_m or x_now > stroke - c.stop_margin_m
 
         # 0. on an end stop the piston stands still (the stop's compliance is microns)
         if at_stop and not pump_only:
@@ -304,7 +328,7 @@ class Estimator:
 
         # 2. cap pressure through Eq. (3)
         z = m[CH["p_cyl_pa"]] if not pump_only else math.nan
-        if math.isfinite(z) and not at_stop:
+        if math.isfinite(z) and not near_stop:
             x = self.x
             g = self.p.load.gravity_m_per_s2
             B = cyl.damping_n_s_per_m
@@ -347,11 +371,13 @@ class Estimator:
                 rejected.append("tq_shaft")
 
         # 5. continuity while the valve is closed: Eqs. (1)+(2) with Q_A = 0
-        p_a = m[CH["p_cyl_pa"]] if not pump_only else math.nan
-        dpdt, s_dpdt = self._dpdt(b.t_s, p_a)
+        p_now = m[CH["p_cyl_pa"]] if not pump_only else math.nan
+        dpdt, s_dpdt, p_a = self._dpdt(b.t_s, p_now)
         informative = False
         closed = abs(valve) < c.closed_cmd and (b.t_s - self._t_valve_change) > c.settle_s
-        if closed and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5:
+        window_s = c.dpdt_blocks * b.expected * self.cfg_block_period
+        if (closed and (b.t_s - self._t_valve_change) > c.settle_s + window_s
+                and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5):
             x = self.x
             ct = math.exp(x[ICT]) * r_mu
             vol = cyl.dead_volume_m3 + self.area * x[IX]
@@ -361,7 +387,7 @@ class Estimator:
             H[IV] = -self.area
             H[ICT] = -ct * p_a
             R = (comp * s_dpdt) ** 2 + c.sigma_cont_m3_s**2 + (ct * c.sigma_p_pa) ** 2 / cnt[CH["p_cyl_pa"]]
-            informative = self._update("continuity", 0.0 - h, H, R, (ICT,))
+            informative = self._update("continuity", 0.0 - h, H, R, (ICT,), c.gate_continuity)
             if not informative:
                 rejected.append("continuity")
 
@@ -388,7 +414,7 @@ class Estimator:
         # d eta_o = eta_m d eta_v + eta_v d eta_m (independent to first order)
         s_eo = math.sqrt((em * s_ev) ** 2 + (eta_v * s_em) ** 2) if math.isfinite(eta_v) else math.nan
         return Estimate(
-            t_s=b.t_mid_s, x_m=float(x[IX]), v_m_per_s=float(x[IV]), payload_kg=float(x[IM]),
+            t_s=b.t_mid_s, x_m=float(x[IX]), x_sigma_m=math.sqrt(P[IX, IX]), v_m_per_s=float(x[IV]), payload_kg=float(x[IM]),
             payload_sigma_kg=math.sqrt(P[IM, IM]), leak_coeff=ct40 * r_mu, leak_coeff_40c=ct40,
             leak_log_sigma=math.sqrt(P[ICT, ICT]), pump_leak_coeff_40c=cp40, eta_v=eta_v,
             eta_v_sigma=s_ev, eta_m=float(em), eta_m_sigma=s_em, eta_o=eta_o, eta_o_sigma=s_eo,

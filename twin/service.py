@@ -54,37 +54,68 @@ class Output:
 
 
 class SeqUnwrapper:
-    """Wrapping sequence numbers to a monotonic count; duplicates and going back rejected."""
+    """Wrapping sequence numbers to a monotonic sample count.
 
-    def __init__(self, modulus: int) -> None:
+    A step of 1..``max_skip`` is taken as it comes (lost samples leave a gap). A repeat is
+    rejected (``seq_repeat``). Any other step is a jump: a sender restart or an outage, or one
+    corrupt counter. It is believed only when the next sample follows it (the jump's first
+    sample is given up, counted ``seq_jump``), so one bad counter cannot throw away the samples
+    after it. A believed jump is sized by the raw time gap (``period_s``): an 8-bit counter
+    cannot tell 300 lost samples from 44.
+    """
+
+    def __init__(self, modulus: int, period_s: float = 1e-3, max_skip: int = 32) -> None:
         self.modulus = modulus
+        self.period_s = period_s
+        self.max_skip = max_skip
         self.last: int | None = None
+        self.last_t = math.nan
         self.value = 0
+        self._candidate: tuple[int, float] | None = None
 
-    def push(self, seq: int) -> int | None:
-        """The unwrapped number, or None for a repeated or backwards sample."""
+    def _delta(self, a: int, b: int) -> int:
+        return (b - a) % self.modulus if self.modulus else b - a
+
+    def push(self, seq: int, t_raw: float = math.nan) -> int | str:
+        """The unwrapped number, or the reject reason ("seq_repeat", "seq_jump")."""
         if self.last is None:
-            self.last = seq
-            self.value = seq
+            self.last, self.last_t, self.value = seq, t_raw, seq
             return self.value
-        if self.modulus:
-            delta = (seq - self.last) % self.modulus
-            if delta == 0 or delta > self.modulus // 2:
-                return None
-        else:
-            delta = seq - self.last
-            if delta <= 0:
-                return None
-        self.last = seq
-        self.value += delta
-        return self.value
+        delta = self._delta(self.last, seq)
+        if 1 <= delta <= self.max_skip:
+            self._candidate = None
+            self.last, self.last_t = seq, t_raw
+            self.value += delta
+            return self.value
+        if delta == 0:
+            return "seq_repeat"
+        cand = self._candidate
+        if cand is not None and self._delta(cand[0], seq) == 1:
+            # confirmed: the stream really continues from the jump
+            gap = delta
+            if self.modulus and math.isfinite(t_raw) and math.isfinite(self.last_t):
+                n = round((t_raw - self.last_t) / self.period_s)
+                gap = delta + self.modulus * max(0, round((n - delta) / self.modulus))
+            self._candidate = None
+            self.last, self.last_t = seq, t_raw
+            self.value += max(gap, 1)
+            return self.value
+        self._candidate = (seq, t_raw)
+        return "seq_jump"
 
-    def push_many(self, seq: np.ndarray) -> np.ndarray:
-        """Vectorised ``push``: unwrapped numbers, -1 where a sample is rejected."""
+    def push_many(self, seq: np.ndarray, t_raw: np.ndarray | None = None,
+                  rejects: Counter | None = None) -> np.ndarray:
+        """``push`` over arrays: unwrapped numbers, -1 where a sample is rejected."""
         out = np.empty(len(seq), dtype=np.int64)
-        for i, s in enumerate(seq.tolist()):
-            u = self.push(int(s))
-            out[i] = -1 if u is None else u
+        ts = t_raw.tolist() if t_raw is not None else [math.nan] * len(seq)
+        for i, (s, t) in enumerate(zip(seq.tolist(), ts)):
+            u = self.push(int(s), t)
+            if isinstance(u, str):
+                out[i] = -1
+                if rejects is not None:
+                    rejects[u] += 1
+            else:
+                out[i] = u
         return out
 
 
@@ -101,7 +132,7 @@ class ActuatorTwin:
         self.baseline = Baseline(leak_coeff_40c=config.baseline_leak_40c if fixed else math.nan,
                                  learn_s=config.baseline_learn_s, fixed=fixed)
         self.monitor = EnvelopeMonitor(name, params.efficiency, params.fluid, config.envelope)
-        self.seq = SeqUnwrapper(config.seq_modulus)
+        self.seq = SeqUnwrapper(config.seq_modulus, config.block.sample_period_s)
         self.rejects: Counter[str] = Counter()
         self.samples = 0
         self.last_t = math.nan
@@ -119,11 +150,8 @@ class ActuatorTwin:
                     faulty: np.ndarray | None = None, clock: str | None = None) -> list[Output]:
         """Consecutive samples: raw ``seq`` (wrapping), sender time, (n, channels) values.
         ``clock`` overrides the configured time base for this source ("seq" or "sender")."""
-        u = self.seq.push_many(np.asarray(seq))
+        u = self.seq.push_many(np.asarray(seq), np.asarray(t_s, dtype=float), self.rejects)
         keep = u >= 0
-        n_bad = int(np.count_nonzero(~keep))
-        if n_bad:
-            self.rejects["seq_repeat"] += n_bad
         if not keep.any():
             return []
         t_raw = np.asarray(t_s, dtype=float)[keep]
@@ -229,18 +257,6 @@ class Twin:
             a = ActuatorTwin(name, self.params_for.get(name, self.params), cfg)
             self.actuators[name] = a
         return a
-
-    def _gap_events(self, t_raw: np.ndarray, t_twin: np.ndarray) -> None:
-        """Silences longer than ``stale_s`` inside the data (a replayed outage) become a stale
-        raise at its start plus ``stale_s`` and a clear when samples resume."""
-        if self._raw_last is not None:
-            t_raw = np.concatenate([[self._raw_last[0]], t_raw])
-            t_twin = np.concatenate([[self._raw_last[1]], t_twin])
-        self._raw_last = (float(t_raw[-1]), float(t_twin[-1]))
-        for g in np.flatnonzero(np.diff(t_raw) > self.config.stale_s):
-            gap = float(t_raw[g + 1] - t_raw[g])
-            self._pending_events += self.monitor.stale(float(t_twin[g]) + self.config.stale_s, True)
-            self._pending_events += self.monitor.stale(float(t_twin[g]) + gap, False)
 
     def feed(self, sample: Sample) -> list[Output]:
         return self.actuator(sample.actuator).feed(sample)

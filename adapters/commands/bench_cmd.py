@@ -7,12 +7,11 @@ import signal
 import sys
 import threading
 import time
-from pathlib import Path
 
 import can
 
-from twin.scenario import Scenario, parse_scenario
-from twin.scenarios import load_builtin, names
+
+from twin.scenarios import names
 from twin.sensor_faults import faults_of
 
 from ..address import Address, parse_address
@@ -20,8 +19,9 @@ from ..bench import Bench, CanEncoder, ZenohEncoder, run_bench
 from ..can_bus import open_bus
 from ..can_layout import NODE_MAX, NODE_MIN
 from ..can_recording import CanRecordingWriter
-from ..config_files import load_params, read_text
+from ..config_files import load_params
 from ..errors import UserError
+from ..scenario_files import load_scenario
 from ..jsonl_recording import JsonlRecordingWriter
 from ..truth_file import TruthWriter
 from ..zenoh_session import add_zenoh_arguments, options_from_args
@@ -63,16 +63,6 @@ def add_arguments(p) -> None:
     p.add_argument("--wait-subscriber", type=float, default=2.0, metavar="S",
                    help="Zenoh: wait up to S s for a matching subscriber before starting (default 2)")
     add_zenoh_arguments(p)
-
-
-def resolve_scenario(arg: str) -> Scenario:
-    """A built-in scenario by name, or a scenario TOML file by path."""
-    if arg in names():
-        return load_builtin(arg)
-    path = Path(arg)
-    if arg.endswith(".toml") or path.exists():
-        return parse_scenario(read_text(path, "scenario file"), str(path), name=path.stem)
-    raise UserError(f"unknown scenario '{arg}' (known: {', '.join(names())}; or give a .toml path)")
 
 
 def zenoh_key(addr: Address | None, actuator: str | None) -> str:
@@ -142,7 +132,7 @@ def run(args) -> int:
                         + ("(.log .log.gz .asc .blf .mf4)" if carries == "can" else "(.jsonl .jsonl.gz)"))
     key = zenoh_key(to, args.actuator) if carries == "zenoh" else None
 
-    scenario = resolve_scenario(args.scenario)
+    scenario = load_scenario(args.scenario)
     faults_of(scenario)  # validate [[sensor_fault]] before opening anything
     params = load_params(args.config)
     bench = Bench(params, scenario, seed=args.seed)

@@ -39,8 +39,11 @@ def add_arguments(p) -> None:
 class Service:
     """Receive threads -> bounded queue -> decode -> twin -> sinks; stale watchdog on wall time."""
 
-    def __init__(self, args) -> None:
+    def __init__(self, args, wall_watchdog: bool = True) -> None:
         self.args = args
+        # live: silence is judged on the wall clock; a simulation at full speed (demo) judges it
+        # on the data's own timestamps only (gaps inside the stream), as a replay does
+        self.wall_watchdog = wall_watchdog
         self.stop = threading.Event()
         self.twin = build_twin(args)
         self.session = None
@@ -58,21 +61,28 @@ class Service:
                 raise UserError(f"{a}: serve reads buses and topics; replay a recording with 'hydrotwin replay'")
         if any(a.kind == "zenoh" for a in addrs + targets):
             self.session = open_session(options_from_args(args)).__enter__()
-        sinks = build_file_sinks(args, self.twin, source="serve:" + ",".join(args.sources))
-        for t in targets:
-            if t.kind == "can":
-                from ..can_bus import open_bus
-                sinks.append(CanTwinStateSink(open_bus(str(t))))
-            else:
-                sinks.append(ZenohStateSink(self.session))
-        self.pipe = Pipeline(self.twin, sinks)
         if args.record:
             self.recorder = _open_recorder(args.record, addrs)
+        by_address = {}
         for a in addrs:
             src = CanLiveSource(str(a)) if a.kind == "can" else ZenohLiveSource(self.session, a.key_expr)
+            by_address[str(a)] = src
             self.sources.append(src)
             self.threads.append(ReceiveThread(str(a), src.recv, self.q, a.kind,
                                               on_record=self.recorder.write if self.recorder else None))
+        sinks = build_file_sinks(args, self.twin, source="serve:" + ",".join(args.sources))
+        for t in targets:
+            if t.kind == "can":
+                # back onto the bus the telemetry comes from: share it (one bus, one reconnect)
+                shared = by_address.get(str(t))
+                if shared is not None:
+                    sinks.append(CanTwinStateSink(shared, owns_bus=False))
+                else:
+                    from ..can_bus import open_bus
+                    sinks.append(CanTwinStateSink(open_bus(str(t))))
+            else:
+                sinks.append(ZenohStateSink(self.session))
+        self.pipe = Pipeline(self.twin, sinks)
 
     def run(self) -> dict:
         for th in self.threads:
@@ -90,7 +100,7 @@ class Service:
                 items = ([first] if first is not None else []) + drain(self.q)
                 self._process(items)
                 now = time.monotonic()
-                if now >= next_watch:
+                if self.wall_watchdog and now >= next_watch:
                     self._watchdog(now)
                     next_watch = now + 0.1
         finally:

@@ -5,17 +5,17 @@ from __future__ import annotations
 import io
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from twin.integrate import NewtonFailure
 from twin.plant import phase_names, simulate
-from twin.scenario import Scenario, parse_scenario
-from twin.scenarios import load_builtin, names
 
-from ..config_files import load_params, read_text
+from twin.scenarios import names
+
+from ..config_files import load_params
 from ..errors import UserError
+from ..scenario_files import load_scenario
 
 HELP = "simulate the actuator under a scenario and write the true state at 1 ms to CSV"
 
@@ -73,16 +73,6 @@ def add_arguments(p) -> None:
                    help="write every N-th 1 ms sample (default 1)")
 
 
-def resolve_scenario(arg: str) -> Scenario:
-    """A built-in scenario by name, or a scenario TOML file by path."""
-    if arg in names():
-        return load_builtin(arg)
-    path = Path(arg)
-    if arg.endswith(".toml") or path.exists():
-        return parse_scenario(read_text(path, "scenario file"), str(path), name=path.stem)
-    raise UserError(f"unknown scenario '{arg}' (known: {', '.join(names())}; or give a .toml path)")
-
-
 def write_csv(stream, arrays: dict[str, np.ndarray], every: int = 1, chunk: int = 20000) -> int:
     """Write the truth arrays as CSV (header + one row per kept sample); returns rows written."""
     header = ",".join(name for name, _, _ in COLUMNS) + ",phase\n"
@@ -102,7 +92,7 @@ def write_csv(stream, arrays: dict[str, np.ndarray], every: int = 1, chunk: int 
 
 
 def run(args) -> int:
-    scenario = resolve_scenario(args.scenario)
+    scenario = load_scenario(args.scenario)
     params = load_params(args.config)
     duration = scenario.duration_s if args.duration is None else args.duration
     if not duration > 0 or duration > 24 * 3600:
