@@ -20,9 +20,10 @@ motor's losses become part of what the twin calls pump efficiency. The speed is 
 (``ASSUMED_RPM``, a 4-pole induction motor on 50 Hz); eta_o = p q / (tq n) does not depend on it.
 
 Time and cycles: sample ``s`` of original cycle ``c`` has ``t = 60 c + s + 0.5`` (the per-second
-means belong to the middle of their second), ``seq = 60 c + s`` and an extra ``cycle`` key (the
-decoder ignores unknown keys and keeps the sample). The shared half of the data holds every
-other cycle, so the recording has a 60 s silence between cycles. The labels (``profile.txt``)
+means belong to the middle of their second) and an extra ``cycle`` key (the decoder ignores
+unknown keys and keeps the sample); ``seq`` counts the samples written (the sender's counter:
+no sample is lost between them). The shared half of the data holds every other cycle, so the
+recording has a 60 s silence between cycles. The labels (``profile.txt``)
 are never written into the telemetry: ``write_labels`` puts them in a separate CSV.
 """
 
@@ -129,14 +130,15 @@ def read_rig(directory: str | Path) -> RigData:
     return RigData(cycles, mats["PS1"], mats["FS1"], mats["EPS1"], mats["TS1"], labels)
 
 
-def cycle_samples(rig: RigData, row: int, rpm: float = ASSUMED_RPM) -> list[dict]:
-    """The 60 telemetry objects of one cycle (edge units, as the Zenoh contract has them)."""
+def cycle_samples(rig: RigData, row: int, rpm: float = ASSUMED_RPM, seq0: int = 0) -> list[dict]:
+    """The 60 telemetry objects of one cycle (edge units, as the Zenoh contract has them);
+    ``seq0`` is the sequence number of its first sample."""
     c = int(rig.cycles[row])
     omega = rpm * 2.0 * math.pi / 60.0
     out = []
     for s in range(CYCLE_S):
         out.append({
-            "seq": c * CYCLE_S + s,
+            "seq": seq0 + s,
             "t": round(c * CYCLE_S + s + 0.5, 6),
             "p_pump_bar": round(float(rig.ps1_bar[row, s]), 5),
             "q_pump_lpm": round(float(rig.fs1_lpm[row, s]), 6),
@@ -169,8 +171,8 @@ def write_recording(rig: RigData, out: str | Path, *, rpm: float = ASSUMED_RPM,
               "channels": {"p_pump_bar": "PS1", "q_pump_lpm": "FS1", "t_oil_c": "TS1",
                            "tq_nm": "EPS1"}}
     with JsonlRecordingWriter(out, header=header, overwrite=overwrite) as w:
-        for r in rows:
-            objs = cycle_samples(rig, int(r), rpm)
+        for i, r in enumerate(rows):
+            objs = cycle_samples(rig, int(r), rpm, seq0=i * CYCLE_S)
             payload = json.dumps(objs, separators=(",", ":"), allow_nan=False).encode()
             w.write_raw(objs[-1]["t"], key, payload)
     return len(rows)

@@ -65,7 +65,7 @@ def test_import_keeps_cycles_and_values_and_never_the_labels(tmp_path):
     for k, s in enumerate(samples):
         row, sec = rows[k // 60], k % 60
         cyc = int(rig.cycles[row])
-        assert objs[k]["cycle"] == cyc and math.floor(s.t_s / 60) == cyc and s.seq == 60 * cyc + sec
+        assert objs[k]["cycle"] == cyc and math.floor(s.t_s / 60) == cyc and s.seq == k
         assert s.p_pump_pa == pytest.approx(rig.ps1_bar[row, sec] * 1e5, abs=1)
         assert s.q_pump_m3_per_s == pytest.approx(rig.fs1_lpm[row, sec] / 60000, abs=1e-10)
         assert s.t_oil_c == pytest.approx(rig.ts1_c[row, sec], abs=1e-3)
