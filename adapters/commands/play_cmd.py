@@ -31,6 +31,7 @@ from ..zenoh_session import add_zenoh_arguments, options_from_args
 HELP = ("Play a recording onto a bus or Zenoh, in real time or faster: CAN (.log .log.gz .asc "
         ".blf .mf4) to can:..., Zenoh (.jsonl .jsonl.gz) to zenoh:<key, expression or template>.")
 _TEMPLATE_FIELDS = ("key", "machine", "actuator")
+LINGER_S = 0.5  # Zenoh: wait after the last put before closing the session
 
 
 def add_arguments(p) -> None:
@@ -211,6 +212,10 @@ def _run_zenoh(args, src) -> int:
                       file=sys.stderr)
             counts = play_zenoh(zenoh_records(src.path, damage), sink.put_raw, keys,
                                 speed=None if args.fast else args.speed, stop=stop)
+            # closing the session at once can drop puts still queued in its transport (seen on
+            # a loaded machine with --fast): give them a moment to leave
+            if counts["sent"] and not stop.is_set():
+                stop.wait(LINGER_S)
     finally:
         for sig, h in old:
             signal.signal(sig, h)
