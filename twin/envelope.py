@@ -39,7 +39,9 @@ class EnvelopeConfig:
     temp_warn_c: float = 55.0
     temp_alarm_c: float = 65.0
     temp_hysteresis_c: float = 2.0
-    temp_debounce_s: float = 0.5
+    temp_debounce_s: float = 0.3
+    temp_smoothing_s: float = 0.5  # oil temperature is judged on a 0.5 s average: sensor noise
+                                   # must not reset the debounce while the oil warms slowly
     pressure_warn_pa: float = 200e5
     pressure_alarm_pa: float = 210e5
     pressure_hysteresis_pa: float = 5e5
@@ -128,6 +130,7 @@ class EnvelopeMonitor:
         self.sensor = {name: Debounced(0.0, c.sensor_clear_s) for name in SENSORS}
         self.stale_active = False
         self._t_last = math.nan
+        self._t_smooth = math.nan
         self.expected_eta_o = math.nan
         self.counts = {k: 0 for k in KINDS}
 
@@ -191,7 +194,13 @@ class EnvelopeMonitor:
                                        0.0, msg, sensor=_label(name)))
 
         p = block.mean[SENSORS.index("p_pump_pa")]
-        temp = block.mean[SENSORS.index("t_oil_c")]
+        t_raw = block.mean[SENSORS.index("t_oil_c")]
+        if math.isfinite(t_raw):
+            if not math.isfinite(self._t_smooth):
+                self._t_smooth = t_raw
+            a = min(1.0, dt / c.temp_smoothing_s) if c.temp_smoothing_s > 0 else 1.0
+            self._t_smooth += a * (t_raw - self._t_smooth)
+        temp = self._t_smooth if math.isfinite(t_raw) else math.nan
         if math.isfinite(temp):
             for sev, lim in (("warning", c.temp_warn_c), ("alarm", c.temp_alarm_c)):
                 d = self.temp[sev]

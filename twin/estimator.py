@@ -106,7 +106,6 @@ class Estimate:
 
     t_s: float
     x_m: float
-    x_sigma_m: float
     v_m_per_s: float
     payload_kg: float
     payload_sigma_kg: float
@@ -128,6 +127,7 @@ class Estimate:
     loaded: bool
     informative_hold: bool  # the continuity equation was applied this block
     rejected: tuple[str, ...] = ()
+    x_sigma_m: float = math.nan
 
 
 class Estimator:
