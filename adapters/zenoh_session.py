@@ -52,6 +52,8 @@ DEFAULT_TLS_LISTEN = ("tls/127.0.0.1:0",)
 # a suggested rendezvous on loopback: the serving side listens here, the others connect here
 LOCAL_ENDPOINT = "tcp/127.0.0.1:7447"
 LOOPBACK_HOSTS = ("127.", "[::1]", "localhost")
+# connect/retry default (Zenoh 1.x: period_init_ms 1000, period_max_ms 4000, factor 2)
+RECONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 
 
 @dataclass(frozen=True, slots=True)
@@ -158,6 +160,10 @@ def zenoh_config(options: SessionOptions, *, warn=None):
     # twin and the bench may start in either order
     if get("connect/exit_on_failure") is None:
         put("connect/exit_on_failure", {"peer": False, "router": False, "client": True})
+    # a lost router or peer is retried every 0.25 s doubling to 1 s (Zenoh's default 1 s doubling
+    # to 4 s could leave a client without its restarted router for up to 4 s)
+    if get("connect/retry") is None:
+        put("connect/retry", dict(RECONNECT_RETRY))
     for key, value in _security_settings(options):
         put(key, value)
     for line in unsafe_settings(cfg):
