@@ -294,8 +294,10 @@ def parse_log_line(line: str) -> can.Message:
 class LogFileReader(_FileReader):
     """candump ``.log`` / ``.log.gz``, parsed line by line: a bad line is reported and skipped."""
 
-    def _lines(self) -> Iterator[tuple[int, bytes, bool]]:
-        """(line number, line bytes, complete?) — gzip decoded in chunks to locate damage."""
+    def _blocks(self, chunk_bytes: int = _CHUNK) -> Iterator[tuple[int, bytes, bool]]:
+        """(number of the first line, text of whole lines without the last newline, True) per
+        chunk read, then (line number, incomplete last line, False) if the file ends inside a
+        line — gzip decoded in chunks to locate damage."""
         gz = self.path.name.lower().endswith(".gz")
         with open(self.path, "rb") as f:
             d = zlib.decompressobj(16 + zlib.MAX_WBITS) if gz else None
@@ -303,7 +305,7 @@ class LogFileReader(_FileReader):
             lineno = 0
             offset = 0
             while True:
-                chunk = f.read(_CHUNK)
+                chunk = f.read(chunk_bytes)
                 if d is not None:
                     if not chunk:
                         if not d.eof:
@@ -329,14 +331,25 @@ class LogFileReader(_FileReader):
                         self._damage(f"{self.path}@0", "empty file")
                 offset += len(chunk)
                 buf += out
-                *lines, buf = buf.split(b"\n")
-                for line in lines:
-                    lineno += 1
-                    yield lineno, line, True
+                cut = buf.rfind(b"\n")
+                if cut >= 0:
+                    text, buf = buf[:cut], buf[cut + 1:]
+                    yield lineno + 1, text, True
+                    lineno += text.count(b"\n") + 1
                 if not chunk:
                     break
             if buf:
                 yield lineno + 1, buf, False
+
+    def _lines(self) -> Iterator[tuple[int, bytes, bool]]:
+        """(line number, line bytes, complete?)."""
+        for first, text, complete in self._blocks():
+            if not complete:
+                yield first, text, False
+                continue
+            for i, line in enumerate(text.split(b"\n")):
+                yield first + i, line, True
+
 
     def __iter__(self) -> Iterator[can.Message]:
         for lineno, raw, complete in self._lines():
@@ -596,68 +609,139 @@ def read_recording(path: str | Path) -> tuple[list[can.Message], list[Damage]]:
     return list(r), r.damage
 
 
+_HEX_LUT = None
+
+
+def _hex_lut():
+    import numpy as np
+
+    global _HEX_LUT
+    if _HEX_LUT is None:
+        lut = np.full(256, 255, np.uint8)
+        for i, ch in enumerate(b"0123456789abcdef"):
+            lut[ch] = i
+        for i, ch in enumerate(b"ABCDEF"):
+            lut[ch] = 10 + i
+        _HEX_LUT = lut
+    return _HEX_LUT
+
+
+def _parse_fixed(arr, starts, L):
+    """Vectorised parse of candump lines that all have length ``L`` and the layout of the first
+    one: ``(secs.frac) iface iii#hexdata[ R|T]``. Returns (ok mask, ts, ids, data[n,8], dlc);
+    rows that do not match exactly are left to the line-by-line parser."""
+    import numpy as np
+
+    n = len(starts)
+    first = bytes(arr[starts[0]:starts[0] + L])
+    close = first.find(b")")
+    dot = first.find(b".", 0, close)
+    sp1 = first.find(b" ", close)
+    sp2 = first.find(b" ", sp1 + 1)
+    hsh = first.find(b"#", sp2)
+    suffix = 2 if first[-2:] in (b" R", b" T") else 0
+    ndata = L - suffix - hsh - 1
+    if (first[:1] != b"(" or close < 0 or dot < 2 or sp1 != close + 1 or sp2 < 0
+            or hsh - sp2 - 1 != 3 or ndata % 2 or ndata > 16 or first[hsh + 1:hsh + 2] in (b"#", b"R", b"r")
+            or close - dot - 1 < 1):
+        return np.zeros(n, bool), None, None, None, None
+    M = arr[starts[:, None] + np.arange(L)[None, :]]
+    ok = (M[:, 0] == 40) & (M[:, close] == 41) & (M[:, dot] == 46) & (M[:, sp1] == 32) \
+        & (M[:, sp2] == 32) & (M[:, hsh] == 35)
+    if sp2 - sp1 > 1:
+        ok &= (M[:, sp1 + 1:sp2] > 32).all(axis=1)
+    else:
+        ok &= False
+    if suffix:
+        ok &= (M[:, L - 2] == 32) & ((M[:, L - 1] == 82) | (M[:, L - 1] == 84))
+    digits = np.concatenate([M[:, 1:dot], M[:, dot + 1:close]], axis=1).astype(np.int64) - 48
+    ok &= ((digits >= 0) & (digits <= 9)).all(axis=1)
+    lut = _hex_lut()
+    hexes = lut[M[:, sp2 + 1:hsh]]
+    dat = lut[M[:, hsh + 1:hsh + 1 + ndata]]
+    ok &= (hexes < 16).all(axis=1) & (dat < 16).all(axis=1)
+    nd = digits.shape[1]
+    if nd > 17:  # beyond what int64 holds exactly: leave to the line parser
+        return np.zeros(n, bool), None, None, None, None
+    weights = 10 ** np.arange(nd - 1, -1, -1, dtype=np.int64)
+    whole = (np.clip(digits, 0, 9) * weights).sum(axis=1)
+    ts = whole.astype(np.float64) / float(10 ** (close - dot - 1))  # = float("secs.frac")
+    ids = (hexes.astype(np.int64) * np.array([256, 16, 1])).sum(axis=1)
+    ok &= ids <= 0x7FF
+    data = np.zeros((n, 8), np.uint8)
+    nb = ndata // 2
+    if nb:
+        data[:, :nb] = (dat[:, 0::2] << 4) | dat[:, 1::2]
+    return ok, ts, ids, data, np.full(n, nb, np.int64)
+
+
 def read_log_arrays(path: str | Path):
     """Fast path for replay: a candump ``.log``/``.log.gz`` (and its segments) straight into the
     arrays of ``can_block.decode_block``: ``(ids, data[N,8], dlc, timestamps, flags), damage``.
-    Same lines accepted and same damage as :class:`LogFileReader`, without ``can.Message``s."""
+    Same lines accepted and same damage as :class:`LogFileReader`: lines of the common shape are
+    parsed all at once with numpy, the rest line by line, in file order."""
     import numpy as np
 
     from .can_block import FLAG_ERROR, FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE
     if can_format(path) not in ("log", "log.gz"):
         raise UserError(f"{path}: read_log_arrays reads .log / .log.gz only")
-    ts: list[float] = []
-    ids: list[int] = []
-    dl: list[int] = []
-    fl: list[int] = []
-    buf = bytearray()
+    parts: list[tuple] = []  # (ids, data, dlc, ts, flags) per chunk, in order
     damage: list[Damage] = []
-    zero8 = bytes(8)
     for p in segment_paths(path):
         r = LogFileReader(p)
-        for lineno, raw, complete in r._lines():
+        for first, text, complete in r._blocks(4 << 20):
             if not complete:
-                r._damage(f"{p}:{lineno}", "truncated last line (no newline)")
+                r._damage(f"{p}:{first}", "truncated last line (no newline)")
                 continue
-            parts = raw.split()
-            if not parts:
-                continue
-            try:  # the common line: (ts) iface iii#hex [R|T]
-                if len(parts) in (3, 4) and parts[0][:1] == b"(" and parts[0][-1:] == b")":
-                    idh, sep, dh = parts[2].partition(b"#")
-                    tsb = parts[0][1:-1]
-                    # int()/float() also take "+1", "1_0", "nan", "1e3": the reader's regex does not
-                    if (sep and len(idh) == 3 and len(dh) <= 16 and dh[:1] not in (b"#", b"R", b"r")
-                            and (len(parts) == 3 or parts[3] in (b"R", b"T")) and idh.isalnum()
-                            and tsb[:1].isdigit() and tsb.replace(b".", b"", 1).isdigit()):
-                        can_id = int(idh, 16)
-                        d = bytes.fromhex(dh.decode("ascii"))
-                        if can_id <= 0x7FF:
-                            t = float(tsb)
-                            ts.append(t)
-                            ids.append(can_id)
-                            dl.append(len(d))
-                            fl.append(0)
-                            buf += d + zero8[len(d):]
-                            continue
-            except (ValueError, UnicodeDecodeError):
-                pass
-            try:
-                m = parse_log_line(raw.decode("ascii").strip())
-            except UnicodeDecodeError:
-                r._damage(f"{p}:{lineno}", "not ASCII text")
-                continue
-            except ValueError as exc:
-                r._damage(f"{p}:{lineno}", str(exc))
-                continue
-            d = bytes(m.data or b"")[:8]
-            ts.append(m.timestamp)
-            ids.append(m.arbitration_id)
-            dl.append(len(m.data or b"") if not m.is_remote_frame else m.dlc)
-            fl.append((FLAG_EXTENDED if m.is_extended_id else 0) | (FLAG_REMOTE if m.is_remote_frame else 0)
-                      | (FLAG_ERROR if m.is_error_frame else 0) | (FLAG_FD if m.is_fd else 0))
-            buf += d + zero8[len(d):]
+            arr = np.frombuffer(text + b"\n", np.uint8)
+            nl = np.flatnonzero(arr == 10)
+            starts = np.r_[0, nl[:-1] + 1]
+            lengths = nl - starts
+            n = len(starts)
+            ok = np.zeros(n, bool)
+            ts = np.zeros(n)
+            ids = np.zeros(n, np.int64)
+            data = np.zeros((n, 8), np.uint8)
+            dlc = np.zeros(n, np.int64)
+            fl = np.zeros(n, np.uint8)
+            for L in np.unique(lengths):
+                if L < 10:
+                    continue
+                sel = np.flatnonzero(lengths == L)
+                o, t_, i_, d_, c_ = _parse_fixed(arr, starts[sel], int(L))
+                if t_ is None or not o.any():
+                    continue
+                s2 = sel[o]
+                ok[s2] = True
+                ts[s2], ids[s2], data[s2], dlc[s2] = t_[o], i_[o], d_[o], c_[o]
+            # everything else, one line at a time (same checks and damage as the reader)
+            for k in np.flatnonzero(~ok):
+                raw = text[starts[k]:nl[k]] if k < n else b""
+                lineno = first + int(k)
+                try:
+                    line = raw.decode("ascii").strip()
+                except UnicodeDecodeError:
+                    r._damage(f"{p}:{lineno}", "not ASCII text")
+                    continue
+                if not line:
+                    continue
+                try:
+                    m = parse_log_line(line)
+                except ValueError as exc:
+                    r._damage(f"{p}:{lineno}", str(exc))
+                    continue
+                d = bytes(m.data or b"")[:8]
+                ok[k] = True
+                ts[k] = m.timestamp
+                ids[k] = m.arbitration_id
+                dlc[k] = len(m.data or b"") if not m.is_remote_frame else m.dlc
+                fl[k] = ((FLAG_EXTENDED if m.is_extended_id else 0) | (FLAG_REMOTE if m.is_remote_frame else 0)
+                         | (FLAG_ERROR if m.is_error_frame else 0) | (FLAG_FD if m.is_fd else 0))
+                data[k, :len(d)] = np.frombuffer(d, np.uint8)
+            parts.append((ids[ok], data[ok], dlc[ok], ts[ok], fl[ok]))
         damage.extend(r.damage)
-    n = len(ts)
-    arrays = (np.array(ids, np.int64), np.frombuffer(bytes(buf), np.uint8).reshape(n, 8),
-              np.array(dl, np.int64), np.array(ts, np.float64), np.array(fl, np.uint8))
+    if not parts:
+        return (np.zeros(0, np.int64), np.zeros((0, 8), np.uint8), np.zeros(0, np.int64),
+                np.zeros(0), np.zeros(0, np.uint8)), damage
+    arrays = tuple(np.concatenate([q[i] for q in parts]) for i in range(5))
     return arrays, damage

@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     except AssertionError:
         ok_acc = False
     taken = sum(a.samples for a in twin.actuators.values())
-    ok_twin = taken + twin_rejects["seq_repeat"] == samples
+    ok_twin = taken + twin_rejects["seq_repeat"] + twin_rejects["seq_jump"] == samples
 
     print(f"{n} frames in {wall:.1f} s: {n / wall:,.0f} frames/s (decode + twin), "
           f"{samples} samples, {outputs} blocks, {estimates} estimates")

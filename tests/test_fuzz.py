@@ -100,8 +100,8 @@ def check_twin(samples) -> Twin:
     ff.twin_feed(twin, samples)
     fed = Counter(s.actuator for s in samples)
     for name, a in twin.actuators.items():
-        # every sample the twin did not take is counted (a repeated or backwards seq)
-        assert a.samples + a.rejects["seq_repeat"] == fed[name]
+        # every sample the twin did not take is counted (a repeat, or an unconfirmed jump)
+        assert a.samples + a.rejects["seq_repeat"] + a.rejects["seq_jump"] == fed[name]
         if a.last_estimate is not None:
             assert ff.nonfinite_state(a.last_estimate) == [], name
     json.dumps(twin.summary(), allow_nan=False)  # the summary is strict JSON (no NaN)

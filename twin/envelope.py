@@ -131,6 +131,7 @@ class EnvelopeMonitor:
         self.stale_active = False
         self._t_last = math.nan
         self._t_smooth = math.nan
+        self._sensor_active = 0  # sensors with a raised fault (lets healthy blocks skip the loop)
         self.expected_eta_o = math.nan
         self.counts = {k: 0 for k in KINDS}
 
@@ -180,7 +181,8 @@ class EnvelopeMonitor:
         out: list[Event] = []
 
         # sensor faults: flagged by the sender or stuck (a lost frame is not a sensor fault)
-        for i, name in enumerate(SENSORS):
+        check = block.faulty.any() or self._sensor_active > 0
+        for i, name in enumerate(SENSORS if check else ()):
             if _label(name) in c.absent_sensors:
                 continue
             bad = bool(block.faulty[i])
@@ -188,6 +190,7 @@ class EnvelopeMonitor:
             before = d.active
             st = d.update(t, bad, dt)
             if st:
+                self._sensor_active += 1 if st == "raised" else -1
                 why = "stuck" if block.stuck[i] else "reported faulty by the sender"
                 msg = f"{_label(name)} {why}" if st == "raised" else f"{_label(name)} healthy again"
                 out.append(self._event(t, "sensor_fault", st, "warning", 1.0 if not before else 0.0,

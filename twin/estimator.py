@@ -146,6 +146,8 @@ class Estimator:
         self._valve_prev = 0.0
         self._t_valve_change = -math.inf
         self._p_hist: list[tuple[float, float]] = []
+        self._q: np.ndarray | None = None
+        self._q_dt = math.nan
         self._last_good = np.full(len(CH), np.nan)
         cyl, pump = params.cylinder, params.pump
         self.area = cyl.area_m2
@@ -176,6 +178,9 @@ class Estimator:
         F[IX, IA] = 0.5 * dt * dt
         F[IV, IA] = dt
         self.x = F @ self.x
+        if abs(dt - self._q_dt) < 1e-9:
+            self.P = F @ self.P @ F.T + self._q
+            return
         q = np.zeros((8, 8))
         j = c.jerk_psd
         if c.circuit == "actuator":
@@ -187,6 +192,7 @@ class Estimator:
         q[ICP, ICP] = c.q_ln_cp * dt
         q[IEM, IEM] = c.q_eta_m * dt
         q[IG, IG] = c.q_gain * dt
+        self._q, self._q_dt = q, dt
         self.P = F @ self.P @ F.T + q
 
     def _update(self, name: str, y: float, H: np.ndarray, R: float, informs: tuple[int, ...],
@@ -215,11 +221,11 @@ class Estimator:
         big = max(abs(dx[ICT]), abs(dx[ICP]))
         if big > self.cfg.max_log_step:
             dx *= self.cfg.max_log_step / big
-        self.x = self.x + dx
-        I_KH = np.eye(8) - np.outer(K, H)
-        self.P = I_KH @ self.P @ I_KH.T + R * np.outer(K, K)
-        self.P = 0.5 * (self.P + self.P.T)
-        self._clamp()
+        self.x += dx
+        # Joseph form (I - K H) P (I - K H)' + K R K' written out for a scalar update with the
+        # optimal gain: P - K (PH')' - (PH') K' + S K K'; symmetric by construction
+        KP = np.outer(K, PHt)
+        self.P += S * np.outer(K, K) - KP - KP.T
         return True
 
     def _clamp(self) -> None:
@@ -232,6 +238,7 @@ class Estimator:
 
     def _sanitise(self) -> None:
         self._clamp()
+        self.P = 0.5 * (self.P + self.P.T)
         if not np.all(np.isfinite(self.x)) or not np.all(np.isfinite(self.P)):
             self.started = False  # re-initialise on the next block with a position
             return
@@ -247,18 +254,18 @@ class Estimator:
         if math.isfinite(p):
             h.append((t, p))
         n = self.cfg.dpdt_blocks
-        del h[:-n]
+        if len(h) > n:
+            del h[0]
         if len(h) < n:
             return math.nan, math.nan, math.nan
-        ts = np.array([a for a, _ in h])
-        ps = np.array([b for _, b in h])
-        tc = ts - ts.mean()
-        sxx = float(tc @ tc)
+        t_mean = sum(a for a, _ in h) / n
+        p_mean = sum(b for _, b in h) / n
+        sxx = sum((a - t_mean) ** 2 for a, _ in h)
         if sxx <= 0:
             return math.nan, math.nan, math.nan
-        slope = float(tc @ (ps - ps.mean())) / sxx
+        slope = sum((a - t_mean) * (b - p_mean) for a, b in h) / sxx
         sigma_block = self.cfg.sigma_p_pa / math.sqrt(20.0)
-        return slope, sigma_block / math.sqrt(sxx), float(ps.mean())
+        return slope, sigma_block / math.sqrt(sxx), p_mean
 
     # -- the step --------------------------------------------------------------------------
     def step(self, b: Block) -> Estimate | None:
