@@ -6,12 +6,19 @@ Each module in ``adapters.commands`` exposes ``HELP`` (one line), ``add_argument
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # python -m adapters.cli: remember stop signals before any import
+    from adapters import signals as _signals
+
+    _signals.install_early()
+
 import argparse
 import importlib
+import signal
 import sys
 
 from twin.params import ConfigError
 
+from . import signals
 from .errors import UserError
 
 # Order is the order of ``hydrotwin --help``.
@@ -40,12 +47,28 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
         mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        p.set_defaults(_run=mod.run, _stops_on_signal=getattr(mod, "STOPS_ON_SIGNAL", False))
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    # a SIGTERM while importing must not tear the outputs (see adapters.signals)
+    early = signals.install_early() or signals.installed()
+    try:
+        return _main(argv, early)
+    finally:
+        if early:
+            signals.restore()
+
+
+def _main(argv: list[str] | None, early: bool) -> int:
     args = build_parser().parse_args(argv)
+    if early and not args._stops_on_signal:
+        first = signals.restore()  # this command stops on signals the default way
+        if first == signal.SIGTERM:
+            signal.raise_signal(signal.SIGTERM)
+        if first == signal.SIGINT:
+            return 130
     try:
         return int(args._run(args) or 0)
     except (UserError, ConfigError) as exc:

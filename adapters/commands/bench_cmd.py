@@ -20,6 +20,7 @@ from ..can_bus import open_bus
 from ..can_layout import NODE_MAX, NODE_MIN
 from ..can_recording import CanRecordingWriter
 from ..config_files import load_params
+from .. import signals
 from ..errors import UserError
 from ..scenario_files import load_scenario
 from ..jsonl_recording import JsonlRecordingWriter
@@ -30,6 +31,7 @@ from ..zenoh_telemetry import actuator_from_key, telemetry_key
 HELP = ("virtual test bench: drive the plant through a scenario and publish what its sensors "
         "see (CAN, Zenoh or a recording file)")
 DEFAULT_ACTUATOR = "bench/arm"
+STOPS_ON_SIGNAL = True  # see adapters.signals
 
 
 def add_arguments(p) -> None:
@@ -145,6 +147,8 @@ def run(args) -> int:
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             old.append((sig, signal.signal(sig, lambda *_: stop.set())))
+        if signals.requested():  # a stop that came while starting up
+            stop.set()
     closers: list = []
     sinks: list = []
     truth = None

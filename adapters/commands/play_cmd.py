@@ -24,6 +24,7 @@ import can
 from ..address import check_key_expr, parse_address
 from ..can_bus import open_bus
 from ..can_recording import open_reader
+from .. import signals
 from ..errors import UserError
 from ..recording_base import Damage, ZenohRecord, damage_error
 from ..zenoh_session import add_zenoh_arguments, options_from_args
@@ -32,6 +33,7 @@ HELP = ("Play a recording onto a bus or Zenoh, in real time or faster: CAN (.log
         ".blf .mf4) to can:..., Zenoh (.jsonl .jsonl.gz) to zenoh:<key, expression or template>.")
 _TEMPLATE_FIELDS = ("key", "machine", "actuator")
 LINGER_S = 0.5  # Zenoh: wait after the last put before closing the session
+STOPS_ON_SIGNAL = True  # see adapters.signals
 
 
 def add_arguments(p) -> None:
@@ -55,6 +57,8 @@ def _install_stop(stop: threading.Event):
     old = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         old.append((sig, signal.signal(sig, lambda *_: stop.set())))
+    if signals.requested():  # a stop that came while starting up
+        stop.set()
     return old
 
 

@@ -22,11 +22,13 @@ from collections.abc import Callable
 from ..address import Address, parse_address
 from ..can_bus import open_bus
 from ..can_recording import CanRecordingWriter
+from .. import signals
 from ..errors import UserError
 from ..zenoh_session import add_zenoh_arguments, options_from_args
 
 HELP = ("Record a bus into a file: CAN to .log .log.gz .asc .blf .mf4, Zenoh to .jsonl .jsonl.gz; "
         "rotation; stops cleanly.")
+STOPS_ON_SIGNAL = True  # see adapters.signals
 
 
 class CanSource:
@@ -129,6 +131,8 @@ def run(args) -> int:
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             old.append((sig, signal.signal(sig, lambda *_: stop.set())))
+        if signals.requested():  # a stop that came while starting up
+            stop.set()
     try:
         source = SOURCES[src.kind](src, args)
         try:

@@ -8,6 +8,7 @@ import threading
 import time
 
 from ..address import parse_address
+from .. import signals
 from ..errors import UserError
 from ..ingest import Batcher, CanDecoder, ZenohDecoder
 from ..live_sources import CanLiveSource, ZenohLiveSource
@@ -18,6 +19,7 @@ from ..zenoh_session import add_zenoh_arguments, open_session, options_from_args
 from .replay_cmd import print_result
 
 HELP = "Run the twin live on CAN buses or Zenoh topics (until SIGINT/SIGTERM)."
+STOPS_ON_SIGNAL = True  # see adapters.signals
 
 
 def add_arguments(p) -> None:
@@ -182,6 +184,8 @@ def run(args) -> int:
         svc.stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    if signals.requested():  # a stop that came while starting up: stop cleanly at once
+        svc.stop.set()
     try:
         summary = svc.run()
     finally:

@@ -1,0 +1,121 @@
+"""SIGTERM at any moment, and kill -9 while recording (issue #6).
+
+A bench process streams the sensor-faults scenario at real time over a loopback udp_multicast
+bus; ``hydrotwin serve --events --rrd --record FILE.log --summary`` processes are started on it
+one after another and sent SIGTERM at different moments, from right after the process starts
+(while it is still importing) to seconds into the stream. Each must exit 0 with every output
+whole: events valid JSON lines, the .rrd passes ``rerun rrd verify`` and reads back, the .log
+reads with python-can's ``LogReader`` to the end, the summary valid JSON that accounts for what
+was recorded.
+
+``kill -9`` (no chance to flush): the .log and the events file hold everything received up to at
+most 1 s before the kill, and nothing but (at most) one torn last line is damaged.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+import rerun as rr
+
+from adapters.can_recording import read_recording
+from zenoh_util import free_port, wait_until
+
+REPO = Path(__file__).resolve().parents[1]
+HYDROTWIN = [sys.executable, "-m", "adapters.cli"]
+RERUN = Path(sys.executable).with_name("rerun")
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def stream():
+    """A bench streaming on a loopback multicast group for the whole module."""
+    addr = f"can:udp_multicast:239.74.167.{100 + free_port() % 100}"
+    bench = subprocess.Popen(HYDROTWIN + ["bench", "--scenario", "sensor-faults", "--to", addr,
+                                          "--duration", "600", "--seed", "5"],
+                             cwd=REPO, stderr=subprocess.PIPE, text=True)
+    try:
+        yield addr
+    finally:
+        bench.send_signal(signal.SIGTERM)
+        _, err = bench.communicate(timeout=30)
+        assert bench.returncode == 0, err
+
+
+def serve(addr: str, d: Path, *extra: str) -> tuple[subprocess.Popen, dict[str, Path]]:
+    d.mkdir()
+    files = {k: d / n for k, n in (("events", "ev.jsonl"), ("rrd", "run.rrd"), ("record", "rx.log"),
+                                   ("summary", "s.json"))}
+    argv = ["serve", "--from", addr, "--quiet", *extra]
+    for k, p in files.items():
+        argv += [f"--{k}", str(p)]
+    return subprocess.Popen(HYDROTWIN + argv, cwd=REPO, stderr=subprocess.PIPE, text=True), files
+
+
+def check_outputs(files: dict[str, Path]) -> dict:
+    for ln in files["events"].read_text().splitlines():
+        json.loads(ln)
+    v = subprocess.run([str(RERUN), "rrd", "verify", str(files["rrd"])], capture_output=True, text=True,
+                       timeout=120, env={**os.environ, "RERUN_ANALYTICS": "0"})
+    assert v.returncode == 0, v.stderr
+    for _ in rr.chunk.RrdReader(str(files["rrd"])).stream():
+        pass
+    frames = list(can.LogReader(str(files["record"])))  # raises on a damaged line
+    _, damage = read_recording(files["record"]) if frames else ([], [])
+    assert not damage
+    s = json.loads(files["summary"].read_text())
+    assert s["received"] == len(frames), s
+    assert s["frames"] + s["rejected"].get("queue_full", 0) == s["received"], s
+    return s
+
+
+# moments after Popen: during the interpreter's imports, while the service opens its sinks,
+# at the first frames, and well into the stream (plus two random ones)
+_rng = random.Random(6)
+DELAYS = [0.1, 0.3, 0.8, 1.5, 3.0, 6.0] + [round(_rng.uniform(0.0, 5.0), 2) for _ in range(2)]
+
+
+@pytest.mark.parametrize("delay", DELAYS)
+def test_sigterm_at_any_moment(stream, tmp_path, delay):
+    proc, files = serve(stream, tmp_path / "run")
+    time.sleep(delay)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, (delay, proc.returncode, err)
+    assert "Traceback" not in err, err
+    s = check_outputs(files)
+    if delay >= 6.0:
+        assert s["samples"] > 1000, s
+
+
+def test_kill9_while_recording(stream, tmp_path):
+    proc, files = serve(stream, tmp_path / "run")
+    try:
+        assert wait_until(lambda: files["record"].exists() and files["record"].stat().st_size > 200_000, 60)
+        time.sleep(5.0)  # sensor-faults: events come within seconds
+    finally:
+        t_kill = time.time()
+        proc.kill()
+        proc.communicate(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    text = files["record"].read_text()
+    lines = text.splitlines()
+    whole = lines if text.endswith("\n") else lines[:-1]  # at most one torn last line
+    cut = tmp_path / "whole.log"
+    cut.write_text("".join(ln + "\n" for ln in whole))
+    frames = list(can.CanutilsLogReader(str(cut)))
+    assert frames and frames[-1].timestamp >= t_kill - 1.0, (frames[-1].timestamp, t_kill)
+    ev = files["events"].read_text()
+    ev_lines = ev.splitlines() if ev.endswith("\n") else ev.splitlines()[:-1]
+    events = [json.loads(ln) for ln in ev_lines]
+    assert events, "no events flushed before the kill"
