@@ -1,0 +1,30 @@
+"""CI-sized runs of bench/soak.py (the full runs: ``python bench/soak.py sim --sim-minutes 60``,
+``python bench/soak.py live --live-seconds 600``; figures in the README)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SOAK = [sys.executable, str(REPO / "bench" / "soak.py")]
+
+pytestmark = pytest.mark.slow
+
+
+def test_soak_sim_short():
+    r = subprocess.run(SOAK + ["sim", "--sim-minutes", "1.5"], cwd=REPO, capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "windows without a raise: 0" in r.stdout and "accounting" in r.stdout and ": yes" in r.stdout
+
+
+def test_soak_live_short(tmp_path):
+    r = subprocess.run(SOAK + ["live", "--live-seconds", "25", "--bench-every", "8", "--router-every", "14",
+                               "--workdir", str(tmp_path)], cwd=REPO, capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "nothing lost from the recording: yes" in r.stdout, r.stdout
