@@ -10,7 +10,9 @@ so the test and ``hydrotwin benchmark accuracy`` print and assert the same figur
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -101,11 +103,58 @@ class FrameArrays:
         return ids.astype(np.int64), data, dlc.astype(np.int64), ts, np.zeros(len(ids), np.uint8)
 
 
+class _RecordedPlant:
+    """Plays back a plant run recorded by ``_RecordingPlant``: the same truth, no solver."""
+
+    def __init__(self, plant, first: dict, chunks: list[dict]) -> None:
+        self.scenario, self.params = plant.scenario, plant.params
+        self._first = SimpleNamespace(**{k: v[0] for k, v in first.items()})
+        self._chunks = list(chunks)
+
+    def truth(self):
+        return self._first
+
+    def run(self, duration_s: float) -> dict:
+        return self._chunks.pop(0)
+
+
+class _RecordingPlant:
+    """Wraps a real plant and keeps what it produced, for a second sensor draw on the same run."""
+
+    def __init__(self, plant) -> None:
+        self.inner = plant
+        self.scenario, self.params = plant.scenario, plant.params
+        self.first: dict = {}
+        self.chunks: list[dict] = []
+
+    def truth(self):
+        tr = self.inner.truth()
+        from twin.plant import TRUTH_FIELDS
+        self.first = {f: np.array([getattr(tr, f)]) for f in TRUTH_FIELDS if f != "phase"}
+        return tr
+
+    def run(self, duration_s: float) -> dict:
+        out = self.inner.run(duration_s)
+        self.chunks.append(out)
+        return out
+
+
+# the plant's run depends on the scenario, not on the sensors: graded variants of one scenario
+# (other seeds, biased sensors) reuse it (the last two runs are kept, ~250 MB each at most)
+_PLANT_RUNS: OrderedDict = OrderedDict()
+
+
 def run_graded(scenario, seed: int = 1, specs: dict[str, SensorSpec] | None = None,
                duration_s: float | None = None, params: Params | None = None,
                config: TwinConfig | None = None, chunk_s: float = 10.0) -> Graded:
     """Run the scenario through bench, frames and twin; collect estimates and truth."""
     bench = Bench(params, scenario, seed=seed, specs=specs)
+    key = (repr(bench.scenario), repr(bench.plant.params), duration_s, chunk_s)
+    recorded = _PLANT_RUNS.get(key)
+    if recorded is not None:
+        bench.plant = _RecordedPlant(bench.plant, *recorded)
+    else:
+        bench.plant = _RecordingPlant(bench.plant)
     enc = FrameArrays(node=1)
     p = bench.plant.params
     twin = Twin(p, config or TwinConfig())
@@ -130,6 +179,10 @@ def run_graded(scenario, seed: int = 1, specs: dict[str, SensorSpec] | None = No
                     est_rows.append(tuple(float(getattr(e, k)) for k in EST_KEYS))
     for o in twin.flush():
         events += o.events
+    if isinstance(bench.plant, _RecordingPlant):
+        _PLANT_RUNS[key] = (bench.plant.first, bench.plant.chunks)
+        while len(_PLANT_RUNS) > 2:
+            _PLANT_RUNS.popitem(last=False)
     t = np.array(t_rows)
     E = np.array(est_rows).reshape(-1, len(EST_KEYS))
     est = {k: E[:, i] for i, k in enumerate(EST_KEYS)}

@@ -39,9 +39,10 @@ def no_alarms(g, kinds):
     assert not raised, raised
 
 
+@pytest.mark.xdist_group("accuracy-nominal")
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_nominal(variant):
-    g = graded("nominal", variant, 600.0 if variant == "seed1" else 300.0)
+    g = graded("nominal", variant, 600.0)
     err = efficiency_errors(g)
     assert err["eta_v"] < 0.01 and err["eta_m"] < 0.01 and err["eta_o"] < 0.01, err
     assert payload_error(g) < 0.05
@@ -49,6 +50,7 @@ def test_nominal(variant):
     assert np.all(np.isfinite(g.est["eta_o"][g.t > 5]))
 
 
+@pytest.mark.xdist_group("accuracy-warm_up")
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_warm_up(variant):
     g = graded("warm-up", variant, 680.0)
@@ -59,6 +61,7 @@ def test_warm_up(variant):
     assert t55 - 0.05 <= warn <= t55 + 2.0, (t55, warn)
 
 
+@pytest.mark.xdist_group("accuracy-payload")
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_payload(variant):
     g = graded("payload", variant)
@@ -72,6 +75,7 @@ def test_payload(variant):
             assert abs(np.median(g.est["payload_kg"][sel]) / kg - 1) < 0.05, kg
 
 
+@pytest.mark.xdist_group("accuracy-seal_failure")
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_seal_failure(variant):
     g = graded("seal-failure", variant)
@@ -84,6 +88,7 @@ def test_seal_failure(variant):
     assert not [e for e in g.raised("leakage") if e.t < t_step]
 
 
+@pytest.mark.xdist_group("accuracy-seal_wear")
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_seal_wear(variant):
     g = graded("seal-wear", variant, 240.0)
@@ -95,6 +100,7 @@ def test_seal_wear(variant):
     assert t_alarm >= t5, (t_alarm, t5)
 
 
+@pytest.mark.xdist_group("accuracy-pump_wear")
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_pump_wear(variant):
     g = graded("pump-wear", variant, 420.0)
@@ -108,6 +114,7 @@ def test_pump_wear(variant):
     no_alarms(g, ("leakage",))
 
 
+@pytest.mark.xdist_group("accuracy-cooler_failure")
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_cooler_failure(variant):
     g = graded("cooler-failure", variant, 620.0)
@@ -120,6 +127,7 @@ def test_cooler_failure(variant):
     no_alarms(g, ("efficiency", "leakage"))
 
 
+@pytest.mark.xdist_group("accuracy-sensor_faults")
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_sensor_faults(variant):
     g = graded("sensor-faults", variant)
