@@ -60,9 +60,54 @@ from .params import Params
 STATE = ("x_m", "v", "a", "payload", "ln_ct40", "ln_cp40", "eta_m", "flow_gain")
 IX, IV, IA, IM, ICT, ICP, IEM, IG = range(8)
 MEAS = ("stop", "x", "p_cyl", "q_pump", "tq_shaft", "continuity")
+# readings outside these (SI, SENSORS order) are physically impossible: treated as missing
+PLAUSIBLE_LO = np.array([-1.5e5, -1.5e5, -1.5e5, -0.1, -1.0, -1.5, -60.0, -1.0, -1e5])
+PLAUSIBLE_HI = np.array([1e8, 1e8, 1e8, 10.0, 1.0, 1.5, 200.0, 2000.0, 1e5])
 # variance a state is re-opened to when its measurement disagrees persistently
 RESET_VAR = {IX: 1e-4, IV: 0.1, IA: 10.0, IM: 300.0**2, ICT: 1.0**2, ICP: 1.0**2,
              IEM: 0.05**2, IG: 0.02**2}
+
+
+# -- measurement models: each returns h(x) and its Jacobian row dh/dx --------------------------
+
+def h_cap_pressure(x: np.ndarray, area: float, g: float, damping: float) -> tuple[float, np.ndarray]:
+    """Eq. (3) solved for the cap pressure: (m (g + a) + B v) / A_p."""
+    H = np.zeros(8)
+    H[IV] = damping / area
+    H[IA] = x[IM] / area
+    H[IM] = (g + x[IA]) / area
+    return (x[IM] * (g + x[IA]) + damping * x[IV]) / area, H
+
+
+def h_pump_flow(x: np.ndarray, d_per_rad: float, n_rad: float, p_s: float,
+                r_mu: float) -> tuple[float, np.ndarray]:
+    """The flow meter: g_q (D n - C_p(T) p_s), C_p(T) = exp(ln C_p40) mu(40)/mu(T) (Eq. 7)."""
+    cp = math.exp(x[ICP]) * r_mu
+    q_p = d_per_rad * n_rad - cp * p_s
+    H = np.zeros(8)
+    H[ICP] = -x[IG] * cp * p_s
+    H[IG] = q_p
+    return x[IG] * q_p, H
+
+
+def h_torque(x: np.ndarray, d_per_rad: float, p_s: float) -> tuple[float, np.ndarray]:
+    """Shaft torque of Eq. (5): P_in = P_h/(eta_v eta_m) with P_h = Q_p p_s, so T = D p_s / (2 pi eta_m)."""
+    em = x[IEM]
+    H = np.zeros(8)
+    H[IEM] = -d_per_rad * p_s / (em * em)
+    return d_per_rad * p_s / em, H
+
+
+def h_continuity(x: np.ndarray, area: float, dead_volume: float, beta: float, r_mu: float,
+                 p_a: float, dpdt: float) -> tuple[float, np.ndarray]:
+    """Eqs. (1)+(2) with the valve closed (Q_A = 0): 0 = -A_p v - C_t(T) p_A - V(x)/beta dp_A/dt."""
+    ct = math.exp(x[ICT]) * r_mu
+    vol = dead_volume + area * x[IX]
+    H = np.zeros(8)
+    H[IX] = -area / beta * dpdt
+    H[IV] = -area
+    H[ICT] = -ct * p_a
+    return -area * x[IV] - ct * p_a - vol / beta * dpdt, H
 
 
 @dataclass(frozen=True)
@@ -271,6 +316,10 @@ class Estimator:
     def step(self, b: Block) -> Estimate | None:
         c, cyl, fl = self.cfg, self.p.cylinder, self.p.fluid
         m = b.mean
+        with np.errstate(invalid="ignore"):
+            bad = (m < PLAUSIBLE_LO) | (m > PLAUSIBLE_HI)
+        if bad.any():
+            m = np.where(bad, np.nan, m)
         cnt = np.maximum(b.count, 1)
         pump_only = c.circuit == "pump"
         if not self.started:
@@ -336,14 +385,8 @@ class Estimator:
         # 2. cap pressure through Eq. (3)
         z = m[CH["p_cyl_pa"]] if not pump_only else math.nan
         if math.isfinite(z) and not near_stop:
-            x = self.x
-            g = self.p.load.gravity_m_per_s2
-            B = cyl.damping_n_s_per_m
-            h = (x[IM] * (g + x[IA]) + B * x[IV]) / self.area
-            H = np.zeros(8)
-            H[IV] = B / self.area
-            H[IA] = x[IM] / self.area
-            H[IM] = (g + x[IA]) / self.area
+            h, H = h_cap_pressure(self.x, self.area, self.p.load.gravity_m_per_s2,
+                                  cyl.damping_n_s_per_m)
             R = c.sigma_p_pa**2 / cnt[CH["p_cyl_pa"]] + c.sigma_p_model_pa**2
             if not self._update("p_cyl", z - h, H, R, (IM,)):
                 rejected.append("p_cyl")
@@ -351,29 +394,20 @@ class Estimator:
         # 3. pump flow: g_q (Q_th - C_p(T) p_s)
         z = m[CH["q_pump_m3_per_s"]]
         if math.isfinite(z) and math.isfinite(n_rad) and math.isfinite(p_s):
-            x = self.x
-            q_th = self.d_per_rad * n_rad
-            cp = math.exp(x[ICP]) * r_mu
-            q_p = q_th - cp * p_s
-            h = x[IG] * q_p
-            H = np.zeros(8)
-            H[ICP] = -x[IG] * cp * p_s
-            H[IG] = q_p
+            h, H = h_pump_flow(self.x, self.d_per_rad, n_rad, p_s, r_mu)
+            cp = math.exp(self.x[ICP]) * r_mu
             R = ((c.sigma_q_rel * abs(z)) ** 2 / cnt[CH["q_pump_m3_per_s"]]
-                 + (x[IG] * cp * c.sigma_p_pa) ** 2 / cnt[CH["p_pump_pa"]]
-                 + (x[IG] * self.d_per_rad * c.sigma_n_rad_s) ** 2)
+                 + (self.x[IG] * cp * c.sigma_p_pa) ** 2 / cnt[CH["p_pump_pa"]]
+                 + (self.x[IG] * self.d_per_rad * c.sigma_n_rad_s) ** 2)
             if not self._update("q_pump", z - h, H, R, (ICP, IG)):
                 rejected.append("q_pump")
 
         # 4. shaft torque: D p_s / (2 pi eta_m)
         z = m[CH["tq_shaft_nm"]]
         if math.isfinite(z) and math.isfinite(p_s) and p_s > c.min_p_torque_pa:
-            em = self.x[IEM]
-            h = self.d_per_rad * p_s / em
-            H = np.zeros(8)
-            H[IEM] = -self.d_per_rad * p_s / (em * em)
+            h, H = h_torque(self.x, self.d_per_rad, p_s)
             R = (c.sigma_tq_nm**2 / cnt[CH["tq_shaft_nm"]]
-                 + (self.d_per_rad * c.sigma_p_pa / em) ** 2 / cnt[CH["p_pump_pa"]])
+                 + (self.d_per_rad * c.sigma_p_pa / self.x[IEM]) ** 2 / cnt[CH["p_pump_pa"]])
             if not self._update("tq_shaft", z - h, H, R, (IEM,)):
                 rejected.append("tq_shaft")
 
@@ -385,14 +419,10 @@ class Estimator:
         window_s = c.dpdt_blocks * b.expected * self.cfg_block_period
         if (closed and (b.t_s - self._t_valve_change) > c.settle_s + window_s
                 and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5):
-            x = self.x
-            ct = math.exp(x[ICT]) * r_mu
-            vol = cyl.dead_volume_m3 + self.area * x[IX]
-            comp = vol / fl.bulk_modulus_pa
-            h = -self.area * x[IV] - ct * p_a - comp * dpdt
-            H = np.zeros(8)
-            H[IV] = -self.area
-            H[ICT] = -ct * p_a
+            h, H = h_continuity(self.x, self.area, cyl.dead_volume_m3, fl.bulk_modulus_pa, r_mu,
+                                p_a, dpdt)
+            ct = math.exp(self.x[ICT]) * r_mu
+            comp = (cyl.dead_volume_m3 + self.area * self.x[IX]) / fl.bulk_modulus_pa
             R = (comp * s_dpdt) ** 2 + c.sigma_cont_m3_s**2 + (ct * c.sigma_p_pa) ** 2 / cnt[CH["p_cyl_pa"]]
             informative = self._update("continuity", 0.0 - h, H, R, (ICT,), c.gate_continuity)
             if not informative:
