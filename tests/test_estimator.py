@@ -5,7 +5,6 @@ import math
 import numpy as np
 import pytest
 
-from adapters.evaluation import run_graded
 from twin import estimator as E
 from twin.blocks import N_CH, Block
 from twin.estimator import Estimator
