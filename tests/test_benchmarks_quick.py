@@ -1,0 +1,127 @@
+"""Each speed-and-scale benchmark (bench/, issue #5) in its --quick form: it runs, writes its JSON
+with the documented fields, and the replay's fast path agrees with the naive reference
+(cantools + filterpy UKF per sample) on the bench truth. No timing is asserted: the figures
+depend on the machine and its load; the full runs' results are in bench/results/."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench import common as C  # noqa: E402
+
+pytestmark = pytest.mark.slow
+FIG_KEYS = {"name", "target", "measured", "unit", "reference", "ratio", "pass", "loadavg"}
+
+
+@pytest.fixture
+def results(tmp_path, monkeypatch):
+    monkeypatch.setattr(C, "RESULTS", tmp_path)
+    return tmp_path
+
+
+def _doc(results: Path, name: str) -> dict:
+    doc = json.loads((results / f"{name}.quick.json").read_text())
+    assert doc["benchmark"] == name and doc["quick"] is True
+    assert doc["machine"]["cores"] >= 1 and doc["machine"]["cpu"]
+    assert doc["command"].startswith(f"python -m bench.")
+    assert doc["figures"]
+    for f in doc["figures"]:
+        assert FIG_KEYS <= set(f), f
+        assert len(f["loadavg"]) == 3
+    return doc
+
+
+def test_replay_quick_matches_naive_reference(results):
+    from bench import replay_throughput
+
+    replay_throughput.main(["--quick"])
+    doc = _doc(results, "replay_throughput")
+    rec = doc["recording"]
+    assert rec["frames"] == 126000  # 60 s: 1000 pressure + 1000 motion + 100 drive frames a second
+    assert doc["replay_summary"]["frames"] == rec["frames"]
+    assert doc["replay_summary"]["samples"] == 60000 and not doc["replay_summary"]["rejected"]
+    assert len(doc["replay_wall_s"]) == len(doc["read_floor_wall_s"]) == doc["runs"] >= 1
+    naive, twin = doc["naive_slice"], doc["twin_slice"]
+    assert naive["samples"] == int(round(naive["slice_s"] * 1000))
+    # both estimators are close to the truth, and the twin at least as close as the naive UKF
+    # (with a little slack: a few seconds of data)
+    for k, tol in (("eta_v", 0.01), ("eta_m", 0.01), ("payload_rel", 0.05)):
+        assert twin["errors"][k] < tol, (k, twin["errors"])
+        assert naive["errors"][k] < 5 * tol, (k, naive["errors"])
+        assert twin["errors"][k] <= naive["errors"][k] * 1.5 + 1e-4, (k, twin["errors"], naive["errors"])
+    agree = doc["twin_vs_naive"]
+    assert agree["eta_v"] < 0.01 and agree["eta_m"] < 0.01 and agree["payload_kg"] < 25.0, agree
+
+
+def test_cost_growth_quick(results):
+    from bench import cost_growth
+
+    cost_growth.main(["--quick"])
+    doc = _doc(results, "cost_growth")
+    assert [r["duration_s"] for r in doc["by_length"]] == [10.0, 30.0, 60.0]
+    assert [r["nodes"] for r in doc["by_nodes"]] == [1, 2, 4]
+    assert set(doc["exponents"]) == {"length_wall", "length_cpu", "nodes_wall", "nodes_cpu"}
+    assert all(r["cpu_s"] > 0 for r in doc["by_length"] + doc["by_nodes"])
+
+
+def test_merged_log_is_time_ordered_and_complete():
+    log = C.merged_log(10.0, 2)
+    parts = [C.bench_log(10.0, node=n, seed=n) for n in (1, 2)]
+    lines = log.read_bytes().splitlines()
+    assert len(lines) == sum(len(p.read_bytes().splitlines()) for p in parts)
+    ts = [float(ln[1:ln.index(b")")]) for ln in lines]
+    assert ts == sorted(ts)
+
+
+def test_live_quick(results):
+    from bench import live_latency
+
+    live_latency.main(["--quick"])
+    doc = _doc(results, "live_latency")
+    for kind in ("nominal", "saturated"):
+        (r,) = doc["results"][kind]
+        assert r["frames_sent"] > 0 and r["received"] > 0
+        assert r["latency_n"] > 0 and r["latency_ms"]["p50"] > 0
+        assert 0 < r["serve_cpu_frac"]
+        assert set(r) >= {"queue_full", "seq_jump", "dropped", "serve_rss"}
+    # the saturated run carries about 3.5 times the nominal frame rate
+    n, s = doc["results"]["nominal"][0], doc["results"]["saturated"][0]
+    assert 3.0 < s["frames_per_s"] / n["frames_per_s"] < 4.0
+
+
+def test_fleet_quick(results):
+    from bench import fleet
+
+    fleet.main(["--quick"])
+    doc = _doc(results, "fleet")
+    (one,), (two,) = doc["one_worker"], doc["two_workers"]
+    assert one["estimated_once"] and two["estimated_once"]
+    assert one["query_answers"] == 4 and two["query_answers"] == 8
+    assert two["workers"]["site-a"]["actuators"] == two["workers"]["site-b"]["actuators"] == 4
+
+
+def test_memory_quick(results):
+    from bench import memory
+
+    memory.main(["--quick"])
+    doc = _doc(results, "memory")
+    for part in ("replay", "live"):
+        d = doc[part]
+        assert d["samples"] >= 10 and math.isfinite(d["growth"]) and d["peak_mb"] > 0
+        assert d["rss_series"]
+
+
+def test_benchmark_command_rejects_unknown_name():
+    import subprocess
+
+    r = subprocess.run(C.HYDROTWIN + ["benchmark", "nonsense"], capture_output=True, text=True,
+                       cwd=ROOT)
+    assert r.returncode == 2 and "invalid choice" in r.stderr
