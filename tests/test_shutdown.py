@@ -119,3 +119,32 @@ def test_kill9_while_recording(stream, tmp_path):
     ev_lines = ev.splitlines() if ev.endswith("\n") else ev.splitlines()[:-1]
     events = [json.loads(ln) for ln in ev_lines]
     assert events, "no events flushed before the kill"
+
+
+def test_kill9_while_recording_zenoh_jsonl(tmp_path):
+    from adapters.jsonl_recording import read_recording as read_jsonl
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    rec, ev = tmp_path / "rx.jsonl", tmp_path / "ev.jsonl"
+    proc = subprocess.Popen(HYDROTWIN + ["serve", "--from", "zenoh:hydraulics/**/telemetry", "--record",
+                                         str(rec), "--events", str(ev), "--quiet", "--zenoh-listen", ep],
+                            cwd=REPO, stderr=subprocess.PIPE, text=True)
+    bench = subprocess.Popen(HYDROTWIN + ["bench", "--scenario", "sensor-faults", "--to",
+                                          "zenoh:hydraulics/bench/arm/telemetry", "--duration", "60",
+                                          "--batch", "10", "--wait-subscriber", "30", "--zenoh-mode", "client",
+                                          "--zenoh-connect", ep], cwd=REPO, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_until(lambda: rec.exists() and rec.stat().st_size > 100_000, 60)
+        time.sleep(3.0)
+    finally:
+        t_kill = time.time()
+        proc.kill()
+        proc.communicate(timeout=30)
+        bench.kill()
+        bench.communicate(timeout=30)
+    text = rec.read_bytes()
+    cut = tmp_path / "whole.jsonl"
+    cut.write_bytes(text if text.endswith(b"\n") else text[: text.rfind(b"\n") + 1])
+    got, damage = read_jsonl(cut)
+    assert got and not damage
+    assert got[-1].rt >= t_kill - 1.0, (got[-1].rt, t_kill)

@@ -1,14 +1,17 @@
 """vcan0 goes down and comes back under a running ``serve`` (issue #6, link faults).
 
 (a) What python-can's socketcan ``recv`` really does when the interface goes down: the bound
-    raw socket reports ENETDOWN once (``CanOperationError``), then is silent; a socket bound
-    while the interface is down reports ENETDOWN at once; once up again the old socket receives.
+    raw socket reports ENETDOWN once (``CanOperationError``) ahead of the frames still queued
+    on it (they are read after the error), then is silent; a socket bound while the interface
+    is down reports ENETDOWN at once; once up again the old socket receives.
 (b) serve's ``Service`` (in this process) on ``can:socketcan:vcan0`` receives a bench stream
     sent by a separate stdlib-only sender process (frames made by ``adapters.bench``; a frame
     the kernel refuses while the link is down is lost, as on a real bus). ``ip link set vcan0
     down`` for ~1 s, then up: one ``bus lost`` stderr line, stale raised (events file and the
     Rerun events TextLog) and cleared, the source reopened, and the first frame after the link
-    came back recorded within 2 s of it (kernel receive time).
+    came back recorded within 2 s of it (kernel receive time); every frame the sender got onto
+    the bus is in serve's recording (the socket is kept, its queue read after the error) but
+    the few still in the kernel's backlog at the instant the link went down.
 
 Guest Python is ~25x slower: the stream is paced at 1/4 real time; no other timing assertions.
 """
@@ -18,6 +21,7 @@ from __future__ import annotations
 import argparse
 import errno
 import json
+import socket
 import subprocess
 import sys
 import threading
@@ -73,10 +77,14 @@ def test_socketcan_recv_when_link_goes_down(vcan_channel):
     bus = can.Bus(interface="socketcan", channel=vcan_channel)
     tx = can.Bus(interface="socketcan", channel=vcan_channel)
     try:
+        tx.send(can.Message(arbitration_id=0x123, data=b"\x00", is_extended_id=False))
+        time.sleep(0.5)  # queued on bus, not read yet
         ip_link(vcan_channel, "down")
         with pytest.raises(can.CanOperationError) as ei:
             bus.recv(timeout=WAIT_S)
         assert ei.value.error_code == errno.ENETDOWN
+        m = bus.recv(timeout=WAIT_S)  # the error came first; the queued frame is still there
+        assert m is not None and bytes(m.data) == b"\x00"
         assert bus.recv(timeout=0.5) is None  # reported once, then silent
         late = can.Bus(interface="socketcan", channel=vcan_channel)  # binds while down
         try:
@@ -130,6 +138,8 @@ def test_serve_through_vcan_down_and_up(tmp_path, vcan_channel, capfd):
                          "--rrd", str(rrd), "--record", str(rec), "--quiet"])
     svc = serve_cmd.Service(args)
     src = svc.sources[0]
+    # root in the VM: a receive buffer big enough that the slow guest Python drops nothing
+    src.bus.socket.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_RCVBUFFORCE", 33), 16 << 20)
     out: dict = {}
     th = threading.Thread(target=lambda: out.update(svc.run()), daemon=True)
     th.start()
@@ -152,7 +162,11 @@ def test_serve_through_vcan_down_and_up(tmp_path, vcan_channel, capfd):
         assert sender.wait(timeout=WAIT_S * 4) == 0
         sent, failed = int(line[0]), int(line[1])
         assert sent + failed == n_frames and failed > 0, line
-        time.sleep(2.0)
+        # the slow guest Python reads behind the stream: let it drain the socket, then stop
+        deadline = time.monotonic() + WAIT_S * 4
+        while svc.threads[0].received < sent and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(1.0)
     finally:
         ip_link(vcan_channel, "up")
         if sender.poll() is None:
@@ -166,6 +180,9 @@ def test_serve_through_vcan_down_and_up(tmp_path, vcan_channel, capfd):
 
     msgs, damage = read_recording(rec)
     assert not damage and out["received"] == len(msgs)
+    # every frame the sender got onto the bus, but the few in the kernel's receive backlog at
+    # the instant the link went down (6 of 4536 in one run: vcan delivers through netif_rx)
+    assert 0 <= sent - len(msgs) <= 25, (len(msgs), sent)
     ts = [m.timestamp for m in msgs]
     after = [t for t in ts if t >= t_up]
     assert after and after[0] - t_up < RESUME_S, (after[:1], t_up)
