@@ -34,9 +34,12 @@ RUNS: dict[str, float] = {
     "nominal": 45.0,
     "seal-failure": 70.0,
     "sensor-faults": 100.0,
-    "cooler-failure": 70.0,
-    "pump-wear": 70.0,
+    "cooler-failure": 75.0,
+    "pump-wear": 75.0,
 }
+# faults that take minutes in the built-in scenario run from shortened copies of it here
+SCENARIO_FILES = {name: REPO / "recordings" / "scenarios" / f"{name}.toml"
+                  for name in ("cooler-failure", "pump-wear")}
 
 
 def _gzip(src: Path, dst: Path) -> None:
@@ -48,7 +51,8 @@ def _gzip(src: Path, dst: Path) -> None:
 
 def make(name: str, duration_s: float, out: Path, work: Path) -> list[Path]:
     log, truth = work / f"{name}.log", work / f"{name}.csv"
-    cmd = [sys.executable, "-m", "adapters.cli", "bench", "--scenario", name, "--to", str(log),
+    scenario = str(SCENARIO_FILES.get(name, name))
+    cmd = [sys.executable, "-m", "adapters.cli", "bench", "--scenario", scenario, "--to", str(log),
            "--fast", "--start-time", str(START), "--seed", str(SEED), "--duration", f"{duration_s:g}",
            "--truth", str(truth), "--truth-every", str(TRUTH_EVERY), "--overwrite"]
     subprocess.run(cmd, cwd=REPO, check=True)

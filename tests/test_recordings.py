@@ -19,7 +19,7 @@ from adapters.truth_file import read_truth
 REC = Path(__file__).resolve().parents[1] / "recordings"
 START = 1_800_000_000.0
 DURATION = {"nominal": 45.0, "seal-failure": 70.0, "sensor-faults": 100.0,
-            "cooler-failure": 70.0, "pump-wear": 70.0}
+            "cooler-failure": 75.0, "pump-wear": 75.0}
 ALARM_KINDS = {"leakage", "efficiency", "over_temperature", "over_pressure"}
 
 pytestmark = pytest.mark.slow
@@ -88,26 +88,23 @@ def test_sensor_faults_flagged_without_false_alarms(tmp_path):
 
 
 def test_cooler_failure_temperature_verdict(tmp_path):
+    # recordings/scenarios/cooler-failure.toml: oil from 53 C, cooler lost at 10 s
     s, events = _replay("cooler-failure", tmp_path)
     truth = read_truth(REC / "cooler-failure.truth.csv.gz")
-    t = truth["t_s"]
-    assert truth["cooler_factor"][t < 59.9].min() == 1 and truth["cooler_factor"][t > 60.1].max() == 0
-    hot = _raised(events, "over_temperature")
-    if truth["t_oil_c"].max() >= 55.5:
-        assert hot and hot[0]["severity"] == "warning"
-    elif truth["t_oil_c"].max() < 54.5:
-        assert not hot  # this cut ends before the oil reaches 55 C
+    t, t_oil = truth["t_s"], truth["t_oil_c"]
+    assert truth["cooler_factor"][t < 9.9].min() == 1 and truth["cooler_factor"][t > 10.1].max() == 0
+    (hot,) = _raised(events, "over_temperature")
+    t55 = float(t[np.flatnonzero(t_oil > 55.0)[0]])
+    assert hot["severity"] == "warning" and abs(hot["t"] - START - t55) <= 2.0
     assert not _raised(events, "leakage") and not _raised(events, "efficiency")
-    # the oil warms faster once the cooler is gone
-    t_oil = truth["t_oil_c"]
-    before = np.polyfit(t[(t > 40) & (t < 60)], t_oil[(t > 40) & (t < 60)], 1)[0]
-    after = np.polyfit(t[t > 62], t_oil[t > 62], 1)[0]
-    assert after > before
 
 
-def test_pump_wear_recording_starts_the_ramp_without_alarm(tmp_path):
+def test_pump_wear_efficiency_verdict(tmp_path):
+    # recordings/scenarios/pump-wear.toml: the built-in wear, over 40 s from t = 10 s
     s, events = _replay("pump-wear", tmp_path)
     truth = read_truth(REC / "pump-wear.truth.csv.gz")
     t, w = truth["t_s"], truth["pump_wear_factor"]
-    assert w[t < 60].max() == 1 and w[-1] > 1  # the ramp has begun (to 2.214 at 660 s)
-    assert not _raised(events) and s["rejected"] == {}
+    assert w[t < 10].max() == 1 and w[-1] == pytest.approx(2.214)
+    (eff,) = _raised(events, "efficiency")
+    assert 20.0 < eff["t"] - START < 60.0
+    assert not _raised(events, "leakage") and s["rejected"] == {}
