@@ -36,6 +36,7 @@ from can.io.blf import (LOG_CONTAINER, LOG_CONTAINER_STRUCT, NO_COMPRESSION, OBJ
                         ZLIB_DEFLATE, BLFReader, BLFWriter)
 from can.io.canutils import CanutilsLogWriter
 
+from . import recording_base
 from .address import CAN_FORMATS, file_format
 from .errors import UserError
 from .recording_base import Damage
@@ -58,21 +59,12 @@ def _suffix(path: Path) -> str:
 
 def segment_path(path: str | Path, n: int) -> Path:
     """Segment ``n`` of a rotated recording: 0 is ``path`` itself, then ``<stem>.001<suffix>``."""
-    path = Path(path)
-    if n == 0:
-        return path
-    suf = _suffix(path)
-    return path.with_name(f"{path.name[: -len(suf)]}.{n:03d}{suf}")
+    return recording_base.segment_path(path, n, _suffix(Path(path)))
 
 
 def segment_paths(path: str | Path) -> list[Path]:
     """``path`` and its rotated segments that exist, in order (stops at the first gap)."""
-    out = [Path(path)]
-    n = 1
-    while (p := segment_path(path, n)).exists():
-        out.append(p)
-        n += 1
-    return out
+    return recording_base.segment_paths(path, _suffix(Path(path)))
 
 
 # ------------------------------------------------------------------------------------- writing

@@ -37,6 +37,7 @@ from collections.abc import Iterator
 from datetime import datetime, timezone
 from pathlib import Path
 
+from . import recording_base
 from .errors import UserError
 from .recording_base import Damage, ZenohRecord
 
@@ -57,22 +58,12 @@ def _suffix(path: Path) -> str:
 
 def segment_path(path: str | Path, n: int) -> Path:
     """Segment ``n`` of a rotated recording: 0 is ``path`` itself, then ``<stem>.001<suffix>``."""
-    path = Path(path)
-    if n == 0:
-        return path
-    suf = _suffix(path)
-    stem = path.name[: -len(suf)]
-    return path.with_name(f"{stem}.{n:03d}{suf}")
+    return recording_base.segment_path(path, n, _suffix(Path(path)))
 
 
 def segment_paths(path: str | Path) -> list[Path]:
     """``path`` and its rotated segments that exist, in order (stops at the first gap)."""
-    out = [Path(path)]
-    n = 1
-    while (p := segment_path(path, n)).exists():
-        out.append(p)
-        n += 1
-    return out
+    return recording_base.segment_paths(path, _suffix(Path(path)))
 
 
 def _record_line(rt: float, key: str, payload: bytes) -> bytes:

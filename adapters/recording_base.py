@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import NamedTuple, Protocol, TypeVar, runtime_checkable
 
 from .errors import DamagedInput
@@ -55,3 +56,22 @@ def damage_summary(damage: list[Damage]) -> str:
 def damage_error(damage: list[Damage]) -> DamagedInput:
     """The exception a command raises after processing a damaged recording (exit 3)."""
     return DamagedInput(f"damaged input: {damage_summary(damage)}")
+
+
+def segment_path(path: str | Path, n: int, suffix: str) -> Path:
+    """Segment ``n`` of a rotated recording: 0 is ``path`` itself, then ``<stem>.001<suffix>``
+    (``suffix`` is the format's whole suffix, e.g. ``.log.gz``)."""
+    path = Path(path)
+    if n == 0:
+        return path
+    return path.with_name(f"{path.name[: -len(suffix)]}.{n:03d}{suffix}")
+
+
+def segment_paths(path: str | Path, suffix: str) -> list[Path]:
+    """``path`` and its rotated segments that exist, in order (stops at the first gap)."""
+    out = [Path(path)]
+    n = 1
+    while (p := segment_path(path, n, suffix)).exists():
+        out.append(p)
+        n += 1
+    return out
