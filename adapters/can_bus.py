@@ -26,6 +26,7 @@ from .errors import UserError
 
 LOOPBACK = "127.0.0.1"
 DEFAULT_UDP_PORT = 43113
+RCVBUF_BYTES = 16 << 20
 
 
 class _LoopbackMulticast(_udp.GeneralPurposeUdpMulticastBus):
@@ -48,6 +49,16 @@ class _LoopbackMulticast(_udp.GeneralPurposeUdpMulticastBus):
                 self.timestamp_nanosecond = True
             except OSError:
                 self.timestamp_nanosecond = False
+            # a deep receive buffer: a receiver stalled for a second (a loaded machine, the GIL)
+            # must not lose a 1 kHz stream; SO_RCVBUFFORCE passes rmem_max when run as root
+            for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+                if opt is None:
+                    continue
+                try:
+                    sock.setsockopt(socket.SOL_SOCKET, opt, RCVBUF_BYTES)
+                    break
+                except OSError:
+                    continue
             sock.bind((self.group, self.port))
             sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
                             socket.inet_aton(self.group) + lo)

@@ -158,7 +158,9 @@ class ActuatorTwin:
         t_s = t_raw
         if (clock or self.config.clock) == "seq":
             if self._t0 is None:
-                self._t0, self._u0 = float(t_raw[0]), int(u[keep][0])
+                # on the microsecond grid recordings store times on (candump writes 6 decimals),
+                # so a live run and the replay of its recording share one time base exactly
+                self._t0, self._u0 = round(float(t_raw[0]), 6), int(u[keep][0])
             t_s = self._t0 + (u[keep] - self._u0) * self.config.block.sample_period_s
         self._gap_events(t_raw, t_s)
         values = np.asarray(values, dtype=float).reshape(-1, N_CH)[keep]
