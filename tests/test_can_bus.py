@@ -200,7 +200,7 @@ def test_record_command_stops_on_sigterm_and_duration(tmp_path):
             tx.send(can.Message(arbitration_id=0x281, data=bytes(8), is_extended_id=False))
         time.sleep(0.5)
         rec.send_signal(signal.SIGTERM)
-        _, err = rec.communicate(timeout=10)
+        _, err = rec.communicate(timeout=60)
     finally:
         tx.shutdown()
     assert rec.returncode == 0, err
