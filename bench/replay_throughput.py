@@ -7,7 +7,7 @@ Measured side by side in one run, medians of ``--runs`` (default 3; quick: 1 on 
 - ``hydrotwin replay FILE --fast --events --summary --rrd`` (the full product path, Rerun on);
 - reference A, the read floor: the same file iterated with python-can's ``can.LogReader`` alone;
 - reference B, the naive twin (``bench/reference_naive.py``): cantools per frame + filterpy UKF
-  per 1 kHz sample, timed on a slice (60 s; quick 5 s) and extrapolated linearly to the file;
+  per 1 kHz sample, timed on a slice (60 s; quick 20 s) and extrapolated linearly to the file;
   both graded on the bench truth of that slice (median |error| of eta_v, eta_m, payload).
 """
 
@@ -54,7 +54,9 @@ def main(argv=None) -> dict:
     quick = a.quick
     dur = a.duration or (60.0 if quick else 3600.0)
     runs = a.runs or (1 if quick else 3)
-    sl = a.slice or (8.0 if quick else 60.0)
+    # quick: 20 s, the shortest slice in which the twin's eta_v has converged (it separates the
+    # flow-meter gain from pump leakage at the first idle phase, ~15 s in)
+    sl = a.slice or (20.0 if quick else 60.0)
     log = C.bench_log(dur)
     size_mb = log.stat().st_size / 2**20
     with open(log, "rb") as f:
@@ -85,7 +87,7 @@ def main(argv=None) -> dict:
     twin = N.fast_run(slog)
     twin_cpu = time.process_time() - t0
     truth = C.truth_path(slog)
-    settle = min(20.0, sl / 2)
+    settle = min(20.0, 0.6 * sl)
     g_naive, g_twin = N.grade(naive, truth, settle), N.grade(twin, truth, settle)
 
     agree = agreement(twin, naive, settle)
