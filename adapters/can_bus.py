@@ -26,6 +26,7 @@ from .errors import UserError
 
 LOOPBACK = "127.0.0.1"
 DEFAULT_UDP_PORT = 43113
+RCVBUF_BYTES = 4 << 20  # asked for; the kernel caps it at net.core.rmem_max (and doubles it)
 RCVBUF_BYTES = 16 << 20
 
 
@@ -42,6 +43,10 @@ class _LoopbackMulticast(_udp.GeneralPurposeUdpMulticastBus):
             sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, lo)
             sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:  # ~4 s of a busy bus instead of the default ~0.1 s: a stalled reader loses nothing
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+            except OSError:
+                pass
             if hasattr(socket, "SO_REUSEPORT"):
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
             try:
