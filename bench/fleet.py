@@ -178,8 +178,11 @@ def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = 
             time.sleep(1.0)
             for _, _, w in workers:
                 w.stop()
-            runs = {site: w.wait(timeout=60) for site, _, w in workers}
-            summaries = {site: json.loads(summ.read_text()) for site, summ, _ in workers}
+            runs = {site: w.wait(timeout=120) for site, _, w in workers}
+            summaries = {}
+            for site, summ, _ in workers:  # a worker killed at the timeout writes none
+                summaries[site] = json.loads(summ.read_text()) if summ.exists() else {
+                    "error": f"no summary (rc {runs[site].rc}): {runs[site].stderr.strip()[-300:]}"}
         finally:
             if watch is not None:
                 watch.close()
@@ -205,7 +208,8 @@ def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = 
         per_site[site] = {
             "received": s.get("received"), "samples": s.get("samples"), "rejected": s.get("rejected"),
             "actuators": len(acts), "cpu_frac": (cpu1[site] - cpu0[site]) / (w1 - w0),
-            "rc": runs[site].rc,
+            "rc": runs[site].rc, "error": s.get("error"),
+            "stop_s": runs[site].wall_s,
         }
     sent = pubd["sent"]
     received = sum(p["received"] or 0 for p in per_site.values())
