@@ -97,6 +97,11 @@ def test_sigterm_at_any_moment(stream, tmp_path, delay):
         time.sleep(delay)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
+    if proc.returncode == -signal.SIGTERM:
+        # the signal came while the interpreter itself was still starting, before any Python
+        # code could install a handler: then nothing was opened, so nothing can be lost
+        assert not any(p.exists() for p in files.values()), (delay, err)
+        return
     assert proc.returncode == 0, (delay, proc.returncode, err)
     assert "Traceback" not in err, err
     s = check_outputs(files)
@@ -129,6 +134,13 @@ def test_kill9_while_recording(stream, tmp_path):
         json.loads(ln)
 
 
+def _listening(port: int) -> bool:
+    import socket
+    with socket.socket() as sk:
+        sk.settimeout(0.2)
+        return sk.connect_ex(("127.0.0.1", port)) == 0
+
+
 def test_kill9_while_recording_zenoh_jsonl(tmp_path):
     from adapters.jsonl_recording import read_recording as read_jsonl
 
@@ -137,6 +149,9 @@ def test_kill9_while_recording_zenoh_jsonl(tmp_path):
     proc = subprocess.Popen(HYDROTWIN + ["serve", "--from", "zenoh:hydraulics/**/telemetry", "--record",
                                          str(rec), "--events", str(ev), "--quiet", "--zenoh-listen", ep],
                             cwd=REPO, stderr=subprocess.PIPE, text=True)
+    # a client session needs its router up: start the bench once serve listens
+    port = int(ep.rsplit(":", 1)[1])
+    assert wait_until(lambda: _listening(port) or proc.poll() is not None, 120), "serve never listened"
     bench = subprocess.Popen(HYDROTWIN + ["bench", "--scenario", "sensor-faults", "--to",
                                           "zenoh:hydraulics/bench/arm/telemetry", "--duration", "60",
                                           "--batch", "10", "--wait-subscriber", "30", "--zenoh-mode", "client",
