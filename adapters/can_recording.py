@@ -343,22 +343,29 @@ class LogFileReader(_FileReader):
                 yield first + i, line, True
 
 
+    def parse_line(self, lineno: int, raw: bytes) -> can.Message | None:
+        """One complete line: the frame, or None for a blank line or damage (reported)."""
+        try:
+            line = raw.decode("ascii").strip()
+        except UnicodeDecodeError:
+            self._damage(f"{self.path}:{lineno}", "not ASCII text")
+            return None
+        if not line:
+            return None
+        try:
+            return parse_log_line(line)
+        except ValueError as exc:
+            self._damage(f"{self.path}:{lineno}", str(exc))
+            return None
+
     def __iter__(self) -> Iterator[can.Message]:
         for lineno, raw, complete in self._lines():
             if not complete:
                 self._damage(f"{self.path}:{lineno}", "truncated last line (no newline)")
                 continue
-            try:
-                line = raw.decode("ascii").strip()
-            except UnicodeDecodeError:
-                self._damage(f"{self.path}:{lineno}", "not ASCII text")
-                continue
-            if not line:
-                continue
-            try:
-                yield parse_log_line(line)
-            except ValueError as exc:
-                self._damage(f"{self.path}:{lineno}", str(exc))
+            m = self.parse_line(lineno, raw)
+            if m is not None:
+                yield m
 
 
 def inflate_until_error(d, data: bytes) -> tuple[bytes, int | None, Exception | None]:
@@ -706,21 +713,10 @@ def read_log_arrays(path: str | Path):
                 s2 = sel[o]
                 ok[s2] = True
                 ts[s2], ids[s2], data[s2], dlc[s2] = t_[o], i_[o], d_[o], c_[o]
-            # everything else, one line at a time (same checks and damage as the reader)
+            # everything else, one line at a time: the reader's own line parser and damage
             for k in np.flatnonzero(~ok):
-                raw = text[starts[k]:nl[k]] if k < n else b""
-                lineno = first + int(k)
-                try:
-                    line = raw.decode("ascii").strip()
-                except UnicodeDecodeError:
-                    r._damage(f"{p}:{lineno}", "not ASCII text")
-                    continue
-                if not line:
-                    continue
-                try:
-                    m = parse_log_line(line)
-                except ValueError as exc:
-                    r._damage(f"{p}:{lineno}", str(exc))
+                m = r.parse_line(first + int(k), text[starts[k]:nl[k]])
+                if m is None:
                     continue
                 d = bytes(m.data or b"")[:8]
                 ok[k] = True
