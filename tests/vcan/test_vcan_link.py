@@ -162,9 +162,16 @@ def test_serve_through_vcan_down_and_up(tmp_path, vcan_channel, capfd):
         assert sender.wait(timeout=WAIT_S * 4) == 0
         sent, failed = int(line[0]), int(line[1])
         assert sent + failed == n_frames and failed > 0, line
-        # the slow guest Python reads behind the stream: let it drain the socket, then stop
+        # the slow guest Python reads behind the stream: let it drain the socket, then stop. A
+        # few frames may never arrive (see below), so "drained" is also "no frame for 5 s"
         deadline = time.monotonic() + WAIT_S * 4
+        last_n, last_change = -1, time.monotonic()
         while svc.threads[0].received < sent and time.monotonic() < deadline:
+            n = svc.threads[0].received
+            if n != last_n:
+                last_n, last_change = n, time.monotonic()
+            elif time.monotonic() - last_change > 5.0:
+                break
             time.sleep(0.2)
         time.sleep(1.0)
     finally:
