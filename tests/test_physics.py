@@ -68,6 +68,19 @@ def test_map_clipped_and_vectorised():
     assert ev[0, 1] == 1.0
 
 
+@pytest.mark.parametrize("form", ["offset", "literal"])
+def test_scalar_overall_efficiency_is_the_map(form):
+    # the monitor's per-block scalar path against the vectorised Eqs. (7)-(9), clipping included
+    emap, fl = EfficiencyMap(form=form), Fluid()
+    p = np.linspace(-50e5, 400e5, 19)
+    t = np.linspace(-20, 120, 15)
+    ev, _, want = ph.efficiency_map(p[:, None], t[None, :], emap, fl)
+    got = np.array([[ph.overall_efficiency_at(float(a), float(b), emap, fl) for b in t] for a in p])
+    assert np.any(ev == 1.0)  # the grid reaches the clip
+    np.testing.assert_allclose(got, want, rtol=1e-14, atol=0)
+    assert math.isnan(ph.overall_efficiency_at(math.nan, 40.0, emap, fl))
+
+
 def test_map_falls_monotonically_with_p_and_t():
     p = np.linspace(100e5, 220e5, 25)
     t = np.linspace(30, 70, 17)  # below about 26 C eta_v clips at 1 at low pressure

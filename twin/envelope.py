@@ -162,7 +162,7 @@ class EnvelopeMonitor:
 
     def expected(self, p_pa: float, t_c: float) -> float:
         """eta_o the map expects at this pump pressure and oil temperature (Eqs. 7-9, 6)."""
-        return float(ph.efficiency_map(p_pa, t_c, self.emap, self.fluid)[2])
+        return ph.overall_efficiency_at(p_pa, t_c, self.emap, self.fluid)
 
     def stale(self, t: float, is_stale: bool, what: str = "telemetry") -> list[Event]:
         """The service reports silence of an actuator's input (or its end)."""

@@ -191,7 +191,8 @@ class Estimator:
         self._valve_prev = 0.0
         self._t_valve_change = -math.inf
         self._p_hist: list[tuple[float, float]] = []
-        self._q: np.ndarray | None = None
+        self._F = np.eye(8)
+        self._q = np.zeros((8, 8))
         self._q_dt = math.nan
         self._last_good = np.full(len(CH), np.nan)
         cyl, pump = params.cylinder, params.pump
@@ -218,14 +219,16 @@ class Estimator:
 
     def _predict(self, dt: float) -> None:
         c = self.cfg
+        if abs(dt - self._q_dt) < 1e-9:  # blocks come at a fixed period: F and Q are cached
+            F = self._F
+            self.x = F @ self.x
+            self.P = F @ self.P @ F.T + self._q
+            return
         F = np.eye(8)
         F[IX, IV] = dt
         F[IX, IA] = 0.5 * dt * dt
         F[IV, IA] = dt
         self.x = F @ self.x
-        if abs(dt - self._q_dt) < 1e-9:
-            self.P = F @ self.P @ F.T + self._q
-            return
         q = np.zeros((8, 8))
         j = c.jerk_psd
         if c.circuit == "actuator":
@@ -237,7 +240,7 @@ class Estimator:
         q[ICP, ICP] = c.q_ln_cp * dt
         q[IEM, IEM] = c.q_eta_m * dt
         q[IG, IG] = c.q_gain * dt
-        self._q, self._q_dt = q, dt
+        self._F, self._q, self._q_dt = F, q, dt
         self.P = F @ self.P @ F.T + q
 
     def _update(self, name: str, y: float, H: np.ndarray, R: float, informs: tuple[int, ...],
@@ -260,17 +263,17 @@ class Estimator:
             PHt = self.P @ H
             S = float(H @ PHt) + R
         self._reject_run[name] = 0
-        K = PHt / S
-        dx = K * y
+        dx = PHt * (y / S)  # K y with the gain K = P H' / S
         # a linearised step in a log state beyond one e-fold overshoots: take it in stages
         big = max(abs(dx[ICT]), abs(dx[ICP]))
         if big > self.cfg.max_log_step:
             dx *= self.cfg.max_log_step / big
         self.x += dx
-        # Joseph form (I - K H) P (I - K H)' + K R K' written out for a scalar update with the
-        # optimal gain: P - K (PH')' - (PH') K' + S K K'; symmetric by construction
-        KP = np.outer(K, PHt)
-        self.P += S * np.outer(K, K) - KP - KP.T
+        # Joseph form (I - K H) P (I - K H)' + K R K' with the optimal gain, written out for a
+        # scalar update: P - K (PH')' - (PH') K' + S K K' = P - (PH')(PH')' / S. As u u' with
+        # u = PH' / sqrt(S) it is symmetric to the last bit (one product, no np.outer)
+        u = PHt / math.sqrt(S)
+        self.P -= u[:, None] * u[None, :]
         return True
 
     def _clamp(self) -> None:
@@ -283,13 +286,14 @@ class Estimator:
 
     def _sanitise(self) -> None:
         self._clamp()
-        self.P = 0.5 * (self.P + self.P.T)
-        if not np.all(np.isfinite(self.x)) or not np.all(np.isfinite(self.P)):
+        # P stays symmetric by construction (F P F' + Q and u u' updates): no re-symmetrising.
+        # A sum is finite only if every term is (inf - inf is nan): one check for the lot
+        if not (math.isfinite(float(self.x.sum())) and math.isfinite(float(self.P.sum()))):
             self.started = False  # re-initialise on the next block with a position
             return
-        d = np.diag(self.P)
-        if np.any(d <= 0):
-            self.P += np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
+        d = self.P.diagonal()
+        if d.min() <= 0:
+            self.P = self.P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
 
     def _dpdt(self, t: float, p: float) -> tuple[float, float, float]:
         """Slope of the last blocks' cap pressure (least squares), its 1-sigma noise, and the

@@ -7,6 +7,8 @@ says so and why (see ``../shared/seed/NOTES.md``).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -104,6 +106,18 @@ def efficiency_map(dp_pa, temp_c, emap: EfficiencyMap, fluid: Fluid):
     eta_v = volumetric_efficiency(dp_pa, temp_c, emap)
     eta_m = mechanical_efficiency(viscosity_ratio(temp_c, fluid, emap.ref_temp_c), emap)
     return eta_v, eta_m, overall_efficiency(eta_v, eta_m)
+
+
+def overall_efficiency_at(dp_pa: float, temp_c: float, emap: EfficiencyMap, fluid: Fluid) -> float:
+    """eta_o of ``efficiency_map`` (Eqs. 7-9, 6) at one point, in scalar math: the monitor asks
+    it once per 20 ms block, where numpy's per-call cost on 0-d arrays is most of the work."""
+    if not (math.isfinite(dp_pa) and math.isfinite(temp_c)):
+        return float(efficiency_map(dp_pa, temp_c, emap, fluid)[2])  # nan/inf as numpy has it
+    p_term = dp_pa - emap.ref_pa if emap.form == "offset" else dp_pa
+    eta_v = emap.eta_v0 * (1.0 - emap.k_p * p_term / emap.rated_pa) * (1.0 - emap.k_temp * (temp_c - emap.ref_temp_c))
+    r = math.exp(-fluid.alpha_per_c * (temp_c - emap.ref_temp_c))
+    eta_m = emap.eta_m0 * (1.0 - emap.k_mu * (r - 1.0 if emap.form == "offset" else r))
+    return min(max(eta_v, ETA_FLOOR), 1.0) * min(max(eta_m, ETA_FLOOR), 1.0)
 
 
 def loss_split(input_power_w, eta_v, eta_m):

@@ -106,7 +106,21 @@ class SeqUnwrapper:
     def push_many(self, seq: np.ndarray, t_raw: np.ndarray | None = None,
                   rejects: Counter | None = None) -> np.ndarray:
         """``push`` over arrays: unwrapped numbers, -1 where a sample is rejected."""
-        out = np.empty(len(seq), dtype=np.int64)
+        seq = np.asarray(seq, dtype=np.int64)
+        n = len(seq)
+        if n and self.last is not None:
+            # the common case, every step 1..max_skip, as one cumsum; the loop below only for a
+            # chunk holding a repeat or a jump (same results: the steps are taken as they come)
+            d = np.diff(seq, prepend=self.last)
+            if self.modulus:
+                d %= self.modulus
+            if d.min() >= 1 and d.max() <= self.max_skip:
+                out = self.value + np.cumsum(d)
+                self._candidate = None
+                self.last, self.value = int(seq[-1]), int(out[-1])
+                self.last_t = float(t_raw[-1]) if t_raw is not None else math.nan
+                return out
+        out = np.empty(n, dtype=np.int64)
         ts = t_raw.tolist() if t_raw is not None else [math.nan] * len(seq)
         for i, (s, t) in enumerate(zip(seq.tolist(), ts)):
             u = self.push(int(s), t)

@@ -113,7 +113,7 @@ class CycleVerdicts:
         self.counts = {"flagged": 0, "passed": 0, "undetermined": 0}
 
     def expected(self, p_pa: float, t_c: float) -> float:
-        return float(ph.efficiency_map(p_pa, t_c, self.emap, self.fluid)[2])
+        return ph.overall_efficiency_at(p_pa, t_c, self.emap, self.fluid)
 
     def update(self, b: Block) -> list[Event]:
         cyc = int(math.floor(b.t_mid_s / self.config.cycle_s))
