@@ -1,10 +1,12 @@
 """Blocks, envelope monitor, service pipeline and the twin's config: the core's own rules."""
 
+import warnings
+from collections import Counter
 
 import numpy as np
 import pytest
 
-from twin.blocks import CH, N_CH, BlockBuilder
+from twin.blocks import CH, N_CH, BlockBuilder, nanmedian_axis1
 from twin.config import config_from_toml
 from twin.envelope import FLAG_BITS, Debounced, EnvelopeMonitor
 from twin.estimator import Estimate
@@ -34,6 +36,20 @@ def test_blocks_do_not_depend_on_chunking():
     assert len(a) == len(out) == 250
     for x, y in zip(a, out):
         assert np.array_equal(x.mean, y.mean) and x.t_s == y.t_s
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_nanmedian_is_numpys_to_the_last_bit(seed):
+    rng = np.random.default_rng(seed)
+    a = rng.standard_normal((40, 20, N_CH)) * 10.0 ** rng.integers(-6, 8, size=(1, 1, N_CH))
+    a[rng.random(a.shape) < rng.random()] = np.nan  # any share missing, some columns empty
+    a[3, :, 2] = np.nan
+    a[4, :7, 5] = np.nan  # 13 left: odd; 12 and even in others
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns
+        want = np.nanmedian(a, axis=1)
+    got = nanmedian_axis1(a)
+    assert np.array_equal(got, want, equal_nan=True)
 
 
 def test_robust_mean_drops_spikes_and_counts_them():
@@ -157,6 +173,24 @@ def test_seq_unwrapper_survives_one_corrupt_counter_and_sizes_outages_by_time():
         u.push(i, i * 1e-3)
     assert u.push((2 + 2001) % 256, 2.003) == "seq_jump"
     assert u.push((2 + 2002) % 256, 2.004) == 2004
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_seq_unwrapper_arrays_match_one_at_a_time(seed):
+    # push_many's vectorised path (steps 1..max_skip) and its loop (repeats, jumps) against push
+    rng = np.random.default_rng(seed)
+    steps = rng.choice([1, 1, 1, 1, 2, 5, 0, 77, 200], size=3000, p=[.5, .2, .1, .09, .04, .03, .02, .01, .01])
+    seq = np.cumsum(steps) % 256
+    t = np.cumsum(np.maximum(steps, 1)) * 1e-3
+    one, many = SeqUnwrapper(256), SeqUnwrapper(256)
+    want = [one.push(int(s), float(x)) for s, x in zip(seq, t)]
+    want = [-1 if isinstance(w, str) else w for w in want]
+    got, rejects, i = [], Counter(), 0
+    while i < len(seq):
+        n = int(rng.integers(1, 60))
+        got += many.push_many(seq[i:i + n], t[i:i + n], rejects).tolist()
+        i += n
+    assert got == want and sum(rejects.values()) == want.count(-1) > 0
 
 
 def test_many_actuators_each_with_its_own_filter_and_stale_from_gaps():

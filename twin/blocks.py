@@ -11,7 +11,6 @@ chunked on the way in, so a live run and a replay of its recording give the same
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,6 +19,23 @@ from .sample import SENSORS
 
 N_CH = len(SENSORS)
 CH = {name: i for i, name in enumerate(SENSORS)}
+
+
+def nanmedian_axis1(a: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(a, axis=1)`` of a 3-d array, NaN where a column holds no number.
+
+    numpy takes its masked-array path for axes shorter than 600, about 0.6 ms a call whatever
+    the size: a live twin making one block per call spent most of its time there. Here: sort
+    (NaN goes last), then the middle one or two of the k numbers; (a + b) * 0.5 is numpy's
+    (a + b) / 2 to the last bit.
+    """
+    s = np.sort(a, axis=1)
+    k = (~np.isnan(a)).sum(axis=1)  # 0..n, so k // 2 <= n - 1
+    rows = np.arange(a.shape[0])[:, None]
+    cols = np.arange(a.shape[2])[None, :]
+    lo = s[rows, np.maximum((k - 1) // 2, 0), cols]
+    hi = s[rows, k // 2, cols]
+    return np.where(k > 0, (lo + hi) * 0.5, np.nan)
 
 
 @dataclass(frozen=True)
@@ -116,20 +132,18 @@ class BlockBuilder:
     def _stuck_flags(self, t: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:
         """Per sample and channel: unchanged for longer than the channel's stuck time."""
         cfg = np.asarray(self.config.stuck_s)
-        prev = np.vstack([self._last_val[None, :], v[:-1]])
+        prev = np.concatenate([self._last_val[None, :], v[:-1]])
         exempt = v == np.asarray(self.config.stuck_exempt)[None, :]
         changed = ((v != prev) | exempt) & ~np.isnan(v)
         # time of the last change at or before each sample, carried across chunks
         idx = np.where(changed, np.arange(len(t))[:, None], -1)
         last_idx = np.maximum.accumulate(idx, axis=0)
-        t_change = np.where(last_idx >= 0, t[np.clip(last_idx, 0, None)], self._last_change_t[None, :])
+        t_change = np.where(last_idx >= 0, t[np.maximum(last_idx, 0)], self._last_change_t[None, :])
         stuck = (cfg[None, :] > 0) & ((t[:, None] - t_change) > cfg[None, :]) & ~np.isnan(v)
         # remember for the next chunk
-        valid_rows = ~np.isnan(v)
-        for c in range(N_CH):
-            rows = np.flatnonzero(valid_rows[:, c])
-            if len(rows):
-                self._last_val[c] = v[rows[-1], c]
+        last_row = np.where(np.isnan(v), -1, np.arange(len(t))[:, None]).max(axis=0)
+        has = last_row >= 0
+        self._last_val[has] = v[last_row[has], np.flatnonzero(has)]
         self._last_change_t = t_change[-1].copy()
         return stuck
 
@@ -139,26 +153,27 @@ class BlockBuilder:
         stuck = self._stuck_flags(t, v, f)
         bad = f | stuck
         bid = seq // n
-        uniq, inv = np.unique(bid, return_inverse=True)
+        new = np.empty(len(bid), dtype=bool)  # first sample of each block (seq is increasing)
+        new[0] = True
+        np.not_equal(bid[1:], bid[:-1], out=new[1:])
+        uniq, inv = bid[new], np.cumsum(new) - 1
         nb = len(uniq)
         grid = np.full((nb, n, N_CH), np.nan)
         grid[inv, seq % n] = np.where(bad, np.nan, v)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            med = np.nanmedian(grid, axis=1)
-            mad = np.nanmedian(np.abs(grid - med[:, None, :]), axis=1) * 1.4826
-        scale = np.maximum(np.nan_to_num(mad), np.asarray(self.config.spike_floor))
+        med = nanmedian_axis1(grid)
+        mad = nanmedian_axis1(np.abs(grid - med[:, None, :])) * 1.4826
+        scale = np.fmax(mad, np.asarray(self.config.spike_floor))  # no MAD (no data): the floor
         spike = np.abs(grid - med[:, None, :]) > self.config.spike_sigma * scale[:, None, :]
         clean = np.where(spike, np.nan, grid)
-        cnt = np.count_nonzero(~np.isnan(clean), axis=1)
-        total = np.nansum(clean, axis=1)
+        cnt = (~np.isnan(clean)).sum(axis=1)
+        total = np.where(np.isnan(clean), 0.0, clean).sum(axis=1)  # np.nansum, without its overhead
         mean = np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)
-        nsp = np.count_nonzero(spike, axis=(1, 2))
+        nsp = spike.sum(axis=(1, 2))
         self._spikes_total += int(nsp.sum())
         any_bad = np.zeros((nb, N_CH), dtype=bool)
         np.logical_or.at(any_bad, inv, bad)
         received = np.bincount(inv, minlength=nb)
-        last = np.r_[np.flatnonzero(inv[1:] != inv[:-1]), len(seq) - 1]
+        last = np.append(np.flatnonzero(new[1:]), len(seq) - 1)
         t_mid = np.bincount(inv, weights=t, minlength=nb) / received
         return [Block(t_s=float(t[last[i]]), t_mid_s=float(t_mid[i]), first_seq=int(uniq[i] * n), expected=n,
                       received=int(received[i]), mean=mean[i], count=cnt[i], faulty=any_bad[i],

@@ -219,7 +219,9 @@ class Estimator:
 
     def _predict(self, dt: float) -> None:
         c = self.cfg
-        if abs(dt - self._q_dt) < 1e-9:  # blocks come at a fixed period: F and Q are cached
+        # blocks come at a fixed period: F and Q are cached. Within 1 us of it (the recordings'
+        # time grid; block times near 1.8e9 s carry ~0.2 us of float rounding) is the same period
+        if abs(dt - self._q_dt) < 1e-6:
             F = self._F
             self.x = F @ self.x
             self.P = F @ self.P @ F.T + self._q
