@@ -20,7 +20,7 @@ from typing import Iterable, Iterator, Protocol
 
 import numpy as np
 
-from twin.sample import SENSORS, Sample
+from twin.sample import SENSORS, Sample, seq_array
 
 from .can_assembler import SampleAssembler
 from .can_block import SampleBlock, decode_block
@@ -53,7 +53,7 @@ def columns_from_samples(actuator: str, samples: list[Sample], clock: str = "sen
     vals = np.array([s.values() for s in samples], dtype=float).reshape(n, N_CH)
     fault = np.array([s.fault for s in samples], dtype=np.int64)
     bits = (fault[:, None] >> np.arange(N_CH)[None, :]) & 1
-    return SampleColumns(actuator, np.array([s.seq for s in samples], dtype=np.int64),
+    return SampleColumns(actuator, seq_array([s.seq for s in samples]),
                          np.array([s.t_s for s in samples], dtype=float), vals, bits.astype(bool),
                          clock)
 
@@ -97,6 +97,41 @@ class Batcher:
         out = [columns_from_samples(a, lst, self.clock) for a, lst in self._pending.items() if lst]
         self._pending = {}
         return out
+
+
+class ColumnBatcher:
+    """``Batcher`` for decoders that give columns: joins each actuator's chunks, in order, into
+    one of up to about ``n`` samples."""
+
+    def __init__(self, n: int = 1000) -> None:
+        self.n = n
+        self._pending: dict[str, list[SampleColumns]] = {}
+        self._count: dict[str, int] = {}
+
+    def add(self, chunks: Iterable[SampleColumns]) -> list[SampleColumns]:
+        out = []
+        for c in chunks:
+            self._pending.setdefault(c.actuator, []).append(c)
+            k = self._count[c.actuator] = self._count.get(c.actuator, 0) + len(c)
+            if k >= self.n:
+                out.append(_join(self._pending.pop(c.actuator)))
+                del self._count[c.actuator]
+        return out
+
+    def drain(self) -> list[SampleColumns]:
+        out = [_join(parts) for parts in self._pending.values()]
+        self._pending, self._count = {}, {}
+        return out
+
+
+def _join(parts: list[SampleColumns]) -> SampleColumns:
+    if len(parts) == 1:
+        return parts[0]
+    a = parts[0]
+    return SampleColumns(a.actuator, np.concatenate([p.seq for p in parts]),
+                         np.concatenate([p.t_s for p in parts]),
+                         np.concatenate([p.values for p in parts]),
+                         np.concatenate([p.faulty for p in parts]), a.clock)
 
 
 def _node_of(arbitration_id: int) -> int | None:
@@ -165,6 +200,15 @@ class ZenohDecoder:
     def feed(self, record) -> list[Sample]:
         self.frames += 1
         return self.inner.decode_record(record)
+
+    def feed_columns(self, record) -> list[SampleColumns]:
+        """``feed`` as columns (a batch message is decoded as a whole: see ``decode_columns``)."""
+        self.frames += 1
+        c = self.inner.decode_columns(record.key, record.payload)
+        if c is None:
+            return []
+        bits = (c.fault[:, None] >> np.arange(N_CH)[None, :]) & 1
+        return [SampleColumns(c.actuator, c.seq, c.t_s, c.values, bits.astype(bool), "sender")]
 
     def flush(self) -> list[Sample]:
         return []

@@ -27,9 +27,12 @@ import math
 import time
 from collections import Counter
 from collections.abc import Iterable, Iterator
+from itertools import chain
 from dataclasses import dataclass
 
-from twin.sample import SENSOR_BITS, SENSORS, Sample
+import numpy as np
+
+from twin.sample import SENSOR_BITS, SENSORS, Sample, seq_array
 from twin.units import M3S_PER_LPM, PA_PER_BAR, RAD_S_PER_RPM
 
 from .errors import UserError
@@ -131,8 +134,42 @@ def _pairs(pairs: list[tuple[str, object]]) -> dict:
     return d
 
 
+# no per-number hooks (half the parse time): decode_columns checks their cases afterwards
+_LOOSE = json.JSONDecoder(parse_constant=_no_constant)
 _DECODER = json.JSONDecoder(parse_float=_float, parse_int=_int, parse_constant=_no_constant,
                             object_pairs_hook=_pairs)
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetryColumns:
+    """Accepted samples of one message as arrays: SI values in ``SENSORS`` order, NaN where a
+    sensor gave nothing; ``fault`` the sender's bits OR those of dropouts and range faults."""
+
+    actuator: str
+    seq: np.ndarray  # int64
+    t_s: np.ndarray
+    values: np.ndarray  # (n, len(SENSORS))
+    fault: np.ndarray  # int64
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+
+def _columns_of(actuator: str, samples: list[Sample]) -> TelemetryColumns:
+    return TelemetryColumns(actuator, seq_array([s.seq for s in samples]),
+                            np.array([s.t_s for s in samples], dtype=float),
+                            np.array([s.values() for s in samples], dtype=float).reshape(-1, len(SENSORS)),
+                            np.array([s.fault for s in samples], dtype=np.int64))
+
+
+# the fast path's row layout and per-sensor constants (from FIELDS, in SENSORS order)
+_ROW_KEYS = ("seq", "t", "fault", *(f.wire for f in FIELDS))
+assert frozenset(_ROW_KEYS) == KNOWN_KEYS
+_ROW_TYPES = frozenset({int, float, type(None)})
+_LO = np.array([f.lo for f in FIELDS])
+_HI = np.array([f.hi for f in FIELDS])
+_TO_SI = np.array([f.to_si for f in FIELDS])
+_BIT_INDEX = np.array([SENSOR_BITS[f.attr].bit_length() - 1 for f in FIELDS], dtype=np.int64)
 
 
 def actuator_from_key(key: str) -> str | None:
@@ -173,11 +210,89 @@ class TelemetryDecoder:
 
     def decode(self, key: str, payload: bytes | bytearray | memoryview | str) -> list[Sample]:
         """Decode one message; returns the accepted Samples (possibly none)."""
+        parsed = self._parse(key, payload)
+        return [] if parsed is None else self._samples(key, *parsed)
+
+    def decode_columns(self, key: str, payload: bytes | bytearray | memoryview | str) -> TelemetryColumns | None:
+        """``decode`` as arrays (None if nothing was accepted): the same samples and counts.
+
+        A message of well-formed objects (known keys only; numbers or null; seq an int in
+        [0, 2**63); t within 1e12 s; fault an int of the sensor bits) is checked and converted
+        as a whole with numpy; any other message goes through ``decode``'s per-object path, so
+        every reject keeps its reason and one bad object still drops only itself.
+        """
+        fast = self._fast_parse(key, payload)
+        if fast is not None:
+            cols = self._fast_columns(*fast)
+            if cols is not None:
+                self.messages += 1
+                return cols
+        parsed = self._parse(key, payload)
+        if parsed is None:
+            return None
+        samples = self._samples(key, *parsed)
+        return _columns_of(parsed[0], samples) if samples else None
+
+    def _fast_parse(self, key: str, payload) -> tuple[str, object, str] | None:
+        """(actuator, parsed, text) by the plain C parser, or None to take the strict path."""
+        actuator = actuator_from_key(key)
+        if actuator is None or len(payload) > self.max_bytes // 4:
+            return None
+        try:
+            text = payload if isinstance(payload, str) else bytes(payload).decode("utf-8")
+            obj = _LOOSE.decode(text)
+        except (ValueError, RecursionError, _Reject):
+            return None
+        if isinstance(obj, list) and not 0 < len(obj) <= self.max_batch:
+            return None
+        return actuator, obj, text
+
+    def _fast_columns(self, actuator: str, obj, text: str) -> TelemetryColumns | None:
+        """The whole message at once, or None where any part needs the per-object path."""
+        items = obj if isinstance(obj, list) else [obj]
+        if not all(type(it) is dict and KNOWN_KEYS.issuperset(it) for it in items):
+            return None
+        # parsed without the strict hooks: a key given twice leaves fewer keys than key tokens.
+        # Every key token has its colon, and colons elsewhere (in strings) only add to the count
+        if text.count(":") != sum(map(len, items)):
+            return None
+        rows = [tuple(map(it.get, _ROW_KEYS)) for it in items]
+        cols = list(zip(*rows))
+        if not _ROW_TYPES.issuperset(set(map(type, chain.from_iterable(rows)))):
+            return None  # a string, bool, list or object somewhere
+        if set(map(type, cols[0])) != {int} or None in cols[1] or float in set(map(type, cols[2])):
+            return None  # seq not an int, t missing, fault not an int
+        try:
+            seq = np.array(cols[0], dtype=np.int64)
+            raw = np.array(rows, dtype=float)  # null -> NaN; an int past float's range raises
+        except OverflowError:
+            return None
+        t, fault_f, raw = raw[:, 1], raw[:, 2], raw[:, 3:]
+        fault = np.where(np.isnan(fault_f), 0, fault_f).astype(np.int64)
+        # what the strict hooks would reject (literals past float, ints of over 20 digits) is far
+        # out of every range: anything that large goes down the strict path
+        if ((seq < 0).any() or not (np.abs(t) <= 1e12).all() or ((fault < 0) | (fault > ALL_FAULT_BITS)).any()
+                or (np.abs(raw) >= 1e20).any()):
+            return None
+        missing = np.isnan(raw)
+        out_of_range = (raw < _LO) | (raw > _HI)  # False where NaN
+        bits = ((fault[:, None] >> _BIT_INDEX) & 1) == 1
+        n_out = int(out_of_range.sum())
+        if n_out:
+            self.flagged["out_of_range"] += n_out
+        bad = bits | missing | out_of_range
+        values = np.where(bad, np.nan, raw * _TO_SI)
+        fault = fault | (bad.astype(np.int64) << _BIT_INDEX).sum(axis=1)
+        self.accepted += len(rows)
+        return TelemetryColumns(actuator, seq, t, values, fault)
+
+    def _parse(self, key: str, payload) -> tuple[str, object] | None:
+        """Message-level checks and the JSON parse: (actuator, object or array) or None."""
         self.messages += 1
         actuator = actuator_from_key(key)
         if actuator is None:
             self._reject(key, "bad_key")
-            return []
+            return None
         if isinstance(payload, str):
             size = len(payload.encode("utf-8", "surrogatepass"))
             text = payload
@@ -186,38 +301,39 @@ class TelemetryDecoder:
             text = None
         if size > self.max_bytes:
             self._reject(key, "too_large", f"{size} bytes > {self.max_bytes}")
-            return []
+            return None
         if text is None:
             try:
                 text = bytes(payload).decode("utf-8")
             except UnicodeDecodeError as exc:
                 self._reject(key, "not_utf8", f"byte {exc.start}")
-                return []
+                return None
         try:
             obj = _DECODER.decode(text)
         except _Reject as exc:
             self._reject(key, exc.reason, exc.detail)
-            return []
+            return None
         except json.JSONDecodeError as exc:
             self._reject(key, "invalid_json", f"line {exc.lineno} col {exc.colno}: {exc.msg}")
-            return []
+            return None
         except RecursionError:
             self._reject(key, "too_deep")
-            return []
+            return None
         except (ValueError, TypeError) as exc:  # e.g. int() limits
             self._reject(key, "huge_number" if "digit" in str(exc) else "invalid_json",
                          str(exc)[:80])
-            return []
+            return None
         if isinstance(obj, list):
             if not obj:
                 self._reject(key, "empty_batch")
-                return []
+                return None
             if len(obj) > self.max_batch:
                 self._reject(key, "batch_too_long", f"{len(obj)} > {self.max_batch}")
-                return []
-            items = obj
-        else:
-            items = [obj]
+                return None
+        return actuator, obj
+
+    def _samples(self, key: str, actuator: str, obj) -> list[Sample]:
+        items = obj if isinstance(obj, list) else [obj]
         out: list[Sample] = []
         for i, item in enumerate(items):
             where = f"[{i}]" if isinstance(obj, list) else ""

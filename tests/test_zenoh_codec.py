@@ -236,3 +236,59 @@ def test_sample_to_obj_names_match_contract():
 def test_keys():
     assert telemetry_key("m1/boom") == "hydraulics/m1/boom/telemetry"
     assert telemetry_key("node3") == "hydraulics/bench/node3/telemetry"
+
+
+# --------------------------------------------------- decode_columns: decode's samples, as arrays
+
+def _both(payload):
+    """decode and decode_columns on the same payload: (samples as arrays, counters) of each."""
+    import numpy as np
+
+    a, b = TelemetryDecoder(), TelemetryDecoder()
+    samples = a.decode(KEY, payload)
+    cols = b.decode_columns(KEY, payload)
+    want = ([s.seq % 2**63 for s in samples], [s.t_s for s in samples],
+            np.array([s.values() for s in samples], float).reshape(-1, len(FIELDS)), [s.fault for s in samples])
+    got = (([], [], np.empty((0, len(FIELDS))), []) if cols is None else
+           (cols.seq.tolist(), cols.t_s.tolist(), cols.values, cols.fault.tolist()))
+    counters = lambda d: (dict(d.rejected), dict(d.flagged), d.accepted, d.messages)  # noqa: E731
+    return want, got, counters(a), counters(b)
+
+
+def _assert_same(payload):
+    import numpy as np
+
+    want, got, ca, cb = _both(payload)
+    assert got[0] == want[0] and got[1] == want[1] and got[3] == want[3]
+    assert np.array_equal(got[2], want[2], equal_nan=True)  # bit for bit, NaN where NaN
+    assert ca == cb
+
+
+@pytest.mark.parametrize("payload", [p for p, _ in REJECTS] + [
+    json.dumps(GOOD).encode(),
+    json.dumps([dict(GOOD, seq=i, t=i * 1e-3) for i in range(20)]).encode(),
+    json.dumps([dict(GOOD, seq=i, p_cyl_bar=None, fault=2) for i in range(3)]).encode(),
+    json.dumps([dict(GOOD, x_mm=-500.0, t_oil_c=250, n_rpm=150)] * 2).encode(),
+    json.dumps([GOOD, {"seq": 1, "t": 2}, dict(GOOD, zz=1)]).encode(),  # an unknown key: slow path
+    json.dumps([GOOD, "text", dict(GOOD, seq=-1)]).encode(),
+    json.dumps([dict(GOOD, seq=2**63 + 5)]).encode(),  # past int64: per object, modulo 2**63
+    b'[{"seq":1,"t":1},{"seq":2, "seq" :3,"t":1}]',  # a duplicate key, spaced: still rejected
+    b'[{"seq":1,"t":1,"zz":"a:b"}]', b'[{"seq":1,"t":1,"x_mm":1e19}, {"seq":2,"t":1,"x_mm":' + b"9" * 21 + b"}]",
+], ids=lambda p: p[:40].decode("utf-8", "replace"))
+def test_decode_columns_is_decode(payload):
+    _assert_same(payload)
+
+
+_field_value = st.one_of(st.none(), st.integers(-10**6, 10**6), st.floats(-2e4, 2e4, allow_nan=False),
+                         st.booleans(), st.text(max_size=2), st.floats(-1e300, 1e300))
+_objects = st.fixed_dictionaries(
+    {"seq": st.one_of(st.integers(0, 300), st.integers(-2, 2**64 + 1), st.none(), st.floats(0, 9)),
+     "t": st.one_of(st.floats(-1e6, 1e6), st.integers(-5, 5), st.floats(-1e13, 1e13), st.none())},
+    optional={"fault": st.one_of(st.integers(0, 511), st.integers(-3, 2000), st.none(), st.booleans()),
+              "zz": st.integers(), **{f.wire: _field_value for f in FIELDS}})
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(_objects, st.lists(_objects, min_size=1, max_size=8)))
+def test_decode_columns_is_decode_on_random_messages(obj):
+    _assert_same(json.dumps(obj).encode())

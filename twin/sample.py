@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 # Sensor channels in wire order; the bit of each in ``Sample.fault`` is its index.
 SENSORS: tuple[str, ...] = (
     "p_pump_pa", "p_cyl_pa", "p_tank_pa", "x_m", "q_pump_m3_per_s", "valve_cmd",
@@ -40,3 +42,15 @@ class Sample:
 
     def values(self) -> tuple[float, ...]:
         return tuple(getattr(self, n) for n in SENSORS)
+
+
+SEQ_SPAN = 2**63  # a counter past int64 (Zenoh allows 0..2**64) is taken modulo this
+
+
+def seq_array(seqs: list[int]) -> np.ndarray:
+    """Sequence numbers as int64; one of 2**63 or more is reduced modulo 2**63 (the twin uses
+    only a counter's steps, modulo its 8-bit or other power-of-two wrap)."""
+    try:
+        return np.array(seqs, dtype=np.int64)
+    except OverflowError:
+        return np.array([q % SEQ_SPAN for q in seqs], dtype=np.int64)

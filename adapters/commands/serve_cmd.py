@@ -10,7 +10,7 @@ import time
 from ..address import parse_address
 from .. import signals
 from ..errors import UserError
-from ..ingest import Batcher, CanDecoder, ZenohDecoder
+from ..ingest import Batcher, CanDecoder, ColumnBatcher, ZenohDecoder
 from ..live_sources import CanLiveSource, ZenohLiveSource
 from ..pipeline import Pipeline, ReceiveThread, drain, write_json
 from ..sinks import CanTwinStateSink, ZenohStateSink
@@ -38,6 +38,9 @@ def add_arguments(p) -> None:
     add_zenoh_arguments(p)
 
 
+CHUNK_MAX = 1000  # samples per actuator handed to the twin in one call
+
+
 class Service:
     """Receive threads -> bounded queue -> decode -> twin -> sinks; stale watchdog on wall time."""
 
@@ -53,7 +56,11 @@ class Service:
         self.threads: list[ReceiveThread] = []
         self.q: queue.Queue = queue.Queue(maxsize=args.queue)
         self.decoders = {"can": CanDecoder(args.node), "zenoh": ZenohDecoder()}
-        self.batchers = {"can": Batcher(20, "seq"), "zenoh": Batcher(20, "sender")}
+        # everything one pass of the loop took off the queue goes to the twin as one chunk per
+        # actuator (up to a second of samples): no wait when the twin keeps up (a pass then
+        # holds a frame or a message), and chunks grow with a backlog, where the twin's per-call
+        # cost (a few hundred us) would otherwise keep it behind
+        self.batchers = {"can": Batcher(CHUNK_MAX, "seq"), "zenoh": ColumnBatcher(CHUNK_MAX)}
         self.recorder = None
         self.last_rx: dict[str, float] = {}
         addrs = [parse_address(a) for a in args.sources]
@@ -113,10 +120,13 @@ class Service:
         now = time.monotonic()
         for kind, rec in items:
             self.pipe.stats.frames += 1
-            samples = self.decoders[kind].feed(rec)
-            for s in samples:
+            if kind == "zenoh":  # a message (often a batch of samples) decoded as arrays
+                got = self.decoders[kind].feed_columns(rec)
+            else:
+                got = self.decoders[kind].feed(rec)
+            for s in got:
                 self.last_rx[s.actuator] = now
-            for cols in self.batchers[kind].add(samples):
+            for cols in self.batchers[kind].add(got):
                 self.pipe.push(cols)
         # hand on partial batches at once: latency matters more than per-call overhead here
         for b in self.batchers.values():
