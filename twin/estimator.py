@@ -63,6 +63,9 @@ MEAS = ("stop", "x", "p_cyl", "q_pump", "tq_shaft", "continuity")
 # readings outside these (SI, SENSORS order) are physically impossible: treated as missing
 PLAUSIBLE_LO = np.array([-1.5e5, -1.5e5, -1.5e5, -0.1, -1.0, -1.5, -60.0, -1.0, -1e5])
 PLAUSIBLE_HI = np.array([1e8, 1e8, 1e8, 10.0, 1.0, 1.5, 200.0, 2000.0, 1e5])
+# the range each state is clamped to (payload >= 0, leak coefficients 1e-15..1e-9, eta_m, gain)
+X_LO = np.array([-np.inf, -np.inf, -np.inf, 0.0, math.log(1e-15), math.log(1e-15), 0.05, 0.5])
+X_HI = np.array([np.inf, np.inf, np.inf, 1e6, math.log(1e-9), math.log(1e-9), 1.0, 1.5])
 # variance a state is re-opened to when its measurement disagrees persistently
 RESET_VAR = {IX: 1e-4, IV: 0.1, IA: 10.0, IM: 300.0**2, ICT: 1.0**2, ICP: 1.0**2,
              IEM: 0.05**2, IG: 0.02**2}
@@ -279,12 +282,8 @@ class Estimator:
         return True
 
     def _clamp(self) -> None:
-        x = self.x
-        x[IM] = min(max(x[IM], 0.0), 1e6)
-        x[ICT] = min(max(x[ICT], math.log(1e-15)), math.log(1e-9))
-        x[ICP] = min(max(x[ICP], math.log(1e-15)), math.log(1e-9))
-        x[IEM] = min(max(x[IEM], 0.05), 1.0)
-        x[IG] = min(max(x[IG], 0.5), 1.5)
+        np.maximum(self.x, X_LO, out=self.x)  # NaN stays NaN: _sanitise restarts on it
+        np.minimum(self.x, X_HI, out=self.x)
 
     def _sanitise(self) -> None:
         self._clamp()
@@ -309,12 +308,18 @@ class Estimator:
             del h[0]
         if len(h) < n:
             return math.nan, math.nan, math.nan
-        t_mean = sum(a for a, _ in h) / n
-        p_mean = sum(b for _, b in h) / n
-        sxx = sum((a - t_mean) ** 2 for a, _ in h)
+        st = sp = 0.0
+        for a, b in h:
+            st += a
+            sp += b
+        t_mean, p_mean = st / n, sp / n
+        sxx = sxy = 0.0
+        for a, b in h:
+            sxx += (a - t_mean) ** 2
+            sxy += (a - t_mean) * (b - p_mean)
         if sxx <= 0:
             return math.nan, math.nan, math.nan
-        slope = sum((a - t_mean) * (b - p_mean) for a, b in h) / sxx
+        slope = sxy / sxx
         sigma_block = self.cfg.sigma_p_pa / math.sqrt(20.0)
         return slope, sigma_block / math.sqrt(sxx), p_mean
 
@@ -322,11 +327,11 @@ class Estimator:
     def step(self, b: Block) -> Estimate | None:
         c, cyl, fl = self.cfg, self.p.cylinder, self.p.fluid
         m = b.mean
-        with np.errstate(invalid="ignore"):
-            bad = (m < PLAUSIBLE_LO) | (m > PLAUSIBLE_HI)
+        bad = (m < PLAUSIBLE_LO) | (m > PLAUSIBLE_HI)  # False for NaN, no warning
         if bad.any():
             m = np.where(bad, np.nan, m)
-        cnt = np.maximum(b.count, 1)
+        m = m.tolist()  # scalars from here on: Python floats are cheaper than numpy's
+        cnt = np.maximum(b.count, 1).tolist()
         pump_only = c.circuit == "pump"
         if not self.started:
             if not pump_only and not math.isfinite(m[CH["x_m"]]):
@@ -440,7 +445,7 @@ class Estimator:
         return self._estimate(b, t_oil, r_mu, p_s, n_rad, valve, informative, tuple(rejected))
 
     def _estimate(self, b, t_oil, r_mu, p_s, n_rad, valve, informative, rejected) -> Estimate:
-        x, P = self.x, self.P
+        x, d = self.x.tolist(), self.P.diagonal().tolist()
         ct40 = math.exp(x[ICT])
         cp40 = math.exp(x[ICP])
         p_use = p_s if math.isfinite(p_s) else 0.0
@@ -448,18 +453,18 @@ class Estimator:
         if math.isfinite(q_th):
             leak_frac = cp40 * r_mu * p_use / q_th
             eta_v = min(max(1.0 - leak_frac, 1e-6), 1.0)
-            s_ev = abs(leak_frac) * math.sqrt(P[ICP, ICP])
+            s_ev = abs(leak_frac) * math.sqrt(d[ICP])
         else:
             eta_v, s_ev = math.nan, math.nan
         em = x[IEM]
-        s_em = math.sqrt(P[IEM, IEM])
+        s_em = math.sqrt(d[IEM])
         eta_o = eta_v * em
         # d eta_o = eta_m d eta_v + eta_v d eta_m (independent to first order)
         s_eo = math.sqrt((em * s_ev) ** 2 + (eta_v * s_em) ** 2) if math.isfinite(eta_v) else math.nan
         return Estimate(
-            t_s=b.t_mid_s, x_m=float(x[IX]), x_sigma_m=math.sqrt(P[IX, IX]), v_m_per_s=float(x[IV]), payload_kg=float(x[IM]),
-            payload_sigma_kg=math.sqrt(P[IM, IM]), leak_coeff=ct40 * r_mu, leak_coeff_40c=ct40,
-            leak_log_sigma=math.sqrt(P[ICT, ICT]), pump_leak_coeff_40c=cp40, eta_v=eta_v,
+            t_s=b.t_mid_s, x_m=float(x[IX]), x_sigma_m=math.sqrt(d[IX]), v_m_per_s=float(x[IV]), payload_kg=float(x[IM]),
+            payload_sigma_kg=math.sqrt(d[IM]), leak_coeff=ct40 * r_mu, leak_coeff_40c=ct40,
+            leak_log_sigma=math.sqrt(d[ICT]), pump_leak_coeff_40c=cp40, eta_v=eta_v,
             eta_v_sigma=s_ev, eta_m=float(em), eta_m_sigma=s_em, eta_o=eta_o, eta_o_sigma=s_eo,
             flow_gain=float(x[IG]), p_pump_pa=float(p_s), p_cyl_pa=float(b.mean[CH["p_cyl_pa"]]),
             t_oil_c=float(t_oil), valve_cmd=float(valve),
