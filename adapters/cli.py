@@ -35,13 +35,15 @@ def _load(name: str):
         raise
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole CLI; with ``only``, just that command's parser (the others' modules, and the
+    libraries they import, are not loaded: a second of start-up for most commands)."""
     parser = argparse.ArgumentParser(
         prog="hydrotwin",
         description="Digital twin of an open-circuit hydraulic actuator.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in COMMANDS:
+    for name in COMMANDS if only is None else (only,):
         mod = _load(name)
         if mod is None:
             continue
@@ -62,7 +64,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None, early: bool) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # "hydrotwin COMMAND ...": only that command is loaded; anything else (no command, --help,
+    # a misspelt one) gets the whole parser and its usage
+    only = argv[0] if argv and argv[0] in COMMANDS else None
+    args = build_parser(only).parse_args(argv)
     if early and not args._stops_on_signal:
         first = signals.restore()  # this command stops on signals the default way
         if first == signal.SIGTERM:
