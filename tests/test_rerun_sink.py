@@ -382,7 +382,9 @@ def test_grpc_stream_to_loopback_server(tmp_path):
     port = _free_port()
     saved = tmp_path / "server.rrd"
     env = {**os.environ, "RERUN_ANALYTICS": "0"}
-    srv = subprocess.Popen([str(RERUN), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
+    import rerun_cli  # the binary, not bin/rerun's wrapper: stopping that would orphan the server
+
+    srv = subprocess.Popen([str(Path(rerun_cli.__file__).with_name("rerun")), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
                             "--save", str(saved)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                            env=env)
     try:

@@ -33,7 +33,14 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent.parent
-RERUN = Path(sys.executable).with_name("rerun")
+# the viewer binary itself: bin/rerun is a Python wrapper that runs it as a child, and stopping
+# the wrapper would leave the web server running (and busy) behind it
+try:
+    import rerun_cli
+
+    RERUN = Path(rerun_cli.__file__).with_name("rerun")
+except ImportError:
+    RERUN = Path(sys.executable).with_name("rerun")
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome")
 CHROMIUM_FLAGS = [
     "--headless=new", "--no-sandbox", "--disable-gpu", "--use-gl=angle", "--use-angle=swiftshader",
