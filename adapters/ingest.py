@@ -15,12 +15,11 @@ Each decoder keeps ``rejects`` (reason -> count) and ``frames`` (records taken i
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
 from typing import Iterable, Iterator, Protocol
 
 import numpy as np
 
-from twin.sample import SENSORS, Sample, seq_array
+from twin.sample import SENSORS, Sample, SampleColumns, columns_from_samples, fault_bits  # noqa: F401 (re-exported)
 
 from .can_assembler import SampleAssembler
 from .can_block import SampleBlock, decode_block
@@ -33,36 +32,10 @@ _FRAME_FLAGS = (("is_error_frame", "error_frame"), ("is_remote_frame", "remote_f
                 ("is_fd", "fd_frame"), ("is_extended_id", "extended_id"))
 
 
-@dataclass
-class SampleColumns:
-    """Consecutive samples of one actuator as arrays (what ``ActuatorTwin.feed_arrays`` takes)."""
-
-    actuator: str
-    seq: np.ndarray
-    t_s: np.ndarray
-    values: np.ndarray  # (n, len(SENSORS)) SI, NaN = no reading
-    faulty: np.ndarray  # (n, len(SENSORS)) sender fault bits
-    clock: str = "sender"  # CAN frames carry no sender time: their sample clock is the seq
-
-    def __len__(self) -> int:
-        return len(self.seq)
-
-
-def columns_from_samples(actuator: str, samples: list[Sample], clock: str = "sender") -> SampleColumns:
-    n = len(samples)
-    vals = np.array([s.values() for s in samples], dtype=float).reshape(n, N_CH)
-    fault = np.array([s.fault for s in samples], dtype=np.int64)
-    bits = (fault[:, None] >> np.arange(N_CH)[None, :]) & 1
-    return SampleColumns(actuator, seq_array([s.seq for s in samples]),
-                         np.array([s.t_s for s in samples], dtype=float), vals, bits.astype(bool),
-                         clock)
-
-
 def columns_from_block(block: SampleBlock) -> SampleColumns:
     vals = np.column_stack([block.values[n] for n in SENSORS]) if len(block) else np.empty((0, N_CH))
-    bits = (block.fault.astype(np.int64)[:, None] >> np.arange(N_CH)[None, :]) & 1
     return SampleColumns(block.actuator, block.seq.astype(np.int64), block.t_s, vals,
-                         bits.astype(bool), "seq")
+                         fault_bits(block.fault), "seq")
 
 
 class Decoder(Protocol):
@@ -205,10 +178,7 @@ class ZenohDecoder:
         """``feed`` as columns (a batch message is decoded as a whole: see ``decode_columns``)."""
         self.frames += 1
         c = self.inner.decode_columns(record.key, record.payload)
-        if c is None:
-            return []
-        bits = (c.fault[:, None] >> np.arange(N_CH)[None, :]) & 1
-        return [SampleColumns(c.actuator, c.seq, c.t_s, c.values, bits.astype(bool), "sender")]
+        return [] if c is None else [c]
 
     def flush(self) -> list[Sample]:
         return []

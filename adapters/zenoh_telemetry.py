@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twin.sample import SENSOR_BITS, SENSORS, Sample, seq_array
+from twin.sample import SENSOR_BITS, SENSORS, Sample, SampleColumns, columns_from_samples, fault_bits
 from twin.units import M3S_PER_LPM, PA_PER_BAR, RAD_S_PER_RPM
 
 from .errors import UserError
@@ -140,28 +140,6 @@ _DECODER = json.JSONDecoder(parse_float=_float, parse_int=_int, parse_constant=_
                             object_pairs_hook=_pairs)
 
 
-@dataclass(frozen=True, slots=True)
-class TelemetryColumns:
-    """Accepted samples of one message as arrays: SI values in ``SENSORS`` order, NaN where a
-    sensor gave nothing; ``fault`` the sender's bits OR those of dropouts and range faults."""
-
-    actuator: str
-    seq: np.ndarray  # int64
-    t_s: np.ndarray
-    values: np.ndarray  # (n, len(SENSORS))
-    fault: np.ndarray  # int64
-
-    def __len__(self) -> int:
-        return len(self.seq)
-
-
-def _columns_of(actuator: str, samples: list[Sample]) -> TelemetryColumns:
-    return TelemetryColumns(actuator, seq_array([s.seq for s in samples]),
-                            np.array([s.t_s for s in samples], dtype=float),
-                            np.array([s.values() for s in samples], dtype=float).reshape(-1, len(SENSORS)),
-                            np.array([s.fault for s in samples], dtype=np.int64))
-
-
 # the fast path's row layout and per-sensor constants (from FIELDS, in SENSORS order)
 _ROW_KEYS = ("seq", "t", "fault", *(f.wire for f in FIELDS))
 assert frozenset(_ROW_KEYS) == KNOWN_KEYS
@@ -169,7 +147,6 @@ _ROW_TYPES = frozenset({int, float, type(None)})
 _LO = np.array([f.lo for f in FIELDS])
 _HI = np.array([f.hi for f in FIELDS])
 _TO_SI = np.array([f.to_si for f in FIELDS])
-_BIT_INDEX = np.array([SENSOR_BITS[f.attr].bit_length() - 1 for f in FIELDS], dtype=np.int64)
 
 
 def actuator_from_key(key: str) -> str | None:
@@ -213,8 +190,8 @@ class TelemetryDecoder:
         parsed = self._parse(key, payload)
         return [] if parsed is None else self._samples(key, *parsed)
 
-    def decode_columns(self, key: str, payload: bytes | bytearray | memoryview | str) -> TelemetryColumns | None:
-        """``decode`` as arrays (None if nothing was accepted): the same samples and counts.
+    def decode_columns(self, key: str, payload: bytes | bytearray | memoryview | str) -> SampleColumns | None:
+        """``decode`` as columns (None if nothing was accepted): the same samples and counts.
 
         A message of well-formed objects (known keys only; numbers or null; seq an int in
         [0, 2**63); t within 1e12 s; fault an int of the sensor bits) is checked and converted
@@ -231,11 +208,12 @@ class TelemetryDecoder:
         if parsed is None:
             return None
         samples = self._samples(key, *parsed)
-        return _columns_of(parsed[0], samples) if samples else None
+        return columns_from_samples(parsed[0], samples) if samples else None
 
     def _fast_parse(self, key: str, payload) -> tuple[str, object, str] | None:
         """(actuator, parsed, text) by the plain C parser, or None to take the strict path."""
         actuator = actuator_from_key(key)
+        # the size check is the strict path's (a str's UTF-8 may be up to 4 bytes a character)
         if actuator is None or len(payload) > self.max_bytes // 4:
             return None
         try:
@@ -247,7 +225,7 @@ class TelemetryDecoder:
             return None
         return actuator, obj, text
 
-    def _fast_columns(self, actuator: str, obj, text: str) -> TelemetryColumns | None:
+    def _fast_columns(self, actuator: str, obj, text: str) -> SampleColumns | None:
         """The whole message at once, or None where any part needs the per-object path."""
         items = obj if isinstance(obj, list) else [obj]
         if not all(type(it) is dict and KNOWN_KEYS.issuperset(it) for it in items):
@@ -276,15 +254,13 @@ class TelemetryDecoder:
             return None
         missing = np.isnan(raw)
         out_of_range = (raw < _LO) | (raw > _HI)  # False where NaN
-        bits = ((fault[:, None] >> _BIT_INDEX) & 1) == 1
+        bits = fault_bits(fault)
         n_out = int(out_of_range.sum())
         if n_out:
             self.flagged["out_of_range"] += n_out
-        bad = bits | missing | out_of_range
-        values = np.where(bad, np.nan, raw * _TO_SI)
-        fault = fault | (bad.astype(np.int64) << _BIT_INDEX).sum(axis=1)
+        bad = bits | missing | out_of_range  # Sample.fault's bits: sender's, dropouts, range
         self.accepted += len(rows)
-        return TelemetryColumns(actuator, seq, t, values, fault)
+        return SampleColumns(actuator, seq, t, np.where(bad, np.nan, raw * _TO_SI), bad, "sender")
 
     def _parse(self, key: str, payload) -> tuple[str, object] | None:
         """Message-level checks and the JSON parse: (actuator, object or array) or None."""

@@ -250,7 +250,8 @@ def _both(payload):
     want = ([s.seq % 2**63 for s in samples], [s.t_s for s in samples],
             np.array([s.values() for s in samples], float).reshape(-1, len(FIELDS)), [s.fault for s in samples])
     got = (([], [], np.empty((0, len(FIELDS))), []) if cols is None else
-           (cols.seq.tolist(), cols.t_s.tolist(), cols.values, cols.fault.tolist()))
+           (cols.seq.tolist(), cols.t_s.tolist(), cols.values,
+            (cols.faulty.astype(int) << np.arange(len(FIELDS))).sum(axis=1).tolist()))  # bits -> words
     counters = lambda d: (dict(d.rejected), dict(d.flagged), d.accepted, d.messages)  # noqa: E731
     return want, got, counters(a), counters(b)
 

@@ -54,3 +54,31 @@ def seq_array(seqs: list[int]) -> np.ndarray:
         return np.array(seqs, dtype=np.int64)
     except OverflowError:
         return np.array([q % SEQ_SPAN for q in seqs], dtype=np.int64)
+
+
+@dataclass
+class SampleColumns:
+    """Consecutive samples of one actuator as arrays (what ``ActuatorTwin.feed_arrays`` takes)."""
+
+    actuator: str
+    seq: np.ndarray
+    t_s: np.ndarray
+    values: np.ndarray  # (n, len(SENSORS)) SI, NaN = no reading
+    faulty: np.ndarray  # (n, len(SENSORS)) sender fault bits
+    clock: str = "sender"  # CAN frames carry no sender time: their sample clock is the seq
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+
+def fault_bits(fault) -> np.ndarray:
+    """``Sample.fault`` words (n,) as an (n, len(SENSORS)) bool matrix, bit i in column i."""
+    return ((np.asarray(fault, dtype=np.int64)[:, None] >> np.arange(len(SENSORS))[None, :]) & 1).astype(bool)
+
+
+def columns_from_samples(actuator: str, samples: list[Sample], clock: str = "sender") -> SampleColumns:
+    n = len(samples)
+    vals = np.array([s.values() for s in samples], dtype=float).reshape(n, len(SENSORS))
+    return SampleColumns(actuator, seq_array([s.seq for s in samples]),
+                         np.array([s.t_s for s in samples], dtype=float), vals,
+                         fault_bits([s.fault for s in samples]), clock)
