@@ -31,7 +31,9 @@ def main(argv=None) -> dict:
     log = C.bench_log(rdur)
     load_r = C.loadavg()
     with tempfile.TemporaryDirectory(prefix="ht-mem-") as tmp:
-        r = C.run(replay_cmd(log, Path(tmp)), every_s=0.5)
+        # Quick replay lasts a few seconds: sample often enough that a fast machine still gives
+        # the 10 samples growth() needs.
+        r = C.run(replay_cmd(log, Path(tmp)), every_s=0.1 if quick else 0.5)
         rrd_mb = (Path(tmp) / "replay.rrd").stat().st_size / 2**20
     rg = C.growth(r.rss_mb, 0.25)
     live = live_run(ldur, 1.0, rss_every_s=1.0 if quick else 2.0, rrd=True)
