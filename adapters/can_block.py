@@ -74,12 +74,13 @@ def _raw(data: np.ndarray, s) -> np.ndarray:
     return r
 
 
-def _sensors(kind: int, data: np.ndarray, rej: Counter) -> tuple[list[np.ndarray], np.ndarray]:
-    """SI values (NaN where faulty/out of range) and Sample.fault bits of frames of ``kind``."""
+def _sensors(kind: int, data: np.ndarray, rej: Counter, skip: int = 0) -> tuple[list[np.ndarray], np.ndarray]:
+    """SI values (NaN where faulty/out of range) and Sample.fault bits of frames of ``kind``;
+    the first ``skip`` rows were counted in ``rej`` before (rows carried over from a cut)."""
     name = _KIND_NAMES[kind]
     lay = LAYOUT[name]
     status = _raw(data, lay.sig("status"))
-    rej["status_reserved"] += int(np.count_nonzero(status & _RESERVED[kind]))
+    rej["status_reserved"] += int(np.count_nonzero(status[skip:] & _RESERVED[kind]))
     fault = np.zeros(len(data), np.int64)
     vals = []
     from twin.sample import SENSOR_BITS
@@ -88,8 +89,8 @@ def _sensors(kind: int, data: np.ndarray, rej: Counter) -> tuple[list[np.ndarray
         r = _raw(data, s)
         flagged = (status & (1 << bit)) != 0 if bit is not None else np.zeros(len(r), bool)
         oor = ~flagged & ((r < s.raw_min) | (r > s.raw_max))
-        rej["fault_bit"] += int(np.count_nonzero(flagged))
-        rej["out_of_range"] += int(np.count_nonzero(oor))
+        rej["fault_bit"] += int(np.count_nonzero(flagged[skip:]))
+        rej["out_of_range"] += int(np.count_nonzero(oor[skip:]))
         bad = flagged | oor
         v = r * (s.scale * s.si) + s.offset * s.si
         v[bad] = np.nan
@@ -98,116 +99,177 @@ def _sensors(kind: int, data: np.ndarray, rej: Counter) -> tuple[list[np.ndarray
     return vals, fault
 
 
+_NO_ROWS = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 8), np.uint8))
+
+
+class BlockDecoder:
+    """The samples of one node from a frame stream fed in blocks cut anywhere.
+
+    ``feed`` each block of frames in order, then ``finish``: the samples of all the calls, one
+    after the other, and their rejects summed, are those of one ``decode_block`` over the
+    whole stream (tests check that for random cuts). What crosses a cut: the running maximum of
+    the time (for ``time_backwards``), the last seq of each stream (for repeats and skips), a
+    HYD_PRESSURE frame still waiting for its HYD_MOTION, and the latest HYD_DRIVE frames the
+    next samples take their drive readings from. Replay reads long recordings this way, so its
+    memory does not grow with the recording's length.
+    """
+
+    def __init__(self, node: int, drive_max_age_s: float = 0.05) -> None:
+        if not (NODE_MIN <= node <= NODE_MAX):
+            raise ValueError(f"CAN node id {node} outside {NODE_MIN}..{NODE_MAX}")
+        self.node = node
+        self.drive_max_age_s = drive_max_age_s
+        self._t_max = -np.inf
+        self._last_seq: list[int | None] = [None] * len(_KIND_NAMES)
+        self._carry = _NO_ROWS  # (kind, seq, t, data) of rows carried over the last cut
+        self._carried_drives = 0
+
+    def finish(self) -> SampleBlock:
+        """The samples still held (a HYD_PRESSURE frame whose HYD_MOTION never came)."""
+        return self.feed(np.zeros(0, np.int64), np.zeros((0, 8), np.uint8), np.zeros(0, np.int64),
+                         np.zeros(0), final=True)
+
+    def feed(self, ids, data, dlc, timestamps, flags=None, final: bool = False) -> SampleBlock:
+        """Decode N frames (``ids`` [N], ``data`` uint8 [N,8] zero-padded, ``dlc`` [N] data
+        length, ``timestamps`` [N] s, ``flags`` [N] OR of FLAG_* or None); ``final``: nothing
+        follows, so nothing is held for the next block."""
+        node = self.node
+        ids = np.asarray(ids, np.int64)
+        n = len(ids)
+        data = np.asarray(data, np.uint8).reshape(n, 8)
+        dlc = np.asarray(dlc, np.int64)
+        ts = np.asarray(timestamps, np.float64)
+        fl = np.zeros(n, np.uint8) if flags is None else np.asarray(flags, np.uint8)
+        rej: Counter = Counter()
+
+        rest = np.ones(n, bool)
+        for bit, reason in ((FLAG_ERROR, "error_frame"), (FLAG_REMOTE, "remote_frame"),
+                            (FLAG_FD, "fd_frame"), (FLAG_EXTENDED, "extended_id")):
+            hit = rest & ((fl & bit) != 0)
+            rej[reason] += int(np.count_nonzero(hit))
+            rest &= ~hit
+        base = ids & ~0x7F
+        nid = ids & 0x7F
+        contract = np.isin(base, np.fromiter(BASE_IDS, np.int64)) & (nid >= NODE_MIN) & (ids <= 0x7FF)
+        rej["unknown_id"] += int(np.count_nonzero(rest & ~contract))
+        rest &= contract
+        other = rest & (nid != node)
+        rej["other_node"] += int(np.count_nonzero(other))
+        rest &= ~other
+        ts_hit = rest & (base == LAYOUT[TWIN_STATE].base_id)
+        rej["twin_state"] += int(np.count_nonzero(ts_hit))
+        rest &= ~ts_hit
+        wl = rest & (dlc != 8)
+        rej["wrong_length"] += int(np.count_nonzero(wl))
+        rest &= ~wl
+        bt = rest & ~np.isfinite(ts)
+        rej["bad_time"] += int(np.count_nonzero(bt))
+        rest &= ~bt
+
+        idx = np.flatnonzero(rest)
+        kind = np.full(len(idx), -1, np.int64)
+        for k, name in enumerate(_KIND_NAMES):
+            kind[base[idx] == LAYOUT[name].base_id] = k
+        t = ts[idx]
+        if len(t):
+            # a frame earlier than one before it takes that one's time (the running maximum)
+            cm = np.maximum(np.maximum.accumulate(t), self._t_max)
+            rej["time_backwards"] += int(np.count_nonzero(t < np.r_[self._t_max, cm[:-1]]))
+            t = cm
+            self._t_max = float(cm[-1])
+        d = data[idx]
+
+        # seq per stream
+        keep = np.ones(len(idx), bool)
+        seq = np.zeros(len(idx), np.int64)
+        for k, name in enumerate(_KIND_NAMES):
+            rows = np.flatnonzero(kind == k)
+            s = _raw(d[rows], LAYOUT[name].sig("seq"))
+            seq[rows] = s
+            if not len(s):
+                continue
+            last = self._last_seq[k]
+            if last is None:
+                cur, prev, tgt = s[1:], s[:-1], rows[1:]
+            else:
+                cur, prev, tgt = s, np.r_[last, s[:-1]], rows
+            gap = (cur - prev) & 0xFF
+            keep[tgt[gap == 0]] = False
+            rej["seq_repeat"] += int(np.count_nonzero(gap == 0))
+            rej["seq_skip"] += int((gap[gap > 1] - 1).sum())
+            self._last_seq[k] = int(s[-1])
+        kept = np.flatnonzero(keep)
+        ck, cs, ct, cd = self._carry
+        kind, seq, t, d = (np.r_[ck, kind[kept]], np.r_[cs, seq[kept]], np.r_[ct, t[kept]],
+                           np.concatenate([cd, d[kept]]))
+
+        # drive stream (drives carried over were counted in the block they came in)
+        drows = np.flatnonzero(kind == KIND_D)
+        dvals, dfault = _sensors(KIND_D, d[drows], rej, skip=self._carried_drives)
+        # pressure/motion stream in order
+        pm = np.flatnonzero(kind != KIND_D)
+        held = -1
+        if not final and len(pm) and kind[pm[-1]] == KIND_P:
+            held, pm = int(pm[-1]), pm[:-1]  # its HYD_MOTION may open the next block
+        pk, ps = kind[pm], seq[pm]
+        pair = np.zeros(len(pm), bool)
+        if len(pm) > 1:
+            pair[:-1] = (pk[:-1] == KIND_P) & (pk[1:] == KIND_M) & (ps[:-1] == ps[1:])
+        paired_m = np.zeros(len(pm), bool)
+        paired_m[1:] = pair[:-1]
+        # one sample per P row, plus one per M row not paired
+        srow = np.flatnonzero((pk == KIND_P) | ~paired_m)   # indices into pm
+        ns = len(srow)
+        is_p = pk[srow] == KIND_P
+        has_m = np.where(is_p, pair[srow], True)
+        m_of = np.where(is_p, srow + 1, srow)                 # index into pm of the motion row
+        rej["half_sample"] += int(np.count_nonzero(~is_p) + np.count_nonzero(~has_m))
+
+        out: dict[str, np.ndarray] = {name: np.full(ns, np.nan) for name in SENSORS}
+        fault = np.zeros(ns, np.int64)
+        prow = pm[srow[is_p]]
+        pvals, pfault = _sensors(KIND_P, d[prow], rej)
+        for (_, (fname, _)), v in zip(SENSOR_SIGNALS[_KIND_NAMES[KIND_P]].items(), pvals):
+            out[fname][is_p] = v
+        fault[is_p] |= pfault
+        mrow = pm[m_of[has_m]]
+        mvals, mfault = _sensors(KIND_M, d[mrow], rej)
+        for (_, (fname, _)), v in zip(SENSOR_SIGNALS[_KIND_NAMES[KIND_M]].items(), mvals):
+            out[fname][has_m] = v
+        fault[has_m] |= mfault
+
+        first = pm[srow]                                       # row of each sample's first frame
+        st = t[first]
+        sseq = seq[first]
+        di = np.searchsorted(drows, first) - 1                  # latest drive before the first frame
+        missing = di < 0
+        dsafe = np.where(missing, 0, di)
+        stale = ~missing & (st - (t[drows][dsafe] if len(drows) else st) > self.drive_max_age_s)
+        rej["drive_missing"] += int(np.count_nonzero(missing))
+        rej["drive_stale"] += int(np.count_nonzero(stale))
+        ok = ~missing & ~stale
+        for (_, (fname, _)), v in zip(SENSOR_SIGNALS[_KIND_NAMES[KIND_D]].items(), dvals):
+            if len(drows):
+                out[fname][ok] = v[dsafe[ok]]
+        if len(drows):
+            fault[ok] |= dfault[dsafe[ok]]
+
+        # what the next block needs: the held frame, the drive before it, the latest drive
+        if final:
+            carry = np.zeros(0, np.int64)
+        elif held >= 0:
+            before, after = drows[drows < held], drows[drows > held]
+            carry = np.r_[before[-1:], held, after[-1:]]
+        else:
+            carry = drows[-1:]
+        self._carry = (kind[carry], seq[carry], t[carry], d[carry])
+        self._carried_drives = int(np.count_nonzero(kind[carry] == KIND_D))
+        rej = Counter({k: v for k, v in rej.items() if v})
+        return SampleBlock(st, sseq, fault, out, f"node{node}", rej)
+
+
 def decode_block(ids, data, dlc, timestamps, node: int, flags=None,
                  drive_max_age_s: float = 0.05) -> SampleBlock:
     """Decode N frames (``ids`` [N], ``data`` uint8 [N,8] zero-padded, ``dlc`` [N] data length,
     ``timestamps`` [N] s, ``flags`` [N] OR of FLAG_* or None) into the samples of ``node``."""
-    if not (NODE_MIN <= node <= NODE_MAX):
-        raise ValueError(f"CAN node id {node} outside {NODE_MIN}..{NODE_MAX}")
-    ids = np.asarray(ids, np.int64)
-    n = len(ids)
-    data = np.asarray(data, np.uint8).reshape(n, 8)
-    dlc = np.asarray(dlc, np.int64)
-    ts = np.asarray(timestamps, np.float64)
-    fl = np.zeros(n, np.uint8) if flags is None else np.asarray(flags, np.uint8)
-    rej: Counter = Counter()
-
-    rest = np.ones(n, bool)
-    for bit, reason in ((FLAG_ERROR, "error_frame"), (FLAG_REMOTE, "remote_frame"),
-                        (FLAG_FD, "fd_frame"), (FLAG_EXTENDED, "extended_id")):
-        hit = rest & ((fl & bit) != 0)
-        rej[reason] += int(np.count_nonzero(hit))
-        rest &= ~hit
-    base = ids & ~0x7F
-    nid = ids & 0x7F
-    contract = np.isin(base, np.fromiter(BASE_IDS, np.int64)) & (nid >= NODE_MIN) & (ids <= 0x7FF)
-    rej["unknown_id"] += int(np.count_nonzero(rest & ~contract))
-    rest &= contract
-    other = rest & (nid != node)
-    rej["other_node"] += int(np.count_nonzero(other))
-    rest &= ~other
-    ts_hit = rest & (base == LAYOUT[TWIN_STATE].base_id)
-    rej["twin_state"] += int(np.count_nonzero(ts_hit))
-    rest &= ~ts_hit
-    wl = rest & (dlc != 8)
-    rej["wrong_length"] += int(np.count_nonzero(wl))
-    rest &= ~wl
-    bt = rest & ~np.isfinite(ts)
-    rej["bad_time"] += int(np.count_nonzero(bt))
-    rest &= ~bt
-
-    idx = np.flatnonzero(rest)
-    kind = np.full(len(idx), -1, np.int64)
-    for k, name in enumerate(_KIND_NAMES):
-        kind[base[idx] == LAYOUT[name].base_id] = k
-    t = ts[idx]
-    if len(t):
-        cm = np.maximum.accumulate(t)
-        rej["time_backwards"] += int(np.count_nonzero(t[1:] < cm[:-1]))
-        t = cm
-    d = data[idx]
-
-    # seq per stream
-    keep = np.ones(len(idx), bool)
-    seq = np.zeros(len(idx), np.int64)
-    for k, name in enumerate(_KIND_NAMES):
-        rows = np.flatnonzero(kind == k)
-        s = _raw(d[rows], LAYOUT[name].sig("seq"))
-        seq[rows] = s
-        if len(s) > 1:
-            gap = (s[1:] - s[:-1]) & 0xFF
-            keep[rows[1:][gap == 0]] = False
-            rej["seq_repeat"] += int(np.count_nonzero(gap == 0))
-            rej["seq_skip"] += int((gap[gap > 1] - 1).sum())
-    kept = np.flatnonzero(keep)
-    kind, seq, t, d = kind[kept], seq[kept], t[kept], d[kept]
-
-    # drive stream
-    drows = np.flatnonzero(kind == KIND_D)
-    dvals, dfault = _sensors(KIND_D, d[drows], rej)
-    # pressure/motion stream in order
-    pm = np.flatnonzero(kind != KIND_D)
-    pk, ps = kind[pm], seq[pm]
-    pair = np.zeros(len(pm), bool)
-    if len(pm) > 1:
-        pair[:-1] = (pk[:-1] == KIND_P) & (pk[1:] == KIND_M) & (ps[:-1] == ps[1:])
-    paired_m = np.zeros(len(pm), bool)
-    paired_m[1:] = pair[:-1]
-    # one sample per P row, plus one per M row not paired
-    srow = np.flatnonzero((pk == KIND_P) | ~paired_m)   # indices into pm
-    ns = len(srow)
-    is_p = pk[srow] == KIND_P
-    has_m = np.where(is_p, pair[srow], True)
-    m_of = np.where(is_p, srow + 1, srow)                 # index into pm of the motion row
-    rej["half_sample"] += int(np.count_nonzero(~is_p) + np.count_nonzero(~has_m))
-
-    out: dict[str, np.ndarray] = {name: np.full(ns, np.nan) for name in SENSORS}
-    fault = np.zeros(ns, np.int64)
-    prow = pm[srow[is_p]]
-    pvals, pfault = _sensors(KIND_P, d[prow], rej)
-    for (_, (fname, _)), v in zip(SENSOR_SIGNALS[_KIND_NAMES[KIND_P]].items(), pvals):
-        out[fname][is_p] = v
-    fault[is_p] |= pfault
-    mrow = pm[m_of[has_m]]
-    mvals, mfault = _sensors(KIND_M, d[mrow], rej)
-    for (_, (fname, _)), v in zip(SENSOR_SIGNALS[_KIND_NAMES[KIND_M]].items(), mvals):
-        out[fname][has_m] = v
-    fault[has_m] |= mfault
-
-    first = pm[srow]                                       # row of each sample's first frame
-    st = t[first]
-    sseq = seq[first]
-    di = np.searchsorted(drows, first) - 1                  # latest drive before the first frame
-    missing = di < 0
-    dsafe = np.where(missing, 0, di)
-    stale = ~missing & (st - (t[drows][dsafe] if len(drows) else st) > drive_max_age_s)
-    rej["drive_missing"] += int(np.count_nonzero(missing))
-    rej["drive_stale"] += int(np.count_nonzero(stale))
-    ok = ~missing & ~stale
-    for (_, (fname, _)), v in zip(SENSOR_SIGNALS[_KIND_NAMES[KIND_D]].items(), dvals):
-        if len(drows):
-            out[fname][ok] = v[dsafe[ok]]
-    if len(drows):
-        fault[ok] |= dfault[dsafe[ok]]
-    rej = Counter({k: v for k, v in rej.items() if v})
-    return SampleBlock(st, sseq, fault, out, f"node{node}", rej)
+    return BlockDecoder(node, drive_max_age_s).feed(ids, data, dlc, timestamps, flags, final=True)

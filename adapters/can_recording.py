@@ -675,20 +675,34 @@ def _parse_fixed(arr, starts, L):
 
 
 def read_log_arrays(path: str | Path):
-    """Fast path for replay: a candump ``.log``/``.log.gz`` (and its segments) straight into the
-    arrays of ``can_block.decode_block``: ``(ids, data[N,8], dlc, timestamps, flags), damage``.
-    Same lines accepted and same damage as :class:`LogFileReader`: lines of the common shape are
-    parsed all at once with numpy, the rest line by line, in file order."""
+    """A candump ``.log``/``.log.gz`` (and its segments) straight into the arrays of
+    ``can_block.decode_block``: ``(ids, data[N,8], dlc, timestamps, flags), damage``."""
+    import numpy as np
+
+    damage: list[Damage] = []
+    parts = list(iter_log_arrays(path, damage))
+    if not parts:
+        return (np.zeros(0, np.int64), np.zeros((0, 8), np.uint8), np.zeros(0, np.int64),
+                np.zeros(0), np.zeros(0, np.uint8)), damage
+    arrays = tuple(np.concatenate([q[i] for q in parts]) for i in range(5))
+    return arrays, damage
+
+
+def iter_log_arrays(path: str | Path, damage: list[Damage], block_bytes: int = 4 << 20):
+    """Fast path for replay: a candump ``.log``/``.log.gz`` (and its segments) as frame arrays
+    ``(ids, data[N,8], dlc, timestamps, flags)`` of about ``block_bytes`` of text each, in file
+    order; damage is appended to ``damage`` as it is found. Same lines accepted and same damage
+    as :class:`LogFileReader`: lines of the common shape are parsed all at once with numpy, the
+    rest line by line."""
     import numpy as np
 
     from .can_block import FLAG_ERROR, FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE
     if can_format(path) not in ("log", "log.gz"):
         raise UserError(f"{path}: read_log_arrays reads .log / .log.gz only")
-    parts: list[tuple] = []  # (ids, data, dlc, ts, flags) per chunk, in order
-    damage: list[Damage] = []
     for p in segment_paths(path):
         r = LogFileReader(p)
-        for first, text, complete in r._blocks(4 << 20):
+        r.damage = damage  # shared: damage is seen as soon as it is found
+        for first, text, complete in r._blocks(block_bytes):
             if not complete:
                 r._damage(f"{p}:{first}", "truncated last line (no newline)")
                 continue
@@ -726,10 +740,33 @@ def read_log_arrays(path: str | Path):
                 fl[k] = ((FLAG_EXTENDED if m.is_extended_id else 0) | (FLAG_REMOTE if m.is_remote_frame else 0)
                          | (FLAG_ERROR if m.is_error_frame else 0) | (FLAG_FD if m.is_fd else 0))
                 data[k, :len(d)] = np.frombuffer(d, np.uint8)
-            parts.append((ids[ok], data[ok], dlc[ok], ts[ok], fl[ok]))
-        damage.extend(r.damage)
-    if not parts:
-        return (np.zeros(0, np.int64), np.zeros((0, 8), np.uint8), np.zeros(0, np.int64),
-                np.zeros(0), np.zeros(0, np.uint8)), damage
-    arrays = tuple(np.concatenate([q[i] for q in parts]) for i in range(5))
-    return arrays, damage
+            if ok.any():
+                yield ids[ok], data[ok], dlc[ok], ts[ok], fl[ok]
+
+
+def log_span_s(path: str | Path, probe_bytes: int = 65536) -> float | None:
+    """Time from the first to the last frame of a plain candump ``.log`` (and its segments),
+    read from the two ends only (for a progress bar); None for ``.log.gz`` or if unreadable."""
+    segs = segment_paths(path)
+    if not segs or can_format(path) != "log":
+        return None
+
+    def stamps(p: Path, from_end: bool) -> list[float]:
+        with open(p, "rb") as f:
+            if from_end:
+                f.seek(max(0, f.seek(0, 2) - probe_bytes))
+            lines = f.read(probe_bytes).splitlines()
+        out = []
+        for ln in lines:
+            m = _LOG_RE.match(ln.decode("ascii", "replace").strip())
+            if m:
+                out.append(float(m.group(1)))
+        return out
+
+    try:
+        head, tail = stamps(segs[0], False), stamps(segs[-1], True)
+    except OSError:
+        return None
+    if not head or not tail:
+        return None
+    return max(0.0, max(tail) - min(head))

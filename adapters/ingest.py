@@ -6,8 +6,9 @@ One protocol, interchangeable implementations chosen by what the address carries
   one ``SampleAssembler`` per node id seen (frames of no node are counted, never a crash).
 - ``ZenohDecoder``: Zenoh records -> ``SampleColumns`` per actuator key, through the JSON
   ``TelemetryDecoder``.
-- ``can_log_columns``: a candump ``.log`` read straight into arrays and decoded per node with
-  the vectorised ``decode_block`` (the replay fast path; same samples and rejects as above).
+- ``CanArrayDecoder``: frame arrays (a candump ``.log`` read block by block) decoded per node
+  with the vectorised ``can_block.BlockDecoder`` (the replay fast path; same samples and
+  rejects as above).
 
 Each decoder keeps ``rejects`` (reason -> count) and ``frames`` (records taken in).
 """
@@ -22,11 +23,11 @@ import numpy as np
 from twin.sample import SENSORS, Sample, SampleColumns, columns_from_samples, fault_bits  # noqa: F401 (re-exported)
 
 from .can_assembler import SampleAssembler
-from .can_block import SampleBlock, decode_block
+from .can_block import BlockDecoder, SampleBlock
 from .can_layout import BASE_IDS, NODE_MAX, NODE_MIN
 
 N_CH = len(SENSORS)
-# frame-level reasons decode_block counts for every node it is asked about: count them once
+# frame-level reasons BlockDecoder counts for every node it is asked about: count them once
 _FRAME_LEVEL = ("error_frame", "remote_frame", "fd_frame", "extended_id", "unknown_id")
 _FRAME_FLAGS = (("is_error_frame", "error_frame"), ("is_remote_frame", "remote_frame"),
                 ("is_fd", "fd_frame"), ("is_extended_id", "extended_id"))
@@ -184,32 +185,76 @@ class ZenohDecoder:
         return []
 
 
+class CanArrayDecoder:
+    """Vectorised decode of frame arrays of any nodes, fed in blocks cut anywhere, into columns
+    per node and the rejects: one ``can_block.BlockDecoder`` per node id seen so far."""
+
+    def __init__(self, nodes: Iterable[int] | None = None, drive_max_age_s: float = 0.05) -> None:
+        self.nodes = set(nodes) if nodes else None
+        self.drive_max_age_s = drive_max_age_s
+        self._decoders: dict[int, BlockDecoder] = {}
+
+    def feed(self, ids, data, dlc, ts, flags=None) -> tuple[list[SampleColumns], Counter]:
+        ids = np.asarray(ids, np.int64)
+        base = ids & ~0x7F
+        nid = ids & 0x7F
+        ours = np.isin(base, np.fromiter(BASE_IDS, np.int64)) & (nid >= NODE_MIN) & (ids <= 0x7FF)
+        for n in np.unique(nid[ours]).tolist():
+            if n not in self._decoders and (self.nodes is None or n in self.nodes):
+                self._decoders[n] = BlockDecoder(n, self.drive_max_age_s)
+        found = sorted(self._decoders)
+        rejects: Counter = Counter()
+        cols: list[SampleColumns] = []
+        for i, node in enumerate(found or [NODE_MIN]):
+            dec = self._decoders.get(node) or BlockDecoder(node, self.drive_max_age_s)
+            blk = dec.feed(ids, data, dlc, ts, flags)
+            for k, v in blk.rejects.items():
+                if k == "other_node" or (k in _FRAME_LEVEL and i > 0):
+                    continue
+                if not found and k not in _FRAME_LEVEL:  # NODE_MIN only stood in for the frame checks
+                    continue
+                rejects[k] += v
+            if found and len(blk):
+                cols.append(columns_from_block(blk))
+        if self.nodes:
+            plain = ours if flags is None else ours & (np.asarray(flags) == 0)  # flagged: counted above
+            rejects["other_node"] += int(np.count_nonzero(plain & ~np.isin(nid, found)))
+        return cols, rejects
+
+    def finish(self) -> tuple[list[SampleColumns], Counter]:
+        """The samples the node decoders still hold, and their rejects."""
+        rejects: Counter = Counter()
+        cols: list[SampleColumns] = []
+        for node in sorted(self._decoders):
+            blk = self._decoders[node].finish()
+            rejects.update(blk.rejects)
+            if len(blk):
+                cols.append(columns_from_block(blk))
+        return cols, rejects
+
+
 def can_array_columns(ids, data, dlc, ts, flags, nodes: Iterable[int] | None = None,
                       drive_max_age_s: float = 0.05) -> tuple[list[SampleColumns], Counter]:
     """Vectorised decode of frame arrays of any nodes into columns per node, and the rejects."""
-    ids = np.asarray(ids, np.int64)
-    base = ids & ~0x7F
-    nid = ids & 0x7F
-    ours = np.isin(base, np.fromiter(BASE_IDS, np.int64)) & (nid >= NODE_MIN) & (ids <= 0x7FF)
-    found = sorted(int(n) for n in np.unique(nid[ours]))
-    if nodes:
-        found = [n for n in found if n in set(nodes)]
-    rejects: Counter = Counter()
-    cols: list[SampleColumns] = []
-    for i, node in enumerate(found or [NODE_MIN]):
-        blk = decode_block(ids, data, dlc, ts, node, flags, drive_max_age_s)
-        for k, v in blk.rejects.items():
-            if k == "other_node" or (k in _FRAME_LEVEL and i > 0):
-                continue
-            if not found and k not in _FRAME_LEVEL:  # NODE_MIN only stood in for the frame checks
-                continue
-            rejects[k] += v
-        if found and len(blk):
-            cols.append(columns_from_block(blk))
-    if nodes:
-        plain = ours if flags is None else ours & (np.asarray(flags) == 0)  # flagged: counted above
-        rejects["other_node"] += int(np.count_nonzero(plain & ~np.isin(nid, list(found))))
-    return cols, rejects
+    dec = CanArrayDecoder(nodes, drive_max_age_s)
+    cols, rejects = dec.feed(ids, data, dlc, ts, flags)
+    tail, more = dec.finish()
+    rejects.update(more)
+    return concat_by_actuator(cols + tail), rejects
+
+
+def concat_by_actuator(cols: list[SampleColumns]) -> list[SampleColumns]:
+    """One ``SampleColumns`` per actuator (in order of first appearance), parts joined in order."""
+    parts: dict[str, list[SampleColumns]] = {}
+    for c in cols:
+        parts.setdefault(c.actuator, []).append(c)
+    out = []
+    for name, ps in parts.items():
+        out.append(ps[0] if len(ps) == 1 else SampleColumns(
+            name, np.concatenate([p.seq for p in ps]), np.concatenate([p.t_s for p in ps]),
+            np.concatenate([p.values for p in ps]), np.concatenate([p.faulty for p in ps]),
+            ps[0].clock))
+    return out
 
 
 def iter_chunks(records: Iterator, n: int) -> Iterator[list]:

@@ -1,6 +1,7 @@
 """Sample columns from any recording, chosen by file suffix (one reader interface).
 
-``.log``/``.log.gz``: read into frame arrays and decoded per node at once (fast path);
+``.log``/``.log.gz``: read into frame arrays block by block (a few MB of text each) and
+decoded per node with numpy (fast path; memory does not grow with the recording's length);
 ``.asc``/``.blf``/``.mf4``: python-can's readers through ``CanRecordingReader``;
 ``.jsonl``/``.jsonl.gz``: Zenoh telemetry records. Damage is collected, never raised:
 the caller reports it and exits 3 after processing the rest.
@@ -14,7 +15,7 @@ from typing import Iterator
 
 from .address import parse_address
 from .errors import UserError
-from .ingest import Batcher, CanDecoder, SampleColumns, ZenohDecoder, can_array_columns
+from .ingest import Batcher, CanArrayDecoder, CanDecoder, SampleColumns, ZenohDecoder
 from .pipeline import interleave
 
 
@@ -33,7 +34,7 @@ class ReplaySource:
         self.rejects: Counter = Counter()
         self.damage: list = []
         self.kind = addr.carries
-        self.span_s: float | None = None  # known up front for the .log fast path
+        self.span_s: float | None = None  # known before the first chunk for plain .log files
 
     def __iter__(self) -> Iterator[tuple[float, SampleColumns]]:
         """(record time of the chunk's first sample, columns), in time order."""
@@ -47,14 +48,17 @@ class ReplaySource:
                                      lambda r: r.rt)
 
     def _log_fast(self):
-        from .can_recording import read_log_arrays
+        from .can_recording import iter_log_arrays, log_span_s
 
-        (ids, data, dlc, ts, flags), damage = read_log_arrays(self.path)
-        self.damage += damage
-        self.frames = len(ids)
-        if len(ts):
-            self.span_s = float(ts.max() - ts.min())
-        cols, rejects = can_array_columns(ids, data, dlc, ts, flags, self.nodes)
+        self.span_s = log_span_s(self.path)
+        dec = CanArrayDecoder(self.nodes)
+        for arrays in iter_log_arrays(self.path, self.damage):
+            self.frames += len(arrays[0])
+            cols, rejects = dec.feed(*arrays)
+            self.rejects.update(rejects)
+            for c in interleave(cols, self.chunk):
+                yield float(c.t_s[0]), c
+        cols, rejects = dec.finish()
         self.rejects.update(rejects)
         for c in interleave(cols, self.chunk):
             yield float(c.t_s[0]), c

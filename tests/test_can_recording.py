@@ -201,6 +201,30 @@ def test_reader_is_one_interface(tmp_path):
         assert sum(1 for _ in r) == 25 and r.damage == [] and r.records == 25
 
 
+def test_log_arrays_in_small_blocks_equal_the_whole(tmp_path):
+    """Replay reads a .log block by block: the blocks joined are the whole file's frames, the
+    damage is the same and named by line, and the span comes from the file's two ends."""
+    import numpy as np
+
+    from adapters.can_recording import iter_log_arrays, log_span_s, read_log_arrays
+    msgs = frames(2000)
+    p = tmp_path / "f.log"
+    write(p, msgs)
+    n = len(p.read_bytes().splitlines())
+    with open(p, "ab") as f:
+        f.write(b"garbage\n(9.0) can0 181#0102030405060708\n(9.1) can0 181#01")
+    whole, damage = read_log_arrays(p)
+    small: list = []
+    parts = list(iter_log_arrays(p, small, block_bytes=1000))
+    assert len(parts) > 20
+    joined = [np.concatenate([q[i] for q in parts]) for i in range(5)]
+    assert all(np.array_equal(a, b) for a, b in zip(whole, joined))
+    assert small == damage and len(damage) == 2
+    assert [d.where for d in damage] == [f"{p}:{n + 1}", f"{p}:{n + 3}"]
+    assert log_span_s(p) == pytest.approx(msgs[-1].timestamp - msgs[0].timestamp, abs=1e-5)
+    assert log_span_s(tmp_path / "none.log") is None
+
+
 def test_read_log_arrays_equals_reader_path(tmp_path):
     import numpy as np
 

@@ -25,7 +25,8 @@ from hypothesis import strategies as st
 import frame_fuzz as ff
 from adapters.can_assembler import REASONS, SampleAssembler
 from adapters.can_block import decode_block
-from adapters.ingest import CanDecoder, can_array_columns, columns_from_samples
+from adapters.ingest import (CanArrayDecoder, CanDecoder, can_array_columns, columns_from_samples,
+                             concat_by_actuator)
 from adapters.zenoh_telemetry import REJECT_REASONS, TelemetryDecoder
 from twin.params import Params
 from twin.sample import SENSORS
@@ -149,6 +150,70 @@ def test_block_path_equals_stream_path(ops, seed):
         assert np.array_equal(w.t_s, g.t_s)
         assert np.array_equal(w.values, g.values, equal_nan=True)
         assert np.array_equal(w.faulty, g.faulty)
+
+
+@FUZZ
+@given(st.lists(OP, min_size=1, max_size=25), st.integers(0, 2**32 - 1),
+       st.lists(st.floats(0.0, 1.0), max_size=8), st.sampled_from([None, [1], [5], [1, 5]]))
+def test_cut_anywhere_equals_one_block(ops, seed, cuts, nodes):
+    """Replay decodes a long recording block by block: however the frames are cut (empty
+    blocks, a cut between a HYD_PRESSURE and its HYD_MOTION, after a drive frame, inside a
+    repeat or a time step back), the samples and rejects are those of one whole block."""
+    msgs = build(ops, seed)
+    arrays = ff.as_arrays(msgs)
+    whole, want_rej = can_array_columns(*arrays, nodes)
+    at = [0] + sorted(int(c * len(msgs)) for c in cuts) + [len(msgs)]
+    dec = CanArrayDecoder(nodes)
+    parts, rejects = [], Counter()
+    for a, b in zip(at, at[1:]):
+        cols, rej = dec.feed(*(x[a:b] for x in arrays))
+        parts += cols
+        rejects.update(rej)
+    cols, rej = dec.finish()
+    parts += cols
+    rejects.update(rej)
+    assert +rejects == +want_rej
+    got = {c.actuator: c for c in concat_by_actuator(parts)}
+    assert set(got) == {c.actuator for c in whole}
+    for w in whole:
+        g = got[w.actuator]
+        assert np.array_equal(w.seq, g.seq) and np.array_equal(w.t_s, g.t_s)
+        assert np.array_equal(w.values, g.values, equal_nan=True)
+        assert np.array_equal(w.faulty, g.faulty)
+
+
+@pytest.mark.parametrize("block", [1, 2, 3, 7])
+def test_cut_at_every_frame_carries_the_state(block):
+    """Cuts everywhere: a repeated and a skipped seq, time stepping back, a faulty drive
+    reading and a pressure frame whose motion frame is lost each cross some cut."""
+    msgs = POOL[1][:900]
+    ids, data, dlc, ts, flags = ff.as_arrays(msgs)
+    p_rows = np.flatnonzero(ids == 0x181)
+    m_rows = np.flatnonzero(ids == 0x281)
+    order = [i for i in range(len(ids)) if i != m_rows[40]]  # a lone pressure frame, a skip
+    at = order.index(p_rows[20])
+    order.insert(at + 1, p_rows[20])                          # a repeated seq
+    ids, data, dlc, ts, flags = (a[order].copy() for a in (ids, data, dlc, ts, flags))
+    data[np.flatnonzero(ids == 0x381)[3], 7] |= 1             # the oil thermometer flags a fault
+    ts[500:510] -= 0.02                                        # the clock steps back
+    whole, want_rej = can_array_columns(ids, data, dlc, ts, flags)
+    for reason in ("seq_repeat", "seq_skip", "time_backwards", "fault_bit", "half_sample"):
+        assert want_rej[reason] > 0, reason
+    dec = CanArrayDecoder()
+    parts, rejects = [], Counter()
+    for a in range(0, len(ids), block):
+        cols, rej = dec.feed(ids[a:a + block], data[a:a + block], dlc[a:a + block],
+                             ts[a:a + block], flags[a:a + block])
+        parts += cols
+        rejects.update(rej)
+    cols, rej = dec.finish()
+    rejects.update(rej)
+    (got,) = concat_by_actuator(parts + cols)
+    (w,) = whole
+    assert +rejects == +want_rej
+    assert np.array_equal(w.seq, got.seq) and np.array_equal(w.t_s, got.t_s)
+    assert np.array_equal(w.values, got.values, equal_nan=True)
+    assert np.array_equal(w.faulty, got.faulty)
 
 
 @FUZZ
