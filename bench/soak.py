@@ -263,7 +263,7 @@ def run_live(seconds: float, workdir: Path, bench_every_s: float = 100.0, router
     print(f"  serve received {s['received']} messages, recorded {len(got)} (damage {len(damage)}), "
           f"processed {s['frames']} + queue drops {drops}: nothing lost from the recording: "
           f"{'yes' if ok_rec and ok_frames else 'NO'}; samples {s['samples']}")
-    print(f"  rejects: " + (", ".join(f"{k}={v}" for k, v in sorted(s["rejected"].items())) or "none"))
+    print("  rejects: " + (", ".join(f"{k}={v}" for k, v in sorted(s["rejected"].items())) or "none"))
     print("  events: " + ", ".join(f"{k}={v}" for k, v in sorted(kinds.items())))
     print(f"  serve RSS: {rss[0][1]:.1f} MiB at start, {first:.1f} MiB after {warm:g} min, "
           f"{last:.1f} MiB at the end: growth {g:+.2f} % (max {max(m for _, m in rss):.1f})")

@@ -31,7 +31,7 @@ def _doc(results: Path, name: str) -> dict:
     doc = json.loads((results / f"{name}.quick.json").read_text())
     assert doc["benchmark"] == name and doc["quick"] is True
     assert doc["machine"]["cores"] >= 1 and doc["machine"]["cpu"]
-    assert doc["command"].startswith(f"python -m bench.")
+    assert doc["command"].startswith("python -m bench.")
     assert doc["figures"]
     for f in doc["figures"]:
         assert FIG_KEYS <= set(f), f

@@ -94,10 +94,10 @@ def test_map_falls_monotonically_with_p_and_t():
 
 def test_loss_split_sums_and_shares():
     p_in = 16495.6
-    f, l = ph.loss_split(p_in, 0.93, 0.88)
-    assert f + l == pytest.approx(p_in * (1 - 0.93 * 0.88))
+    f, leak = ph.loss_split(p_in, 0.93, 0.88)
+    assert f + leak == pytest.approx(p_in * (1 - 0.93 * 0.88))
     assert f / 1e3 == pytest.approx(1.98, abs=0.005)
-    assert l / 1e3 == pytest.approx(1.02, abs=0.005)
+    assert leak / 1e3 == pytest.approx(1.02, abs=0.005)
 
 
 def test_eq12_accumulator_as_written_is_negative():

@@ -164,9 +164,9 @@ def fit_map(p_pa, t_c, eta_o, base_map: EfficiencyMap | None = None, base_fluid:
         return theta, r.fun, sig, bound
 
     alpha_fitted, note = False, f"not fitted: kept the base fluid's {alpha0:g} 1/C"
-    theta, res, sig, bound = solve(False)
+    theta, _res, sig, bound = solve(False)
     if cfg.fit_alpha:
-        th_a, res_a, sig_a, bound_a = solve(True)
+        th_a, _res_a, sig_a, bound_a = solve(True)
         rel = sig_a.get("alpha_per_c", math.inf) / th_a[4]
         if "alpha_per_c" in bound_a:
             note = f"not identifiable (pinned on a bound at {th_a[4]:g}); kept {alpha0:g} 1/C"
@@ -174,7 +174,7 @@ def fit_map(p_pa, t_c, eta_o, base_map: EfficiencyMap | None = None, base_fluid:
             note = (f"not identifiable (relative sigma {rel:.2f} > {cfg.alpha_rel_sigma_max:g}); "
                     f"kept {alpha0:g} 1/C")
         else:
-            theta, res, sig, bound = th_a, res_a, sig_a, bound_a
+            theta, sig, bound = th_a, sig_a, bound_a
             alpha_fitted, note = True, f"fitted (relative sigma {rel:.3f})"
     e0, kp, kt, kmu, alpha = (float(v) for v in theta)
     eta_m0 = base_map.eta_m0

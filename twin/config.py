@@ -13,15 +13,15 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import fields, replace
+from dataclasses import replace
 from typing import Any
 
 from .blocks import BlockConfig
 from .envelope import EnvelopeConfig
 from .estimator import EstimatorConfig
-from .params import ConfigError, Params, params_from_dict
+from .params import ConfigError, Params, field_for_key, params_from_dict
 from .service import TwinConfig
-from .units import dimension, split_unit, to_si
+from .units import to_si
 from .verdicts import VerdictConfig
 
 TWIN_SECTIONS = {"twin": None, "envelope": EnvelopeConfig, "estimator": EstimatorConfig,
@@ -44,26 +44,11 @@ def _convert(raw: Any, unit: str | None, qual: str, where: str, signed: bool) ->
 
 
 def _fill(obj: Any, table: dict[str, Any], where: str, section: str) -> Any:
-    by_base: dict[str, tuple[str, str | None]] = {}
-    for f in fields(obj):
-        base, unit = split_unit(f.name)
-        by_base[base if unit else f.name] = (f.name, unit)
+    """A copy of dataclass ``obj`` with the fields a TOML table sets (keys carry units)."""
     updates: dict[str, Any] = {}
     for key, raw in table.items():
         qual = f"{section}.{key}"
-        base, unit = split_unit(key)
-        if key in by_base and by_base[key][1] is None:
-            fname, si_unit = by_base[key]
-            unit = None
-        elif unit and base in by_base and by_base[base][1]:
-            fname, si_unit = by_base[base]
-            if dimension(unit) != dimension(si_unit):
-                raise ConfigError(f"{where}: {qual}: unit '{unit}' is a {dimension(unit)}, "
-                                  f"expected a {dimension(si_unit)} (e.g. {base}_{si_unit})")
-        elif key in by_base:
-            raise ConfigError(f"{where}: {qual}: missing unit (write e.g. {key}_{by_base[key][1]})")
-        else:
-            raise ConfigError(f"{where}: {qual}: unknown key (known: {', '.join(sorted(by_base))})")
+        fname, unit = field_for_key(obj, key, where, section)
         default = getattr(obj, fname)
         signed = fname in _SIGNED
         if fname in _CHOICES:

@@ -186,30 +186,35 @@ _FRACTIONS = {"eta_v0", "eta_m0", "eta_a", "discharge_coeff"}
 _CHOICES = {"form": ("offset", "literal")}
 
 
-def _fill(cls: type, table: dict[str, Any], where: str, section: str) -> dict[str, Any]:
-    """SI field values of dataclass ``cls`` from a TOML table whose keys carry units."""
+def field_for_key(cls: Any, key: str, where: str, section: str) -> tuple[str, str | None]:
+    """The field of dataclass ``cls`` that TOML key ``key`` sets, and the unit the key carries
+    (None for a field without a unit); a one-line ConfigError naming the key otherwise."""
     by_base: dict[str, tuple[str, str | None]] = {}
     for f in fields(cls):
         base, unit = split_unit(f.name)
         by_base[base if unit else f.name] = (f.name, unit)
+    qual = f"{section}.{key}"
+    base, unit = split_unit(key)
+    if key in by_base and by_base[key][1] is None:
+        return by_base[key][0], None
+    if unit is not None and base in by_base and by_base[base][1] is not None:
+        fname, si_unit = by_base[base]
+        if dimension(unit) != dimension(si_unit):
+            raise ConfigError(f"{where}: {qual}: unit '{unit}' is a {dimension(unit)}, "
+                              f"expected a {dimension(si_unit)} (e.g. {base}_{si_unit})")
+        return fname, unit
+    if key in by_base:
+        raise ConfigError(f"{where}: {qual}: missing unit (write e.g. {key}_{by_base[key][1]})")
+    known = ", ".join(sorted(b + (f"_<{dimension(u)}>" if u else "") for b, (_, u) in by_base.items()))
+    raise ConfigError(f"{where}: {qual}: unknown key (known: {known})")
+
+
+def _fill(cls: type, table: dict[str, Any], where: str, section: str) -> dict[str, Any]:
+    """SI field values of dataclass ``cls`` from a TOML table whose keys carry units."""
     values: dict[str, Any] = {}
     for key, raw in table.items():
         qual = f"{section}.{key}"
-        base, unit = split_unit(key)
-        if key in by_base and by_base[key][1] is None:
-            fname, si_unit = by_base[key]
-        elif unit is not None and base in by_base and by_base[base][1] is not None:
-            fname, si_unit = by_base[base]
-            if dimension(unit) != dimension(si_unit):
-                raise ConfigError(f"{where}: {qual}: unit '{unit}' is a {dimension(unit)}, "
-                                  f"expected a {dimension(si_unit)} (e.g. {base}_{si_unit})")
-        elif key in by_base:
-            fname, si_unit = by_base[key]
-            raise ConfigError(f"{where}: {qual}: missing unit (write e.g. {key}_{si_unit})")
-        else:
-            known = ", ".join(sorted(b + (f"_<{dimension(u)}>" if u else "")
-                                     for b, (_, u) in by_base.items()))
-            raise ConfigError(f"{where}: {qual}: unknown key (known: {known})")
+        fname, unit = field_for_key(cls, key, where, section)
         if fname in _CHOICES:
             if raw not in _CHOICES[fname]:
                 raise ConfigError(f"{where}: {qual}: must be one of {', '.join(_CHOICES[fname])}")
@@ -219,7 +224,7 @@ def _fill(cls: type, table: dict[str, Any], where: str, section: str) -> dict[st
             raise ConfigError(f"{where}: {qual}: expected a number, got {raw!r}")
         if not math.isfinite(raw):
             raise ConfigError(f"{where}: {qual}: value must be finite, got {raw}")
-        value = to_si(float(raw), unit) if (unit and si_unit) else float(raw)
+        value = to_si(float(raw), unit) if unit else float(raw)
         if fname in _NON_NEGATIVE and value < 0:
             raise ConfigError(f"{where}: {qual}: must not be negative, got {raw}")
         if fname not in _SIGNED and fname not in _NON_NEGATIVE and value <= 0:

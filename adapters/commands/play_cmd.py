@@ -26,7 +26,7 @@ from ..can_bus import open_bus
 from ..can_recording import open_reader
 from .. import signals
 from ..errors import UserError
-from ..recording_base import Damage, ZenohRecord, damage_error
+from ..recording_base import Damage, damage_error
 from ..zenoh_session import add_zenoh_arguments, options_from_args
 
 HELP = ("Play a recording onto a bus or Zenoh, in real time or faster: CAN (.log .log.gz .asc "
