@@ -24,10 +24,16 @@ nests, ``bench/arm`` -> ``/actuators/bench/arm``):
 Time is data time: the duration timeline ``t`` from ``Block.t_s``; the wall-clock ``log_time`` and
 ``log_tick`` timelines and the wall-clock start-time property are off, and the recording id is
 derived from ``source`` (or the path/url), so the same input gives the same data (Rerun's row ids
-still differ between runs). Series are buffered and sent as columns (``send_columns``) every
-``flush_every`` outputs and on ``close``; they are decimated to ``series_hz`` (pick the first block
-of each 1/series_hz slot of data time) unless ``full_rate``; the 3-D scene to ``spatial_hz``, the loss bars to ``bars_hz`` (a BarChart row costs ~0.4 ms to build: no columnar
-form for tensors). Events are logged at once.
+still differ between runs). Series are buffered and sent as columns (``send_columns``) when they
+span ``flush_span_s`` of data time or ``flush_wall_s`` of wall time has passed, and on ``close``
+(Rerun's file sink keeps about 1.5 kB of metadata per chunk in memory until it writes the
+file's footer, so a fast replay sends one chunk per series a minute of data, not one per 5 s;
+and after ``rotate_chunks`` chunks, about 30 MB of it, a file sink closes the file and goes on
+in ``<stem>.001.rrd``, ``.002``, ... with the same recording id, so a service running for days
+stays flat and the viewer shows the segments as one recording). Series are decimated to
+``series_hz`` (the first block of each 1/series_hz slot of data time) unless ``full_rate``; the
+3-D scene to ``spatial_hz``, the loss bars to ``bars_hz`` (a BarChart row costs ~0.4 ms to
+build: no columnar form for tensors). Events are logged at once.
 
 Loss split (Table III / Fig. 4, from the estimate): P_in = n tq_est = Q_th p_s / eta_m;
 friction P_in (1 - eta_m); leakage P_in eta_m (1 - eta_v); throttling Q_pump (p_pump - p_cyl)
@@ -38,6 +44,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 import uuid
 from collections import deque
 from collections.abc import Iterable
@@ -297,7 +304,8 @@ class RerunSink:
                  source: str | None = None, recording_id: str | None = None,
                  series_hz: float = 10.0, spatial_hz: float = 5.0, bars_hz: float = 1.0,
                  full_rate: bool = False,
-                 flush_every: int | None = None, trail_points: int = 50,
+                 flush_span_s: float | None = None, flush_wall_s: float | None = None,
+                 trail_points: int = 50, rotate_chunks: int | None = 20_000,
                  actuators: Iterable[str] = (), flush_timeout_s: float = 5.0) -> None:
         if (path is None) == (url is None):
             raise ValueError("RerunSink needs exactly one of path= or url=")
@@ -311,28 +319,30 @@ class RerunSink:
         self.spatial_hz = float(spatial_hz)
         self.bars_hz = min(float(bars_hz), self.spatial_hz)  # a bar row needs a 3-D row
         self.full_rate = bool(full_rate)
-        self.flush_every = int(flush_every or (250 if url is None else 25))
+        # a viewer wants its data within half a second; a file is read later
+        self.flush_span_s = float(flush_span_s if flush_span_s is not None else (60.0 if url is None else 0.5))
+        self.flush_wall_s = float(flush_wall_s if flush_wall_s is not None else (5.0 if url is None else 0.5))
         self.trail_points = int(trail_points)
+        # a file sink keeps every chunk's metadata for the footer until the file is closed, so a
+        # service that runs for days starts a new segment (<stem>.001.rrd, ...) every so many
+        # chunks: the same recording id, so the viewer shows the segments as one recording
+        self.rotate_chunks = int(rotate_chunks) if (rotate_chunks and url is None) else None
+        self.segment = 0
+        self.segments: list[str] = [] if self.path is None else [self.path]
+        self._chunks = 0  # chunks (or logged rows) sent to the current file
         self.flush_timeout_s = float(flush_timeout_s)
         src = source or self.path or self.url or ""
         self.recording_id = recording_id or str(uuid.uuid5(uuid.NAMESPACE_URL, f"hydrotwin:{src}"))
         self._acts: dict[str, _Actuator] = {}
-        self._pending = 0
+        self._buf_t0: float | None = None  # data time of the first output since the last flush
+        self._wall0 = time.monotonic()
         self._closed = False
         self.outputs = 0
         self.events_logged = 0
         self.dropped_after_close = 0
 
-        self.rec = rr.RecordingStream(application_id=APPLICATION_ID,
-                                      recording_id=self.recording_id, send_properties=False)
-        self.rec.set_log_time_enabled(False)
-        self.rec.set_log_tick_enabled(False)
-        if self.path is not None:
-            self.rec.save(self.path)
-        else:
-            self.rec.connect_grpc(self.url)
-        if source:
-            self.rec.send_recording_name(str(source))
+        self.source = source
+        self.rec = self._open(self.path)
         for a in actuators:
             self._actuator(a, send_blueprint=False)
         self._send_blueprint()
@@ -345,7 +355,6 @@ class RerunSink:
             return
         act = self._actuator(out.actuator)
         self.outputs += 1
-        self._pending += 1
         if out.events:
             self.log_events(out.events)
         t = out.block.t_s
@@ -360,7 +369,9 @@ class RerunSink:
                 act.rows.append(row)
             if keep_spatial:
                 self._buffer_spatial(act, t, out, extra)
-        if self._pending >= self.flush_every:
+        if self._buf_t0 is None:
+            self._buf_t0 = t
+        if t - self._buf_t0 >= self.flush_span_s or time.monotonic() - self._wall0 >= self.flush_wall_s:
             self.flush()
 
     def push_many(self, outs: Iterable[Output]) -> None:
@@ -381,12 +392,17 @@ class RerunSink:
                 self.rec.set_time(TIMELINE, duration=float(ev.t))
             self.rec.log(f"{act.root}/events", rr.TextLog(text, level=event_level(ev)))
             self.events_logged += 1
+            self._chunks += 1  # at most one chunk a row (Rerun batches rows)
 
-    def flush(self) -> None:
-        """Send the buffered series and 3-D rows as columns."""
+    def flush(self, rotate: bool = True) -> None:
+        """Send the buffered series and 3-D rows as columns (then start the next segment if
+        this one holds ``rotate_chunks``)."""
         for act in list(self._acts.values()):
             self._flush_actuator(act)
-        self._pending = 0
+        self._buf_t0 = None
+        self._wall0 = time.monotonic()
+        if rotate and self.rotate_chunks and self._chunks >= self.rotate_chunks:
+            self._rotate()
 
     def close(self) -> None:
         """Flush, finish the file / stream and disconnect. Safe to call twice or from a handler."""
@@ -394,13 +410,9 @@ class RerunSink:
             return
         self._closed = True
         try:
-            self.flush()
+            self.flush(rotate=False)
         finally:
-            try:
-                self.rec.flush(timeout_sec=self.flush_timeout_s)
-            except Exception:  # noqa: BLE001 - a dead viewer must not hang or crash shutdown
-                pass
-            self.rec.disconnect()
+            self._finish(self.rec)
 
     @property
     def closed(self) -> bool:
@@ -431,6 +443,41 @@ class RerunSink:
             if send_blueprint:
                 self._send_blueprint()
         return act
+
+    def _open(self, path: str | None) -> rr.RecordingStream:
+        rec = rr.RecordingStream(application_id=APPLICATION_ID, recording_id=self.recording_id,
+                                 send_properties=False)
+        rec.set_log_time_enabled(False)
+        rec.set_log_tick_enabled(False)
+        if path is not None:
+            rec.save(path)
+        else:
+            rec.connect_grpc(self.url)
+        if self.source:
+            rec.send_recording_name(str(self.source))
+        return rec
+
+    def _finish(self, rec: rr.RecordingStream) -> None:
+        try:
+            rec.flush(timeout_sec=self.flush_timeout_s)
+        except Exception:  # noqa: BLE001 - a dead viewer must not hang or crash shutdown
+            pass
+        rec.disconnect()
+
+    def _rotate(self) -> None:
+        """Finish this segment (Rerun writes its footer and frees the chunk metadata) and go on
+        in the next, with the static scene and the blueprint again."""
+        from .recording_base import segment_path
+
+        self._finish(self.rec)
+        self.segment += 1
+        path = str(segment_path(self.path, self.segment, ".rrd"))
+        self.segments.append(path)
+        self.rec = self._open(path)
+        self._chunks = 0
+        for act in self._acts.values():
+            self._log_static(act)
+        self._send_blueprint()
 
     def _send_blueprint(self) -> None:
         bp = dashboard([(a.name, a.root) for a in self._acts.values()])
@@ -489,6 +536,10 @@ class RerunSink:
         if extra["losses"] is not None and self._new_slot(act, "bars_slot", t, self.bars_hz):
             act.sp_loss.append((t, extra["losses"]))
 
+    def _send(self, *args, **kwargs) -> None:
+        self.rec.send_columns(*args, **kwargs)
+        self._chunks += 1
+
     def _flush_actuator(self, act: _Actuator) -> None:
         rec, root = self.rec, act.root
         if act.rows:
@@ -501,35 +552,36 @@ class RerunSink:
                 ok = np.isfinite(col)
                 if not ok.any():
                     continue
-                rec.send_columns(f"{root}/{path}", indexes=[rr.TimeColumn(TIMELINE, duration=t[ok])],
-                                 columns=rr.Scalars.columns(scalars=col[ok]))
+                self._send(f"{root}/{path}", indexes=[rr.TimeColumn(TIMELINE, duration=t[ok])],
+                           columns=rr.Scalars.columns(scalars=col[ok]))
         if act.sp_t:
             t = np.asarray(act.sp_t)
             z = np.asarray(act.sp_x)
             trans = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=1)
-            rec.send_columns(f"{root}/cylinder/piston", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                             columns=rr.Transform3D.columns(translation=trans))
-            rec.send_columns(f"{root}/cylinder/piston/load",
-                             indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                             columns=rr.Boxes3D.columns(colors=np.asarray(act.sp_load_rgb, np.uint8)))
+            self._send(f"{root}/cylinder/piston", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                       columns=rr.Transform3D.columns(translation=trans))
+            self._send(f"{root}/cylinder/piston/load",
+                       indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                       columns=rr.Boxes3D.columns(colors=np.asarray(act.sp_load_rgb, np.uint8)))
             act.sp_t, act.sp_x, act.sp_load_rgb = [], [], []
         if act.sp_op:
             t = np.array([a for a, _ in act.sp_op])
             op = np.array([b for _, b in act.sp_op])
             pts = map_xyz(op[:, 0], op[:, 1], op[:, 2])
-            rec.send_columns(f"{root}/map/operating_point",
-                             indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                             columns=rr.Points3D.columns(positions=pts, radii=np.full(len(t), 0.025),
-                                                         colors=np.tile([255, 255, 255], (len(t), 1)).astype(np.uint8)))
+            self._send(f"{root}/map/operating_point",
+                       indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                       columns=rr.Points3D.columns(positions=pts, radii=np.full(len(t), 0.025),
+                                                   colors=np.tile([255, 255, 255], (len(t), 1)).astype(np.uint8)))
             strips = []
             for p in pts:
                 act.trail.append(p)
                 strips.append(np.asarray(act.trail))
-            rec.send_columns(f"{root}/map/trail", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                             columns=rr.LineStrips3D.columns(strips=strips).partition([1] * len(t)))
+            self._send(f"{root}/map/trail", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                       columns=rr.LineStrips3D.columns(strips=strips).partition([1] * len(t)))
             act.sp_op = []
         for ti, losses in act.sp_loss:
             rec.set_time(TIMELINE, duration=ti)
             rec.log(f"{root}/losses/bars", rr.BarChart(np.asarray(losses, dtype=float),
                                                        color=[230, 120, 60]))
+            self._chunks += 1
         act.sp_loss = []

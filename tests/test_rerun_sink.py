@@ -120,7 +120,7 @@ def synthetic(tmp_path_factory):
     outs[99].flags = FLAG_BITS["leakage"]
     outs[124].events.append(ev_warn)
     outs[199].events.append(ev_clear)
-    sink = RerunSink(path=path, params=P, source="synthetic-test", flush_every=64)
+    sink = RerunSink(path=path, params=P, source="synthetic-test", flush_span_s=1.0)
     for o in outs:
         sink.push(o)
     sink.close()
@@ -307,7 +307,7 @@ def test_close_is_idempotent_and_drops_late_pushes(tmp_path):
 
 def test_close_from_sigterm_handler(tmp_path):
     path = tmp_path / "sig.rrd"
-    s = RerunSink(path=path, flush_every=10_000)
+    s = RerunSink(path=path, flush_span_s=1e9, flush_wall_s=1e9)
     old = signal.signal(signal.SIGTERM, lambda *_: s.close())
     try:
         for k in range(100):
@@ -440,3 +440,63 @@ def test_needs_exactly_one_destination(tmp_path):
     with pytest.raises(ValueError):
         RerunSink(path=tmp_path / "x.rrd", url="rerun+http://127.0.0.1:1/proxy")
     assert SENSORS  # the channel order the synthetic blocks use
+
+
+def _chunks_of(path, entity: str) -> int:
+    return sum(1 for c in rr.chunk.RrdReader(str(path)).stream()
+               if str(c.entity_path) == entity and not c.is_static)
+
+
+@pytest.mark.parametrize(("span_s", "wall_s", "chunks"), [(1.0, 1e9, 4), (1e9, 1e9, 1), (1e9, 0.0, 200)])
+def test_flush_by_data_span_or_wall_time(tmp_path, span_s, wall_s, chunks):
+    """Series go out when the buffer spans flush_span_s of data (4 s of data at 1 s: 4 chunks a
+    series, which bounds what Rerun's file sink keeps per chunk for its footer), or when
+    flush_wall_s has passed (0: every output), or at close."""
+    path = tmp_path / "f.rrd"
+    s = RerunSink(path=path, flush_span_s=span_s, flush_wall_s=wall_s, full_rate=True)
+    for k in range(200):  # t = 0.02 .. 4.0 s
+        s.push(make_output(k))
+    s.close()
+    assert _chunks_of(path, f"{ROOT}/payload/estimated") == chunks
+    t, _ = scalars(read_rrd(path)[0], f"{ROOT}/payload/estimated")
+    assert len(t) == 200
+
+
+def test_file_rotates_into_segments_of_one_recording(tmp_path):
+    """A long-running file sink starts <stem>.001.rrd, ... every rotate_chunks chunks (Rerun
+    keeps each chunk's metadata until the footer is written): each segment is a valid file with
+    the footer, the static scene and the blueprint, all of one recording id, and together they
+    hold exactly the data of one unrotated file."""
+    whole = tmp_path / "whole.rrd"
+    path = tmp_path / "run.rrd"
+    kw = dict(params=P, source="rotation-test", flush_span_s=1.0, full_rate=True)
+    one = RerunSink(path=whole, rotate_chunks=None, **kw)
+    rot = RerunSink(path=path, rotate_chunks=100, **kw)
+    for k in range(600):  # 12 s of data
+        o = make_output(k)
+        one.push(o)
+        rot.push(o)
+    one.close()
+    rot.close()
+    segs = [path] + [tmp_path / f"run.{n:03d}.rrd" for n in range(1, len(rot.segments))]
+    assert rot.segments == [str(p) for p in segs] and len(segs) >= 3
+    want = read_rrd(whole)[0]
+    got: dict[str, dict[str, list]] = {}
+    for p in segs:
+        assert verify(p).returncode == 0, p
+        reader = rr.chunk.RrdReader(str(p))
+        (rec,) = reader.recordings()
+        assert rec.recording_id == rot.recording_id == one.recording_id
+        assert reader.blueprints(), p
+        temporal, static = read_rrd(p)
+        assert f"{ROOT}/map/surface" in static and f"{ROOT}/payload/estimated" in static, p
+        for entity, cols in temporal.items():
+            for c, v in cols.items():
+                got.setdefault(entity, {}).setdefault(c, []).extend(v)
+    assert set(got) == set(want)
+    for entity in want:
+        t_w, y_w = scalars(want, entity) if "Scalars:scalars" in want[entity] else (want[entity]["t"], None)
+        t_g = got[entity]["t"]
+        assert t_g == sorted(t_g) and np.allclose(t_g, t_w), entity
+        if y_w is not None:
+            assert np.array_equal(scalars(got, entity)[1], y_w), entity
