@@ -239,12 +239,10 @@ class ZenohStateSink:
                     pass
 
     def close(self) -> None:
-        if self._queryable is not None:
-            try:
-                self._queryable.undeclare()
-            except Exception:
-                pass
-            self._queryable = None
+        from .zenoh_session import release
+
+        release(self._queryable)
+        self._queryable = None
 
 
 class RerunOut:

@@ -252,6 +252,24 @@ def open_session(options: SessionOptions | None = None, *, warn=None):
         raise UserError(f"cannot open Zenoh session: {_one_line(exc)}") from None
 
 
+def release(*entities, session=None) -> None:
+    """Undeclare Zenoh subscribers, publishers or queryables, then close ``session`` if given,
+    ignoring any that are already gone: shutdown (often from a signal handler, or after the
+    router died) must neither fail nor hang on them."""
+    for e in entities:
+        if e is None:
+            continue
+        try:
+            e.undeclare()
+        except Exception:  # noqa: BLE001 - a dead session's entities may refuse
+            pass
+    if session is not None:
+        try:
+            session.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     """The common Zenoh options of every command that talks Zenoh."""
     g = parser.add_argument_group("Zenoh session (default: peer, loopback only, no scouting)")

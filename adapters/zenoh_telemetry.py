@@ -37,7 +37,7 @@ from twin.units import M3S_PER_LPM, PA_PER_BAR, RAD_S_PER_RPM
 
 from .errors import UserError
 from .recording_base import ZenohRecord
-from .zenoh_session import SessionOptions, open_session
+from .zenoh_session import SessionOptions, open_session, release
 
 TELEMETRY_KEY_TEMPLATE = "hydraulics/{machine}/{actuator}/telemetry"
 TELEMETRY_SUBSCRIPTION = "hydraulics/*/*/telemetry"
@@ -511,18 +511,9 @@ class ZenohTelemetrySource:
 
     def close(self) -> None:
         self._closed = True
-        sub = getattr(self, "_sub", None)
-        if sub is not None:
-            try:
-                sub.undeclare()
-            except Exception:
-                pass
-            self._sub = None
-        if self._own and self._session is not None:
-            try:
-                self._session.close()
-            except Exception:
-                pass
+        release(getattr(self, "_sub", None), session=self._session if self._own else None)
+        self._sub = None
+        if self._own:
             self._session = None
 
     def __enter__(self) -> ZenohTelemetrySource:
@@ -607,17 +598,9 @@ class ZenohTelemetrySink:
                 self.sent_samples += len(chunk)
 
     def close(self) -> None:
-        for pub in self._pubs.values():
-            try:
-                pub.undeclare()
-            except Exception:
-                pass
+        release(*self._pubs.values(), session=self._session if self._own else None)
         self._pubs.clear()
-        if self._own and self._session is not None:
-            try:
-                self._session.close()
-            except Exception:
-                pass
+        if self._own:
             self._session = None
 
     def __enter__(self) -> ZenohTelemetrySink:

@@ -15,7 +15,7 @@ from ..live_sources import CanLiveSource, ZenohLiveSource
 from ..pipeline import Pipeline, ReceiveThread, drain, write_json
 from ..sinks import CanTwinStateSink, ZenohStateSink
 from ..twin_setup import add_twin_arguments, build_file_sinks, build_twin, write_baseline
-from ..zenoh_session import add_zenoh_arguments, open_session, options_from_args
+from ..zenoh_session import add_zenoh_arguments, open_session, options_from_args, release
 from .replay_cmd import print_result
 
 HELP = "Run the twin live on CAN buses or Zenoh topics (until SIGINT/SIGTERM)."
@@ -157,12 +157,8 @@ class Service:
             s.close()
         if self.recorder is not None:
             self.recorder.close()
-        if self.session is not None:
-            try:
-                self.session.close()
-            except Exception:
-                pass
-            self.session = None
+        release(session=self.session)
+        self.session = None
 
     def summary(self) -> dict:
         rej = self.decoders["can"].rejects + self.decoders["zenoh"].rejects
