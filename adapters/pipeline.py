@@ -147,23 +147,28 @@ def interleave(columns: list[SampleColumns], chunk: int = 1000) -> Iterator[Samp
 
 
 class Pacer:
-    """Sleeps so records come out at ``speed`` times their original rate (None: no pacing)."""
+    """Sleeps so records come out at ``speed`` times their original rate (None: no pacing);
+    with a ``stop`` event the wait ends early when it is set, and ``wait`` returns False."""
 
-    def __init__(self, speed: float | None) -> None:
+    def __init__(self, speed: float | None, stop: threading.Event | None = None) -> None:
         self.speed = speed
+        self.stop = stop
         self._t0: float | None = None
         self._w0 = 0.0
 
-    def wait(self, t_record: float) -> None:
+    def wait(self, t_record: float) -> bool:
         if not self.speed:
-            return
+            return True
         if self._t0 is None:
             self._t0, self._w0 = t_record, time.monotonic()
-            return
+            return True
         due = self._w0 + (t_record - self._t0) / self.speed
         delay = due - time.monotonic()
         if delay > 0:
+            if self.stop is not None:
+                return not self.stop.wait(delay)
             time.sleep(delay)
+        return True
 
 
 class Progress:

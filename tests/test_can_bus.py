@@ -218,3 +218,19 @@ def test_play_damaged_file_exits_3(tmp_path):
     r = subprocess.run(HYDROTWIN + ["play", str(p), "--to", "can:virtual:x", "--fast"],
                        cwd=Path(__file__).parents[1], capture_output=True, text=True, timeout=30)
     assert r.returncode == 3 and f"{p}:2" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_pacer_keeps_record_time_and_stops_on_the_event():
+    """play's pacing: record time scaled by speed, cut short (False) when stop is set."""
+    from adapters.pipeline import Pacer
+
+    assert Pacer(None).wait(0.0) and Pacer(None).wait(1e9)  # no pacing: never waits
+    stop = threading.Event()
+    p = Pacer(2.0, stop)
+    t = time.monotonic()
+    assert p.wait(100.0) and p.wait(100.1)  # 0.1 s of record time at 2x: about 0.05 s
+    assert time.monotonic() - t >= 0.045
+    threading.Timer(0.1, stop.set).start()
+    t = time.monotonic()
+    assert p.wait(1100.0) is False  # would be 500 s; the stop ends it
+    assert time.monotonic() - t < 5.0

@@ -26,6 +26,7 @@ from ..can_bus import open_bus
 from ..can_recording import open_reader
 from .. import signals
 from ..errors import UserError
+from ..pipeline import Pacer
 from ..recording_base import Damage, damage_error
 from ..zenoh_session import add_zenoh_arguments, options_from_args
 
@@ -67,20 +68,16 @@ def play(reader, bus: can.BusABC, *, speed: float | None = 1.0, stop: threading.
     """Send the frames of ``reader`` on ``bus``; ``speed`` None = as fast as possible.
     Error frames are not sent (counted). Returns counts."""
     stop = stop or threading.Event()
+    pacer = Pacer(speed, stop)
     sent = skipped = 0
-    t0_rec = t0_wall = None
     for msg in reader:
         if stop.is_set():
             break
         if msg.is_error_frame:
             skipped += 1
             continue
-        if speed is not None:
-            if t0_rec is None:
-                t0_rec, t0_wall = msg.timestamp, time.monotonic()
-            delay = t0_wall + (msg.timestamp - t0_rec) / speed - time.monotonic()
-            if delay > 0 and stop.wait(delay):
-                break
+        if not pacer.wait(msg.timestamp):
+            break
         deadline = time.monotonic() + send_retry_s
         while True:
             try:
@@ -168,8 +165,8 @@ def play_zenoh(records, put, keys: ZenohKeys, *, speed: float | None = 1.0,
     """Put the payload of each ``ZenohRecord`` with ``put(key, payload)`` at its ``rt`` (scaled
     by ``speed``; None: as fast as possible). Returns counts."""
     stop = stop or threading.Event()
+    pacer = Pacer(speed, stop)
     sent = skipped = 0
-    t0_rec = t0_wall = None
     for rec in records:
         if stop.is_set():
             break
@@ -177,12 +174,8 @@ def play_zenoh(records, put, keys: ZenohKeys, *, speed: float | None = 1.0,
         if key is None:
             skipped += 1
             continue
-        if speed is not None:
-            if t0_rec is None:
-                t0_rec, t0_wall = rec.rt, time.monotonic()
-            delay = t0_wall + (rec.rt - t0_rec) / speed - time.monotonic()
-            if delay > 0 and stop.wait(delay):
-                break
+        if not pacer.wait(rec.rt):
+            break
         put(key, rec.payload)
         sent += 1
     return {"sent": sent, "skipped": skipped}
