@@ -248,13 +248,7 @@ def concat_by_actuator(cols: list[SampleColumns]) -> list[SampleColumns]:
     parts: dict[str, list[SampleColumns]] = {}
     for c in cols:
         parts.setdefault(c.actuator, []).append(c)
-    out = []
-    for name, ps in parts.items():
-        out.append(ps[0] if len(ps) == 1 else SampleColumns(
-            name, np.concatenate([p.seq for p in ps]), np.concatenate([p.t_s for p in ps]),
-            np.concatenate([p.values for p in ps]), np.concatenate([p.faulty for p in ps]),
-            ps[0].clock))
-    return out
+    return [_join(ps) for ps in parts.values()]
 
 
 def iter_chunks(records: Iterator, n: int) -> Iterator[list]:

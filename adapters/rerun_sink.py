@@ -327,7 +327,6 @@ class RerunSink:
         # service that runs for days starts a new segment (<stem>.001.rrd, ...) every so many
         # chunks: the same recording id, so the viewer shows the segments as one recording
         self.rotate_chunks = int(rotate_chunks) if (rotate_chunks and url is None) else None
-        self.segment = 0
         self.segments: list[str] = [] if self.path is None else [self.path]
         self._chunks = 0  # chunks (or logged rows) sent to the current file
         self.flush_timeout_s = float(flush_timeout_s)
@@ -470,8 +469,7 @@ class RerunSink:
         from .recording_base import segment_path
 
         self._finish(self.rec)
-        self.segment += 1
-        path = str(segment_path(self.path, self.segment, ".rrd"))
+        path = str(segment_path(self.path, len(self.segments), ".rrd"))
         self.segments.append(path)
         self.rec = self._open(path)
         self._chunks = 0
