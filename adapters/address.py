@@ -5,7 +5,7 @@
     zenoh:<key expression>                 zenoh:hydraulics/**/telemetry
     <file path>                            recordings; the suffix chooses the format:
         .log .log.gz .asc .blf .mf4        CAN recordings
-        .jsonl .jsonl.gz                   Zenoh telemetry recordings (adapters.jsonl_recording)
+        .jsonl .jsonl.gz                   Zenoh telemetry recordings (hydrotwin.adapters.zenoh.jsonl_recording)
     file:<path>                            a file path that would otherwise look like a scheme
 
 A text with no ``scheme:`` in front (a relative or absolute path, ``C:\\runs\\a.log``) is a file.
@@ -16,7 +16,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from .errors import UserError
+from hydrotwin.adapters.errors import UserError
 
 # suffix (lower case) -> (format name, what the file carries)
 FILE_FORMATS: dict[str, tuple[str, str]] = {

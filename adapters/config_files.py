@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from twin.params import Params, params_from_toml
+from hydrotwin.twin.params import Params, params_from_toml
 
-from .errors import UserError
+from hydrotwin.adapters.errors import UserError
 
 
 def read_text(path: str | Path, what: str = "file") -> str:
@@ -32,8 +32,8 @@ def load_params(path: str | Path | None) -> Params:
 
 def load_config(path: str | Path | None):
     """(Params, TwinConfig): the paper's defaults overlaid with the TOML file at ``path``."""
-    from twin.config import config_from_toml
-    from twin.service import TwinConfig
+    from hydrotwin.twin.config import config_from_toml
+    from hydrotwin.twin.actuator import TwinConfig
 
     if path is None:
         return Params(), TwinConfig()

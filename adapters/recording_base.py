@@ -2,7 +2,7 @@
 
 A reader reads up to damage, reports each damaged place as a :class:`Damage` and processes the
 rest. After (or during) iteration the caller looks at ``reader.damage``; a command that read a
-damaged file ends with :class:`adapters.errors.DamagedInput` (exit 3) via :func:`damage_error`.
+damaged file ends with :class:`hydrotwin.adapters.errors.DamagedInput` (exit 3) via :func:`damage_error`.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple, Protocol, TypeVar, runtime_checkable
 
-from .errors import DamagedInput
+from hydrotwin.adapters.errors import DamagedInput
 
 R_co = TypeVar("R_co", covariant=True)
 

@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import UserError
-from .jsonl_recording import JsonlRecordingWriter
+from hydrotwin.adapters.errors import UserError
+from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingWriter
 
 CYCLE_S = 60
 ASSUMED_RPM = 1440.0

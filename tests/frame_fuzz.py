@@ -1,4 +1,4 @@
-"""Shared by tests/test_fuzz.py and bench/soak_frames.py: valid bench frames, junk frames, and an
+"""Shared by tests/test_fuzz.py and benchmarks/soak_frames.py: valid bench frames, junk frames, and an
 independent reference of the assembler's frame checks (for the accounting invariant).
 
 Accounting invariant (``check_accounting``), from the reason semantics in ``can_assembler``:
@@ -22,7 +22,7 @@ from collections import Counter
 import can
 import numpy as np
 
-from adapters.can_layout import DRIVE, LAYOUT, MOTION, PRESSURE, TWIN_STATE, classify_id
+from hydrotwin.adapters.can.layout import DRIVE, LAYOUT, MOTION, PRESSURE, TWIN_STATE, classify_id
 
 DROP_REASONS = ("error_frame", "remote_frame", "fd_frame", "extended_id", "unknown_id",
                 "other_node", "twin_state", "wrong_length", "bad_time", "seq_repeat")
@@ -34,8 +34,8 @@ _SEQ_BYTE = {k: LAYOUT[n].sig("seq").byte for k, n in enumerate((PRESSURE, MOTIO
 def bench_frames(seconds: float = 2.0, node: int = 1, seed: int = 0, start: float = 0.0,
                  scenario: str = "nominal") -> list[can.Message]:
     """Valid frames of a simulated bench (the plant through its sensors, DBC encoded)."""
-    from adapters.bench import Bench, CanEncoder
-    from adapters.scenario_files import load_scenario
+    from hydrotwin.adapters.rig.runner import Bench, CanEncoder
+    from hydrotwin.adapters.rig.scenario_files import load_scenario
 
     bench = Bench(scenario=load_scenario(scenario), seed=seed)
     enc = CanEncoder(node, start_time=start)
@@ -129,7 +129,7 @@ def nonfinite_state(est) -> list[str]:
 
 def twin_feed(twin, samples, chunk: int = 20) -> int:
     """Feed samples (per actuator, in order) as columns of ``chunk``; returns outputs made."""
-    from adapters.ingest import columns_from_samples
+    from hydrotwin.adapters.runtime.decode import columns_from_samples
 
     by: dict[str, list] = {}
     for s in samples:
@@ -143,7 +143,7 @@ def twin_feed(twin, samples, chunk: int = 20) -> int:
 
 
 def as_arrays(msgs):
-    from adapters.can_block import flags_of
+    from hydrotwin.adapters.can.block_decoder import flags_of
 
     return flags_of(msgs)
 

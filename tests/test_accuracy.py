@@ -1,7 +1,7 @@
 """The twin graded on bench truth: the accuracy table of issue #4 (and README).
 
 Each scenario runs through the bench, the DBC frames and the decoder into the twin
-(``adapters.evaluation``), with two seeds, one of them with biased sensors, so nothing here
+(``hydrotwin.adapters.rig.evaluation``), with two seeds, one of them with biased sensors, so nothing here
 is tuned to one noise draw or to perfect sensors.
 """
 
@@ -10,11 +10,11 @@ import math
 import numpy as np
 import pytest
 
-from adapters.evaluation import (ALARM_KINDS, biased_specs, efficiency_errors, leak_ratio_truth,
+from hydrotwin.adapters.rig.evaluation import (ALARM_KINDS, biased_specs, efficiency_errors, leak_ratio_truth,
                                  loaded_mask, map_eta_o, payload_error, run_graded)
-from twin.params import Params
-from twin.scenarios import load_builtin
-from twin.sensor_faults import faults_of
+from hydrotwin.twin.params import Params
+from hydrotwin.adapters.rig.scenario_files import load_builtin
+from hydrotwin.twin.plant.sensor_faults import faults_of
 
 pytestmark = pytest.mark.slow
 

@@ -3,8 +3,8 @@
 import pytest
 import zenoh
 
-from adapters.address import Address, check_key_expr, file_format, parse_address
-from adapters.errors import UserError
+from hydrotwin.adapters.address import Address, check_key_expr, file_format, parse_address
+from hydrotwin.adapters.errors import UserError
 
 
 @pytest.mark.parametrize("text,interface,channel", [

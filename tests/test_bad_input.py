@@ -22,11 +22,11 @@ from pathlib import Path
 
 import pytest
 
-from adapters.can_recording import CanRecordingWriter, LogFileReader, read_log_arrays
-from adapters.cli import main
-from adapters.jsonl_recording import JsonlRecordingWriter
-from twin.config import config_from_toml
-from twin.params import ConfigError
+from hydrotwin.adapters.can.recordings import CanRecordingWriter, LogFileReader, read_log_arrays
+from hydrotwin.adapters.cli.main import main
+from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingWriter
+from hydrotwin.twin.config import config_from_toml
+from hydrotwin.twin.params import ConfigError
 
 import frame_fuzz as ff
 
@@ -38,8 +38,8 @@ WHERE = re.compile(r"(:\d+|@\d+)")
 
 
 def _jsonl_records():
-    from adapters.can_assembler import SampleAssembler
-    from adapters.zenoh_telemetry import encode_samples
+    from hydrotwin.adapters.can.assembler import SampleAssembler
+    from hydrotwin.adapters.zenoh.telemetry import encode_samples
 
     samples = list(SampleAssembler(1).feed_all(FRAMES))
     return [(1000.0 + s.t_s, "hydraulics/m1/boom/telemetry", encode_samples(s)) for s in samples]
@@ -188,7 +188,7 @@ def test_cli_subprocess_damaged_recording(clean, tmp_path):
     p = tmp_path / "bad.log"
     p.write_bytes(b"\n".join(lines[:100] + [b"\xde\xad\xbe\xef"] + lines[100:]))
     s = tmp_path / "s.json"
-    r = subprocess.run([sys.executable, "-m", "adapters.cli", "replay", str(p), "--fast", "--quiet",
+    r = subprocess.run([sys.executable, "-m", "hydrotwin", "replay", str(p), "--fast", "--quiet",
                         "--summary", str(s)], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 3, r.stderr
     assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr and "bad.log:101" in r.stderr
@@ -282,11 +282,11 @@ def test_bad_config_is_one_line_naming_the_key(text, key):
 def _all_twin_keys() -> list[tuple[str, str]]:
     from dataclasses import fields
 
-    from twin.blocks import BlockConfig
-    from twin.envelope import EnvelopeConfig
-    from twin.estimator import EstimatorConfig
-    from twin.service import TwinConfig
-    from twin.units import split_unit
+    from hydrotwin.twin.blocks import BlockConfig
+    from hydrotwin.twin.envelope import EnvelopeConfig
+    from hydrotwin.twin.estimator import EstimatorConfig
+    from hydrotwin.twin.actuator import TwinConfig
+    from hydrotwin.twin.units import split_unit
 
     out = []
     for section, cls in (("twin", TwinConfig), ("envelope", EnvelopeConfig),
@@ -312,15 +312,15 @@ def test_every_twin_key_rejects_wrong_values(section, key, value):
 def _all_param_keys() -> list[tuple[str, str]]:
     from dataclasses import fields
 
-    from twin.params import Params
+    from hydrotwin.twin.params import Params
 
     return [(s.name, f.name) for s in fields(Params) for f in fields(s.type if not isinstance(s.type, str)
-                                                                      else getattr(sys.modules["twin.params"], s.type))]
+                                                                      else getattr(sys.modules["hydrotwin.twin.params"], s.type))]
 
 
 @pytest.mark.parametrize("section, key", _all_param_keys())
 def test_every_param_key_rejects_text_and_nan(section, key):
-    from twin.units import split_unit
+    from hydrotwin.twin.units import split_unit
 
     base, unit = split_unit(key)
     for value in ("'text'", "nan", "[1, 2]"):
@@ -337,7 +337,7 @@ def test_every_param_key_rejects_text_and_nan(section, key):
 def test_cli_bad_config(text, key, tmp_path, clean):
     cfg = tmp_path / "bad.toml"
     cfg.write_text(text, encoding="utf-8")
-    r = subprocess.run([sys.executable, "-m", "adapters.cli", "replay", str(clean["log"][0]), "--fast",
+    r = subprocess.run([sys.executable, "-m", "hydrotwin", "replay", str(clean["log"][0]), "--fast",
                         "--quiet", "--config", str(cfg)], cwd=ROOT, capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 2

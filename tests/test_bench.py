@@ -16,19 +16,19 @@ import cantools
 import numpy as np
 import pytest
 
-from adapters.bench import Bench, CanEncoder, ZenohEncoder, dbc_resolutions, run_bench
-from adapters.can_assembler import SampleAssembler
-from adapters.can_codec import encode_drive, encode_motion, encode_pressure
-from adapters.can_layout import DBC_PATH
-from adapters.cli import main
-from adapters.jsonl_recording import read_recording as read_jsonl
-from adapters.truth_file import read_truth
-from adapters.zenoh_telemetry import TelemetryDecoder, ZenohTelemetrySource
-from twin.params import ConfigError
-from twin.sample import SENSOR_BITS, SENSORS, Sample
-from twin.scenario import parse_scenario
-from twin.scenarios import load_builtin
-from twin.sensor_faults import faults_of, parse_sensor_faults
+from hydrotwin.adapters.rig.runner import Bench, CanEncoder, ZenohEncoder, dbc_resolutions, run_bench
+from hydrotwin.adapters.can.assembler import SampleAssembler
+from hydrotwin.adapters.can.codec import encode_drive, encode_motion, encode_pressure
+from hydrotwin.adapters.can.layout import DBC_PATH
+from hydrotwin.adapters.cli.main import main
+from hydrotwin.adapters.zenoh.jsonl_recording import read_recording as read_jsonl
+from hydrotwin.adapters.rig.truth_file import read_truth
+from hydrotwin.adapters.zenoh.telemetry import TelemetryDecoder, ZenohTelemetrySource
+from hydrotwin.twin.params import ConfigError
+from hydrotwin.twin.sample import SENSOR_BITS, SENSORS, Sample
+from hydrotwin.twin.plant.scenario import parse_scenario
+from hydrotwin.adapters.rig.scenario_files import load_builtin
+from hydrotwin.twin.plant.sensor_faults import faults_of, parse_sensor_faults
 from zenoh_util import free_port
 
 START = 1_700_000_000.0
@@ -364,7 +364,7 @@ magnitude_mm = 10
 
 def test_bench_to_zenoh_decoded_by_telemetry_source(tmp_path, capsys):
     ep = f"tcp/127.0.0.1:{free_port()}"
-    from adapters.zenoh_session import SessionOptions
+    from hydrotwin.adapters.zenoh.session import SessionOptions
     truth_path = tmp_path / "t.csv"
     with ZenohTelemetrySource(SessionOptions(listen=(ep,)), "hydraulics/**") as src:
         rc = main(["bench", "--to", "zenoh:hydraulics/**", "--actuator", "m7/boom", "--fast",
@@ -390,9 +390,9 @@ def test_bench_to_zenoh_decoded_by_telemetry_source(tmp_path, capsys):
 
 
 def test_zenoh_key_rules():
-    from adapters.address import parse_address
-    from adapters.commands.bench_cmd import zenoh_key
-    from adapters.errors import UserError
+    from hydrotwin.adapters.address import parse_address
+    from hydrotwin.adapters.cli.commands.bench_cmd import zenoh_key
+    from hydrotwin.adapters.errors import UserError
     assert zenoh_key(parse_address("zenoh:hydraulics/x/y/telemetry"), None) == "hydraulics/x/y/telemetry"
     assert zenoh_key(parse_address("zenoh:hydraulics/*/*/telemetry"), None) == "hydraulics/bench/arm/telemetry"
     with pytest.raises(UserError):
@@ -425,7 +425,7 @@ def test_library_run_paced_and_stop():
 def test_sigterm_stops_cleanly_and_flushes(tmp_path):
     out, truth = tmp_path / "rt.log", tmp_path / "rt.csv.gz"
     env = dict(os.environ)
-    p = subprocess.Popen([sys.executable, "-m", "adapters.cli", "bench", "--to", str(out),
+    p = subprocess.Popen([sys.executable, "-m", "hydrotwin", "bench", "--to", str(out),
                           "--truth", str(truth), "--duration", "60"],
                          stderr=subprocess.PIPE, text=True, env=env, cwd=str(Path(__file__).parents[1]))
     deadline = time.monotonic() + 30

@@ -1,7 +1,7 @@
-"""Each speed-and-scale benchmark (bench/, issue #5) in its --quick form: it runs, writes its JSON
+"""Each speed-and-scale benchmark (benchmarks/, issue #5) in its --quick form: it runs, writes its JSON
 with the documented fields, and the replay's fast path agrees with the naive reference
 (cantools + filterpy UKF per sample) on the bench truth. No timing is asserted: the figures
-depend on the machine and its load; the full runs' results are in bench/results/."""
+depend on the machine and its load; the full runs' results are in benchmarks/results/."""
 
 from __future__ import annotations
 
@@ -13,9 +13,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from bench import common as C  # noqa: E402
+from benchmarks import common as C  # noqa: E402
 
 pytestmark = pytest.mark.slow
 FIG_KEYS = {"name", "target", "measured", "unit", "reference", "ratio", "pass", "loadavg"}
@@ -31,7 +30,7 @@ def _doc(results: Path, name: str) -> dict:
     doc = json.loads((results / f"{name}.quick.json").read_text())
     assert doc["benchmark"] == name and doc["quick"] is True
     assert doc["machine"]["cores"] >= 1 and doc["machine"]["cpu"]
-    assert doc["command"].startswith("python -m bench.")
+    assert doc["command"].startswith("python -m benchmarks.")
     assert doc["figures"]
     for f in doc["figures"]:
         assert FIG_KEYS <= set(f), f
@@ -40,7 +39,7 @@ def _doc(results: Path, name: str) -> dict:
 
 
 def test_replay_quick_matches_naive_reference(results):
-    from bench import replay_throughput
+    from benchmarks import replay_throughput
 
     replay_throughput.main(["--quick"])
     doc = _doc(results, "replay_throughput")
@@ -62,7 +61,7 @@ def test_replay_quick_matches_naive_reference(results):
 
 
 def test_cost_growth_quick(results):
-    from bench import cost_growth
+    from benchmarks import cost_growth
 
     cost_growth.main(["--quick"])
     doc = _doc(results, "cost_growth")
@@ -82,7 +81,7 @@ def test_merged_log_is_time_ordered_and_complete():
 
 
 def test_live_quick(results):
-    from bench import live_latency
+    from benchmarks import live_latency
 
     live_latency.main(["--quick"])
     doc = _doc(results, "live_latency")
@@ -98,7 +97,7 @@ def test_live_quick(results):
 
 
 def test_fleet_quick(results):
-    from bench import fleet
+    from benchmarks import fleet
 
     fleet.main(["--quick"])
     doc = _doc(results, "fleet")
@@ -109,7 +108,7 @@ def test_fleet_quick(results):
 
 
 def test_memory_quick(results):
-    from bench import memory
+    from benchmarks import memory
 
     memory.main(["--quick"])
     doc = _doc(results, "memory")

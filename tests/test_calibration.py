@@ -1,6 +1,6 @@
 """Calibration of the efficiency map: bench data with known coefficients is recovered.
 
-Bench data here is eta_o from Eqs. (6)-(9) (``twin.physics``, the twin's own map) with known
+Bench data here is eta_o from Eqs. (6)-(9) (``hydrotwin.twin.physics``, the twin's own map) with known
 coefficients plus white noise, either as arrays straight into ``fit_map`` or as a 1 Hz pump
 telemetry recording that goes through ``hydrotwin calibrate`` and ``hydrotwin replay``.
 """
@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from adapters.cli import main
-from adapters.jsonl_recording import JsonlRecordingWriter
-from twin import physics as ph
-from twin.calibration import CalibrationRefused, FitConfig, calibrated_doc, fit_map
-from twin.config import config_from_toml
-from twin.envelope import EnvelopeMonitor
-from twin.params import EfficiencyMap, Fluid
+from hydrotwin.adapters.cli.main import main
+from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingWriter
+from hydrotwin.twin import physics as ph
+from hydrotwin.twin.calibration import CalibrationRefused, FitConfig, calibrated_doc, fit_map
+from hydrotwin.twin.config import config_from_toml
+from hydrotwin.twin.envelope import EnvelopeMonitor
+from hydrotwin.twin.params import EfficiencyMap, Fluid
 
 REPO = Path(__file__).resolve().parents[1]
 RIG = REPO / "configs" / "uci-rig.toml"
@@ -107,7 +107,7 @@ def test_calibrated_doc_loads_and_the_monitor_uses_the_calibrated_map():
     p, t, eta = bench()
     cal = fit_map(p, t, eta, EfficiencyMap(), FLUID, config=FitConfig(fit_alpha=False))
     base = tomllib.loads(RIG.read_text())
-    from adapters.commands.calibrate_cmd import toml_text
+    from hydrotwin.adapters.cli.commands.calibrate_cmd import toml_text
 
     params, cfg = config_from_toml(toml_text(calibrated_doc(base, cal), ["test"]))
     assert cfg.envelope.eff_tol == pytest.approx(cal.eff_tol, rel=1e-4)

@@ -15,16 +15,16 @@ from pathlib import Path
 import can
 import pytest
 
-from adapters.can_assembler import SampleAssembler
-from adapters.can_bus import LoopbackUdpMulticastBus, open_bus
-from adapters.can_codec import encode
-from adapters.can_recording import CanRecordingWriter, read_recording
-from adapters.cli import main
-from adapters.commands.record_cmd import CanSource, record
-from adapters.errors import UserError
-from twin.sample import Sample
+from hydrotwin.adapters.can.assembler import SampleAssembler
+from hydrotwin.adapters.can.bus import LoopbackUdpMulticastBus, open_bus
+from hydrotwin.adapters.can.codec import encode
+from hydrotwin.adapters.can.recordings import CanRecordingWriter, read_recording
+from hydrotwin.adapters.cli.main import main
+from hydrotwin.adapters.cli.commands.record_cmd import CanSource, record
+from hydrotwin.adapters.errors import UserError
+from hydrotwin.twin.sample import Sample
 
-HYDROTWIN = [sys.executable, "-m", "adapters.cli"]
+HYDROTWIN = [sys.executable, "-m", "hydrotwin"]
 
 
 def _group(i: int) -> str:
@@ -89,7 +89,7 @@ def test_virtual_bus_between_threads():
 
 SENDER = r"""
 import sys, can
-from adapters.can_bus import open_bus
+from hydrotwin.adapters.can.bus import open_bus
 bus = open_bus(sys.argv[1])
 n = int(sys.argv[2])
 import time
@@ -131,7 +131,7 @@ def test_play_to_virtual_and_record(tmp_path):
         for m in msgs:
             w.write(m)
     out = tmp_path / "out.blf"
-    source = CanSource(__import__("adapters.address", fromlist=["x"]).parse_address("can:virtual:pr"))
+    source = CanSource(__import__("hydrotwin.adapters.address", fromlist=["x"]).parse_address("can:virtual:pr"))
     writer = CanRecordingWriter(out)
     stop = threading.Event()
     th = threading.Thread(target=lambda: record(source, writer, stop=stop))
@@ -222,7 +222,7 @@ def test_play_damaged_file_exits_3(tmp_path):
 
 def test_pacer_keeps_record_time_and_stops_on_the_event():
     """play's pacing: record time scaled by speed, cut short (False) when stop is set."""
-    from adapters.pipeline import Pacer
+    from hydrotwin.adapters.runtime.pipeline import Pacer
 
     assert Pacer(None).wait(0.0) and Pacer(None).wait(1e9)  # no pacing: never waits
     stop = threading.Event()

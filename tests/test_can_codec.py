@@ -12,13 +12,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from adapters.can_assembler import REASONS, SampleAssembler
-from adapters.can_block import decode_block, flags_of
-from adapters.can_codec import (TwinState, decode_physical, decode_twin_state, encode, encode_drive,
+from hydrotwin.adapters.can.assembler import REASONS, SampleAssembler
+from hydrotwin.adapters.can.block_decoder import decode_block, flags_of
+from hydrotwin.adapters.can.codec import (TwinState, decode_physical, decode_twin_state, encode, encode_drive,
                                 encode_twin_state)
-from adapters.can_layout import DBC_PATH, LAYOUT, MESSAGES
-from twin.sample import SENSOR_BITS, SENSORS, Sample
-from twin.units import M3S_PER_LPM, RAD_S_PER_RPM
+from hydrotwin.adapters.can.layout import DBC_PATH, LAYOUT, MESSAGES
+from hydrotwin.twin.sample import SENSOR_BITS, SENSORS, Sample
+from hydrotwin.twin.units import M3S_PER_LPM, RAD_S_PER_RPM
 
 DB = cantools.database.load_file(str(DBC_PATH))
 NODES = st.integers(1, 127)

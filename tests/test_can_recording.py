@@ -11,10 +11,10 @@ import can
 import cantools
 import pytest
 
-from adapters.can_codec import encode, encode_drive
-from adapters.can_layout import DBC_PATH
-from adapters.can_recording import CanRecordingWriter, open_reader, read_recording, segment_paths
-from twin.sample import Sample
+from hydrotwin.adapters.can.codec import encode, encode_drive
+from hydrotwin.adapters.can.layout import DBC_PATH
+from hydrotwin.adapters.can.recordings import CanRecordingWriter, open_reader, read_recording, segment_paths
+from hydrotwin.twin.sample import Sample
 
 FORMATS = ["log", "log.gz", "asc", "blf", "mf4"]
 # absolute timestamp precision per format (s): candump 1 us; ASC's header date holds ms only
@@ -206,7 +206,7 @@ def test_log_arrays_in_small_blocks_equal_the_whole(tmp_path):
     damage is the same and named by line, and the span comes from the file's two ends."""
     import numpy as np
 
-    from adapters.can_recording import iter_log_arrays, log_span_s, read_log_arrays
+    from hydrotwin.adapters.can.recordings import iter_log_arrays, log_span_s, read_log_arrays
     msgs = frames(2000)
     p = tmp_path / "f.log"
     write(p, msgs)
@@ -228,9 +228,9 @@ def test_log_arrays_in_small_blocks_equal_the_whole(tmp_path):
 def test_read_log_arrays_equals_reader_path(tmp_path):
     import numpy as np
 
-    from adapters.can_assembler import SampleAssembler
-    from adapters.can_block import decode_block, flags_of
-    from adapters.can_recording import read_log_arrays
+    from hydrotwin.adapters.can.assembler import SampleAssembler
+    from hydrotwin.adapters.can.block_decoder import decode_block, flags_of
+    from hydrotwin.adapters.can.recordings import read_log_arrays
     msgs = frames(500)
     p = tmp_path / "f.log.gz"
     write(p, msgs)

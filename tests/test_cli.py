@@ -5,11 +5,11 @@ import sys
 
 import pytest
 
-from adapters.cli import COMMANDS
+from hydrotwin.adapters.cli.main import COMMANDS
 
 PROBE = """
 import contextlib, io, sys
-from adapters.cli import main
+from hydrotwin.adapters.cli.main import main
 with contextlib.redirect_stdout(io.StringIO()):
     rc = main(sys.argv[1:])
 heavy = [m for m in ("can", "rerun", "zenoh", "scipy.optimize", "cantools") if m in sys.modules]
@@ -32,14 +32,14 @@ def test_report_loads_no_bus_no_dashboard_no_solver():
 @pytest.mark.parametrize("name", COMMANDS)
 def test_each_command_parses_alone(name):
     # a fresh interpreter with only this command's module: its help must build on its own
-    out = subprocess.run([sys.executable, "-m", "adapters.cli", name, "--help"], capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "hydrotwin", name, "--help"], capture_output=True,
                          text=True, timeout=120)
     assert out.returncode == 0 and f"usage: hydrotwin {name}" in out.stdout, out.stderr
 
 
 def test_no_command_or_an_unknown_one_gets_the_whole_usage():
     for argv in ([], ["nosuch"]):
-        out = subprocess.run([sys.executable, "-m", "adapters.cli", *argv], capture_output=True,
+        out = subprocess.run([sys.executable, "-m", "hydrotwin", *argv], capture_output=True,
                              text=True, timeout=120)
         assert out.returncode == 2 and "COMMAND" in out.stderr
         assert "invalid choice" in out.stderr or "required" in out.stderr

@@ -5,12 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from twin import estimator as E
-from twin.blocks import N_CH, Block
-from twin.estimator import Estimator
-from twin.params import Params
-from twin.scenarios import load_builtin
-from twin.service import ActuatorTwin, TwinConfig
+from hydrotwin.twin import estimator as E
+from hydrotwin.twin.blocks import N_CH, Block
+from hydrotwin.twin.estimator import Estimator
+from hydrotwin.twin.params import Params
+from hydrotwin.adapters.rig.scenario_files import load_builtin
+from hydrotwin.twin.actuator import ActuatorTwin, TwinConfig
 
 from ukf_reference import UkfReference
 
@@ -59,9 +59,9 @@ def test_torque_model_is_eq5():
 @pytest.mark.parametrize("scenario,duration", [("seal-failure", 100.0)])
 def test_ekf_is_as_accurate_as_filterpys_ukf(scenario, duration):
     """Same blocks into both filters; graded on the plant's truth."""
-    from adapters.bench import Bench
-    from adapters.evaluation import FrameArrays
-    from adapters.ingest import can_array_columns
+    from hydrotwin.adapters.rig.runner import Bench
+    from hydrotwin.adapters.rig.evaluation import FrameArrays
+    from hydrotwin.adapters.runtime.decode import can_array_columns
 
     bench = Bench(None, load_builtin(scenario), seed=5)
     twin = ActuatorTwin("node1", bench.plant.params, TwinConfig())

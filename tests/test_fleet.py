@@ -1,4 +1,4 @@
-"""A fleet on loopback Zenoh, every part its own process: a router (bench/zenoh_router.py), two
+"""A fleet on loopback Zenoh, every part its own process: a router (benchmarks/zenoh_router.py), two
 twin workers split by key expression (site-a, site-b), several ``hydrotwin bench`` publishers.
 Every actuator is estimated by exactly one worker, and a ``get hydraulics/**/twin/state`` from
 another session answers for every actuator."""
@@ -13,10 +13,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from bench import common as C  # noqa: E402
-from bench.fleet import StateWatch, start_router, worker_cmd  # noqa: E402
+from benchmarks import common as C  # noqa: E402
+from benchmarks.fleet import StateWatch, start_router, worker_cmd  # noqa: E402
 
 ACTUATORS = ("site-a/a1", "site-a/a2", "site-b/b1", "site-b/b2", "site-b/b3")
 

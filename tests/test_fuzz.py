@@ -6,7 +6,7 @@ CAN FD 12..64, error and remote frames), seq jumps, duplicates, time going backw
 bytes. The accounting invariant is stated in ``frame_fuzz`` (frames = dropped by one reason +
 kept drive frames + 2 * samples - half_sample). The streaming ``CanDecoder`` and the vectorised
 ``can_array_columns`` must give the same samples and rejects; the samples then go through
-``twin.service.Twin``.
+``hydrotwin.twin.actuator.Twin``.
 """
 
 from __future__ import annotations
@@ -23,14 +23,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import frame_fuzz as ff
-from adapters.can_assembler import REASONS, SampleAssembler
-from adapters.can_block import decode_block
-from adapters.ingest import (CanArrayDecoder, CanDecoder, can_array_columns, columns_from_samples,
+from hydrotwin.adapters.can.assembler import REASONS, SampleAssembler
+from hydrotwin.adapters.can.block_decoder import decode_block
+from hydrotwin.adapters.runtime.decode import (CanArrayDecoder, CanDecoder, can_array_columns, columns_from_samples,
                              concat_by_actuator)
-from adapters.zenoh_telemetry import REJECT_REASONS, TelemetryDecoder
-from twin.params import Params
-from twin.sample import SENSORS
-from twin.service import Twin
+from hydrotwin.adapters.zenoh.telemetry import REJECT_REASONS, TelemetryDecoder
+from hydrotwin.twin.params import Params
+from hydrotwin.twin.sample import SENSORS
+from hydrotwin.twin.actuator import Twin
 
 POOL = {1: ff.bench_frames(1.5, node=1, seed=1), 5: ff.bench_frames(1.5, node=5, seed=2)}
 FUZZ = settings(max_examples=40, deadline=None, derandomize=True,

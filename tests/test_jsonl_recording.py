@@ -12,13 +12,13 @@ import time
 
 import pytest
 
-from adapters.errors import DamagedInput, UserError
-from adapters.jsonl_recording import (
+from hydrotwin.adapters.errors import DamagedInput, UserError
+from hydrotwin.adapters.zenoh.jsonl_recording import (
     FORMAT, JsonlRecordingReader, JsonlRecordingWriter, read_recording, segment_path, segment_paths,
 )
-from adapters.recording_base import Damage, RecordingReader, ZenohRecord, damage_error
-from adapters.zenoh_telemetry import TelemetryDecoder, encode_samples
-from twin.sample import Sample
+from hydrotwin.adapters.recording_base import Damage, RecordingReader, ZenohRecord, damage_error
+from hydrotwin.adapters.zenoh.telemetry import TelemetryDecoder, encode_samples
+from hydrotwin.twin.sample import Sample
 
 KEY = "hydraulics/m1/boom/telemetry"
 
@@ -230,8 +230,8 @@ def test_overlong_line_skipped(tmp_path):
 
 WRITER = textwrap.dedent("""
     import sys, time
-    from adapters.jsonl_recording import JsonlRecordingWriter
-    from adapters.recording_base import ZenohRecord
+    from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingWriter
+    from hydrotwin.adapters.recording_base import ZenohRecord
     w = JsonlRecordingWriter(sys.argv[1])
     i = 0
     print("ready", flush=True)

@@ -7,7 +7,7 @@
     stale (events file and the Rerun events TextLog), clears it when frames flow again, and the
     first frame after the fault ends arrives within 2 s. (The real thing, ``ip link set vcan0
     down``, runs in the SocketCAN VM: tests/vcan/test_vcan_link.py.)
-(b) Zenoh: a router process (bench/zenoh_router.py), ``hydrotwin serve`` and ``hydrotwin bench``
+(b) Zenoh: a router process (benchmarks/zenoh_router.py), ``hydrotwin serve`` and ``hydrotwin bench``
     as client processes; the router is killed with SIGKILL and restarted on the same port after
     1 s. Both clients reconnect, data resumes within 2 s of the restart, and what the bench
     published is in serve's recording but for one contiguous run put while the router was gone.
@@ -27,14 +27,14 @@ from pathlib import Path
 import pytest
 import rerun as rr
 
-from adapters.can_recording import read_recording
-from adapters.commands import serve_cmd
-from adapters.errors import UserError
-from adapters.jsonl_recording import read_recording as read_jsonl
+from hydrotwin.adapters.can.recordings import read_recording
+from hydrotwin.adapters.cli.commands import serve_cmd
+from hydrotwin.adapters.errors import UserError
+from hydrotwin.adapters.zenoh.jsonl_recording import read_recording as read_jsonl
 from zenoh_util import free_port, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
-HYDROTWIN = [sys.executable, "-m", "adapters.cli"]
+HYDROTWIN = [sys.executable, "-m", "hydrotwin"]
 RESUME_S = 2.0  # the requirement: data again within 2 s of the link coming back
 
 
@@ -138,7 +138,7 @@ def test_can_bus_lost_and_back_udp_multicast(tmp_path, capfd):
 # ------------------------------------------------------------------------------ (b) Zenoh
 
 def start_router(port: int) -> subprocess.Popen:
-    p = subprocess.Popen([sys.executable, str(REPO / "bench" / "zenoh_router.py"), str(port)],
+    p = subprocess.Popen([sys.executable, str(REPO / "benchmarks" / "zenoh_router.py"), str(port)],
                          cwd=REPO, stdout=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "ready"
     return p

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from twin.params import ConfigError, Params, params_from_toml
+from hydrotwin.twin.params import ConfigError, Params, params_from_toml
 
 
 def test_table_one_defaults():
@@ -77,11 +77,11 @@ def test_config_errors_are_one_line_naming_file_and_key(text, needle):
 def test_cli_config_error_has_no_traceback(tmp_path):
     f = tmp_path / "bad.toml"
     f.write_text("[cylinder]\nbore = 60\n")
-    r = subprocess.run([sys.executable, "-m", "adapters.cli", "report", "--config", str(f)],
+    r = subprocess.run([sys.executable, "-m", "hydrotwin", "report", "--config", str(f)],
                        capture_output=True, text=True)
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     assert r.stderr.strip().count("\n") == 0 and "bore: missing unit" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "adapters.cli", "report", "--config",
+    r = subprocess.run([sys.executable, "-m", "hydrotwin", "report", "--config",
                         str(tmp_path / "missing.toml")], capture_output=True, text=True)
     assert r.returncode == 2 and "not found" in r.stderr and "Traceback" not in r.stderr

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from twin import physics as ph
-from twin.params import EfficiencyMap, Fluid, Params
+from hydrotwin.twin import physics as ph
+from hydrotwin.twin.params import EfficiencyMap, Fluid, Params
 
 P = Params()
 A = math.pi * 0.06**2 / 4

@@ -11,12 +11,12 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from twin import physics
-from twin.params import Params
-from twin.plant import TRUTH_FIELDS, Plant, simulate
-from twin.plant_model import consts_from, model, rhs
-from twin.scenario import parse_scenario, steady
-from twin.scenarios import load_builtin
+from hydrotwin.twin import physics
+from hydrotwin.twin.params import Params
+from hydrotwin.twin.plant.simulator import TRUTH_FIELDS, Plant, simulate
+from hydrotwin.twin.plant.model import consts_from, model, rhs
+from hydrotwin.twin.plant.scenario import parse_scenario, steady
+from hydrotwin.adapters.rig.scenario_files import load_builtin
 
 P = Params()
 A = P.cylinder.area_m2
@@ -125,7 +125,7 @@ def test_truth_efficiencies_follow_the_map_and_leakage_law():
 def test_orifice_matches_physics():
     c = consts_from(P)
     dp = np.linspace(-200e5, 200e5, 4001)
-    from twin.plant_model import _orifice
+    from hydrotwin.twin.plant.model import _orifice
     ours = _orifice(c.kv, dp, c.d0sq)
     ref = physics.orifice_flow(P.valve.discharge_coeff, P.valve.area_max_m2, dp,
                                P.fluid.density_kg_per_m3, P.valve.laminar_dp_pa)
@@ -319,7 +319,7 @@ def test_rhs_and_vector_model_agree():
     u = np.column_stack([rng.uniform(-1, 1, n), rng.uniform(0, 1, n), rng.uniform(100, 3000, n),
                          rng.uniform(1, 50, n), rng.uniform(1, 3, n), rng.uniform(0, 1, n),
                          np.full(n, 25.0)])
-    from twin.plant_model import _Array
+    from hydrotwin.twin.plant.model import _Array
     vec = model(tuple(y.T), tuple(u.T), c, _Array)["dy"]
     for i in range(n):
         np.testing.assert_allclose(rhs(y[i], u[i], c), [d[i] for d in vec], rtol=1e-12, atol=1e-9)

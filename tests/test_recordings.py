@@ -12,9 +12,9 @@ import cantools
 import numpy as np
 import pytest
 
-from adapters.can_layout import DBC_PATH
-from adapters.cli import main
-from adapters.truth_file import read_truth
+from hydrotwin.adapters.can.layout import DBC_PATH
+from hydrotwin.adapters.cli.main import main
+from hydrotwin.adapters.rig.truth_file import read_truth
 
 REC = Path(__file__).resolve().parents[1] / "recordings"
 START = 1_800_000_000.0

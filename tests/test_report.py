@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
-from twin.params import Params, params_from_toml
-from twin.report import report_rows
+from hydrotwin.twin.params import Params, params_from_toml
+from hydrotwin.twin.report import report_rows
 
 REQUIRED = ["force_kN", "velocity_m_per_s", "chamber_volume_m3", "load_pressure_bar",
             "stroke_time_s", "pressure_rise_Pa_per_s", "hydraulic_power_kW", "input_power_kW",
@@ -53,7 +53,7 @@ def test_figures_come_from_physics_not_literals():
 
 
 def test_cli_json_shape():
-    r = subprocess.run([sys.executable, "-m", "adapters.cli", "report", "--json"],
+    r = subprocess.run([sys.executable, "-m", "hydrotwin", "report", "--json"],
                        capture_output=True, text=True, check=True)
     doc = json.loads(r.stdout)
     assert {"key", "quantity", "unit", "paper", "value", "holds", "note"} <= set(doc["rows"][0])
@@ -62,6 +62,6 @@ def test_cli_json_shape():
 
 
 def test_cli_table():
-    r = subprocess.run([sys.executable, "-m", "adapters.cli", "report"], capture_output=True,
+    r = subprocess.run([sys.executable, "-m", "hydrotwin", "report"], capture_output=True,
                        text=True, check=True)
     assert "friction_loss_kW" in r.stdout and "NO" in r.stdout

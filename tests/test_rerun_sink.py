@@ -20,15 +20,15 @@ os.environ["RERUN_ANALYTICS"] = "0"
 
 rr = pytest.importorskip("rerun")
 
-from adapters import rerun_sink as rs  # noqa: E402
-from adapters.rerun_sink import RerunSink, actuator_root, efficiency_mesh  # noqa: E402
-from twin import physics as ph  # noqa: E402
-from twin.blocks import CH, N_CH, Block  # noqa: E402
-from twin.envelope import FLAG_BITS, Event  # noqa: E402
-from twin.estimator import Estimate  # noqa: E402
-from twin.params import Params  # noqa: E402
-from twin.sample import SENSORS  # noqa: E402
-from twin.service import ActuatorTwin, Output, TwinConfig  # noqa: E402
+from hydrotwin.adapters.rerun import sink as rs  # noqa: E402
+from hydrotwin.adapters.rerun.sink import RerunSink, actuator_root, efficiency_mesh  # noqa: E402
+from hydrotwin.twin import physics as ph  # noqa: E402
+from hydrotwin.twin.blocks import CH, N_CH, Block  # noqa: E402
+from hydrotwin.twin.envelope import FLAG_BITS, Event  # noqa: E402
+from hydrotwin.twin.estimator import Estimate  # noqa: E402
+from hydrotwin.twin.params import Params  # noqa: E402
+from hydrotwin.twin.sample import SENSORS  # noqa: E402
+from hydrotwin.twin.actuator import ActuatorTwin, Output, TwinConfig  # noqa: E402
 
 BLOCK_FIELDS = {f.name for f in dataclasses.fields(Block)}
 RERUN = Path(sys.executable).with_name("rerun")

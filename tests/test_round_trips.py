@@ -17,17 +17,17 @@ import can
 import numpy as np
 import pytest
 
-from adapters.bench import dbc_resolutions
-from adapters.can_recording import read_recording
-from adapters.cli import main
-from adapters.ingest import CanDecoder, ZenohDecoder
-from adapters.jsonl_recording import read_recording as read_jsonl
-from adapters.zenoh_telemetry import FIELDS
-from twin.sample import SENSORS
+from hydrotwin.adapters.rig.runner import dbc_resolutions
+from hydrotwin.adapters.can.recordings import read_recording
+from hydrotwin.adapters.cli.main import main
+from hydrotwin.adapters.runtime.decode import CanDecoder, ZenohDecoder
+from hydrotwin.adapters.zenoh.jsonl_recording import read_recording as read_jsonl
+from hydrotwin.adapters.zenoh.telemetry import FIELDS
+from hydrotwin.twin.sample import SENSORS
 from zenoh_util import free_port, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
-HYDROTWIN = [sys.executable, "-m", "adapters.cli"]
+HYDROTWIN = [sys.executable, "-m", "hydrotwin"]
 START = 1_800_000_000.0
 BENCH = ["bench", "--scenario", "sensor-faults", "--seed", "11", "--start-time", str(START)]
 RES = dbc_resolutions()

@@ -7,10 +7,10 @@ import csv
 import numpy as np
 import pytest
 
-from adapters.cli import main
-from twin.params import ConfigError, Params
-from twin.scenario import Schedule, parse_scenario
-from twin.scenarios import builtin_text, load_builtin, names
+from hydrotwin.adapters.cli.main import main
+from hydrotwin.twin.params import ConfigError, Params
+from hydrotwin.twin.plant.scenario import Schedule, parse_scenario
+from hydrotwin.adapters.rig.scenario_files import builtin_text, load_builtin, names
 
 REQUIRED = {"design-point", "nominal", "warm-up", "seal-wear", "seal-failure", "pump-wear",
             "cooler-failure", "payload", "sensor-faults"}

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pytest
 
-from adapters.cli import build_parser
-from adapters.errors import UserError
-from adapters.zenoh_session import (SessionOptions, is_loopback_endpoint, open_session,
+from hydrotwin.adapters.cli.main import build_parser
+from hydrotwin.adapters.errors import UserError
+from hydrotwin.adapters.zenoh.session import (SessionOptions, is_loopback_endpoint, open_session,
                                     options_from_args, unsafe_settings, zenoh_config)
 from zenoh_util import free_port, wait_until
 
@@ -228,7 +228,7 @@ def test_bad_security_options_are_one_line_errors(tmp_path, monkeypatch, kw, msg
 def test_cli_bad_security_option_no_traceback(tmp_path):
     """Through the real CLI: one stderr line, exit 2, before any network use."""
     r = subprocess.run(
-        ["/work/venv/bin/python", "-m", "adapters.cli", "serve", "--from", "zenoh:hydraulics/**",
+        ["/work/venv/bin/python", "-m", "hydrotwin", "serve", "--from", "zenoh:hydraulics/**",
          "--zenoh-tls-cert", str(tmp_path / "nope.pem"), "--zenoh-tls-key", str(tmp_path / "nope.key"),
          "--duration", "0.1", "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stderr
@@ -270,7 +270,7 @@ def test_wide_plain_listener_warns_not_encrypted():
 
 def _sources() -> list[Path]:
     out = []
-    for d in ("adapters", "twin", "bench"):
+    for d in ("adapters", "twin", "benchmarks"):
         out += sorted((ROOT / d).rglob("*.py"))
     return out
 
@@ -301,8 +301,8 @@ def test_input_is_parsed_never_unpickled_or_evaluated():
 def test_no_config_key_is_a_file_path():
     """No key of the config file names another file (nothing to follow outside where the user
     pointed): any path-like key is an unknown key, one line naming it."""
-    from twin.config import config_from_dict
-    from twin.params import ConfigError
+    from hydrotwin.twin.config import config_from_dict
+    from hydrotwin.twin.params import ConfigError
 
     for section in ("twin", "envelope", "estimator", "blocks", "cylinder", "pump"):
         for key in ("file", "path", "include", "baseline_file", "dbc"):

@@ -12,11 +12,11 @@ import time
 import can
 import pytest
 
-from adapters.bench import Bench, CanEncoder, run_bench
-from adapters.can_codec import FLAG_LEAKAGE, decode_twin_state
-from adapters.can_layout import LAYOUT, TWIN_STATE
-from adapters.commands.serve_cmd import Service
-from twin.scenarios import load_builtin
+from hydrotwin.adapters.rig.runner import Bench, CanEncoder, run_bench
+from hydrotwin.adapters.can.codec import FLAG_LEAKAGE, decode_twin_state
+from hydrotwin.adapters.can.layout import LAYOUT, TWIN_STATE
+from hydrotwin.adapters.cli.commands.serve_cmd import Service
+from hydrotwin.adapters.rig.scenario_files import load_builtin
 
 
 def _args(addr, tmp, **kw):
@@ -74,7 +74,7 @@ def test_serve_publishes_twin_state_on_the_bus_it_reads(tmp_path):
 @pytest.mark.slow
 def test_demo_writes_its_files_and_finds_the_seal_failure(tmp_path):
     out = tmp_path / "demo"
-    r = subprocess.run([sys.executable, "-m", "adapters.cli", "demo", "--out", str(out),
+    r = subprocess.run([sys.executable, "-m", "hydrotwin", "demo", "--out", str(out),
                         "--duration", "75"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     assert "leakage" in r.stdout and "rerun" in r.stdout
@@ -90,7 +90,7 @@ def test_demo_writes_its_files_and_finds_the_seal_failure(tmp_path):
                        text=True, env={**os.environ, "RERUN_ANALYTICS": "0"}, timeout=120)
     assert v.returncode == 0, v.stderr
     # the recorded telemetry replays to the same verdict
-    rp = subprocess.run([sys.executable, "-m", "adapters.cli", "replay", str(out / "telemetry.log"),
+    rp = subprocess.run([sys.executable, "-m", "hydrotwin", "replay", str(out / "telemetry.log"),
                          "--fast", "--quiet", "--summary", str(tmp_path / "rs.json")],
                         capture_output=True, text=True, timeout=600)
     assert rp.returncode == 0, rp.stderr

@@ -27,11 +27,11 @@ import can
 import pytest
 import rerun as rr
 
-from adapters.can_recording import read_recording
+from hydrotwin.adapters.can.recordings import read_recording
 from zenoh_util import free_port, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
-HYDROTWIN = [sys.executable, "-m", "adapters.cli"]
+HYDROTWIN = [sys.executable, "-m", "hydrotwin"]
 RERUN = Path(sys.executable).with_name("rerun")
 
 pytestmark = pytest.mark.slow
@@ -142,7 +142,7 @@ def _listening(port: int) -> bool:
 
 
 def test_kill9_while_recording_zenoh_jsonl(tmp_path):
-    from adapters.jsonl_recording import read_recording as read_jsonl
+    from hydrotwin.adapters.zenoh.jsonl_recording import read_recording as read_jsonl
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     rec, ev = tmp_path / "rx.jsonl", tmp_path / "ev.jsonl"

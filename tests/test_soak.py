@@ -1,5 +1,5 @@
-"""CI-sized runs of bench/soak.py (the full runs: ``python bench/soak.py sim --sim-minutes 60``,
-``python bench/soak.py live --live-seconds 600``; figures in the README)."""
+"""CI-sized runs of benchmarks/soak.py (the full runs: ``python benchmarks/soak.py sim --sim-minutes 60``,
+``python benchmarks/soak.py live --live-seconds 600``; figures in the README)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SOAK = [sys.executable, str(REPO / "bench" / "soak.py")]
+SOAK = [sys.executable, str(REPO / "benchmarks" / "soak.py")]
 
 pytestmark = pytest.mark.slow
 

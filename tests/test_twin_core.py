@@ -6,13 +6,13 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from twin.blocks import CH, N_CH, BlockBuilder, nanmedian_axis1
-from twin.config import config_from_toml
-from twin.envelope import FLAG_BITS, Debounced, EnvelopeMonitor
-from twin.estimator import Estimate
-from twin.params import ConfigError, EfficiencyMap, Fluid, Params
-from twin.physics import efficiency_map
-from twin.service import ActuatorTwin, SeqUnwrapper, Twin, TwinConfig
+from hydrotwin.twin.blocks import CH, N_CH, BlockBuilder, nanmedian_axis1
+from hydrotwin.twin.config import config_from_toml
+from hydrotwin.twin.envelope import FLAG_BITS, Debounced, EnvelopeMonitor
+from hydrotwin.twin.estimator import Estimate
+from hydrotwin.twin.params import ConfigError, EfficiencyMap, Fluid, Params
+from hydrotwin.twin.physics import efficiency_map
+from hydrotwin.twin.actuator import ActuatorTwin, SeqUnwrapper, Twin, TwinConfig
 
 
 def samples(n, rng=None, start=0):
@@ -112,7 +112,7 @@ def _est(eta_o, leak40=1e-12, p=180e5, t=50.0):
 
 
 def _blk(t, p=180e5, temp=50.0):
-    from twin.blocks import Block
+    from hydrotwin.twin.blocks import Block
     m = np.array([p, 18e5, 0.0, 0.2, 7.5e-4, 0.0, temp, 157.0, 104.0])
     return Block(t_s=t, t_mid_s=t, first_seq=0, expected=20, received=20, mean=m,
                  count=np.full(N_CH, 20), faulty=np.zeros(N_CH, bool), stuck=np.zeros(N_CH, bool))

@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from adapters.cli import main
-from adapters.jsonl_recording import JsonlRecordingReader
-from adapters.uci_import import read_rig
-from adapters.zenoh_telemetry import TelemetryDecoder
+from hydrotwin.adapters.cli.main import main
+from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingReader
+from hydrotwin.adapters.uci_import import read_rig
+from hydrotwin.adapters.zenoh.telemetry import TelemetryDecoder
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data" / "uci-hydraulic-1hz"
@@ -28,7 +28,7 @@ needs_data = pytest.mark.skipif(not (DATA / "PS1.txt").exists(),
 
 
 def _eval_module():
-    spec = importlib.util.spec_from_file_location("uci_eval", REPO / "bench" / "uci_eval.py")
+    spec = importlib.util.spec_from_file_location("uci_eval", REPO / "benchmarks" / "uci_eval.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

@@ -7,11 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from adapters.zenoh_telemetry import (
+from hydrotwin.adapters.zenoh.telemetry import (
     FIELDS, MAX_PAYLOAD_BYTES, REJECT_REASONS, T_RESOLUTION_S, TelemetryDecoder, encode_samples,
     sample_to_obj, telemetry_key,
 )
-from twin.sample import SENSOR_BITS, Sample
+from hydrotwin.twin.sample import SENSOR_BITS, Sample
 
 KEY = "hydraulics/m1/boom/telemetry"
 GOOD = {"seq": 17, "t": 12.345, "p_pump_bar": 151.2, "p_cyl_bar": 148.9, "p_tank_bar": 1.1,

@@ -8,11 +8,11 @@ import textwrap
 
 import pytest
 
-from adapters.zenoh_session import open_session
-from adapters.zenoh_telemetry import (
+from hydrotwin.adapters.zenoh.session import open_session
+from hydrotwin.adapters.zenoh.telemetry import (
     FIELDS, TelemetryDecoder, ZenohTelemetrySink, ZenohTelemetrySource, publish_json,
 )
-from twin.sample import Sample
+from hydrotwin.twin.sample import Sample
 from zenoh_util import pair_options
 
 
@@ -116,9 +116,9 @@ def test_publish_json_twin_state_and_alarm():
 
 PUBLISHER = textwrap.dedent("""
     import sys
-    from adapters.zenoh_session import SessionOptions
-    from adapters.zenoh_telemetry import ZenohTelemetrySink
-    from twin.sample import Sample
+    from hydrotwin.adapters.zenoh.session import SessionOptions
+    from hydrotwin.adapters.zenoh.telemetry import ZenohTelemetrySink
+    from hydrotwin.twin.sample import Sample
     ep, n = sys.argv[1], int(sys.argv[2])
     with ZenohTelemetrySink(SessionOptions(mode="client", connect=(ep,))) as sink:
         if not sink.wait_matching("m9/arm", 20):

@@ -14,17 +14,17 @@ from pathlib import Path
 
 import pytest
 
-from adapters.cli import main
-from adapters.commands.play_cmd import ZenohKeys, play_zenoh
-from adapters.errors import UserError
-from adapters.jsonl_recording import JsonlRecordingWriter, read_recording, segment_paths
-from adapters.recording_base import ZenohRecord
-from adapters.zenoh_session import SessionOptions
-from adapters.zenoh_telemetry import TelemetryDecoder, ZenohTelemetrySource
+from hydrotwin.adapters.cli.main import main
+from hydrotwin.adapters.cli.commands.play_cmd import ZenohKeys, play_zenoh
+from hydrotwin.adapters.errors import UserError
+from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingWriter, read_recording, segment_paths
+from hydrotwin.adapters.recording_base import ZenohRecord
+from hydrotwin.adapters.zenoh.session import SessionOptions
+from hydrotwin.adapters.zenoh.telemetry import TelemetryDecoder, ZenohTelemetrySource
 from zenoh_util import free_port, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
-HYDROTWIN = [sys.executable, "-m", "adapters.cli"]
+HYDROTWIN = [sys.executable, "-m", "hydrotwin"]
 START = 1_800_000_000.0
 
 
@@ -84,7 +84,7 @@ def test_bench_to_zenoh_recorded_by_record_command(tmp_path):
     span_sent = want[-1].rt - want[0].rt
     assert span_sent == pytest.approx(1.99, abs=1e-6)
     assert 0.5 * span_sent <= rts[-1] - rts[0] <= 2 * span_sent + 1.0
-    from adapters.jsonl_recording import JsonlRecordingReader
+    from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingReader
     r0 = JsonlRecordingReader(segs[0])
     list(r0)
     assert r0.header["key_expr"] == "hydraulics/**" and r0.header["segment"] == 0

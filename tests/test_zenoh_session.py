@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from adapters.errors import UserError
-from adapters.zenoh_session import (
+from hydrotwin.adapters.errors import UserError
+from hydrotwin.adapters.zenoh.session import (
     SessionOptions, is_loopback_endpoint, open_session, unsafe_settings, zenoh_config,
 )
 

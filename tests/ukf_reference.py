@@ -13,9 +13,9 @@ import math
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from twin.blocks import CH
-from twin.estimator import IA, ICP, ICT, IEM, IG, IM, IV, IX, Estimator
-from twin.params import Params
+from hydrotwin.twin.blocks import CH
+from hydrotwin.twin.estimator import IA, ICP, ICT, IEM, IG, IM, IV, IX, Estimator
+from hydrotwin.twin.params import Params
 
 # filterpy factors P by Cholesky each step: the UKF runs on states scaled to order one (mm, mm/s,
 # m/s^2, 100 kg, ...) so P's condition number stays far from 1e16

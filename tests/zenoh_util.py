@@ -5,7 +5,7 @@ from __future__ import annotations
 import socket
 import time
 
-from adapters.zenoh_session import SessionOptions
+from hydrotwin.adapters.zenoh.session import SessionOptions
 
 
 def free_port() -> int:

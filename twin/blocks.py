@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .sample import SENSORS
+from hydrotwin.twin.sample import SENSORS
 
 N_CH = len(SENSORS)
 CH = {name: i for i, name in enumerate(SENSORS)}

@@ -21,7 +21,7 @@ What eta_o alone can and cannot tell:
 - alpha (Eq. 7) is fitted only "where the data can tell": when its relative standard error is
   below ``alpha_rel_sigma_max`` and it is not pinned on a bound; otherwise it keeps the base
   fluid's value and ``alpha_note`` says why;
-- the coefficients are physical signs (k >= 0, as ``twin.params`` requires): a machine whose
+- the coefficients are physical signs (k >= 0, as ``hydrotwin.twin.params`` requires): a machine whose
   efficiency rises with pressure (a motor whose efficiency rises with load, when electrical
   power stands in for shaft power) gets k_p = 0 and the rest of the trend goes into the band.
 
@@ -38,8 +38,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.optimize import least_squares
 
-from . import physics as ph
-from .params import EfficiencyMap, Fluid
+from hydrotwin.twin import physics as ph
+from hydrotwin.twin.params import EfficiencyMap, Fluid
 
 NAMES = ("eta_o0", "k_p", "k_temp", "k_mu", "alpha_per_c")
 LOWER = np.array([1e-3, 0.0, 0.0, 0.0, 1e-3])

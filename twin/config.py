@@ -1,9 +1,9 @@
 """One config file for the whole twin: circuit parameters plus how the twin estimates and judges.
 
-Sections ``[cylinder]``, ``[pump]``, ... are ``twin.params`` (see there). Twin sections:
+Sections ``[cylinder]``, ``[pump]``, ... are ``hydrotwin.twin.params`` (see there). Twin sections:
 ``[twin]`` (``TwinConfig``: baseline learning time, stale timeout, clock), ``[envelope]``
 (tolerances, zones, leakage multiples), ``[estimator]`` (noise levels, gates), ``[blocks]``
-(averaging), ``[verdicts]`` (per-cycle efficiency verdicts, ``twin.verdicts``). Keys carry
+(averaging), ``[verdicts]`` (per-cycle efficiency verdicts, ``hydrotwin.twin.verdicts``). Keys carry
 units where they have one (``temp_warn_c = 55``, ``pressure_alarm_bar = 210``,
 ``eff_debounce_s = 5``); two-element ranges are lists (``map_t_range_c = [30, 70]``).
 Every bad key or value is one line naming the file and key.
@@ -16,13 +16,13 @@ import tomllib
 from dataclasses import replace
 from typing import Any
 
-from .blocks import BlockConfig
-from .envelope import EnvelopeConfig
-from .estimator import EstimatorConfig
-from .params import ConfigError, Params, field_for_key, params_from_dict
-from .service import TwinConfig
-from .units import to_si
-from .verdicts import VerdictConfig
+from hydrotwin.twin.blocks import BlockConfig
+from hydrotwin.twin.envelope import EnvelopeConfig
+from hydrotwin.twin.estimator import EstimatorConfig
+from hydrotwin.twin.params import ConfigError, Params, field_for_key, params_from_dict
+from hydrotwin.twin.actuator import TwinConfig
+from hydrotwin.twin.units import to_si
+from hydrotwin.twin.verdicts import VerdictConfig
 
 TWIN_SECTIONS = {"twin": None, "envelope": EnvelopeConfig, "estimator": EstimatorConfig,
                  "blocks": BlockConfig, "verdicts": VerdictConfig}

@@ -17,11 +17,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from . import physics as ph
-from .blocks import Block
-from .estimator import Estimate
-from .params import EfficiencyMap, Fluid
-from .sample import SENSORS
+from hydrotwin.twin import physics as ph
+from hydrotwin.twin.blocks import Block
+from hydrotwin.twin.estimator import Estimate
+from hydrotwin.twin.params import EfficiencyMap, Fluid
+from hydrotwin.twin.sample import SENSORS
 
 KINDS = ("leakage", "efficiency", "over_temperature", "over_pressure", "sensor_fault", "stale")
 # TWIN_STATE flag bit of each kind (the DBC documents the same bits)

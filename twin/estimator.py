@@ -54,8 +54,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .blocks import CH, Block
-from .params import Params
+from hydrotwin.twin.blocks import CH, Block
+from hydrotwin.twin.params import Params
 
 STATE = ("x_m", "v", "a", "payload", "ln_ct40", "ln_cp40", "eta_m", "flow_gain")
 IX, IV, IA, IM, ICT, ICP, IEM, IG = range(8)

@@ -1,7 +1,7 @@
 """Parameters of the actuator circuit: Table I of the paper plus what a consistent circuit needs.
 
 Every field is SI and its name ends in its SI unit (``bore_m``, ``crack_pa``); dimensionless
-fields carry no unit. Temperatures are in C (see ``twin.units``). Pressures are gauge.
+fields carry no unit. Temperatures are in C (see ``hydrotwin.twin.units``). Pressures are gauge.
 
 The paper's Table I gives the cylinder, load, fluid and reference efficiencies. A circuit that
 reproduces its steady state also needs a pump (displacement, speed, leakage), a relief valve,
@@ -20,7 +20,7 @@ import tomllib
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any
 
-from .units import UNITS, dimension, split_unit, to_si
+from hydrotwin.twin.units import UNITS, dimension, split_unit, to_si
 
 
 class ConfigError(ValueError):

@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .params import EfficiencyMap, Fluid
+from hydrotwin.twin.params import EfficiencyMap, Fluid
 
 ETA_FLOOR = 1e-6  # eta is clipped to (0, 1]: a map evaluated far outside its range stays usable
 

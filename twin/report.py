@@ -11,8 +11,8 @@ import math
 from dataclasses import asdict, dataclass, replace
 
 
-from . import physics as ph
-from .params import Params
+from hydrotwin.twin import physics as ph
+from hydrotwin.twin.params import Params
 
 # A published value "holds" when it equals the recomputed one to half a unit of its last printed
 # digit, or within 1 %: the paper rounds its intermediates (A_p = 2.83e-3, V_t = 1.42e-3) too.

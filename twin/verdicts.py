@@ -12,7 +12,7 @@ is not measured, so p q is not the pump's hydraulic power), steady (pressure and
 little since the previous block: accumulator charge and discharge transients are not the pump's
 steady efficiency). At the end of a cycle the mean departure eta_o - eta_map over its informative
 blocks is the cycle's statistic; it is flagged when below ``-eff_tol`` (the envelope's band, which
-``twin.calibration`` sets to a multiple of the healthy cycles' spread). Fewer than
+``hydrotwin.twin.calibration`` sets to a multiple of the healthy cycles' spread). Fewer than
 ``min_informative`` informative blocks: the cycle is ``undetermined``.
 
 The cycle of a block is ``floor(t / cycle_s)`` of its sender time (the recording keeps the
@@ -26,10 +26,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import physics as ph
-from .blocks import CH, Block
-from .envelope import Event
-from .params import EfficiencyMap, Fluid
+from hydrotwin.twin import physics as ph
+from hydrotwin.twin.blocks import CH, Block
+from hydrotwin.twin.envelope import Event
+from hydrotwin.twin.params import EfficiencyMap, Fluid
 
 
 @dataclass(frozen=True)

@@ -14,16 +14,17 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 import numpy as np  # noqa: E402
 
-from adapters.rerun_sink import RerunSink  # noqa: E402
-from twin.sample import SENSORS  # noqa: E402
+from hydrotwin.adapters.rerun.sink import RerunSink  # noqa: E402
+from hydrotwin.twin.sample import SENSORS  # noqa: E402
 
 
 def plant_outputs(seconds: float, scenario: str = "nominal", name: str = "bench/arm"):
     """Outputs of the real pipeline for ``seconds`` of the scenario."""
-    from twin import plant, scenarios
-    from twin.params import Params
-    from twin.sensors import SensorModel
-    from twin.service import ActuatorTwin, TwinConfig
+    from hydrotwin.twin.plant import simulator as plant
+    from hydrotwin.adapters.rig import scenario_files as scenarios
+    from hydrotwin.twin.params import Params
+    from hydrotwin.twin.plant.sensors import SensorModel
+    from hydrotwin.twin.actuator import ActuatorTwin, TwinConfig
 
     params = Params()
     truth = plant.simulate(params, scenarios.load_builtin(scenario), seconds)

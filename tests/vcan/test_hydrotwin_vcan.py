@@ -27,8 +27,8 @@ import can
 import cantools
 import pytest
 
-from adapters.can_layout import DBC_PATH
-from adapters.ingest import CanDecoder
+from hydrotwin.adapters.can.layout import DBC_PATH
+from hydrotwin.adapters.runtime.decode import CanDecoder
 
 from conftest import WAIT_S, receiver_count
 
@@ -47,7 +47,7 @@ def _exe(name: str) -> str:
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "adapters.cli", *args]
+    return [sys.executable, "-m", "hydrotwin", *args]
 
 
 def _env() -> dict:
@@ -78,7 +78,7 @@ def _bench_cmd(argv: list[str]) -> int:
     """``hydrotwin bench ARGV`` in this process (no other command's import cost)."""
     import argparse
 
-    from adapters.commands import bench_cmd
+    from hydrotwin.adapters.cli.commands import bench_cmd
 
     p = argparse.ArgumentParser()
     bench_cmd.add_arguments(p)
@@ -98,7 +98,7 @@ def test_bench_to_serve_over_vcan_with_candump_peer(tmp_path, candump, vcan_chan
     # bench is its own process, candump the independent peer
     import argparse
 
-    from adapters.commands import serve_cmd
+    from hydrotwin.adapters.cli.commands import serve_cmd
 
     events, served, sent = tmp_path / "events.jsonl", tmp_path / "served.log", tmp_path / "sent.log"
     p = argparse.ArgumentParser()

@@ -5,7 +5,7 @@
     on it (they are read after the error), then is silent; a socket bound while the interface
     is down reports ENETDOWN at once; once up again the old socket receives.
 (b) serve's ``Service`` (in this process) on ``can:socketcan:vcan0`` receives a bench stream
-    sent by a separate stdlib-only sender process (frames made by ``adapters.bench``; a frame
+    sent by a separate stdlib-only sender process (frames made by ``hydrotwin.adapters.rig.runner``; a frame
     the kernel refuses while the link is down is lost, as on a real bus). ``ip link set vcan0
     down`` for ~1 s, then up: one ``bus lost`` stderr line, stale raised (events file and the
     Rerun events TextLog) and cleared, the source reopened, and the first frame after the link
@@ -105,9 +105,9 @@ def test_socketcan_recv_when_link_goes_down(vcan_channel):
 
 
 def _bench_frames(path: Path, duration_s: float) -> int:
-    from adapters.bench import Bench, CanEncoder
-    from twin.params import Params
-    from adapters.scenario_files import load_scenario as load
+    from hydrotwin.adapters.rig.runner import Bench, CanEncoder
+    from hydrotwin.twin.params import Params
+    from hydrotwin.adapters.rig.scenario_files import load_scenario as load
 
     bench = Bench(Params(), load("nominal"), seed=4)
     enc = CanEncoder(1, 1_800_000_000.0)
@@ -126,8 +126,8 @@ def _events(path: Path) -> list[dict]:
 
 
 def test_serve_through_vcan_down_and_up(tmp_path, vcan_channel, capfd):
-    from adapters.can_recording import read_recording
-    from adapters.commands import serve_cmd
+    from hydrotwin.adapters.can.recordings import read_recording
+    from hydrotwin.adapters.cli.commands import serve_cmd
 
     frames = tmp_path / "frames.txt"
     n_frames = _bench_frames(frames, 2.5)

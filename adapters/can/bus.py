@@ -1,0 +1,134 @@
+"""Open a python-can bus from an address ``can:<interface>:<channel>``.
+
+``can:virtual:<name>`` (in-process), ``can:socketcan:vcan0``, ``can:udp_multicast:<IPv4 group>``
+and any other python-can interface. An unknown interface or one python-can cannot open is a
+one-line ``UserError``.
+
+udp_multicast is pinned to loopback here (network safety): python-can's ``UdpMulticastBus`` as
+shipped joins its group on the default interface with TTL 1, so traffic would leave the machine.
+:class:`LoopbackUdpMulticastBus` sends with ``IP_MULTICAST_IF`` = 127.0.0.1 and TTL 0, joins the
+group on 127.0.0.1 only, and binds to the group address. Only IPv4 multicast groups are accepted.
+"""
+
+from __future__ import annotations
+
+import errno
+import ipaddress
+import socket
+import struct
+
+import can
+from can import BusABC, CanProtocol
+from can.interfaces.udp_multicast import bus as _udp
+
+from hydrotwin.adapters.address import Address, parse_address
+from hydrotwin.adapters.errors import UserError
+
+LOOPBACK = "127.0.0.1"
+DEFAULT_UDP_PORT = 43113
+RCVBUF_BYTES = 4 << 20  # asked for; the kernel caps it at net.core.rmem_max (and doubles it)
+RCVBUF_BYTES = 16 << 20
+
+
+class _LoopbackMulticast(_udp.GeneralPurposeUdpMulticastBus):
+    """python-can's multicast socket handler with the socket made loopback-only."""
+
+    def _create_socket(self, address_family: socket.AddressFamily) -> socket.socket:
+        if address_family != socket.AF_INET:
+            raise OSError(errno.EAFNOSUPPORT, "only IPv4 multicast is pinned to loopback")
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            lo = socket.inet_aton(LOOPBACK)
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, struct.pack("@I", 0))
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, lo)
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:  # ~4 s of a busy bus instead of the default ~0.1 s: a stalled reader loses nothing
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+            except OSError:
+                pass
+            if hasattr(socket, "SO_REUSEPORT"):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, _udp.SO_TIMESTAMPNS, 1)
+                self.timestamp_nanosecond = True
+            except OSError:
+                self.timestamp_nanosecond = False
+            # a deep receive buffer: a receiver stalled for a second (a loaded machine, the GIL)
+            # must not lose a 1 kHz stream; SO_RCVBUFFORCE passes rmem_max when run as root
+            for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+                if opt is None:
+                    continue
+                try:
+                    sock.setsockopt(socket.SOL_SOCKET, opt, RCVBUF_BYTES)
+                    break
+                except OSError:
+                    continue
+            sock.bind((self.group, self.port))
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
+                            socket.inet_aton(self.group) + lo)
+            return sock
+        except OSError:
+            sock.close()
+            raise
+
+
+class LoopbackUdpMulticastBus(_udp.UdpMulticastBus):
+    """UdpMulticastBus whose traffic never leaves the machine (see module docstring).
+    CAN FD is left on so that FD frames reach the decoder and are counted, not dropped unseen."""
+
+    def __init__(self, channel: str = _udp.UdpMulticastBus.DEFAULT_GROUP_IPv4,
+                 port: int = DEFAULT_UDP_PORT, fd: bool = True, **kwargs) -> None:
+        check_ipv4_multicast(channel)
+        _udp.is_msgpack_installed()
+        BusABC.__init__(self, channel, **kwargs)
+        self._multicast = _LoopbackMulticast(channel, port, 0)
+        self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
+
+    @property
+    def socket(self) -> socket.socket:
+        return self._multicast._socket
+
+
+def check_ipv4_multicast(channel: str) -> str:
+    try:
+        ip = ipaddress.ip_address(channel)
+    except ValueError:
+        raise UserError(f"udp_multicast channel {channel!r}: expected an IPv4 multicast group "
+                        "such as 239.74.163.2") from None
+    if ip.version != 4 or not ip.is_multicast:
+        raise UserError(f"udp_multicast channel {channel!r}: only IPv4 multicast groups "
+                        "(224.0.0.0/4) are supported, pinned to loopback")
+    return channel
+
+
+def open_bus(address: str | Address, **kwargs) -> BusABC:
+    """Open the bus named by ``address`` (``can:<interface>:<channel>``); UserError if not."""
+    addr = parse_address(address) if isinstance(address, str) else address
+    if addr.kind != "can":
+        raise UserError(f"address {str(addr)!r}: not a CAN bus (expected can:<interface>:<channel>)")
+    iface, channel = addr.interface, addr.channel
+    if iface == "udp_multicast":
+        try:
+            return LoopbackUdpMulticastBus(channel, **kwargs)
+        except UserError:
+            raise
+        except ImportError as exc:
+            raise UserError(f"{addr}: udp_multicast needs msgpack ({exc})") from None
+        except (can.CanError, OSError, ValueError) as exc:
+            raise UserError(f"{addr}: cannot open: {_one_line(exc)}") from None
+    if iface not in can.interfaces.VALID_INTERFACES:
+        raise UserError(f"{addr}: unknown python-can interface {iface!r} "
+                        f"(known: {', '.join(sorted(can.interfaces.VALID_INTERFACES))})")
+    try:
+        return can.Bus(interface=iface, channel=channel, **kwargs)
+    except Exception as exc:  # python-can raises many kinds (CanError, OSError, ImportError, ...)
+        raise UserError(f"{addr}: cannot open: {_one_line(exc)}") from None
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    cause = exc.__cause__
+    if cause is not None and str(cause):
+        text += f" ({cause})"
+    return " ".join(text.split())

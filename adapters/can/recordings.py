@@ -1,0 +1,772 @@
+"""CAN recordings: candump ``.log`` / ``.log.gz``, Vector ``.asc`` / ``.blf``, ASAM ``.mf4``.
+
+Like python-can: one writer and one reader interface, the implementation chosen by the suffix;
+the frames go through python-can's own writers (CanutilsLogWriter, ASCWriter, BLFWriter,
+MF4Writer), and its readers are wrapped so that damage is reported, never raised.
+
+Writing (:class:`CanRecordingWriter`): a background thread flushes every ``flush_interval_s``
+(0.5 s), so a ``kill -9`` loses at most about the last second for ``.log``, ``.log.gz`` (gzip
+``Z_SYNC_FLUSH``), ``.asc`` (no ``End TriggerBlock`` then: reported as truncation) and ``.blf``
+(the pending container is compressed and written at each flush; the header's counts stay
+unfinished, which python-can's reader ignores). ``.mf4`` cannot be flushed: asammdf writes the
+file on close, so a ``kill -9`` loses the whole open segment; bound the loss with time rotation
+(``rotate_s=1`` loses at most 1 s, at one file per second). Rotation by size (bytes written, as
+the writer estimates it) and/or time starts segment ``<stem>.001<suffix>``, ``.002``, ...
+
+Reading (:func:`open_reader`): iterate ``can.Message``s of a file and its rotated segments in order;
+``reader.damage`` lists each damaged place as ``file:line`` (text formats; the bad line is skipped
+and reading goes on) or ``file@byte offset`` (binary and gzip; reading stops there).
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import os
+import re
+import threading
+import time
+import zlib
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+from can.io.asc import ASC_MESSAGE_REGEX, ASC_TRIGGER_REGEX, ASCReader, ASCWriter
+from can.io.blf import (LOG_CONTAINER, LOG_CONTAINER_STRUCT, NO_COMPRESSION, OBJ_HEADER_BASE_STRUCT,
+                        ZLIB_DEFLATE, BLFReader, BLFWriter)
+from can.io.canutils import CanutilsLogWriter
+
+from hydrotwin.adapters import recording_base
+from hydrotwin.adapters.address import CAN_FORMATS, file_format
+from hydrotwin.adapters.errors import UserError
+from hydrotwin.adapters.recording_base import Damage
+
+CAN_ERR_FLAG = 0x20000000
+CAN_EFF_FLAG = 0x80000000
+_CHUNK = 64 * 1024
+
+
+def can_format(path: str | Path) -> str:
+    fmt = file_format(str(path))
+    if fmt not in CAN_FORMATS:
+        raise UserError(f"{path}: not a CAN recording (suffixes: .log .log.gz .asc .blf .mf4)")
+    return fmt
+
+
+def _suffix(path: Path) -> str:
+    return "." + can_format(path)
+
+
+def segment_path(path: str | Path, n: int) -> Path:
+    """Segment ``n`` of a rotated recording: 0 is ``path`` itself, then ``<stem>.001<suffix>``."""
+    return recording_base.segment_path(path, n, _suffix(Path(path)))
+
+
+def segment_paths(path: str | Path) -> list[Path]:
+    """``path`` and its rotated segments that exist, in order (stops at the first gap)."""
+    return recording_base.segment_paths(path, _suffix(Path(path)))
+
+
+# ------------------------------------------------------------------------------------- writing
+class _Segment:
+    """One open file with its python-can writer and how to flush it."""
+
+    def __init__(self, path: Path, fmt: str, overwrite: bool) -> None:
+        self.fmt = fmt
+        mode = "wb" if overwrite else "xb"
+        try:
+            self.raw = open(path, mode)
+        except FileExistsError:
+            raise UserError(f"{path}: exists (choose another name or overwrite)") from None
+        except OSError as exc:
+            raise UserError(f"{path}: cannot write: {exc.strerror}") from None
+        self.gz = None
+        if fmt == "log":
+            self.text = io.TextIOWrapper(self.raw, encoding="ascii", newline="\n")
+            self.writer = CanutilsLogWriter(self.text, channel="can0")
+        elif fmt == "log.gz":
+            self.gz = gzip.GzipFile(filename=path.name[:-3], mode="wb", fileobj=self.raw)
+            self.text = io.TextIOWrapper(self.gz, encoding="ascii", newline="\n")
+            self.writer = CanutilsLogWriter(self.text, channel="can0")
+        elif fmt == "asc":
+            self.text = io.TextIOWrapper(self.raw, encoding="ascii", newline="\n")
+            self.writer = ASCWriter(self.text, channel=1)
+        elif fmt == "blf":
+            self.writer = BLFWriter(self.raw)
+        elif fmt == "mf4":
+            try:
+                from can.io.mf4 import MF4Writer
+                self.writer = MF4Writer(self.raw)
+            except (ImportError, NotImplementedError) as exc:
+                self.raw.close()
+                raise UserError(f"{path}: .mf4 needs asammdf: {exc}") from None
+        self.start = time.monotonic()
+
+    def write(self, msg: can.Message) -> None:
+        if self.fmt in ("log", "log.gz"):
+            msg.channel = "can0"  # the bus's channel name (a multicast group...) is no ifname
+        self.writer.on_message_received(msg)
+
+    def size(self) -> int:
+        if self.gz is not None:
+            return self.raw.tell()
+        try:
+            return self.writer.file_size()
+        except (OSError, ValueError, AttributeError):
+            return 0
+
+    def flush(self) -> None:
+        fmt = self.fmt
+        if fmt in ("log", "asc"):
+            self.text.flush()
+        elif fmt == "log.gz":
+            self.text.flush()
+            self.gz.flush(zlib.Z_SYNC_FLUSH)
+        elif fmt == "blf":
+            w = self.writer
+            while w._buffer_size > 0:  # python-can's container writer (one container per call)
+                w._flush()
+            self.raw.flush()
+        # mf4: nothing can be flushed (see module docstring)
+
+    def close(self) -> None:
+        self.writer.stop()  # python-can writers flush, finish (ASC trailer, BLF header, MF4 save) and close
+        if not self.raw.closed:
+            self.raw.close()
+
+
+class CanRecordingWriter:
+    """Write ``can.Message``s to ``path`` in the format of its suffix; thread-safe; a context
+    manager. ``rotate_bytes`` / ``rotate_s``: new segment after that size or time."""
+
+    def __init__(self, path: str | Path, *, rotate_bytes: int | None = None,
+                 rotate_s: float | None = None, flush_interval_s: float = 0.5,
+                 overwrite: bool = False) -> None:
+        self.path = Path(path)
+        self.fmt = can_format(self.path)
+        self.rotate_bytes = rotate_bytes
+        self.rotate_s = rotate_s
+        self.flush_interval_s = flush_interval_s
+        self.overwrite = overwrite
+        self.segment = -1
+        self.paths: list[Path] = []
+        self.records = 0
+        self._seg_records = 0
+        self._lock = threading.Lock()
+        self._seg: _Segment | None = None
+        self._closed = False
+        self._dirty = False
+        self._open_next()
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_loop, name="can-rec-flush", daemon=True)
+        self._flusher.start()
+
+    def _open_next(self) -> None:
+        if self._seg is not None:
+            self._seg.close()
+            self._seg = None
+        self.segment += 1
+        p = segment_path(self.path, self.segment)
+        self._seg = _Segment(p, self.fmt, self.overwrite)
+        self.paths.append(p)
+        self._seg_records = 0
+
+    def _due_rotation(self) -> bool:
+        if self.rotate_s is not None and time.monotonic() - self._seg.start >= self.rotate_s:
+            return True
+        return (self.rotate_bytes is not None and self._seg_records % 64 == 0
+                and self._seg.size() >= self.rotate_bytes)
+
+    def write(self, msg: can.Message) -> None:
+        with self._lock:
+            if self._closed:
+                raise ValueError("write to a closed recording")
+            if self._seg_records and self._due_rotation():
+                self._open_next()
+            self._seg.write(msg)
+            self._seg_records += 1
+            self.records += 1
+            self._dirty = True
+
+    __call__ = write  # usable as a can.Listener-like callable
+
+    def flush(self) -> None:
+        with self._lock:
+            if self._seg is not None and not self._closed:
+                self._seg.flush()
+                self._dirty = False
+
+    def _flush_loop(self) -> None:
+        while not self._stop.wait(self.flush_interval_s):
+            with self._lock:
+                if self._closed:
+                    return
+                try:
+                    if self.rotate_s is not None and self._seg_records and self._due_rotation():
+                        self._open_next()  # time rotation also while the bus is quiet
+                    elif self._dirty:
+                        self._seg.flush()
+                        self._dirty = False
+                except (OSError, ValueError):
+                    pass  # reported by the next write or close
+
+    def close(self) -> None:
+        self._stop.set()
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            if self._seg is not None:
+                self._seg.close()
+                self._seg = None
+        if self._flusher is not threading.current_thread():
+            self._flusher.join(timeout=5)
+
+    def __enter__(self) -> CanRecordingWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# ------------------------------------------------------------------------------------- reading
+class _FileReader:
+    """Base of the per-format readers of one file: ``damage`` fills during iteration."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.damage: list[Damage] = []
+
+    def _damage(self, where: str, reason: str) -> None:
+        self.damage.append(Damage(where, reason))
+
+    def __iter__(self) -> Iterator[can.Message]:
+        raise NotImplementedError
+
+
+_LOG_RE = re.compile(r"^\((\d+(?:\.\d*)?)\)\s+(\S+)\s+([0-9A-Fa-f]{1,8})#(\S*?)(?:\s+([RT]))?$")
+_HEX_RE = re.compile(r"^(?:[0-9A-Fa-f]{2})*$")
+
+
+def parse_log_line(line: str) -> can.Message:
+    """One candump ``-L`` line (as python-can's CanutilsLogWriter and can-utils write it);
+    ValueError says what is wrong."""
+    m = _LOG_RE.match(line)
+    if m is None:
+        raise ValueError("not a candump -L line '(time) iface id#data'")
+    ts, chan, ids, data, direction = m.groups()
+    can_id = int(ids, 16)
+    is_rx = direction != "T"
+    if can_id & CAN_ERR_FLAG and len(ids) == 8:
+        return can.Message(timestamp=float(ts), is_error_frame=True, channel=chan, is_rx=is_rx)
+    ext = len(ids) > 3
+    if ext and len(ids) != 8 or not ext and can_id > 0x7FF:
+        raise ValueError(f"bad CAN id {ids!r}")
+    kw = dict(timestamp=float(ts), arbitration_id=can_id & 0x1FFFFFFF, is_extended_id=ext,
+              channel=chan, is_rx=is_rx)
+    if data[:1] == "#":  # CAN FD: ##<flags><data>
+        if len(data) < 2 or data[1] not in "0123456789ABCDEFabcdef" or not _HEX_RE.match(data[2:]):
+            raise ValueError("bad CAN FD data")
+        flags = int(data[1], 16)
+        payload = bytes.fromhex(data[2:])
+        if len(payload) > 64:
+            raise ValueError("CAN FD data longer than 64 bytes")
+        return can.Message(data=payload, is_fd=True, bitrate_switch=bool(flags & 1),
+                           error_state_indicator=bool(flags & 2), **kw)
+    if data[:1] in ("R", "r"):
+        dlc = int(data[1:]) if data[1:].isdigit() else 0
+        if data[1:] and not data[1:].isdigit() or dlc > 8:
+            raise ValueError("bad remote frame length")
+        return can.Message(is_remote_frame=True, dlc=dlc, **kw)
+    if not _HEX_RE.match(data) or len(data) > 16:
+        raise ValueError("bad data bytes (expected up to 8 bytes as hex pairs)")
+    return can.Message(data=bytes.fromhex(data), **kw)
+
+
+class LogFileReader(_FileReader):
+    """candump ``.log`` / ``.log.gz``, parsed line by line: a bad line is reported and skipped."""
+
+    def _blocks(self, chunk_bytes: int = _CHUNK) -> Iterator[tuple[int, bytes, bool]]:
+        """(number of the first line, text of whole lines without the last newline, True) per
+        chunk read, then (line number, incomplete last line, False) if the file ends inside a
+        line — gzip decoded in chunks to locate damage."""
+        gz = self.path.name.lower().endswith(".gz")
+        with open(self.path, "rb") as f:
+            d = zlib.decompressobj(16 + zlib.MAX_WBITS) if gz else None
+            buf = b""
+            lineno = 0
+            offset = 0
+            while True:
+                chunk = f.read(chunk_bytes)
+                if d is not None:
+                    if not chunk:
+                        if not d.eof:
+                            if offset == 0:
+                                self._damage(f"{self.path}@0", "empty gzip file")
+                            else:
+                                self._damage(f"{self.path}@{offset}", "gzip stream truncated")
+                        out = b""
+                    else:
+                        out, bad, exc = inflate_until_error(d, chunk)
+                        if bad is not None:
+                            self._damage(f"{self.path}@{offset + bad}", f"corrupt gzip data ({exc})")
+                            chunk = b""
+                        else:
+                            if d.eof and d.unused_data:
+                                # a second gzip member (concatenated files): decode it too
+                                rest = d.unused_data
+                                d = zlib.decompressobj(16 + zlib.MAX_WBITS)
+                                out += d.decompress(rest)
+                else:
+                    out = chunk
+                    if not chunk and offset == 0:
+                        self._damage(f"{self.path}@0", "empty file")
+                offset += len(chunk)
+                buf += out
+                cut = buf.rfind(b"\n")
+                if cut >= 0:
+                    text, buf = buf[:cut], buf[cut + 1:]
+                    yield lineno + 1, text, True
+                    lineno += text.count(b"\n") + 1
+                if not chunk:
+                    break
+            if buf:
+                yield lineno + 1, buf, False
+
+    def _lines(self) -> Iterator[tuple[int, bytes, bool]]:
+        """(line number, line bytes, complete?)."""
+        for first, text, complete in self._blocks():
+            if not complete:
+                yield first, text, False
+                continue
+            for i, line in enumerate(text.split(b"\n")):
+                yield first + i, line, True
+
+
+    def parse_line(self, lineno: int, raw: bytes) -> can.Message | None:
+        """One complete line: the frame, or None for a blank line or damage (reported)."""
+        try:
+            line = raw.decode("ascii").strip()
+        except UnicodeDecodeError:
+            self._damage(f"{self.path}:{lineno}", "not ASCII text")
+            return None
+        if not line:
+            return None
+        try:
+            return parse_log_line(line)
+        except ValueError as exc:
+            self._damage(f"{self.path}:{lineno}", str(exc))
+            return None
+
+    def __iter__(self) -> Iterator[can.Message]:
+        for lineno, raw, complete in self._lines():
+            if not complete:
+                self._damage(f"{self.path}:{lineno}", "truncated last line (no newline)")
+                continue
+            m = self.parse_line(lineno, raw)
+            if m is not None:
+                yield m
+
+
+def inflate_until_error(d, data: bytes) -> tuple[bytes, int | None, Exception | None]:
+    """Decompress ``data`` with zlib object ``d``: (output, None, None), or on corrupt data the
+    output up to the damage, the offset in ``data`` (to 16 bytes) where it fails, the error."""
+    before = d.copy()
+    try:
+        return d.decompress(data), None, None
+    except zlib.error as exc:
+        out = []
+        for i in range(0, len(data), 16):
+            try:
+                out.append(before.decompress(data[i:i + 16]))
+            except zlib.error:
+                return b"".join(out), i, exc
+        return b"".join(out), 0, exc
+
+
+class AscFileReader(_FileReader):
+    """Vector ``.asc`` through python-can's ASCReader, line by line: a line that is neither a
+    known header/event line nor a valid frame is reported; a missing ``End TriggerBlock`` too."""
+
+    _KNOWN = re.compile(r"^(date |base |internal events|no internal events|Begin Triggerblock|"
+                        r"End TriggerBlock|//|\d+\.\d+\s+Start of measurement)", re.IGNORECASE)
+
+    def __iter__(self) -> Iterator[can.Message]:
+        try:
+            text = open(self.path, "rb")
+        except OSError as exc:
+            self._damage(f"{self.path}:0", f"cannot read: {exc.strerror}")
+            return
+        with text:
+            # relative timestamps off: times are absolute (from the 'Begin Triggerblock' date)
+            rd = ASCReader(io.StringIO(""), relative_timestamp=False)
+            rd.base, rd.timestamps_format, rd.internal_events_logged = "hex", "absolute", True
+            rd.start_time = 0.0
+            ended = False
+            lineno = 0
+            for lineno, raw in enumerate(text, 1):
+                if not raw.endswith(b"\n"):
+                    self._damage(f"{self.path}:{lineno}", "truncated last line (no newline)")
+                    continue
+                try:
+                    line = raw.decode("ascii").strip()
+                except UnicodeDecodeError:
+                    self._damage(f"{self.path}:{lineno}", "not ASCII text")
+                    continue
+                if not line:
+                    continue
+                if line.lower().startswith("end triggerblock"):
+                    ended = True
+                if line.lower().startswith("base "):
+                    parts = line.split()
+                    if len(parts) >= 4:
+                        rd.base, rd.timestamps_format = parts[1], parts[3]
+                    continue
+                if tm := ASC_TRIGGER_REGEX.match(line):
+                    try:
+                        rd.start_time = rd._datetime_to_timestamp(tm.group("datetime_string"))
+                    except (ValueError, IndexError) as exc:
+                        self._damage(f"{self.path}:{lineno}", f"bad date ({exc})")
+                    continue
+                if self._KNOWN.match(line):
+                    continue
+                msg = None
+                try:
+                    if ASC_MESSAGE_REGEX.match(line):
+                        ts, channel, rest = line.split(None, 2)
+                        kw = {"timestamp": float(ts) + rd.start_time}
+                        if channel == "CANFD":
+                            kw["is_fd"] = True
+                            msg = rd._process_fd_can_frame(rest, kw)
+                        elif channel.isdigit():
+                            kw["channel"] = int(channel) - 1
+                            msg = rd._process_classic_can_frame(rest, kw)
+                except (ValueError, IndexError, KeyError, TypeError) as exc:
+                    self._damage(f"{self.path}:{lineno}", f"bad frame ({exc})")
+                    continue
+                if msg is None:
+                    self._damage(f"{self.path}:{lineno}", "not an ASC frame or known event line")
+                    continue
+                yield msg
+            if not ended:
+                self._damage(f"{self.path}:{lineno}", "truncated: no 'End TriggerBlock'")
+
+
+class BlfFileReader(_FileReader):
+    """Vector ``.blf`` through python-can's BLFReader, each container checked: a bad object
+    signature, a size beyond the end of the file, bad zlib data or an object cut off at the end
+    is reported with its byte offset, and reading stops there."""
+
+    def __iter__(self) -> Iterator[can.Message]:
+        try:
+            f = open(self.path, "rb")
+        except OSError as exc:
+            self._damage(f"{self.path}@0", f"cannot read: {exc.strerror}")
+            return
+        with f:
+            size = os.fstat(f.fileno()).st_size
+            try:
+                rd = BLFReader(f)
+            except Exception as exc:  # BLFParseError, struct.error on a short header
+                self._damage(f"{self.path}@0", f"bad BLF file header ({type(exc).__name__}: {exc})")
+                return
+            base = OBJ_HEADER_BASE_STRUCT
+            while True:
+                pos = f.tell()
+                head = f.read(base.size)
+                if not head:
+                    break
+                if len(head) < base.size:
+                    self._damage(f"{self.path}@{pos}", "truncated object header")
+                    return
+                sig, _, _, obj_size, obj_type = base.unpack(head)
+                if sig != b"LOBJ" or obj_size < base.size:
+                    self._damage(f"{self.path}@{pos}", "bad object signature or size")
+                    return
+                cut = pos + obj_size > size
+                obj = f.read(obj_size - base.size)
+                f.read(obj_size % 4)
+                if obj_type != LOG_CONTAINER:
+                    if cut:
+                        self._damage(f"{self.path}@{pos}", "object cut off by end of file")
+                        return
+                    continue
+                if len(obj) < LOG_CONTAINER_STRUCT.size:
+                    self._damage(f"{self.path}@{pos}", "container cut off by end of file")
+                    return
+                method, usize = LOG_CONTAINER_STRUCT.unpack_from(obj)
+                payload = obj[LOG_CONTAINER_STRUCT.size:]
+                problem = None
+                if method == ZLIB_DEFLATE:
+                    data, bad, exc = inflate_until_error(zlib.decompressobj(), payload)
+                    if bad is not None:
+                        problem = (pos + base.size + LOG_CONTAINER_STRUCT.size + bad, f"bad zlib data ({exc})")
+                elif method == NO_COMPRESSION:
+                    data = payload
+                else:
+                    self._damage(f"{self.path}@{pos}", f"unknown compression method {method}")
+                    return
+                if problem is None and cut:
+                    problem = (size, f"container at byte {pos} cut off by end of file")
+                elif problem is None and len(data) != usize:
+                    problem = (pos, f"container holds {len(data)} bytes, header says {usize}")
+                got = []
+                try:
+                    # frames complete up to the damage; python-can keeps a split object in _tail
+                    for m in rd._parse_container(data):
+                        got.append(m)
+                except Exception as exc:  # BLFParseError, struct.error, ValueError
+                    problem = problem or (pos, f"bad object in container ({type(exc).__name__}: {exc})")
+                yield from got
+                if problem is not None:
+                    self._damage(f"{self.path}@{problem[0]}", problem[1])
+                    return
+            if rd._tail:
+                self._damage(f"{self.path}@{size}", f"last object incomplete ({len(rd._tail)} bytes)")
+
+
+class Mf4FileReader(_FileReader):
+    """ASAM ``.mf4`` through python-can's MF4Reader (asammdf). MF4 is not a stream: a file that
+    asammdf cannot open is reported as damaged at byte 0 and gives no frames."""
+
+    def __iter__(self) -> Iterator[can.Message]:
+        try:
+            from can.io.mf4 import MF4Reader
+        except ImportError as exc:
+            self._damage(f"{self.path}@0", f"cannot read .mf4 without asammdf ({exc})")
+            return
+        try:
+            if os.path.getsize(self.path) == 0:
+                raise ValueError("empty file")
+            rd = MF4Reader(str(self.path))
+        except Exception as exc:  # asammdf raises many kinds on damaged files
+            self._damage(f"{self.path}@0", f"not a readable MF4 file ({type(exc).__name__}: {exc})")
+            rd = None
+        if rd is None:
+            _quiet_collect()  # asammdf's half-built MDF4 complains in __del__
+            return
+        n = 0
+        try:
+            for msg in rd:
+                n += 1
+                yield msg
+        except Exception as exc:
+            self._damage(f"{self.path}@0", f"MF4 data unreadable (not locatable) after {n} frames ({type(exc).__name__}: {exc})")
+        finally:
+            try:
+                rd.stop()
+            except Exception:
+                pass
+
+
+def _quiet_collect() -> None:
+    import gc
+    import sys
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda _u: None
+    try:
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+
+
+_READERS = {"log": LogFileReader, "log.gz": LogFileReader, "asc": AscFileReader,
+            "blf": BlfFileReader, "mf4": Mf4FileReader}
+
+
+class CanRecordingReader:
+    """Frames of a recording and its rotated segments, in order; ``damage`` fills as read."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.fmt = can_format(self.path)
+        if not self.path.exists():
+            raise UserError(f"{self.path}: no such file")
+        self.paths = segment_paths(self.path)
+        self.damage: list[Damage] = []
+        self.records = 0
+
+    def __iter__(self) -> Iterator[can.Message]:
+        for p in self.paths:
+            r = _READERS[self.fmt](p)
+            try:
+                for msg in r:
+                    self.records += 1
+                    yield msg
+            finally:
+                self.damage.extend(r.damage)
+
+
+def open_reader(path: str | Path) -> CanRecordingReader:
+    """The reader of a CAN recording (format by suffix); UserError for a bad suffix/missing file."""
+    return CanRecordingReader(path)
+
+
+def read_recording(path: str | Path) -> tuple[list[can.Message], list[Damage]]:
+    """All frames up to damage, and the damage."""
+    r = open_reader(path)
+    return list(r), r.damage
+
+
+_HEX_LUT = None
+
+
+def _hex_lut():
+    import numpy as np
+
+    global _HEX_LUT
+    if _HEX_LUT is None:
+        lut = np.full(256, 255, np.uint8)
+        for i, ch in enumerate(b"0123456789abcdef"):
+            lut[ch] = i
+        for i, ch in enumerate(b"ABCDEF"):
+            lut[ch] = 10 + i
+        _HEX_LUT = lut
+    return _HEX_LUT
+
+
+def _parse_fixed(arr, starts, L):
+    """Vectorised parse of candump lines that all have length ``L`` and the layout of the first
+    one: ``(secs.frac) iface iii#hexdata[ R|T]``. Returns (ok mask, ts, ids, data[n,8], dlc);
+    rows that do not match exactly are left to the line-by-line parser."""
+    import numpy as np
+
+    n = len(starts)
+    first = bytes(arr[starts[0]:starts[0] + L])
+    close = first.find(b")")
+    dot = first.find(b".", 0, close)
+    sp1 = first.find(b" ", close)
+    sp2 = first.find(b" ", sp1 + 1)
+    hsh = first.find(b"#", sp2)
+    suffix = 2 if first[-2:] in (b" R", b" T") else 0
+    ndata = L - suffix - hsh - 1
+    if (first[:1] != b"(" or close < 0 or dot < 2 or sp1 != close + 1 or sp2 < 0
+            or hsh - sp2 - 1 != 3 or ndata % 2 or ndata > 16 or first[hsh + 1:hsh + 2] in (b"#", b"R", b"r")
+            or close - dot - 1 < 1):
+        return np.zeros(n, bool), None, None, None, None
+    M = arr[starts[:, None] + np.arange(L)[None, :]]
+    ok = (M[:, 0] == 40) & (M[:, close] == 41) & (M[:, dot] == 46) & (M[:, sp1] == 32) \
+        & (M[:, sp2] == 32) & (M[:, hsh] == 35)
+    if sp2 - sp1 > 1:
+        ok &= (M[:, sp1 + 1:sp2] > 32).all(axis=1)
+    else:
+        ok &= False
+    if suffix:
+        ok &= (M[:, L - 2] == 32) & ((M[:, L - 1] == 82) | (M[:, L - 1] == 84))
+    digits = np.concatenate([M[:, 1:dot], M[:, dot + 1:close]], axis=1).astype(np.int64) - 48
+    ok &= ((digits >= 0) & (digits <= 9)).all(axis=1)
+    lut = _hex_lut()
+    hexes = lut[M[:, sp2 + 1:hsh]]
+    dat = lut[M[:, hsh + 1:hsh + 1 + ndata]]
+    ok &= (hexes < 16).all(axis=1) & (dat < 16).all(axis=1)
+    nd = digits.shape[1]
+    if nd > 17:  # beyond what int64 holds exactly: leave to the line parser
+        return np.zeros(n, bool), None, None, None, None
+    weights = 10 ** np.arange(nd - 1, -1, -1, dtype=np.int64)
+    whole = (np.clip(digits, 0, 9) * weights).sum(axis=1)
+    ts = whole.astype(np.float64) / float(10 ** (close - dot - 1))  # = float("secs.frac")
+    ids = (hexes.astype(np.int64) * np.array([256, 16, 1])).sum(axis=1)
+    ok &= ids <= 0x7FF
+    data = np.zeros((n, 8), np.uint8)
+    nb = ndata // 2
+    if nb:
+        data[:, :nb] = (dat[:, 0::2] << 4) | dat[:, 1::2]
+    return ok, ts, ids, data, np.full(n, nb, np.int64)
+
+
+def read_log_arrays(path: str | Path):
+    """A candump ``.log``/``.log.gz`` (and its segments) straight into the arrays of
+    ``can_block.decode_block``: ``(ids, data[N,8], dlc, timestamps, flags), damage``."""
+    import numpy as np
+
+    damage: list[Damage] = []
+    parts = list(iter_log_arrays(path, damage))
+    if not parts:
+        return (np.zeros(0, np.int64), np.zeros((0, 8), np.uint8), np.zeros(0, np.int64),
+                np.zeros(0), np.zeros(0, np.uint8)), damage
+    arrays = tuple(np.concatenate([q[i] for q in parts]) for i in range(5))
+    return arrays, damage
+
+
+def iter_log_arrays(path: str | Path, damage: list[Damage], block_bytes: int = 4 << 20):
+    """Fast path for replay: a candump ``.log``/``.log.gz`` (and its segments) as frame arrays
+    ``(ids, data[N,8], dlc, timestamps, flags)`` of about ``block_bytes`` of text each, in file
+    order; damage is appended to ``damage`` as it is found. Same lines accepted and same damage
+    as :class:`LogFileReader`: lines of the common shape are parsed all at once with numpy, the
+    rest line by line."""
+    import numpy as np
+
+    from hydrotwin.adapters.can.block_decoder import FLAG_ERROR, FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE
+    if can_format(path) not in ("log", "log.gz"):
+        raise UserError(f"{path}: read_log_arrays reads .log / .log.gz only")
+    for p in segment_paths(path):
+        r = LogFileReader(p)
+        r.damage = damage  # shared: damage is seen as soon as it is found
+        for first, text, complete in r._blocks(block_bytes):
+            if not complete:
+                r._damage(f"{p}:{first}", "truncated last line (no newline)")
+                continue
+            arr = np.frombuffer(text + b"\n", np.uint8)
+            nl = np.flatnonzero(arr == 10)
+            starts = np.r_[0, nl[:-1] + 1]
+            lengths = nl - starts
+            n = len(starts)
+            ok = np.zeros(n, bool)
+            ts = np.zeros(n)
+            ids = np.zeros(n, np.int64)
+            data = np.zeros((n, 8), np.uint8)
+            dlc = np.zeros(n, np.int64)
+            fl = np.zeros(n, np.uint8)
+            for L in np.unique(lengths):
+                if L < 10:
+                    continue
+                sel = np.flatnonzero(lengths == L)
+                o, t_, i_, d_, c_ = _parse_fixed(arr, starts[sel], int(L))
+                if t_ is None or not o.any():
+                    continue
+                s2 = sel[o]
+                ok[s2] = True
+                ts[s2], ids[s2], data[s2], dlc[s2] = t_[o], i_[o], d_[o], c_[o]
+            # everything else, one line at a time: the reader's own line parser and damage
+            for k in np.flatnonzero(~ok):
+                m = r.parse_line(first + int(k), text[starts[k]:nl[k]])
+                if m is None:
+                    continue
+                d = bytes(m.data or b"")[:8]
+                ok[k] = True
+                ts[k] = m.timestamp
+                ids[k] = m.arbitration_id
+                dlc[k] = len(m.data or b"") if not m.is_remote_frame else m.dlc
+                fl[k] = ((FLAG_EXTENDED if m.is_extended_id else 0) | (FLAG_REMOTE if m.is_remote_frame else 0)
+                         | (FLAG_ERROR if m.is_error_frame else 0) | (FLAG_FD if m.is_fd else 0))
+                data[k, :len(d)] = np.frombuffer(d, np.uint8)
+            if ok.any():
+                yield ids[ok], data[ok], dlc[ok], ts[ok], fl[ok]
+
+
+def log_span_s(path: str | Path, probe_bytes: int = 65536) -> float | None:
+    """Time from the first to the last frame of a plain candump ``.log`` (and its segments),
+    read from the two ends only (for a progress bar); None for ``.log.gz`` or if unreadable."""
+    segs = segment_paths(path)
+    if not segs or can_format(path) != "log":
+        return None
+
+    def stamps(p: Path, from_end: bool) -> list[float]:
+        with open(p, "rb") as f:
+            if from_end:
+                f.seek(max(0, f.seek(0, 2) - probe_bytes))
+            lines = f.read(probe_bytes).splitlines()
+        out = []
+        for ln in lines:
+            m = _LOG_RE.match(ln.decode("ascii", "replace").strip())
+            if m:
+                out.append(float(m.group(1)))
+        return out
+
+    try:
+        head, tail = stamps(segs[0], False), stamps(segs[-1], True)
+    except OSError:
+        return None
+    if not head or not tail:
+        return None
+    return max(0.0, max(tail) - min(head))

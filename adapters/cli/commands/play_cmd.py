@@ -1,0 +1,258 @@
+"""``hydrotwin play``: put a recording back on a bus or Zenoh with its original timing.
+
+CAN recordings (.log .log.gz .asc .blf .mf4) go to ``can:...`` by their frame timestamps (like
+canplayer). Zenoh recordings (.jsonl .jsonl.gz, rotated segments included) go to ``zenoh:...`` by
+their receive times ``rt``, payload bytes as recorded. The key each record is put on:
+
+- ``zenoh:a/b/c`` (no wildcard): every record on that key;
+- ``zenoh:hydraulics/**`` (wildcards): each record on its recorded key; records whose key is
+  outside the expression are skipped (counted);
+- ``zenoh:replay/{key}`` or ``zenoh:hydraulics/{machine}/{actuator}-replay/telemetry`` (a
+  template): ``{key}`` is the recorded key, ``{machine}``/``{actuator}`` come from a recorded
+  telemetry key ``hydraulics/<machine>/<actuator>/telemetry`` (other keys are skipped, counted).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+
+import can
+
+from hydrotwin.adapters.address import check_key_expr, parse_address
+from hydrotwin.adapters.can.bus import open_bus
+from hydrotwin.adapters.can.recordings import open_reader
+from hydrotwin.adapters.runtime import stop_signals as signals
+from hydrotwin.adapters.errors import UserError
+from hydrotwin.adapters.runtime.pipeline import Pacer
+from hydrotwin.adapters.recording_base import Damage, damage_error
+from hydrotwin.adapters.zenoh.session import add_zenoh_arguments, options_from_args
+
+HELP = ("Play a recording onto a bus or Zenoh, in real time or faster: CAN (.log .log.gz .asc "
+        ".blf .mf4) to can:..., Zenoh (.jsonl .jsonl.gz) to zenoh:<key, expression or template>.")
+_TEMPLATE_FIELDS = ("key", "machine", "actuator")
+LINGER_S = 0.5  # Zenoh: wait after the last put before closing the session
+STOPS_ON_SIGNAL = True  # see hydrotwin.adapters.runtime.stop_signals
+
+
+def add_arguments(p) -> None:
+    p.add_argument("file", metavar="FILE", help="recording; rotated segments FILE.001... follow")
+    p.add_argument("--to", required=True, metavar="ADDRESS", help="bus, e.g. can:virtual:bench, "
+                   "can:socketcan:vcan0, can:udp_multicast:239.74.163.2; or zenoh:<key> (all records "
+                   "on that key), zenoh:<expression> (recorded keys inside it), zenoh:<template> "
+                   "({key}, {machine}, {actuator} of the recorded key)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--speed", type=float, default=1.0, metavar="X",
+                   help="play X times faster than recorded (default 1)")
+    g.add_argument("--fast", action="store_true", help="as fast as the bus takes the frames")
+    p.add_argument("--wait-subscriber", type=float, default=2.0, metavar="S",
+                   help="Zenoh: wait up to S s for a matching subscriber before starting (default 2)")
+    add_zenoh_arguments(p)
+
+
+def _install_stop(stop: threading.Event):
+    if threading.current_thread() is not threading.main_thread():
+        return []
+    old = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        old.append((sig, signal.signal(sig, lambda *_: stop.set())))
+    if signals.requested():  # a stop that came while starting up
+        stop.set()
+    return old
+
+
+def play(reader, bus: can.BusABC, *, speed: float | None = 1.0, stop: threading.Event | None = None,
+         send_retry_s: float = 1.0) -> dict:
+    """Send the frames of ``reader`` on ``bus``; ``speed`` None = as fast as possible.
+    Error frames are not sent (counted). Returns counts."""
+    stop = stop or threading.Event()
+    pacer = Pacer(speed, stop)
+    sent = skipped = 0
+    for msg in reader:
+        if stop.is_set():
+            break
+        if msg.is_error_frame:
+            skipped += 1
+            continue
+        if not pacer.wait(msg.timestamp):
+            break
+        deadline = time.monotonic() + send_retry_s
+        while True:
+            try:
+                bus.send(msg, timeout=0.1)
+                sent += 1
+                break
+            except can.CanError as exc:  # a full tx queue: retry a little, then give up
+                if time.monotonic() > deadline or stop.is_set():
+                    raise UserError(f"cannot send frame {sent + 1}: {exc}") from None
+                time.sleep(0.001)
+    return {"sent": sent, "error_frames_skipped": skipped}
+
+
+class ZenohKeys:
+    """Where each recorded record is put, from the ``--to zenoh:...`` text (see module doc)."""
+
+    def __init__(self, expr: str) -> None:
+        self.expr = expr
+        self.template = "{" in expr or "}" in expr
+        self.wild = not self.template and any(c in expr for c in "*$")
+        self._ke = None
+        self._cache: dict[str, str | None] = {}
+        if self.template:
+            import string
+
+            try:
+                names = [f for _, f, _, _ in string.Formatter().parse(expr) if f is not None]
+            except ValueError as exc:
+                raise UserError(f"--to zenoh:{expr}: bad key template ({exc})") from None
+            bad = [n for n in names if n not in _TEMPLATE_FIELDS]
+            if bad:
+                raise UserError(f"--to zenoh:{expr}: unknown template field {{{bad[0]}}} "
+                                f"(known: {', '.join('{%s}' % f for f in _TEMPLATE_FIELDS)})")
+            self.needs_actuator = any(n in ("machine", "actuator") for n in names)
+            if any(c in expr.replace("{key}", "k") for c in "*$"):
+                raise UserError(f"--to zenoh:{expr}: a key template may not hold wildcards")
+        elif self.wild:
+            import zenoh
+
+            self._ke = zenoh.KeyExpr(expr)
+
+    def key_for(self, recorded: str) -> str | None:
+        """The key to put ``recorded``'s payload on, or None to skip it."""
+        if recorded in self._cache:
+            return self._cache[recorded]
+        if self.template:
+            from hydrotwin.adapters.zenoh.telemetry import actuator_from_key
+
+            fields = {"key": recorded, "machine": "", "actuator": ""}
+            act = actuator_from_key(recorded)
+            if act is not None:
+                fields["machine"], fields["actuator"] = act.split("/", 1)
+            if self.needs_actuator and act is None:
+                out = None
+            else:
+                out = self.expr.format(**fields)
+                check_key_expr(out, f"zenoh:{self.expr} for key {recorded}")
+        elif self.wild:
+            import zenoh
+
+            try:
+                out = recorded if self._ke.includes(zenoh.KeyExpr(recorded)) else None
+            except Exception:  # a recorded key that is no valid key expression
+                out = None
+        else:
+            out = self.expr
+        self._cache[recorded] = out
+        return out
+
+
+def zenoh_records(path: str, damage: list[Damage]):
+    """The records of a .jsonl recording and its rotated segments; damage appended as met."""
+    from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingReader, segment_paths
+
+    for p in segment_paths(path):
+        reader = JsonlRecordingReader(p)
+        try:
+            yield from reader
+        finally:
+            damage.extend(reader.damage)
+
+
+def play_zenoh(records, put, keys: ZenohKeys, *, speed: float | None = 1.0,
+               stop: threading.Event | None = None) -> dict:
+    """Put the payload of each ``ZenohRecord`` with ``put(key, payload)`` at its ``rt`` (scaled
+    by ``speed``; None: as fast as possible). Returns counts."""
+    stop = stop or threading.Event()
+    pacer = Pacer(speed, stop)
+    sent = skipped = 0
+    for rec in records:
+        if stop.is_set():
+            break
+        key = keys.key_for(rec.key)
+        if key is None:
+            skipped += 1
+            continue
+        if not pacer.wait(rec.rt):
+            break
+        put(key, rec.payload)
+        sent += 1
+    return {"sent": sent, "skipped": skipped}
+
+
+def _first_key(path: str, keys: ZenohKeys) -> str | None:
+    """The key the first playable record goes to (to wait for a subscriber on it)."""
+    for rec in zenoh_records(path, []):
+        k = keys.key_for(rec.key)
+        if k is not None:
+            return k
+    return None
+
+
+def _run_zenoh(args, src) -> int:
+    to = parse_address(args.to)
+    keys = ZenohKeys(to.key_expr)
+    if args.wait_subscriber < 0:
+        raise UserError("--wait-subscriber must be >= 0")
+    from hydrotwin.adapters.zenoh.telemetry import ZenohTelemetrySink
+
+    damage: list[Damage] = []
+    stop = threading.Event()
+    old = _install_stop(stop)
+    t = time.monotonic()
+    try:
+        with ZenohTelemetrySink(options_from_args(args)) as sink:
+            first = _first_key(src.path, keys) if args.wait_subscriber > 0 else None
+            if first is not None and not sink.wait_matching(key=first, timeout_s=args.wait_subscriber):
+                print(f"hydrotwin play: note: no subscriber on {first} yet; publishing anyway",
+                      file=sys.stderr)
+            counts = play_zenoh(zenoh_records(src.path, damage), sink.put_raw, keys,
+                                speed=None if args.fast else args.speed, stop=stop)
+            # closing the session at once can drop puts still queued in its transport (seen on
+            # a loaded machine with --fast): give them a moment to leave
+            if counts["sent"] and not stop.is_set():
+                stop.wait(LINGER_S)
+    finally:
+        for sig, h in old:
+            signal.signal(sig, h)
+    print(f"played {counts['sent']} messages from {args.file} to {args.to} in "
+          f"{time.monotonic() - t:.2f} s" + (f" ({counts['skipped']} records with keys outside "
+                                             f"{args.to} not sent)" if counts["skipped"] else ""),
+          file=sys.stderr)
+    if damage:
+        raise damage_error(damage)
+    return 0
+
+
+def run(args) -> int:
+    if not args.fast and not args.speed > 0:
+        raise UserError("--speed must be > 0")
+    src = parse_address(args.file)
+    to = parse_address(args.to)
+    if src.kind != "file":
+        raise UserError(f"{args.file}: not a recording file (.log .log.gz .asc .blf .mf4 .jsonl .jsonl.gz)")
+    if to.kind == "file":
+        raise UserError(f"--to {args.to}: expected a bus (can:...) or zenoh:<key>, not a file")
+    if to.kind != src.carries:
+        raise UserError(f"--to {args.to}: {args.file} holds {src.carries} traffic, "
+                        f"it plays to {src.carries}:... addresses")
+    if src.carries == "zenoh":
+        return _run_zenoh(args, src)
+    reader = open_reader(src.path)
+    stop = threading.Event()
+    old = _install_stop(stop)
+    bus = open_bus(args.to)
+    t = time.monotonic()
+    try:
+        counts = play(reader, bus, speed=None if args.fast else args.speed, stop=stop)
+    finally:
+        bus.shutdown()
+        for sig, h in old:
+            signal.signal(sig, h)
+    print(f"played {counts['sent']} frames from {args.file} to {args.to} in "
+          f"{time.monotonic() - t:.2f} s" + (f" ({counts['error_frames_skipped']} error frames not sent)"
+                                             if counts["error_frames_skipped"] else ""), file=sys.stderr)
+    if reader.damage:
+        raise damage_error(reader.damage)
+    return 0

@@ -1,0 +1,155 @@
+"""``hydrotwin record``: traffic of a bus into a recording, until SIGINT/SIGTERM or --duration.
+
+Sources and writers are looked up by what the address carries (``Address.kind`` / ``carries``):
+``SOURCES[kind](address, args)`` gives an object with ``recv(timeout) -> record | None`` and
+``close()``; ``WRITERS[carries](path, rotate_bytes=, rotate_s=, overwrite=, header=)`` a writer
+with ``write(record)`` and ``close()``.
+
+- CAN: python-can frames (receive timestamps by the interface) into .log .log.gz .asc .blf .mf4.
+- Zenoh: every sample on the key expression as a raw ``ZenohRecord`` (``rt`` = receive time,
+  Unix s; key; payload bytes as received) into .jsonl / .jsonl.gz (``hydrotwin.adapters.zenoh.jsonl_recording``);
+  the session comes from the ``--zenoh-*`` options (default: loopback only, no scouting).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+
+from hydrotwin.adapters.address import Address, parse_address
+from hydrotwin.adapters.can.bus import open_bus
+from hydrotwin.adapters.can.recordings import CanRecordingWriter
+from hydrotwin.adapters.runtime import stop_signals as signals
+from hydrotwin.adapters.errors import UserError
+from hydrotwin.adapters.zenoh.session import add_zenoh_arguments, options_from_args
+
+HELP = ("Record a bus into a file: CAN to .log .log.gz .asc .blf .mf4, Zenoh to .jsonl .jsonl.gz; "
+        "rotation; stops cleanly.")
+STOPS_ON_SIGNAL = True  # see hydrotwin.adapters.runtime.stop_signals
+
+
+class CanSource:
+    """Frames of a python-can bus."""
+
+    header: dict = {}
+
+    def __init__(self, addr: Address, args=None) -> None:
+        self.bus = open_bus(addr)
+
+    def recv(self, timeout: float):
+        return self.bus.recv(timeout)
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+class ZenohSource:
+    """Raw Zenoh samples on a key expression, stamped with their receive time."""
+
+    def __init__(self, addr: Address, args=None) -> None:
+        from hydrotwin.adapters.zenoh.telemetry import ZenohTelemetrySource
+
+        opts = options_from_args(args) if args is not None else None
+        self.key_expr = addr.key_expr
+        self.inner = ZenohTelemetrySource(opts, addr.key_expr)
+        self.header = {"source": "hydrotwin record", "key_expr": addr.key_expr}
+
+    def recv(self, timeout: float):
+        return self.inner.recv(timeout)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def _can_writer(path, *, header=None, **kw):
+    return CanRecordingWriter(path, **kw)
+
+
+def _zenoh_writer(path, *, header=None, **kw):
+    from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingWriter
+
+    return JsonlRecordingWriter(path, header=header, **kw)
+
+
+SOURCES: dict[str, Callable[..., object]] = {"can": CanSource, "zenoh": ZenohSource}
+WRITERS: dict[str, Callable[..., object]] = {"can": _can_writer, "zenoh": _zenoh_writer}
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--from", dest="source", required=True, metavar="ADDRESS",
+                   help="bus to record, e.g. can:socketcan:vcan0, can:virtual:bench, "
+                        "zenoh:hydraulics/**")
+    p.add_argument("--out", required=True, metavar="FILE", help="recording; the suffix chooses the format "
+                   "(CAN: .log .log.gz .asc .blf .mf4; Zenoh: .jsonl .jsonl.gz)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--rotate-size", type=float, metavar="MB", help="new segment FILE.001... every MB (10^6 bytes)")
+    g.add_argument("--rotate-time", type=float, metavar="S", help="new segment every S seconds")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing FILE")
+    add_zenoh_arguments(p)
+
+
+def record(source, writer, *, stop: threading.Event, duration_s: float | None = None) -> int:
+    """Copy records from ``source`` to ``writer`` until ``stop`` is set or ``duration_s`` passed."""
+    end = None if duration_s is None else time.monotonic() + duration_s
+    n = 0
+    while not stop.is_set():
+        timeout = 0.1 if end is None else min(0.1, end - time.monotonic())
+        if timeout <= 0:
+            break
+        rec = source.recv(timeout)
+        if rec is not None:
+            writer.write(rec)
+            n += 1
+    return n
+
+
+def run(args) -> int:
+    src = parse_address(args.source)
+    out = parse_address(args.out)
+    if src.kind == "file":
+        raise UserError(f"--from {args.source}: a file is not a live source (use 'play' to put it on a bus)")
+    if out.kind != "file":
+        raise UserError(f"--out {args.out}: expected a recording file path")
+    if src.kind not in SOURCES:
+        raise UserError(f"--from {args.source}: recording {src.kind} traffic is not supported here")
+    if out.carries != src.kind:
+        raise UserError(f"--out {args.out}: a .{out.fmt} file holds {out.carries} traffic, "
+                        f"but --from is {src.kind}")
+    for name in ("rotate_size", "rotate_time", "duration"):
+        v = getattr(args, name)
+        if v is not None and not v > 0:
+            raise UserError(f"--{name.replace('_', '-')} must be > 0")
+    if out.fmt == "mf4" and args.rotate_time is None:
+        print("hydrotwin record: note: .mf4 is written when a segment closes; a kill -9 loses the "
+              "open segment (--rotate-time 1 bounds the loss to 1 s)", file=sys.stderr)
+    stop = threading.Event()
+    old = []
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old.append((sig, signal.signal(sig, lambda *_: stop.set())))
+        if signals.requested():  # a stop that came while starting up
+            stop.set()
+    try:
+        source = SOURCES[src.kind](src, args)
+        try:
+            writer = WRITERS[src.kind](
+                out.path, rotate_bytes=None if args.rotate_size is None else int(args.rotate_size * 1e6),
+                rotate_s=args.rotate_time, overwrite=args.overwrite,
+                header=getattr(source, "header", None) or None)
+            try:
+                n = record(source, writer, stop=stop, duration_s=args.duration)
+            finally:
+                writer.close()
+        finally:
+            source.close()
+    finally:
+        for sig, h in old:
+            signal.signal(sig, h)
+    segs = len(getattr(writer, "paths", [out.path]))
+    print(f"recorded {n} records from {args.source} to {args.out}"
+          + (f" ({segs} segments)" if segs > 1 else ""), file=sys.stderr)
+    return 0

@@ -1,0 +1,70 @@
+"""Command-line options every twin command shares, and building the twin and sinks from them."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from hydrotwin.twin.actuator import Twin
+
+from hydrotwin.adapters.config_files import load_config, read_text
+from hydrotwin.adapters.errors import UserError
+from hydrotwin.adapters.runtime.sinks import EventsFileSink, RerunOut
+
+
+def add_twin_arguments(p) -> None:
+    p.add_argument("--config", metavar="FILE", help="TOML config: circuit parameters and twin settings")
+    p.add_argument("--baseline", metavar="FILE",
+                   help="healthy baseline (JSON) from an earlier run's --save-baseline; skips learning")
+    p.add_argument("--save-baseline", metavar="FILE", help="write the learned baseline here at the end")
+    p.add_argument("--events", metavar="FILE", help="events as JSON lines")
+    p.add_argument("--rrd", metavar="FILE", help="Rerun recording of the dashboard (.rrd)")
+    p.add_argument("--summary", metavar="FILE", help="summary JSON at the end")
+    p.add_argument("--node", type=int, action="append", metavar="N",
+                   help="CAN node ids to estimate (default: every node seen)")
+
+
+def read_baseline(path: str | None) -> dict[str, float]:
+    """{actuator: C_t at 40 C} from a baseline file."""
+    if not path:
+        return {}
+    try:
+        doc = json.loads(read_text(path, "baseline file"))
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{path}: invalid JSON at line {exc.lineno}: {exc.msg}") from None
+    acts = doc.get("actuators") if isinstance(doc, dict) else None
+    if not isinstance(acts, dict):
+        raise UserError(f"{path}: expected {{\"actuators\": {{name: {{...}}}}}}")
+    out = {}
+    for name, entry in acts.items():
+        v = entry.get("leak_coeff_40c_m3_per_s_pa") if isinstance(entry, dict) else None
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
+            raise UserError(f"{path}: actuators.{name}.leak_coeff_40c_m3_per_s_pa: expected a positive number")
+        out[name] = float(v)
+    return out
+
+
+def write_baseline(path: str, twin: Twin) -> None:
+    acts = {name: a.baseline.as_dict() for name, a in sorted(twin.actuators.items())
+            if a.baseline.ready}
+    Path(path).write_text(json.dumps({"format": "hydrotwin-baseline", "version": 1,
+                                      "actuators": acts}, indent=1) + "\n", encoding="utf-8")
+
+
+def build_twin(args) -> Twin:
+    params, cfg = load_config(getattr(args, "config", None))
+    twin = Twin(params, cfg)
+    twin.baselines = read_baseline(getattr(args, "baseline", None))
+    return twin
+
+
+def build_file_sinks(args, twin: Twin, source: str) -> list:
+    sinks: list = []
+    if getattr(args, "events", None):
+        sinks.append(EventsFileSink(args.events))
+    if getattr(args, "rrd", None):
+        sinks.append(RerunOut(path=args.rrd, params=twin.params, source=source))
+    if getattr(args, "viewer", None):
+        sinks.append(RerunOut(url=args.viewer, params=twin.params, source=source))
+    return sinks

@@ -1,0 +1,585 @@
+"""Rerun sink: the twin's ``Output`` stream as a condition-monitoring dashboard.
+
+``RerunSink(path="run.rrd")`` writes a recording file; ``RerunSink(url="rerun+http://127.0.0.1:9876/proxy")``
+streams to a running viewer or server over gRPC. It never starts a viewer or a server.
+
+Each actuator ``<name>`` lives under ``/actuators/<name>`` (``actuator_root``; a ``/`` in the name
+nests, ``bench/arm`` -> ``/actuators/bench/arm``):
+
+==============================================  ==================================================
+``signals/position_mm/{measured,estimated,upper,lower}``  block mean vs filter, +-1 sigma band
+``signals/cap_pressure_bar/...``                 estimate from Eq. (3): (m g + B v) / A_p
+``signals/pump_flow_lpm/...``                    estimate g_q eta_v D n (pump side of Eq. 1)
+``signals/torque_nm/...``                        estimate D p_s / (2 pi eta_m) (Eq. 5 on the shaft)
+``leakage/{current,ref_40c,upper,lower,baseline}``  C_t in mL/min per bar (Eq. 7 referral)
+``payload/{estimated,upper,lower}``              kg
+``efficiency/{eta_v,eta_m,eta_o,eta_o_upper,eta_o_lower,eta_v_map,eta_m_map,eta_o_map}``  Eqs. 6-9
+``losses/kw/{friction,leakage,throttling,to_cylinder}``  scalars, and ``losses/bars`` (BarChart)
+``status/{flags,oil_temp_c,pump_pressure_bar}``
+``events``                                       TextLog: warning -> WARN, alarm -> ERROR, cleared -> INFO
+``map/surface`` (static Mesh3D), ``map/axes``, ``map/operating_point``, ``map/trail``
+``cylinder/barrel`` (static), ``cylinder/piston`` (Transform3D: z = x), ``cylinder/piston/{head,rod,load}``
+==============================================  ==================================================
+
+Time is data time: the duration timeline ``t`` from ``Block.t_s``; the wall-clock ``log_time`` and
+``log_tick`` timelines and the wall-clock start-time property are off, and the recording id is
+derived from ``source`` (or the path/url), so the same input gives the same data (Rerun's row ids
+still differ between runs). Series are buffered and sent as columns (``send_columns``) when they
+span ``flush_span_s`` of data time or ``flush_wall_s`` of wall time has passed, and on ``close``
+(Rerun's file sink keeps about 1.5 kB of metadata per chunk in memory until it writes the
+file's footer, so a fast replay sends one chunk per series a minute of data, not one per 5 s;
+and after ``rotate_chunks`` chunks, about 30 MB of it, a file sink closes the file and goes on
+in ``<stem>.001.rrd``, ``.002``, ... with the same recording id, so a service running for days
+stays flat and the viewer shows the segments as one recording). Series are decimated to
+``series_hz`` (the first block of each 1/series_hz slot of data time) unless ``full_rate``; the
+3-D scene to ``spatial_hz``, the loss bars to ``bars_hz`` (a BarChart row costs ~0.4 ms to
+build: no columnar form for tensors). Events are logged at once.
+
+Loss split (Table III / Fig. 4, from the estimate): P_in = n tq_est = Q_th p_s / eta_m;
+friction P_in (1 - eta_m); leakage P_in eta_m (1 - eta_v); throttling Q_pump (p_pump - p_cyl)
+while lifting; to cylinder Q_pump p_cyl while lifting.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+import uuid
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+os.environ.setdefault("RERUN_ANALYTICS", "0")
+
+import rerun as rr  # noqa: E402
+
+from hydrotwin.twin import physics as ph  # noqa: E402
+from hydrotwin.twin.blocks import CH  # noqa: E402
+from hydrotwin.twin.envelope import FLAG_BITS, Event  # noqa: E402
+from hydrotwin.twin.params import Params  # noqa: E402
+from hydrotwin.twin.actuator import Output  # noqa: E402
+
+from hydrotwin.adapters.rerun.blueprint import TIMELINE, dashboard  # noqa: E402
+
+APPLICATION_ID = "hydrotwin"
+
+# efficiency-map scene: p 100-220 bar and T 25-70 C onto [0, 1] x [0, 1]; eta_o lifted to z
+MAP_P_BAR = (100.0, 220.0)
+MAP_T_C = (25.0, 70.0)
+MAP_ETA_BASE = 0.70
+MAP_Z_SCALE = 5.0
+MAP_GRID = (25, 19)  # pressure x temperature vertices
+
+# unit factors at the edge
+PA_PER_BAR = 1e5
+LPM_PER_M3S = 6e4
+ML_MIN_PER_BAR_PER_SI = 1e6 * 60.0 * 1e5  # m3/(s Pa) -> mL/min per bar
+
+_BLUE, _ORANGE, _GREY, _GREEN, _RED, _PURPLE = (
+    (80, 160, 255), (255, 160, 40), (150, 150, 150), (90, 200, 90), (230, 60, 60), (190, 120, 255))
+_BAND = 1.0  # width of the sigma-band lines
+
+# (path under the actuator root, legend name, colour, width); the row layout of the buffer
+SERIES: tuple[tuple[str, str, tuple[int, int, int], float], ...] = (
+    ("signals/position_mm/measured", "measured", _BLUE, 2.0),
+    ("signals/position_mm/estimated", "estimated", _ORANGE, 2.0),
+    ("signals/position_mm/upper", "est +1 sigma", _GREY, _BAND),
+    ("signals/position_mm/lower", "est -1 sigma", _GREY, _BAND),
+    ("signals/cap_pressure_bar/measured", "measured", _BLUE, 2.0),
+    ("signals/cap_pressure_bar/estimated", "estimated (Eq. 3)", _ORANGE, 2.0),
+    ("signals/cap_pressure_bar/upper", "est +1 sigma", _GREY, _BAND),
+    ("signals/cap_pressure_bar/lower", "est -1 sigma", _GREY, _BAND),
+    ("signals/pump_flow_lpm/measured", "measured", _BLUE, 2.0),
+    ("signals/pump_flow_lpm/estimated", "estimated", _ORANGE, 2.0),
+    ("signals/pump_flow_lpm/upper", "est +1 sigma", _GREY, _BAND),
+    ("signals/pump_flow_lpm/lower", "est -1 sigma", _GREY, _BAND),
+    ("signals/torque_nm/measured", "measured", _BLUE, 2.0),
+    ("signals/torque_nm/estimated", "estimated (Eq. 5)", _ORANGE, 2.0),
+    ("signals/torque_nm/upper", "est +1 sigma", _GREY, _BAND),
+    ("signals/torque_nm/lower", "est -1 sigma", _GREY, _BAND),
+    ("leakage/current", "C_t at oil temp [mL/min/bar]", _BLUE, 1.5),
+    ("leakage/ref_40c", "C_t referred to 40 C", _ORANGE, 2.0),
+    ("leakage/upper", "40 C +1 sigma", _GREY, _BAND),
+    ("leakage/lower", "40 C -1 sigma", _GREY, _BAND),
+    ("leakage/baseline", "healthy baseline (40 C)", _GREEN, 2.0),
+    ("payload/estimated", "payload [kg]", _ORANGE, 2.0),
+    ("payload/upper", "+1 sigma", _GREY, _BAND),
+    ("payload/lower", "-1 sigma", _GREY, _BAND),
+    ("efficiency/eta_v", "eta_v est", _BLUE, 1.5),
+    ("efficiency/eta_m", "eta_m est", _PURPLE, 1.5),
+    ("efficiency/eta_o", "eta_o est", _ORANGE, 2.5),
+    ("efficiency/eta_o_upper", "eta_o +1 sigma", _GREY, _BAND),
+    ("efficiency/eta_o_lower", "eta_o -1 sigma", _GREY, _BAND),
+    ("efficiency/eta_v_map", "eta_v map", (140, 190, 255), 1.0),
+    ("efficiency/eta_m_map", "eta_m map", (220, 180, 255), 1.0),
+    ("efficiency/eta_o_map", "eta_o map (expected)", _GREEN, 2.0),
+    ("losses/kw/friction", "friction [kW]", _RED, 1.5),
+    ("losses/kw/leakage", "leakage [kW]", _BLUE, 1.5),
+    ("losses/kw/throttling", "throttling [kW]", _ORANGE, 1.5),
+    ("losses/kw/to_cylinder", "to cylinder [kW]", _GREEN, 1.5),
+    ("status/flags", "TWIN_STATE flags", _RED, 1.5),
+    ("status/oil_temp_c", "oil [C]", _ORANGE, 1.5),
+    ("status/pump_pressure_bar", "pump [bar]", _BLUE, 1.5),
+)
+SERIES_INDEX = {p: i for i, (p, *_rest) in enumerate(SERIES)}
+LOSS_NAMES = ("friction", "leakage", "throttling", "to_cylinder")
+
+LEVELS = {"warning": rr.TextLogLevel.WARN, "alarm": rr.TextLogLevel.ERROR}
+
+
+def actuator_root(name: str) -> str:
+    """Entity root of an actuator: ``/actuators/<name>``, each ``/``-part escaped."""
+    parts = [p for p in str(name).split("/") if p] or ["unnamed"]
+    return "/actuators/" + "/".join(rr.escape_entity_path_part(p) for p in parts)
+
+
+def event_level(ev: Event) -> str:
+    """TextLog level of an event: cleared -> INFO, else warning -> WARN, alarm -> ERROR."""
+    if ev.state == "cleared":
+        return rr.TextLogLevel.INFO
+    return LEVELS.get(ev.severity, rr.TextLogLevel.WARN)
+
+
+def map_xyz(p_bar, t_c, eta_o) -> np.ndarray:
+    """Scene coordinates of (pump pressure, oil temperature, eta_o) in the map view."""
+    x = (np.asarray(p_bar, dtype=float) - MAP_P_BAR[0]) / (MAP_P_BAR[1] - MAP_P_BAR[0])
+    y = (np.asarray(t_c, dtype=float) - MAP_T_C[0]) / (MAP_T_C[1] - MAP_T_C[0])
+    z = MAP_Z_SCALE * (np.asarray(eta_o, dtype=float) - MAP_ETA_BASE)
+    return np.stack(np.broadcast_arrays(x, y, z), axis=-1)
+
+
+def efficiency_mesh(params: Params, grid: tuple[int, int] = MAP_GRID):
+    """Vertices, triangles and colours of eta_o over 100-220 bar x 25-70 C (Fig. 2, Eqs. 6-9)."""
+    n_p, n_t = grid
+    p_bar = np.linspace(*MAP_P_BAR, n_p)
+    t_c = np.linspace(*MAP_T_C, n_t)
+    P, T = np.meshgrid(p_bar, t_c, indexing="ij")
+    eta_o = np.asarray(ph.efficiency_map(P * PA_PER_BAR, T, params.efficiency, params.fluid)[2])
+    verts = map_xyz(P, T, eta_o).reshape(-1, 3)
+    idx = np.arange(n_p * n_t).reshape(n_p, n_t)
+    a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.uint32)
+    lo, hi = float(eta_o.min()), float(eta_o.max())
+    s = ((eta_o.ravel() - lo) / max(hi - lo, 1e-9))[:, None]
+    # dark blue (low) to yellow (high)
+    colors = ((1 - s) * np.array([40, 60, 160]) + s * np.array([250, 220, 60])).astype(np.uint8)
+    return verts, tris, colors, eta_o
+
+
+def derived_row(out: Output, params: Params) -> tuple[list[float], dict]:
+    """One buffer row (``SERIES`` order, display units, NaN where unknown) and the 3-D extras."""
+    b, e = out.block, out.estimate
+    m = b.mean
+    nan = math.nan
+    row = [nan] * len(SERIES)
+    cyl, pump, load = params.cylinder, params.pump, params.load
+    d_rad = pump.displacement_m3_per_rev / (2.0 * math.pi)
+
+    def put(path: str, v: float) -> None:
+        row[SERIES_INDEX[path]] = float(v)
+
+    p_pump, p_cyl = m[CH["p_pump_pa"]], m[CH["p_cyl_pa"]]
+    q_meas, n_rad = m[CH["q_pump_m3_per_s"]], m[CH["n_shaft_rad_per_s"]]
+    t_oil, valve = m[CH["t_oil_c"]], m[CH["valve_cmd"]]
+    put("signals/position_mm/measured", m[CH["x_m"]] * 1e3)
+    put("signals/cap_pressure_bar/measured", p_cyl / PA_PER_BAR)
+    put("signals/pump_flow_lpm/measured", q_meas * LPM_PER_M3S)
+    put("signals/torque_nm/measured", m[CH["tq_shaft_nm"]])
+    put("status/flags", out.flags)
+    put("status/oil_temp_c", t_oil)
+    put("status/pump_pressure_bar", p_pump / PA_PER_BAR)
+    put("leakage/baseline", out.baseline_leak_40c * ML_MIN_PER_BAR_PER_SI)
+    put("efficiency/eta_o_map", out.expected_eta_o)
+    extra: dict = {"x_m": m[CH["x_m"]], "op": None, "losses": None}
+    # eta_v_map / eta_m_map are filled in per flush, vectorised (fill_map_columns)
+    if e is None:
+        return row, extra
+
+    extra["x_m"] = e.x_m
+    put("signals/position_mm/estimated", e.x_m * 1e3)
+    s_x = getattr(e, "x_sigma_m", nan)  # the Estimate has no position sigma yet
+    put("signals/position_mm/upper", (e.x_m + s_x) * 1e3)
+    put("signals/position_mm/lower", (e.x_m - s_x) * 1e3)
+    area = cyl.area_m2
+    p_est = (e.payload_kg * load.gravity_m_per_s2 + cyl.damping_n_s_per_m * e.v_m_per_s) / area
+    s_p = load.gravity_m_per_s2 * e.payload_sigma_kg / area
+    put("signals/cap_pressure_bar/estimated", p_est / PA_PER_BAR)
+    put("signals/cap_pressure_bar/upper", (p_est + s_p) / PA_PER_BAR)
+    put("signals/cap_pressure_bar/lower", (p_est - s_p) / PA_PER_BAR)
+    q_th = d_rad * n_rad if math.isfinite(n_rad) else nan
+    q_est = e.flow_gain * e.eta_v * q_th
+    s_q = e.flow_gain * q_th * e.eta_v_sigma
+    put("signals/pump_flow_lpm/estimated", q_est * LPM_PER_M3S)
+    put("signals/pump_flow_lpm/upper", (q_est + s_q) * LPM_PER_M3S)
+    put("signals/pump_flow_lpm/lower", (q_est - s_q) * LPM_PER_M3S)
+    p_s = e.p_pump_pa
+    tq_est = d_rad * p_s / e.eta_m if e.eta_m > 0 else nan
+    s_tq = abs(tq_est) * e.eta_m_sigma / e.eta_m if e.eta_m > 0 else nan
+    put("signals/torque_nm/estimated", tq_est)
+    put("signals/torque_nm/upper", tq_est + s_tq)
+    put("signals/torque_nm/lower", tq_est - s_tq)
+    k = ML_MIN_PER_BAR_PER_SI
+    put("leakage/current", e.leak_coeff * k)
+    put("leakage/ref_40c", e.leak_coeff_40c * k)
+    put("leakage/upper", e.leak_coeff_40c * math.exp(e.leak_log_sigma) * k)
+    put("leakage/lower", e.leak_coeff_40c * math.exp(-e.leak_log_sigma) * k)
+    put("payload/estimated", e.payload_kg)
+    put("payload/upper", e.payload_kg + e.payload_sigma_kg)
+    put("payload/lower", e.payload_kg - e.payload_sigma_kg)
+    put("efficiency/eta_v", e.eta_v)
+    put("efficiency/eta_m", e.eta_m)
+    put("efficiency/eta_o", e.eta_o)
+    put("efficiency/eta_o_upper", e.eta_o + e.eta_o_sigma)
+    put("efficiency/eta_o_lower", e.eta_o - e.eta_o_sigma)
+
+    # loss split (Table III / Fig. 4) from the estimate, kW
+    if math.isfinite(q_th) and math.isfinite(p_s) and e.eta_m > 0:
+        p_in = q_th * max(p_s, 0.0) / e.eta_m  # = n tq_est
+        f_loss, l_loss = (float(v) for v in ph.loss_split(p_in, e.eta_v, e.eta_m))
+        lifting = math.isfinite(valve) and valve > 0.005
+        thr = to_cyl = 0.0
+        if lifting and math.isfinite(q_meas) and math.isfinite(p_cyl):
+            thr = max(q_meas * (p_s - p_cyl), 0.0)
+            to_cyl = max(q_meas * p_cyl, 0.0)
+        losses = (f_loss / 1e3, l_loss / 1e3, thr / 1e3, to_cyl / 1e3)
+        for name, v in zip(LOSS_NAMES, losses):
+            put(f"losses/kw/{name}", v)
+        extra["losses"] = losses
+    if (math.isfinite(p_s) and math.isfinite(e.t_oil_c) and math.isfinite(e.eta_o)
+            and MAP_P_BAR[0] <= p_s / PA_PER_BAR <= MAP_P_BAR[1]
+            and MAP_T_C[0] <= e.t_oil_c <= MAP_T_C[1]):
+        extra["op"] = (p_s / PA_PER_BAR, e.t_oil_c, e.eta_o)
+    return row, extra
+
+
+def fill_map_columns(data: np.ndarray, params: Params) -> None:
+    """Map eta_v / eta_m (Eqs. 7-9) at each row's pump pressure and oil temperature, in place;
+    NaN outside the map's 100-220 bar x 25-70 C."""
+    p_bar = data[:, SERIES_INDEX["status/pump_pressure_bar"]]
+    t_c = data[:, SERIES_INDEX["status/oil_temp_c"]]
+    with np.errstate(invalid="ignore"):
+        ok = ((p_bar >= MAP_P_BAR[0]) & (p_bar <= MAP_P_BAR[1])
+              & (t_c >= MAP_T_C[0]) & (t_c <= MAP_T_C[1]))
+    ev = np.full(len(data), np.nan)
+    em = np.full(len(data), np.nan)
+    if ok.any():
+        v, m, _ = ph.efficiency_map(p_bar[ok] * PA_PER_BAR, t_c[ok], params.efficiency, params.fluid)
+        ev[ok], em[ok] = v, m
+    data[:, SERIES_INDEX["efficiency/eta_v_map"]] = ev
+    data[:, SERIES_INDEX["efficiency/eta_m_map"]] = em
+
+
+@dataclass
+class _Actuator:
+    name: str
+    root: str
+    params: Params
+    series_slot: int = -(2**62)
+    spatial_slot: int = -(2**62)
+    bars_slot: int = -(2**62)
+    t: list[float] = field(default_factory=list)
+    rows: list[list[float]] = field(default_factory=list)
+    sp_t: list[float] = field(default_factory=list)
+    sp_x: list[float] = field(default_factory=list)
+    sp_load_rgb: list[tuple[int, int, int]] = field(default_factory=list)
+    sp_op: list[tuple[float, tuple]] = field(default_factory=list)
+    sp_loss: list[tuple[float, tuple]] = field(default_factory=list)
+    trail: deque = field(default_factory=lambda: deque(maxlen=50))
+
+
+class RerunSink:
+    """Logs ``Output`` objects to one Rerun recording (file or gRPC), with the dashboard blueprint.
+
+    ``push(out)`` / ``push_many(outs)`` buffer; ``log_events(events)`` logs events that come without
+    an output (stale telemetry); ``flush()`` sends buffered columns; ``close()`` flushes, finishes
+    the file and disconnects (idempotent, bounded by ``flush_timeout_s``).
+    """
+
+    def __init__(self, path: str | os.PathLike | None = None, url: str | None = None, *,
+                 params: Params | None = None, params_for: dict[str, Params] | None = None,
+                 source: str | None = None, recording_id: str | None = None,
+                 series_hz: float = 10.0, spatial_hz: float = 5.0, bars_hz: float = 1.0,
+                 full_rate: bool = False,
+                 flush_span_s: float | None = None, flush_wall_s: float | None = None,
+                 trail_points: int = 50, rotate_chunks: int | None = 20_000,
+                 actuators: Iterable[str] = (), flush_timeout_s: float = 5.0) -> None:
+        if (path is None) == (url is None):
+            raise ValueError("RerunSink needs exactly one of path= or url=")
+        if min(series_hz, spatial_hz, bars_hz) <= 0:
+            raise ValueError("series_hz, spatial_hz and bars_hz must be positive")
+        self.path = None if path is None else os.fspath(path)
+        self.url = url
+        self.params = params or Params()
+        self.params_for = dict(params_for or {})
+        self.series_hz = float(series_hz)
+        self.spatial_hz = float(spatial_hz)
+        self.bars_hz = min(float(bars_hz), self.spatial_hz)  # a bar row needs a 3-D row
+        self.full_rate = bool(full_rate)
+        # a viewer wants its data within half a second; a file is read later
+        self.flush_span_s = float(flush_span_s if flush_span_s is not None else (60.0 if url is None else 0.5))
+        self.flush_wall_s = float(flush_wall_s if flush_wall_s is not None else (5.0 if url is None else 0.5))
+        self.trail_points = int(trail_points)
+        # a file sink keeps every chunk's metadata for the footer until the file is closed, so a
+        # service that runs for days starts a new segment (<stem>.001.rrd, ...) every so many
+        # chunks: the same recording id, so the viewer shows the segments as one recording
+        self.rotate_chunks = int(rotate_chunks) if (rotate_chunks and url is None) else None
+        self.segments: list[str] = [] if self.path is None else [self.path]
+        self._chunks = 0  # chunks (or logged rows) sent to the current file
+        self.flush_timeout_s = float(flush_timeout_s)
+        src = source or self.path or self.url or ""
+        self.recording_id = recording_id or str(uuid.uuid5(uuid.NAMESPACE_URL, f"hydrotwin:{src}"))
+        self._acts: dict[str, _Actuator] = {}
+        self._buf_t0: float | None = None  # data time of the first output since the last flush
+        self._wall0 = time.monotonic()
+        self._closed = False
+        self.outputs = 0
+        self.events_logged = 0
+        self.dropped_after_close = 0
+
+        self.source = source
+        self.rec = self._open(self.path)
+        for a in actuators:
+            self._actuator(a, send_blueprint=False)
+        self._send_blueprint()
+
+    # -- public API ------------------------------------------------------------------------
+    def push(self, out: Output) -> None:
+        """Buffer one output (its events are logged at once)."""
+        if self._closed:
+            self.dropped_after_close += 1
+            return
+        act = self._actuator(out.actuator)
+        self.outputs += 1
+        if out.events:
+            self.log_events(out.events)
+        t = out.block.t_s
+        if not math.isfinite(t):
+            return
+        keep_series = self.full_rate or self._new_slot(act, "series_slot", t, self.series_hz)
+        keep_spatial = self._new_slot(act, "spatial_slot", t, self.spatial_hz)
+        if keep_series or keep_spatial:
+            row, extra = derived_row(out, act.params)
+            if keep_series:
+                act.t.append(t)
+                act.rows.append(row)
+            if keep_spatial:
+                self._buffer_spatial(act, t, out, extra)
+        if self._buf_t0 is None:
+            self._buf_t0 = t
+        if t - self._buf_t0 >= self.flush_span_s or time.monotonic() - self._wall0 >= self.flush_wall_s:
+            self.flush()
+
+    def push_many(self, outs: Iterable[Output]) -> None:
+        for o in outs:
+            self.push(o)
+
+    def log_events(self, events: Iterable[Event]) -> None:
+        """Log events as TextLog rows under the actuator's ``events`` entity, now."""
+        if self._closed:
+            return
+        for ev in events:
+            act = self._actuator(ev.actuator)
+            text = f"{ev.kind} {ev.state}"
+            if ev.sensor:
+                text += f" ({ev.sensor})"
+            text += f": {ev.message}"
+            if math.isfinite(ev.t):
+                self.rec.set_time(TIMELINE, duration=float(ev.t))
+            self.rec.log(f"{act.root}/events", rr.TextLog(text, level=event_level(ev)))
+            self.events_logged += 1
+            self._chunks += 1  # at most one chunk a row (Rerun batches rows)
+
+    def flush(self, rotate: bool = True) -> None:
+        """Send the buffered series and 3-D rows as columns (then start the next segment if
+        this one holds ``rotate_chunks``)."""
+        for act in list(self._acts.values()):
+            self._flush_actuator(act)
+        self._buf_t0 = None
+        self._wall0 = time.monotonic()
+        if rotate and self.rotate_chunks and self._chunks >= self.rotate_chunks:
+            self._rotate()
+
+    def close(self) -> None:
+        """Flush, finish the file / stream and disconnect. Safe to call twice or from a handler."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.flush(rotate=False)
+        finally:
+            self._finish(self.rec)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> RerunSink:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- internals -------------------------------------------------------------------------
+    @staticmethod
+    def _new_slot(act: _Actuator, attr: str, t: float, hz: float) -> bool:
+        slot = math.floor(t * hz + 1e-9)
+        if slot != getattr(act, attr):
+            setattr(act, attr, slot)
+            return True
+        return False
+
+    def _actuator(self, name: str, send_blueprint: bool = True) -> _Actuator:
+        act = self._acts.get(name)
+        if act is None:
+            act = _Actuator(name, actuator_root(name), self.params_for.get(name, self.params))
+            act.trail = deque(maxlen=max(2, self.trail_points))
+            self._acts[name] = act
+            self._log_static(act)
+            if send_blueprint:
+                self._send_blueprint()
+        return act
+
+    def _open(self, path: str | None) -> rr.RecordingStream:
+        rec = rr.RecordingStream(application_id=APPLICATION_ID, recording_id=self.recording_id,
+                                 send_properties=False)
+        rec.set_log_time_enabled(False)
+        rec.set_log_tick_enabled(False)
+        if path is not None:
+            rec.save(path)
+        else:
+            rec.connect_grpc(self.url)
+        if self.source:
+            rec.send_recording_name(str(self.source))
+        return rec
+
+    def _finish(self, rec: rr.RecordingStream) -> None:
+        try:
+            rec.flush(timeout_sec=self.flush_timeout_s)
+        except Exception:  # noqa: BLE001 - a dead viewer must not hang or crash shutdown
+            pass
+        rec.disconnect()
+
+    def _rotate(self) -> None:
+        """Finish this segment (Rerun writes its footer and frees the chunk metadata) and go on
+        in the next, with the static scene and the blueprint again."""
+        from hydrotwin.adapters.recording_base import segment_path
+
+        self._finish(self.rec)
+        path = str(segment_path(self.path, len(self.segments), ".rrd"))
+        self.segments.append(path)
+        self.rec = self._open(path)
+        self._chunks = 0
+        for act in self._acts.values():
+            self._log_static(act)
+        self._send_blueprint()
+
+    def _send_blueprint(self) -> None:
+        bp = dashboard([(a.name, a.root) for a in self._acts.values()])
+        self.rec.send_blueprint(bp, make_active=True, make_default=True)
+
+    def _log_static(self, act: _Actuator) -> None:
+        rec, root = self.rec, act.root
+        for path, name, color, width in SERIES:
+            rec.log(f"{root}/{path}", rr.SeriesLines(names=name, colors=[color], widths=width),
+                    static=True)
+        verts, tris, colors, _ = efficiency_mesh(act.params)
+        rec.log(f"{root}/map/surface", rr.Mesh3D(vertex_positions=verts, triangle_indices=tris,
+                                                 vertex_colors=colors), static=True)
+        z_top = MAP_Z_SCALE * (0.95 - MAP_ETA_BASE)
+        rec.log(f"{root}/map/axes", rr.Arrows3D(
+            origins=[[0, 0, 0]] * 3, vectors=[[1.1, 0, 0], [0, 1.1, 0], [0, 0, z_top]],
+            colors=[[220, 220, 220]] * 3,
+            labels=[f"p_pump {MAP_P_BAR[0]:.0f}-{MAP_P_BAR[1]:.0f} bar",
+                    f"T_oil {MAP_T_C[0]:.0f}-{MAP_T_C[1]:.0f} C",
+                    f"eta_o {MAP_ETA_BASE:.2f}-0.95"]), static=True)
+        cyl = act.params.cylinder
+        head = 0.03
+        r_b = cyl.bore_m / 2.0
+        rec.log(f"{root}/cylinder/barrel", rr.Cylinders3D(
+            lengths=[cyl.stroke_m + head], radii=[r_b * 1.25],
+            centers=[[0, 0, (cyl.stroke_m + head) / 2.0]], colors=[[170, 170, 190, 90]],
+            fill_mode=rr.components.FillMode.TransparentFillMajorWireframe,
+            labels=[f"barrel {cyl.bore_m * 1e3:.0f} mm x {cyl.stroke_m * 1e3:.0f} mm"]),
+            static=True)
+        rod_len = cyl.stroke_m + 0.1
+        rec.log(f"{root}/cylinder/piston/head", rr.Cylinders3D(
+            lengths=[head], radii=[r_b], centers=[[0, 0, head / 2.0]], colors=[[220, 140, 40]],
+            fill_mode=rr.components.FillMode.Solid), static=True)
+        rec.log(f"{root}/cylinder/piston/rod", rr.Cylinders3D(
+            lengths=[rod_len], radii=[cyl.rod_m / 2.0], centers=[[0, 0, head + rod_len / 2.0]],
+            colors=[[200, 200, 210]], fill_mode=rr.components.FillMode.Solid), static=True)
+        rec.log(f"{root}/cylinder/piston/load", rr.Boxes3D(
+            half_sizes=[[0.12, 0.12, 0.05]], centers=[[0, 0, head + rod_len + 0.05]],
+            fill_mode=rr.components.FillMode.Solid, labels=["payload"]), static=True)
+
+    def _buffer_spatial(self, act: _Actuator, t: float, out: Output, extra: dict) -> None:
+        x = extra["x_m"]
+        if math.isfinite(x):
+            act.sp_t.append(t)
+            act.sp_x.append(float(x))
+            f = out.flags
+            if f & (FLAG_BITS["leakage"] | FLAG_BITS["efficiency"]):
+                rgb = _RED
+            elif f:
+                rgb = _ORANGE
+            else:
+                rgb = _GREEN
+            act.sp_load_rgb.append(rgb)
+        if extra["op"] is not None:
+            act.sp_op.append((t, extra["op"]))
+        if extra["losses"] is not None and self._new_slot(act, "bars_slot", t, self.bars_hz):
+            act.sp_loss.append((t, extra["losses"]))
+
+    def _send(self, *args, **kwargs) -> None:
+        self.rec.send_columns(*args, **kwargs)
+        self._chunks += 1
+
+    def _flush_actuator(self, act: _Actuator) -> None:
+        rec, root = self.rec, act.root
+        if act.rows:
+            t = np.asarray(act.t)
+            data = np.asarray(act.rows, dtype=float)
+            act.t, act.rows = [], []
+            fill_map_columns(data, act.params)
+            for j, (path, *_rest) in enumerate(SERIES):
+                col = data[:, j]
+                ok = np.isfinite(col)
+                if not ok.any():
+                    continue
+                self._send(f"{root}/{path}", indexes=[rr.TimeColumn(TIMELINE, duration=t[ok])],
+                           columns=rr.Scalars.columns(scalars=col[ok]))
+        if act.sp_t:
+            t = np.asarray(act.sp_t)
+            z = np.asarray(act.sp_x)
+            trans = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=1)
+            self._send(f"{root}/cylinder/piston", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                       columns=rr.Transform3D.columns(translation=trans))
+            self._send(f"{root}/cylinder/piston/load",
+                       indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                       columns=rr.Boxes3D.columns(colors=np.asarray(act.sp_load_rgb, np.uint8)))
+            act.sp_t, act.sp_x, act.sp_load_rgb = [], [], []
+        if act.sp_op:
+            t = np.array([a for a, _ in act.sp_op])
+            op = np.array([b for _, b in act.sp_op])
+            pts = map_xyz(op[:, 0], op[:, 1], op[:, 2])
+            self._send(f"{root}/map/operating_point",
+                       indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                       columns=rr.Points3D.columns(positions=pts, radii=np.full(len(t), 0.025),
+                                                   colors=np.tile([255, 255, 255], (len(t), 1)).astype(np.uint8)))
+            strips = []
+            for p in pts:
+                act.trail.append(p)
+                strips.append(np.asarray(act.trail))
+            self._send(f"{root}/map/trail", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                       columns=rr.LineStrips3D.columns(strips=strips).partition([1] * len(t)))
+            act.sp_op = []
+        for ti, losses in act.sp_loss:
+            rec.set_time(TIMELINE, duration=ti)
+            rec.log(f"{root}/losses/bars", rr.BarChart(np.asarray(losses, dtype=float),
+                                                       color=[230, 120, 60]))
+            self._chunks += 1
+        act.sp_loss = []

@@ -1,0 +1,263 @@
+"""Decode what a source delivers into per-actuator sample columns for the twin.
+
+One protocol, interchangeable implementations chosen by what the address carries:
+
+- ``CanDecoder``: ``can.Message``s of any number of nodes -> ``SampleColumns`` per node, through
+  one ``SampleAssembler`` per node id seen (frames of no node are counted, never a crash).
+- ``ZenohDecoder``: Zenoh records -> ``SampleColumns`` per actuator key, through the JSON
+  ``TelemetryDecoder``.
+- ``CanArrayDecoder``: frame arrays (a candump ``.log`` read block by block) decoded per node
+  with the vectorised ``can_block.BlockDecoder`` (the replay fast path; same samples and
+  rejects as above).
+
+Each decoder keeps ``rejects`` (reason -> count) and ``frames`` (records taken in).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Iterable, Iterator, Protocol
+
+import numpy as np
+
+from hydrotwin.twin.sample import SENSORS, Sample, SampleColumns, columns_from_samples, fault_bits  # noqa: F401 (re-exported)
+
+from hydrotwin.adapters.can.assembler import SampleAssembler
+from hydrotwin.adapters.can.block_decoder import BlockDecoder, SampleBlock
+from hydrotwin.adapters.can.layout import BASE_IDS, NODE_MAX, NODE_MIN
+
+N_CH = len(SENSORS)
+# frame-level reasons BlockDecoder counts for every node it is asked about: count them once
+_FRAME_LEVEL = ("error_frame", "remote_frame", "fd_frame", "extended_id", "unknown_id")
+_FRAME_FLAGS = (("is_error_frame", "error_frame"), ("is_remote_frame", "remote_frame"),
+                ("is_fd", "fd_frame"), ("is_extended_id", "extended_id"))
+
+
+def columns_from_block(block: SampleBlock) -> SampleColumns:
+    vals = np.column_stack([block.values[n] for n in SENSORS]) if len(block) else np.empty((0, N_CH))
+    return SampleColumns(block.actuator, block.seq.astype(np.int64), block.t_s, vals,
+                         fault_bits(block.fault), "seq")
+
+
+class Decoder(Protocol):
+    rejects: Counter
+    frames: int
+
+    def feed(self, record) -> list[Sample]: ...
+
+    def flush(self) -> list[Sample]: ...
+
+
+class Batcher:
+    """Collects decoded samples per actuator and hands them on as columns every ``n`` samples
+    (the twin's blocks do not depend on the chunking, so this only saves per-sample overhead)."""
+
+    def __init__(self, n: int = 20, clock: str = "sender") -> None:
+        self.n = n
+        self.clock = clock
+        self._pending: dict[str, list[Sample]] = {}
+
+    def add(self, samples: Iterable[Sample]) -> list[SampleColumns]:
+        out = []
+        for s in samples:
+            lst = self._pending.setdefault(s.actuator, [])
+            lst.append(s)
+            if len(lst) >= self.n:
+                out.append(columns_from_samples(s.actuator, lst, self.clock))
+                self._pending[s.actuator] = []
+        return out
+
+    def drain(self) -> list[SampleColumns]:
+        out = [columns_from_samples(a, lst, self.clock) for a, lst in self._pending.items() if lst]
+        self._pending = {}
+        return out
+
+
+class ColumnBatcher:
+    """``Batcher`` for decoders that give columns: joins each actuator's chunks, in order, into
+    one of up to about ``n`` samples."""
+
+    def __init__(self, n: int = 1000) -> None:
+        self.n = n
+        self._pending: dict[str, list[SampleColumns]] = {}
+        self._count: dict[str, int] = {}
+
+    def add(self, chunks: Iterable[SampleColumns]) -> list[SampleColumns]:
+        out = []
+        for c in chunks:
+            self._pending.setdefault(c.actuator, []).append(c)
+            k = self._count[c.actuator] = self._count.get(c.actuator, 0) + len(c)
+            if k >= self.n:
+                out.append(_join(self._pending.pop(c.actuator)))
+                del self._count[c.actuator]
+        return out
+
+    def drain(self) -> list[SampleColumns]:
+        out = [_join(parts) for parts in self._pending.values()]
+        self._pending, self._count = {}, {}
+        return out
+
+
+def _join(parts: list[SampleColumns]) -> SampleColumns:
+    if len(parts) == 1:
+        return parts[0]
+    a = parts[0]
+    return SampleColumns(a.actuator, np.concatenate([p.seq for p in parts]),
+                         np.concatenate([p.t_s for p in parts]),
+                         np.concatenate([p.values for p in parts]),
+                         np.concatenate([p.faulty for p in parts]), a.clock)
+
+
+def _node_of(arbitration_id: int) -> int | None:
+    base, node = arbitration_id & ~0x7F, arbitration_id & 0x7F
+    if base in BASE_IDS and NODE_MIN <= node <= NODE_MAX and arbitration_id <= 0x7FF:
+        return node
+    return None
+
+
+class CanDecoder:
+    """Frames of a bus or recording, any nodes, into samples (one assembler per node)."""
+
+    def __init__(self, nodes: Iterable[int] | None = None, drive_max_age_s: float = 0.05) -> None:
+        self.only = set(nodes) if nodes else None
+        self.drive_max_age_s = drive_max_age_s
+        self.assemblers: dict[int, SampleAssembler] = {}
+        self._rejects: Counter = Counter()
+        self.frames = 0
+
+    @property
+    def rejects(self) -> Counter:
+        total = Counter(self._rejects)
+        for a in self.assemblers.values():
+            total.update({k: v for k, v in a.rejects.items() if k != "other_node"})
+        return total
+
+    def feed(self, msg) -> list[Sample]:
+        self.frames += 1
+        # the assembler's order of frame checks: error, remote, FD, extended, then the id
+        for flag, reason in _FRAME_FLAGS:
+            if getattr(msg, flag):
+                self._rejects[reason] += 1
+                return []
+        node = _node_of(msg.arbitration_id)
+        if node is None:
+            self._rejects["unknown_id"] += 1
+            return []
+        if self.only is not None and node not in self.only:
+            self._rejects["other_node"] += 1
+            return []
+        a = self.assemblers.get(node)
+        if a is None:
+            a = self.assemblers[node] = SampleAssembler(node, self.drive_max_age_s)
+        return list(a.feed(msg))
+
+    def flush(self) -> list[Sample]:
+        out: list[Sample] = []
+        for a in self.assemblers.values():
+            out += a.flush()
+        return out
+
+
+class ZenohDecoder:
+    """Zenoh telemetry records into samples (actuator = machine/actuator of the key)."""
+
+    def __init__(self) -> None:
+        from hydrotwin.adapters.zenoh.telemetry import TelemetryDecoder
+
+        self.inner = TelemetryDecoder()
+        self.frames = 0
+
+    @property
+    def rejects(self) -> Counter:
+        return Counter(self.inner.rejected)
+
+    def feed(self, record) -> list[Sample]:
+        self.frames += 1
+        return self.inner.decode_record(record)
+
+    def feed_columns(self, record) -> list[SampleColumns]:
+        """``feed`` as columns (a batch message is decoded as a whole: see ``decode_columns``)."""
+        self.frames += 1
+        c = self.inner.decode_columns(record.key, record.payload)
+        return [] if c is None else [c]
+
+    def flush(self) -> list[Sample]:
+        return []
+
+
+class CanArrayDecoder:
+    """Vectorised decode of frame arrays of any nodes, fed in blocks cut anywhere, into columns
+    per node and the rejects: one ``can_block.BlockDecoder`` per node id seen so far."""
+
+    def __init__(self, nodes: Iterable[int] | None = None, drive_max_age_s: float = 0.05) -> None:
+        self.nodes = set(nodes) if nodes else None
+        self.drive_max_age_s = drive_max_age_s
+        self._decoders: dict[int, BlockDecoder] = {}
+
+    def feed(self, ids, data, dlc, ts, flags=None) -> tuple[list[SampleColumns], Counter]:
+        ids = np.asarray(ids, np.int64)
+        base = ids & ~0x7F
+        nid = ids & 0x7F
+        ours = np.isin(base, np.fromiter(BASE_IDS, np.int64)) & (nid >= NODE_MIN) & (ids <= 0x7FF)
+        for n in np.unique(nid[ours]).tolist():
+            if n not in self._decoders and (self.nodes is None or n in self.nodes):
+                self._decoders[n] = BlockDecoder(n, self.drive_max_age_s)
+        found = sorted(self._decoders)
+        rejects: Counter = Counter()
+        cols: list[SampleColumns] = []
+        for i, node in enumerate(found or [NODE_MIN]):
+            dec = self._decoders.get(node) or BlockDecoder(node, self.drive_max_age_s)
+            blk = dec.feed(ids, data, dlc, ts, flags)
+            for k, v in blk.rejects.items():
+                if k == "other_node" or (k in _FRAME_LEVEL and i > 0):
+                    continue
+                if not found and k not in _FRAME_LEVEL:  # NODE_MIN only stood in for the frame checks
+                    continue
+                rejects[k] += v
+            if found and len(blk):
+                cols.append(columns_from_block(blk))
+        if self.nodes:
+            plain = ours if flags is None else ours & (np.asarray(flags) == 0)  # flagged: counted above
+            rejects["other_node"] += int(np.count_nonzero(plain & ~np.isin(nid, found)))
+        return cols, rejects
+
+    def finish(self) -> tuple[list[SampleColumns], Counter]:
+        """The samples the node decoders still hold, and their rejects."""
+        rejects: Counter = Counter()
+        cols: list[SampleColumns] = []
+        for node in sorted(self._decoders):
+            blk = self._decoders[node].finish()
+            rejects.update(blk.rejects)
+            if len(blk):
+                cols.append(columns_from_block(blk))
+        return cols, rejects
+
+
+def can_array_columns(ids, data, dlc, ts, flags, nodes: Iterable[int] | None = None,
+                      drive_max_age_s: float = 0.05) -> tuple[list[SampleColumns], Counter]:
+    """Vectorised decode of frame arrays of any nodes into columns per node, and the rejects."""
+    dec = CanArrayDecoder(nodes, drive_max_age_s)
+    cols, rejects = dec.feed(ids, data, dlc, ts, flags)
+    tail, more = dec.finish()
+    rejects.update(more)
+    return concat_by_actuator(cols + tail), rejects
+
+
+def concat_by_actuator(cols: list[SampleColumns]) -> list[SampleColumns]:
+    """One ``SampleColumns`` per actuator (in order of first appearance), parts joined in order."""
+    parts: dict[str, list[SampleColumns]] = {}
+    for c in cols:
+        parts.setdefault(c.actuator, []).append(c)
+    return [_join(ps) for ps in parts.values()]
+
+
+def iter_chunks(records: Iterator, n: int) -> Iterator[list]:
+    """Lists of up to ``n`` records."""
+    chunk: list = []
+    for r in records:
+        chunk.append(r)
+        if len(chunk) >= n:
+            yield chunk
+            chunk = []
+    if chunk:
+        yield chunk

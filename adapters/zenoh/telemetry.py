@@ -1,0 +1,610 @@
+"""Zenoh telemetry: the JSON wire contract, its decoder (with reject counters), source and sink.
+
+Key: ``hydraulics/<machine>/<actuator>/telemetry``. Payload: one UTF-8 JSON object per sample,
+or a JSON array of such objects (a batch, for fleets)::
+
+    {"seq": 17, "t": 12.345, "p_pump_bar": 151.2, "p_cyl_bar": 148.9, "p_tank_bar": 1.1,
+     "x_mm": 212.5, "q_pump_lpm": 45.1, "valve_pct": 100.0, "t_oil_c": 40.2,
+     "n_rpm": 1500.0, "tq_nm": 87.3}
+
+``seq`` (integer, 0 <= seq < 2**64) and ``t`` (sender time, s) are required. A sensor field that
+is missing or null is a dropout of that sensor (NaN in the Sample). A sensor value outside
+``SENSOR_RANGES`` is a dropout AND sets that sensor's bit in ``Sample.fault``. An optional
+integer ``fault`` carries the sender's own fault bits (``hydrotwin.twin.sample.SENSOR_BITS``).
+
+The decoder never raises on bad input. It counts in ``rejected`` (a Counter) every message or
+sample it drops, by reason (``REJECT_REASONS``), and in ``flagged`` what it accepted but noted:
+``unknown_key`` (an unknown field is IGNORED, the sample kept, so senders may add fields) and
+``out_of_range`` (per sensor value turned into a dropout). Message-level reasons (size, UTF-8,
+JSON syntax, NaN, huge numbers, nesting, top-level shape) count once per message; sample-level
+reasons count once per object, so one bad object in a batch does not drop the others.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections import Counter
+from collections.abc import Iterable, Iterator
+from itertools import chain
+from dataclasses import dataclass
+
+import numpy as np
+
+from hydrotwin.twin.sample import SENSOR_BITS, SENSORS, Sample, SampleColumns, columns_from_samples, fault_bits
+from hydrotwin.twin.units import M3S_PER_LPM, PA_PER_BAR, RAD_S_PER_RPM
+
+from hydrotwin.adapters.errors import UserError
+from hydrotwin.adapters.recording_base import ZenohRecord
+from hydrotwin.adapters.zenoh.session import SessionOptions, open_session, release
+
+TELEMETRY_KEY_TEMPLATE = "hydraulics/{machine}/{actuator}/telemetry"
+TELEMETRY_SUBSCRIPTION = "hydraulics/*/*/telemetry"
+STATE_KEY_TEMPLATE = "hydraulics/{machine}/{actuator}/twin/state"
+ALARM_KEY_TEMPLATE = "hydraulics/{machine}/{actuator}/twin/alarm"
+
+MAX_PAYLOAD_BYTES = 4 * 1024 * 1024  # a batch of ~15 000 samples; bigger is rejected unparsed
+MAX_BATCH = 20_000
+SINK_BATCH = 10_000  # samples per published array (~2 MB, under MAX_PAYLOAD_BYTES)
+MAX_INT_DIGITS = 20  # longer integer literals are "huge_number" (Python refuses > 4300 anyway)
+
+
+@dataclass(frozen=True, slots=True)
+class Field:
+    """One wire field: its JSON name, the Sample attribute, edge->SI factor, resolution sent."""
+
+    wire: str
+    attr: str
+    to_si: float
+    resolution: float  # at the edge unit; the encoder rounds to this
+    lo: float  # plausible physical range at the edge unit (inclusive)
+    hi: float
+
+
+# Wire order follows hydrotwin.twin.sample.SENSORS.
+FIELDS: tuple[Field, ...] = (
+    Field("p_pump_bar", "p_pump_pa", PA_PER_BAR, 1e-3, -1.0, 1000.0),  # < -1 bar g is below vacuum
+    Field("p_cyl_bar", "p_cyl_pa", PA_PER_BAR, 1e-3, -1.0, 1000.0),
+    Field("p_tank_bar", "p_tank_pa", PA_PER_BAR, 1e-3, -1.0, 1000.0),
+    Field("x_mm", "x_m", 1e-3, 1e-3, -100.0, 10_000.0),
+    Field("q_pump_lpm", "q_pump_m3_per_s", M3S_PER_LPM, 1e-3, -1000.0, 10_000.0),
+    Field("valve_pct", "valve_cmd", 0.01, 1e-2, -100.0, 100.0),
+    Field("t_oil_c", "t_oil_c", 1.0, 1e-2, -60.0, 200.0),
+    Field("n_rpm", "n_shaft_rad_per_s", RAD_S_PER_RPM, 1e-2, -20_000.0, 20_000.0),
+    Field("tq_nm", "tq_shaft_nm", 1.0, 1e-2, -100_000.0, 100_000.0),
+)
+assert tuple(f.attr for f in FIELDS) == SENSORS
+SENSOR_RANGES: dict[str, tuple[float, float]] = {f.wire: (f.lo, f.hi) for f in FIELDS}
+T_RESOLUTION_S = 1e-6
+KNOWN_KEYS = frozenset({"seq", "t", "fault", *(f.wire for f in FIELDS)})
+ALL_FAULT_BITS = (1 << len(SENSORS)) - 1
+
+REJECT_REASONS = (
+    "too_large",        # payload over max_bytes: rejected before parsing
+    "not_utf8",         # payload is not UTF-8
+    "invalid_json",     # JSON syntax error (includes an empty payload)
+    "nan_or_infinity",  # NaN / Infinity / -Infinity literals (not JSON, Python would accept them)
+    "huge_number",      # a number literal that overflows a float, or an integer over 20 digits
+    "too_deep",         # nesting too deep to parse
+    "duplicate_key",    # the same key twice in one object
+    "not_object",       # top level (or a batch element) is not a JSON object
+    "empty_batch",      # an empty array
+    "batch_too_long",   # an array with more than max_batch elements
+    "missing_seq",      # no "seq" (or null)
+    "missing_t",        # no "t" (or null)
+    "wrong_type",       # a field of the wrong JSON type (e.g. a string, a bool, a float seq)
+    "bad_seq",          # seq negative or >= 2**64
+    "bad_t",            # |t| > 1e12 s
+    "bad_fault",        # fault not an integer in [0, 2**9)
+    "bad_key",          # the Zenoh key is not hydraulics/<machine>/<actuator>/telemetry
+)
+
+
+class _Reject(Exception):
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.detail = detail
+
+
+def _no_constant(name: str):
+    raise _Reject("nan_or_infinity", name)
+
+
+def _float(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v):
+        raise _Reject("huge_number", text[:40])
+    return v
+
+
+def _int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise _Reject("huge_number", text[:40] + "...")
+    return int(text)
+
+
+def _pairs(pairs: list[tuple[str, object]]) -> dict:
+    d = dict(pairs)
+    if len(d) != len(pairs):
+        seen: set[str] = set()
+        dup = next(k for k, _ in pairs if k in seen or seen.add(k))
+        raise _Reject("duplicate_key", dup)
+    return d
+
+
+# no per-number hooks (half the parse time): decode_columns checks their cases afterwards
+_LOOSE = json.JSONDecoder(parse_constant=_no_constant)
+_DECODER = json.JSONDecoder(parse_float=_float, parse_int=_int, parse_constant=_no_constant,
+                            object_pairs_hook=_pairs)
+
+
+# the fast path's row layout and per-sensor constants (from FIELDS, in SENSORS order)
+_ROW_KEYS = ("seq", "t", "fault", *(f.wire for f in FIELDS))
+assert frozenset(_ROW_KEYS) == KNOWN_KEYS
+_ROW_TYPES = frozenset({int, float, type(None)})
+_LO = np.array([f.lo for f in FIELDS])
+_HI = np.array([f.hi for f in FIELDS])
+_TO_SI = np.array([f.to_si for f in FIELDS])
+
+
+def actuator_from_key(key: str) -> str | None:
+    """``hydraulics/m1/boom/telemetry`` -> ``m1/boom``; None if the key has another shape."""
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != "hydraulics" or parts[3] != "telemetry":
+        return None
+    if not parts[1] or not parts[2] or any(c in key for c in "*$#?"):
+        return None
+    return f"{parts[1]}/{parts[2]}"
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+class TelemetryDecoder:
+    """Bytes from a telemetry key -> Samples (SI); counts rejects, never raises on bad input."""
+
+    def __init__(self, *, max_bytes: int = MAX_PAYLOAD_BYTES, max_batch: int = MAX_BATCH,
+                 ranges: dict[str, tuple[float, float]] | None = None) -> None:
+        self.max_bytes = max_bytes
+        self.max_batch = max_batch
+        self.ranges = dict(SENSOR_RANGES if ranges is None else ranges)
+        self.rejected: Counter[str] = Counter()
+        self.flagged: Counter[str] = Counter()
+        self.messages = 0
+        self.accepted = 0
+        self.last_reject: str | None = None  # one line: key, reason, detail
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
+
+    def _reject(self, key: str, reason: str, detail: str = "", where: str = "") -> None:
+        self.rejected[reason] += 1
+        self.last_reject = f"{key}{where}: {reason}" + (f" ({detail})" if detail else "")
+
+    def decode(self, key: str, payload: bytes | bytearray | memoryview | str) -> list[Sample]:
+        """Decode one message; returns the accepted Samples (possibly none)."""
+        parsed = self._parse(key, payload)
+        return [] if parsed is None else self._samples(key, *parsed)
+
+    def decode_columns(self, key: str, payload: bytes | bytearray | memoryview | str) -> SampleColumns | None:
+        """``decode`` as columns (None if nothing was accepted): the same samples and counts.
+
+        A message of well-formed objects (known keys only; numbers or null; seq an int in
+        [0, 2**63); t within 1e12 s; fault an int of the sensor bits) is checked and converted
+        as a whole with numpy; any other message goes through ``decode``'s per-object path, so
+        every reject keeps its reason and one bad object still drops only itself.
+        """
+        fast = self._fast_parse(key, payload)
+        if fast is not None:
+            cols = self._fast_columns(*fast)
+            if cols is not None:
+                self.messages += 1
+                return cols
+        parsed = self._parse(key, payload)
+        if parsed is None:
+            return None
+        samples = self._samples(key, *parsed)
+        return columns_from_samples(parsed[0], samples) if samples else None
+
+    def _fast_parse(self, key: str, payload) -> tuple[str, object, str] | None:
+        """(actuator, parsed, text) by the plain C parser, or None to take the strict path."""
+        actuator = actuator_from_key(key)
+        # the size check is the strict path's (a str's UTF-8 may be up to 4 bytes a character)
+        if actuator is None or len(payload) > self.max_bytes // 4:
+            return None
+        try:
+            text = payload if isinstance(payload, str) else bytes(payload).decode("utf-8")
+            obj = _LOOSE.decode(text)
+        except (ValueError, RecursionError, _Reject):
+            return None
+        if isinstance(obj, list) and not 0 < len(obj) <= self.max_batch:
+            return None
+        return actuator, obj, text
+
+    def _fast_columns(self, actuator: str, obj, text: str) -> SampleColumns | None:
+        """The whole message at once, or None where any part needs the per-object path."""
+        items = obj if isinstance(obj, list) else [obj]
+        if not all(type(it) is dict and KNOWN_KEYS.issuperset(it) for it in items):
+            return None
+        # parsed without the strict hooks: a key given twice leaves fewer keys than key tokens.
+        # Every key token has its colon, and colons elsewhere (in strings) only add to the count
+        if text.count(":") != sum(map(len, items)):
+            return None
+        rows = [tuple(map(it.get, _ROW_KEYS)) for it in items]
+        cols = list(zip(*rows))
+        if not _ROW_TYPES.issuperset(set(map(type, chain.from_iterable(rows)))):
+            return None  # a string, bool, list or object somewhere
+        if set(map(type, cols[0])) != {int} or None in cols[1] or float in set(map(type, cols[2])):
+            return None  # seq not an int, t missing, fault not an int
+        try:
+            seq = np.array(cols[0], dtype=np.int64)
+            raw = np.array(rows, dtype=float)  # null -> NaN; an int past float's range raises
+        except OverflowError:
+            return None
+        t, fault_f, raw = raw[:, 1], raw[:, 2], raw[:, 3:]
+        fault = np.where(np.isnan(fault_f), 0, fault_f).astype(np.int64)
+        # what the strict hooks would reject (literals past float, ints of over 20 digits) is far
+        # out of every range: anything that large goes down the strict path
+        if ((seq < 0).any() or not (np.abs(t) <= 1e12).all() or ((fault < 0) | (fault > ALL_FAULT_BITS)).any()
+                or (np.abs(raw) >= 1e20).any()):
+            return None
+        missing = np.isnan(raw)
+        out_of_range = (raw < _LO) | (raw > _HI)  # False where NaN
+        bits = fault_bits(fault)
+        n_out = int(out_of_range.sum())
+        if n_out:
+            self.flagged["out_of_range"] += n_out
+        bad = bits | missing | out_of_range  # Sample.fault's bits: sender's, dropouts, range
+        self.accepted += len(rows)
+        return SampleColumns(actuator, seq, t, np.where(bad, np.nan, raw * _TO_SI), bad, "sender")
+
+    def _parse(self, key: str, payload) -> tuple[str, object] | None:
+        """Message-level checks and the JSON parse: (actuator, object or array) or None."""
+        self.messages += 1
+        actuator = actuator_from_key(key)
+        if actuator is None:
+            self._reject(key, "bad_key")
+            return None
+        if isinstance(payload, str):
+            size = len(payload.encode("utf-8", "surrogatepass"))
+            text = payload
+        else:
+            size = len(payload)
+            text = None
+        if size > self.max_bytes:
+            self._reject(key, "too_large", f"{size} bytes > {self.max_bytes}")
+            return None
+        if text is None:
+            try:
+                text = bytes(payload).decode("utf-8")
+            except UnicodeDecodeError as exc:
+                self._reject(key, "not_utf8", f"byte {exc.start}")
+                return None
+        try:
+            obj = _DECODER.decode(text)
+        except _Reject as exc:
+            self._reject(key, exc.reason, exc.detail)
+            return None
+        except json.JSONDecodeError as exc:
+            self._reject(key, "invalid_json", f"line {exc.lineno} col {exc.colno}: {exc.msg}")
+            return None
+        except RecursionError:
+            self._reject(key, "too_deep")
+            return None
+        except (ValueError, TypeError) as exc:  # e.g. int() limits
+            self._reject(key, "huge_number" if "digit" in str(exc) else "invalid_json",
+                         str(exc)[:80])
+            return None
+        if isinstance(obj, list):
+            if not obj:
+                self._reject(key, "empty_batch")
+                return None
+            if len(obj) > self.max_batch:
+                self._reject(key, "batch_too_long", f"{len(obj)} > {self.max_batch}")
+                return None
+        return actuator, obj
+
+    def _samples(self, key: str, actuator: str, obj) -> list[Sample]:
+        items = obj if isinstance(obj, list) else [obj]
+        out: list[Sample] = []
+        for i, item in enumerate(items):
+            where = f"[{i}]" if isinstance(obj, list) else ""
+            try:
+                out.append(self._sample(item, actuator))
+            except _Reject as exc:
+                self._reject(key, exc.reason, exc.detail, where)
+        self.accepted += len(out)
+        return out
+
+    def decode_record(self, record: ZenohRecord) -> list[Sample]:
+        return self.decode(record.key, record.payload)
+
+    def _sample(self, item, actuator: str) -> Sample:
+        if not isinstance(item, dict):
+            raise _Reject("not_object", type(item).__name__)
+        seq = item.get("seq")
+        t = item.get("t")
+        if seq is None:
+            raise _Reject("missing_seq")
+        if t is None:
+            raise _Reject("missing_t")
+        if not isinstance(seq, int) or isinstance(seq, bool):
+            raise _Reject("wrong_type", f"seq is {type(seq).__name__}")
+        if not 0 <= seq < 2**64:
+            raise _Reject("bad_seq", str(seq)[:30])
+        if not _is_num(t):
+            raise _Reject("wrong_type", f"t is {type(t).__name__}")
+        if not abs(t) <= 1e12:
+            raise _Reject("bad_t", str(t)[:30])
+        fault = item.get("fault", 0)
+        if fault is None:
+            fault = 0
+        if not isinstance(fault, int) or isinstance(fault, bool):
+            raise _Reject("wrong_type", f"fault is {type(fault).__name__}")
+        if not 0 <= fault <= ALL_FAULT_BITS:
+            raise _Reject("bad_fault", str(fault)[:30])
+        s = Sample(t_s=float(t), seq=seq, actuator=actuator)
+        for f in FIELDS:
+            v = item.get(f.wire)
+            if v is None:  # a missing or null field is a dropout of that sensor (the contract)
+                fault |= SENSOR_BITS[f.attr]
+                continue
+            if not _is_num(v):
+                raise _Reject("wrong_type", f"{f.wire} is {type(v).__name__}")
+            lo, hi = self.ranges[f.wire]
+            if not lo <= v <= hi:
+                self.flagged["out_of_range"] += 1
+                fault |= SENSOR_BITS[f.attr]
+                continue
+            setattr(s, f.attr, float(v) * f.to_si)
+        for k in item:
+            if k not in KNOWN_KEYS:
+                self.flagged["unknown_key"] += 1
+        # a sensor the sender flagged faulty gives no value either
+        for f in FIELDS:
+            if fault & SENSOR_BITS[f.attr]:
+                setattr(s, f.attr, math.nan)
+        s.fault = fault
+        return s
+
+    def summary(self) -> str:
+        """One line for logs: messages, accepted samples, rejects by reason."""
+        rej = ", ".join(f"{r}={n}" for r, n in sorted(self.rejected.items())) or "none"
+        flg = ", ".join(f"{r}={n}" for r, n in sorted(self.flagged.items()))
+        return (f"{self.messages} messages, {self.accepted} samples accepted, rejected: {rej}"
+                + (f"; flagged: {flg}" if flg else ""))
+
+
+# ---------------------------------------------------------------- encoding
+
+
+def _round(v: float, res: float) -> float:
+    r = round(v / res) * res
+    # keep the text short: as many decimals as the resolution has
+    decimals = max(0, -math.floor(math.log10(res) + 1e-9))
+    return round(r, decimals)
+
+
+def sample_to_obj(s: Sample) -> dict:
+    """A Sample as its wire object (edge units, rounded to each field's resolution)."""
+    obj: dict = {"seq": int(s.seq), "t": _round(s.t_s, T_RESOLUTION_S)}
+    for f in FIELDS:
+        v = getattr(s, f.attr)
+        obj[f.wire] = None if (v is None or not math.isfinite(v)) else _round(v / f.to_si, f.resolution)
+    if s.fault:
+        obj["fault"] = int(s.fault)
+    return obj
+
+
+def encode_samples(samples: Sample | Iterable[Sample]) -> bytes:
+    """One Sample -> a JSON object; an iterable -> a JSON array (a batch)."""
+    if isinstance(samples, Sample):
+        body = sample_to_obj(samples)
+    else:
+        body = [sample_to_obj(s) for s in samples]
+    return json.dumps(body, separators=(",", ":"), allow_nan=False).encode("utf-8")
+
+
+def split_actuator(actuator: str, default_machine: str = "bench") -> tuple[str, str]:
+    """``"m1/boom"`` -> ("m1", "boom"); ``"node3"`` -> (default_machine, "node3")."""
+    machine, sep, name = actuator.partition("/")
+    if not sep:
+        return default_machine, actuator or "actuator"
+    return machine, name
+
+
+def telemetry_key(actuator: str, template: str = TELEMETRY_KEY_TEMPLATE,
+                  default_machine: str = "bench") -> str:
+    machine, name = split_actuator(actuator, default_machine)
+    return template.format(machine=machine, actuator=name)
+
+
+def _jsonable(obj):
+    """NaN/Infinity -> null, tuples -> lists, dataclasses left to the caller."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if hasattr(obj, "item") and callable(obj.item):  # numpy scalars
+        return _jsonable(obj.item())
+    return obj
+
+
+def json_bytes(obj) -> bytes:
+    """Strict JSON (NaN/Infinity become null) as UTF-8 bytes."""
+    return json.dumps(_jsonable(obj), separators=(",", ":"), allow_nan=False).encode("utf-8")
+
+
+def publish_json(session, key: str, obj) -> None:
+    """Put ``obj`` as strict JSON on ``key`` (for twin/state, twin/alarm and the like)."""
+    session.put(key, json_bytes(obj), encoding="application/json")
+
+
+# ---------------------------------------------------------------- source and sink
+
+
+class ZenohTelemetrySource:
+    """Raw telemetry records from Zenoh: iterate ``ZenohRecord(rt, key, payload)``.
+
+    Opens its own session from ``options`` (or uses ``session`` if given, and then does not
+    close it). Samples queue in a FIFO channel of ``capacity``; iteration polls it with short
+    sleeps and ends after ``close()``, after ``duration_s`` or after ``idle_s`` without data.
+    """
+
+    def __init__(self, options: SessionOptions | None = None,
+                 key_expr: str = TELEMETRY_SUBSCRIPTION, *, capacity: int = 65536,
+                 session=None, duration_s: float | None = None,
+                 idle_s: float | None = None) -> None:
+        import zenoh
+
+        self.key_expr = key_expr
+        self.duration_s = duration_s
+        self.idle_s = idle_s
+        self._own = session is None
+        self._session = open_session(options) if session is None else session
+        try:
+            self._sub = self._session.declare_subscriber(
+                key_expr, zenoh.handlers.FifoChannel(capacity))
+        except Exception as exc:
+            self.close()
+            raise UserError(f"cannot subscribe to {key_expr!r}: {' '.join(str(exc).split())}") from None
+        self._closed = False
+        self.received = 0
+
+    @property
+    def session(self):
+        return self._session
+
+    def recv(self, timeout_s: float | None = None) -> ZenohRecord | None:
+        """The next record, or None after ``timeout_s`` (None: wait until closed)."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        pause = 0.0005
+        while not self._closed:
+            zs = self._sub.try_recv()
+            if zs is not None:
+                self.received += 1
+                return ZenohRecord(time.time(), str(zs.key_expr), zs.payload.to_bytes())
+            if deadline is not None and time.monotonic() >= deadline:
+                return None
+            time.sleep(pause)
+            pause = min(pause * 2, 0.005)
+        return None
+
+    def __iter__(self) -> Iterator[ZenohRecord]:
+        start = last = time.monotonic()
+        while not self._closed:
+            now = time.monotonic()
+            if self.duration_s is not None and now - start >= self.duration_s:
+                return
+            if self.idle_s is not None and now - last >= self.idle_s:
+                return
+            rec = self.recv(0.05)
+            if rec is not None:
+                last = time.monotonic()
+                yield rec
+
+    def close(self) -> None:
+        self._closed = True
+        release(getattr(self, "_sub", None), session=self._session if self._own else None)
+        self._sub = None
+        if self._own:
+            self._session = None
+
+    def __enter__(self) -> ZenohTelemetrySource:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class ZenohTelemetrySink:
+    """Publish Samples as telemetry JSON: ``send(sample)`` one object, ``send_batch`` arrays.
+
+    The key comes from ``key_template`` with ``{machine}`` and ``{actuator}`` taken from
+    ``Sample.actuator`` ("machine/actuator"; a bare "node3" uses ``default_machine``).
+    """
+
+    def __init__(self, options: SessionOptions | None = None,
+                 key_template: str = TELEMETRY_KEY_TEMPLATE, *, session=None,
+                 default_machine: str = "bench") -> None:
+        self.key_template = key_template
+        self.default_machine = default_machine
+        self._own = session is None
+        self._session = open_session(options) if session is None else session
+        self._pubs: dict[str, object] = {}
+        self.sent_messages = 0
+        self.sent_samples = 0
+
+    @property
+    def session(self):
+        return self._session
+
+    def key_for(self, actuator: str) -> str:
+        return telemetry_key(actuator, self.key_template, self.default_machine)
+
+    def _publisher(self, key: str):
+        pub = self._pubs.get(key)
+        if pub is None:
+            import zenoh
+
+            try:
+                pub = self._session.declare_publisher(
+                    key, encoding=zenoh.Encoding("application/json"),
+                    congestion_control=zenoh.CongestionControl.BLOCK)
+            except Exception as exc:
+                raise UserError(f"cannot publish on {key!r}: {' '.join(str(exc).split())}") from None
+            self._pubs[key] = pub
+        return pub
+
+    def wait_matching(self, actuator: str = "", timeout_s: float = 5.0, *, key: str = "") -> bool:
+        """Wait until some subscriber matches the key of ``actuator`` (or ``key``); False on
+        timeout. Publishing before that loses the samples (Zenoh keeps no history)."""
+        pub = self._publisher(key or self.key_for(actuator))
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                if pub.matching_status:
+                    return True
+            except Exception:
+                return False
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+
+    def put_raw(self, key: str, payload: bytes) -> None:
+        """Publish bytes as they are (replay of recorded payloads)."""
+        self._publisher(key).put(payload)
+        self.sent_messages += 1
+
+    def send(self, sample: Sample) -> None:
+        self.put_raw(self.key_for(sample.actuator), encode_samples(sample))
+        self.sent_samples += 1
+
+    def send_batch(self, samples: Iterable[Sample]) -> None:
+        """One JSON array per key (samples grouped by actuator, order kept)."""
+        groups: dict[str, list[Sample]] = {}
+        for s in samples:
+            groups.setdefault(self.key_for(s.actuator), []).append(s)
+        for key, group in groups.items():
+            for i in range(0, len(group), SINK_BATCH):
+                chunk = group[i:i + SINK_BATCH]
+                self.put_raw(key, encode_samples(chunk))
+                self.sent_samples += len(chunk)
+
+    def close(self) -> None:
+        release(*self._pubs.values(), session=self._session if self._own else None)
+        self._pubs.clear()
+        if self._own:
+            self._session = None
+
+    def __enter__(self) -> ZenohTelemetrySink:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

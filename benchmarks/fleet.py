@@ -1,0 +1,276 @@
+"""Benchmark 3: one twin worker fed over Zenoh by many actuators, then two behind a router.
+
+    python -m benchmarks.fleet [--quick] [--actuators N] [--duration S]
+
+Topology (all loopback, scouting off): ``benchmarks/zenoh_router.py`` (the Python package's router
+mode on tcp/127.0.0.1:PORT); workers ``hydrotwin serve --zenoh-mode client --zenoh-connect
+ROUTER --from zenoh:hydraulics/site-a/**/telemetry --to zenoh:hydraulics/**`` (worker B:
+site-b), each pinned to its own core with ``taskset`` where present; one publisher process
+(``python -m benchmarks.fleet publish``) putting every actuator's samples in batches of 20 at
+1 kHz real time. The publisher replays one ``hydrotwin bench --batch 20`` recording (nominal,
+made once) on every actuator's key: one light process instead of N benches, so the two cores
+go to the twins, not to N plant simulations.
+
+Figures: (1) one worker, N actuators (default 20) in real time: every message received,
+every sample estimated, the state of every actuator kept up (its ``t`` within 0.5 s of the
+newest sample published at the end), CPU of the worker under one core; (2) two workers with
+N each (site-a, site-b): the real-time throughput (actuator-seconds estimated per second of
+wall time) over that of (1): target >= 1.8x.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from benchmarks import common as C
+
+ROUTER = [C.PY, str(C.ROOT / "benchmarks" / "zenoh_router.py")]
+
+
+def template(duration_s: float) -> Path:
+    """A bench recording of one actuator, 20 samples per message (cached)."""
+    p = C.cache_dir() / f"fleet_template_{duration_s:g}s.jsonl"
+    if not p.exists():
+        C.run(C.HYDROTWIN + ["bench", "--fast", "--to", str(p), "--batch", "20", "--duration",
+                             f"{duration_s:g}", "--actuator", "site-a/template", "--overwrite",
+                             "--start-time", str(C.START_TIME)])
+    return p
+
+
+def load_payloads(path: Path) -> list[bytes]:
+    out = []
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            d = json.loads(line)
+            if "payload" in d:
+                out.append(d["payload"].encode())
+    return out
+
+
+def publish_main(argv: list[str]) -> int:
+    """``publish ENDPOINT TEMPLATE DURATION KEY...``: put the template's messages on every key,
+    one message per key every 20 ms of wall time; prints a JSON line of what was sent."""
+    import signal
+
+    from hydrotwin.adapters.zenoh.session import SessionOptions, open_session
+
+    ep, tpl, dur, keys = argv[0], Path(argv[1]), float(argv[2]), argv[3:]
+    payloads = load_payloads(tpl)
+    n_msgs = min(len(payloads), int(round(dur / 0.02)))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    sent = 0
+    late = []
+    with open_session(SessionOptions(mode="client", connect=(ep,))) as s:
+        pubs = [s.declare_publisher(k) for k in keys]
+        deadline = time.monotonic() + 30.0  # every key matched by a worker's subscriber
+        while time.monotonic() < deadline:
+            if all(getattr(p.matching_status, "matching", False) for p in pubs):
+                break
+            time.sleep(0.05)
+        time.sleep(0.5)
+        t0 = time.perf_counter()
+        w0 = time.time()
+        for i in range(n_msgs):
+            if stop.is_set():
+                break
+            due = t0 + i * 0.02
+            d = due - time.perf_counter()
+            if d > 0:
+                time.sleep(d)
+            late.append(time.perf_counter() - due)
+            for p in pubs:
+                p.put(payloads[i])
+            sent += len(pubs)
+        w1 = time.time()
+        time.sleep(0.5)
+        for p in pubs:
+            p.undeclare()
+    late.sort()
+    print(json.dumps({"sent": sent, "messages_per_key": n_msgs if not stop.is_set() else None,
+                      "keys": len(keys), "wall_start": w0, "wall_end": w1,
+                      "sim_s_per_key": n_msgs * 0.02,
+                      "lateness_p99_ms": 1e3 * late[int(0.99 * (len(late) - 1))] if late else None}),
+          flush=True)
+    return 0
+
+
+class StateWatch:
+    """Every state message seen (arrival wall time, actuator, t) on one client session."""
+
+    def __init__(self, ep: str) -> None:
+        from hydrotwin.adapters.zenoh.session import SessionOptions, open_session
+
+        self.states: list[tuple[float, str, float]] = []
+        self.s = open_session(SessionOptions(mode="client", connect=(ep,))).__enter__()
+        self.sub = self.s.declare_subscriber("hydraulics/**/twin/state", self._on)
+
+    def _on(self, sample) -> None:
+        try:
+            d = json.loads(bytes(sample.payload.to_bytes()))
+            self.states.append((time.time(), d["actuator"], float(d["t"])))
+        except (ValueError, KeyError, TypeError):
+            pass
+
+    def get(self, expr: str, timeout_s: float = 5.0) -> dict[str, dict]:
+        out = {}
+        for r in self.s.get(expr, timeout=timeout_s):
+            if r.ok is not None:
+                d = json.loads(bytes(r.ok.payload.to_bytes()))
+                out[str(r.ok.key_expr)] = d
+        return out
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.s.close()
+
+
+def start_router() -> tuple[C.Child, str]:
+    port = C.free_port()
+    r = C.Child(ROUTER + [str(port)])
+    from benchmarks.live_latency import wait_listening
+
+    if not wait_listening(port, 20):
+        raise RuntimeError(f"router did not start: {r.output()[1][-500:]}")
+    return r, f"tcp/127.0.0.1:{port}"
+
+
+def worker_cmd(ep: str, site: str, summary: Path, core: int | None) -> list[str]:
+    cmd = C.HYDROTWIN + ["serve", "--zenoh-mode", "client", "--zenoh-connect", ep,
+                         "--from", f"zenoh:hydraulics/{site}/**/telemetry",
+                         "--to", "zenoh:hydraulics/**", "--summary", str(summary), "--quiet"]
+    if core is not None and shutil.which("taskset") and (C.machine()["cores"] or 1) > core:
+        cmd = ["taskset", "-c", str(core)] + cmd
+    return cmd
+
+
+def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = True) -> dict:
+    """Router, one worker per site, one publisher for all keys; returns per-worker figures."""
+    tpl = template(max(duration_s, 10.0))
+    router, ep = start_router()
+    watch = None
+    workers = []
+    with tempfile.TemporaryDirectory(prefix="ht-fleet-") as tmp:
+        try:
+            for i, site in enumerate(sites):
+                summ = Path(tmp) / f"{site}.json"
+                workers.append((site, summ, C.Child(worker_cmd(ep, site, summ, i if pin else None))))
+            watch = StateWatch(ep)
+            time.sleep(4.0)  # workers import and subscribe
+            keys = [f"hydraulics/{site}/a{j:02d}/telemetry" for site in sites for j in range(n_per_site)]
+            load = C.loadavg()
+            cpu0 = {site: w.cpu_s() for site, _, w in workers}
+            w0 = time.perf_counter()
+            pub = C.Child([C.PY, "-m", "benchmarks.fleet", "publish", ep, str(tpl), f"{duration_s:g}"] + keys)
+            pr = pub.wait(timeout=duration_s + 60)
+            w1 = time.perf_counter()
+            cpu1 = {site: w.cpu_s() for site, _, w in workers}
+            pubd = json.loads(pr.stdout.strip().splitlines()[-1])
+            time.sleep(0.3)
+            snapshot = list(watch.states)
+            answers = watch.get("hydraulics/**/twin/state")
+            time.sleep(1.0)
+            for _, _, w in workers:
+                w.stop()
+            runs = {site: w.wait(timeout=120) for site, _, w in workers}
+            summaries = {}
+            for site, summ, _ in workers:  # a worker killed at the timeout writes none
+                summaries[site] = json.loads(summ.read_text()) if summ.exists() else {
+                    "error": f"no summary (rc {runs[site].rc}): {runs[site].stderr.strip()[-300:]}"}
+        finally:
+            if watch is not None:
+                watch.close()
+            for _, _, w in workers:
+                w.stop()
+            router.stop()
+            router.wait(timeout=10)
+    # keeping up: each actuator's newest state t at the end of publishing vs the newest sample
+    t_first = {}
+    last = {}
+    for arr, act, t in snapshot:
+        t_first.setdefault(act, t)
+        if arr <= pubd["wall_end"] + 0.25:
+            last[act] = max(last.get(act, t), t)
+    sim_pub = pubd["sim_s_per_key"]
+    expected = {k.split("/")[1] + "/" + k.split("/")[2] for k in keys}
+    lags = {a: (C.START_TIME + sim_pub) - last.get(a, C.START_TIME) for a in expected}
+    done_s = sum(min(sim_pub, last.get(a, C.START_TIME) - C.START_TIME) for a in expected)
+    per_site = {}
+    for site, _, _ in workers:
+        s = summaries[site]
+        acts = s.get("actuators", {})
+        per_site[site] = {
+            "received": s.get("received"), "samples": s.get("samples"), "rejected": s.get("rejected"),
+            "actuators": len(acts), "cpu_frac": (cpu1[site] - cpu0[site]) / (w1 - w0),
+            "rc": runs[site].rc, "error": s.get("error"),
+            "stop_s": runs[site].wall_s,
+        }
+    sent = pubd["sent"]
+    received = sum(p["received"] or 0 for p in per_site.values())
+    samples = sum(p["samples"] or 0 for p in per_site.values())
+    estimated = sorted(a for s in summaries.values() for a in s.get("actuators", {}))
+    return {
+        "sites": sites, "actuators_per_site": n_per_site, "duration_s": duration_s,
+        "published": pubd, "sent": sent, "received": received,
+        "samples": samples, "samples_expected": sent * 20,
+        "dropped": sent - received,
+        "queue_full": sum((p["rejected"] or {}).get("queue_full", 0) for p in per_site.values()),
+        "estimated_once": len(estimated) == len(set(estimated)) and set(estimated) == expected,
+        "query_answers": len(answers),
+        "lag_s_max": max(lags.values()) if lags else None,
+        "lag_s_median": C.median(lags.values()),
+        "kept_up": all(v <= 0.5 for v in lags.values()),
+        "throughput_act_s_per_s": done_s / (pubd["wall_end"] - pubd["wall_start"]),
+        "workers": per_site, "loadavg": load,
+        "commands": {"router": " ".join(ROUTER + ["PORT"]),
+                     "worker": " ".join(worker_cmd("tcp/127.0.0.1:PORT", "SITE", Path("S.json"), 0)),
+                     "publisher": f"python -m benchmarks.fleet publish ENDPOINT {tpl} {duration_s:g} KEYS..."},
+    }
+
+
+def main(argv=None) -> dict:
+    ap = C.argparser(__doc__.splitlines()[0])
+    ap.add_argument("--actuators", type=int)
+    ap.add_argument("--duration", type=float)
+    ap.add_argument("--runs", type=int)
+    a = ap.parse_args(argv)
+    quick = a.quick
+    n = a.actuators or (4 if quick else 20)
+    dur = a.duration or (8.0 if quick else 60.0)
+    runs = a.runs or (1 if quick else 3)
+    one = [fleet_run(["site-a"], n, dur) for _ in range(runs)]
+    two = [fleet_run(["site-a", "site-b"], n, dur) for _ in range(runs)]
+    thr1 = C.median(r["throughput_act_s_per_s"] for r in one)
+    thr2 = C.median(r["throughput_act_s_per_s"] for r in two)
+    ok1 = all(r["dropped"] == 0 and r["queue_full"] == 0 and r["kept_up"] and r["estimated_once"]
+              for r in one)
+    ok2 = all(r["dropped"] == 0 and r["queue_full"] == 0 and r["kept_up"] and r["estimated_once"]
+              for r in two)
+    cpu1 = C.median(r["workers"]["site-a"]["cpu_frac"] for r in one)
+    figs = [
+        C.figure(f"1 worker: {n} actuators real time, no drops", ">= 20 act, 0 lost", n, "actuators",
+                 ok1 and (n >= 20 or quick), throughput=thr1,
+                 lag_s_max=max(r["lag_s_max"] for r in one)),
+        C.figure("1 worker: CPU (fraction of a core)", "< 1", cpu1, "core", cpu1 < 1.0),
+        C.figure(f"2 workers (router, {n}+{n}): real time, no drops", "0 lost, kept up", 2 * n,
+                 "actuators", ok2, lag_s_max=max(r["lag_s_max"] for r in two)),
+        C.figure("2 workers / 1 worker: throughput", ">= 1.8x", thr2, "act-s/s", thr2 / thr1 >= 1.8,
+                 reference=thr1, ratio=thr2 / thr1),
+    ]
+    doc = {"command": "python -m benchmarks.fleet" + (" --quick" if quick else ""), "runs": runs,
+           "one_worker": one, "two_workers": two, "figures": figs}
+    C.write_result("fleet", doc, quick)
+    C.print_table(f"Fleet over Zenoh ({dur:g} s, medians of {runs})", figs)
+    return doc
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "publish":
+        sys.exit(publish_main(sys.argv[2:]))
+    main()

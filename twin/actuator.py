@@ -1,0 +1,299 @@
+"""The twin pipeline for many actuators: samples in, blocks, estimates and events out.
+
+Pure computation: sources and sinks live in ``adapters``. Data flows one way:
+samples (decoded by an adapter) -> ``BlockBuilder`` -> ``Estimator`` -> ``Baseline`` and
+``EnvelopeMonitor`` -> ``Output`` for the sinks. Feeding the same samples, in any chunking,
+gives the same outputs: live runs and replays agree.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from hydrotwin.twin.blocks import N_CH, Block, BlockBuilder, BlockConfig
+from hydrotwin.twin.envelope import EnvelopeConfig, EnvelopeMonitor, Event
+from hydrotwin.twin.estimator import Baseline, Estimate, Estimator, EstimatorConfig
+from hydrotwin.twin.params import Params
+from hydrotwin.twin.sample import Sample
+from hydrotwin.twin.verdicts import CycleVerdicts, VerdictConfig
+
+
+@dataclass(frozen=True)
+class TwinConfig:
+    """Everything that tunes the twin; the defaults suit a 1 kHz bench of the DBC contract."""
+
+    block: BlockConfig = field(default_factory=BlockConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
+    baseline_learn_s: float = 30.0
+    baseline_leak_40c: float | None = None  # from a baseline file: skips learning
+    stale_s: float = 0.5
+    seq_modulus: int = 256
+    # "seq": sample time from the sequence counter (t0 + n * sample period), immune to bus and
+    # playback timing jitter, so a live run and a replay agree; "sender": the samples' own time.
+    clock: str = "seq"
+    # per-cycle efficiency verdicts of a machine repeating a load cycle (off unless cycle_s > 0)
+    verdicts: VerdictConfig = field(default_factory=VerdictConfig)
+
+
+@dataclass
+class Output:
+    """What one block produced for one actuator."""
+
+    actuator: str
+    block: Block
+    estimate: Estimate | None
+    events: list[Event]
+    flags: int
+    baseline_leak_40c: float
+    expected_eta_o: float
+
+
+class SeqUnwrapper:
+    """Wrapping sequence numbers to a monotonic sample count.
+
+    A step of 1..``max_skip`` is taken as it comes (lost samples leave a gap). A repeat is
+    rejected (``seq_repeat``). Any other step is a jump: a sender restart or an outage, or one
+    corrupt counter. It is believed only when the next sample follows it (the jump's first
+    sample is given up, counted ``seq_jump``), so one bad counter cannot throw away the samples
+    after it. A believed jump is sized by the raw time gap (``period_s``): an 8-bit counter
+    cannot tell 300 lost samples from 44.
+    """
+
+    def __init__(self, modulus: int, period_s: float = 1e-3, max_skip: int = 32) -> None:
+        self.modulus = modulus
+        self.period_s = period_s
+        self.max_skip = max_skip
+        self.last: int | None = None
+        self.last_t = math.nan
+        self.value = 0
+        self._candidate: tuple[int, float] | None = None
+
+    def _delta(self, a: int, b: int) -> int:
+        return (b - a) % self.modulus if self.modulus else b - a
+
+    def push(self, seq: int, t_raw: float = math.nan) -> int | str:
+        """The unwrapped number, or the reject reason ("seq_repeat", "seq_jump")."""
+        if self.last is None:
+            self.last, self.last_t, self.value = seq, t_raw, seq
+            return self.value
+        delta = self._delta(self.last, seq)
+        if 1 <= delta <= self.max_skip:
+            self._candidate = None
+            self.last, self.last_t = seq, t_raw
+            self.value += delta
+            return self.value
+        if delta == 0:
+            return "seq_repeat"
+        cand = self._candidate
+        if cand is not None and self._delta(cand[0], seq) == 1:
+            # confirmed: the stream really continues from the jump
+            gap = delta
+            if self.modulus and math.isfinite(t_raw) and math.isfinite(self.last_t):
+                n = round((t_raw - self.last_t) / self.period_s)
+                gap = delta + self.modulus * max(0, round((n - delta) / self.modulus))
+            self._candidate = None
+            self.last, self.last_t = seq, t_raw
+            self.value += max(gap, 1)
+            return self.value
+        self._candidate = (seq, t_raw)
+        return "seq_jump"
+
+    def push_many(self, seq: np.ndarray, t_raw: np.ndarray | None = None,
+                  rejects: Counter | None = None) -> np.ndarray:
+        """``push`` over arrays: unwrapped numbers, -1 where a sample is rejected."""
+        seq = np.asarray(seq, dtype=np.int64)
+        n = len(seq)
+        if n and self.last is not None:
+            # the common case, every step 1..max_skip, as one cumsum; the loop below only for a
+            # chunk holding a repeat or a jump (same results: the steps are taken as they come)
+            d = np.diff(seq, prepend=self.last)
+            if self.modulus:
+                d %= self.modulus
+            if d.min() >= 1 and d.max() <= self.max_skip:
+                out = self.value + np.cumsum(d)
+                self._candidate = None
+                self.last, self.value = int(seq[-1]), int(out[-1])
+                self.last_t = float(t_raw[-1]) if t_raw is not None else math.nan
+                return out
+        out = np.empty(n, dtype=np.int64)
+        ts = t_raw.tolist() if t_raw is not None else [math.nan] * len(seq)
+        for i, (s, t) in enumerate(zip(seq.tolist(), ts)):
+            u = self.push(int(s), t)
+            if isinstance(u, str):
+                out[i] = -1
+                if rejects is not None:
+                    rejects[u] += 1
+            else:
+                out[i] = u
+        return out
+
+
+class ActuatorTwin:
+    """One actuator: block builder, filter, baseline, monitor."""
+
+    def __init__(self, name: str, params: Params, config: TwinConfig) -> None:
+        self.name = name
+        self.params = params
+        self.config = config
+        self.blocks = BlockBuilder(config.block)
+        self.estimator = Estimator(params, config.estimator)
+        fixed = config.baseline_leak_40c is not None
+        self.baseline = Baseline(leak_coeff_40c=config.baseline_leak_40c if fixed else math.nan,
+                                 learn_s=config.baseline_learn_s, fixed=fixed)
+        self.monitor = EnvelopeMonitor(name, params.efficiency, params.fluid, config.envelope)
+        self.seq = SeqUnwrapper(config.seq_modulus, config.block.sample_period_s)
+        self.rejects: Counter[str] = Counter()
+        self.samples = 0
+        self.last_t = math.nan
+        self.last_estimate: Estimate | None = None
+        self.blocks_done = 0
+        self._t0: float | None = None
+        self._u0 = 0
+        self._raw_last: tuple[float, float] | None = None
+        self._pending_events: list[Event] = []
+        self.verdicts = (CycleVerdicts(name, params.efficiency, params.fluid, config.envelope.eff_tol,
+                                       config.verdicts) if config.verdicts.cycle_s > 0 else None)
+        self._last_block = None
+
+    def feed_arrays(self, seq: np.ndarray, t_s: np.ndarray, values: np.ndarray,
+                    faulty: np.ndarray | None = None, clock: str | None = None) -> list[Output]:
+        """Consecutive samples: raw ``seq`` (wrapping), sender time, (n, channels) values.
+        ``clock`` overrides the configured time base for this source ("seq" or "sender")."""
+        u = self.seq.push_many(np.asarray(seq), np.asarray(t_s, dtype=float), self.rejects)
+        keep = u >= 0
+        if not keep.any():
+            return []
+        t_raw = np.asarray(t_s, dtype=float)[keep]
+        t_s = t_raw
+        if (clock or self.config.clock) == "seq":
+            if self._t0 is None:
+                # on the microsecond grid recordings store times on (candump writes 6 decimals),
+                # so a live run and the replay of its recording share one time base exactly
+                self._t0, self._u0 = round(float(t_raw[0]), 6), int(u[keep][0])
+            t_s = self._t0 + (u[keep] - self._u0) * self.config.block.sample_period_s
+        self._gap_events(t_raw, t_s)
+        values = np.asarray(values, dtype=float).reshape(-1, N_CH)[keep]
+        if faulty is not None:
+            faulty = np.asarray(faulty, dtype=bool).reshape(-1, N_CH)[keep]
+        self.samples += int(keep.sum())
+        self.last_t = float(t_s[-1])
+        return self._run(self.blocks.feed(u[keep], t_s, values, faulty))
+
+    def _gap_events(self, t_raw: np.ndarray, t_twin: np.ndarray) -> None:
+        """Silences longer than ``stale_s`` inside the data (a replayed outage) become a stale
+        raise at its start plus ``stale_s`` and a clear when samples resume."""
+        if self._raw_last is not None:
+            t_raw = np.concatenate([[self._raw_last[0]], t_raw])
+            t_twin = np.concatenate([[self._raw_last[1]], t_twin])
+        self._raw_last = (float(t_raw[-1]), float(t_twin[-1]))
+        for g in np.flatnonzero(np.diff(t_raw) > self.config.stale_s):
+            gap = float(t_raw[g + 1] - t_raw[g])
+            self._pending_events += self.monitor.stale(float(t_twin[g]) + self.config.stale_s, True)
+            self._pending_events += self.monitor.stale(float(t_twin[g]) + gap, False)
+
+    def feed(self, sample: Sample) -> list[Output]:
+        vals = np.array([sample.values()], dtype=float)
+        f = np.array([[bool(sample.fault >> i & 1) for i in range(N_CH)]])
+        return self.feed_arrays(np.array([sample.seq]), np.array([sample.t_s]), vals, f)
+
+    def flush(self) -> list[Output]:
+        out = self._run(self.blocks.flush())
+        if self.verdicts is not None:  # the last cycle's verdict rides on the last output
+            final = self.verdicts.finish()
+            if final and out:
+                out[-1].events.extend(final)
+            elif final and self._last_block is not None:
+                out.append(Output(self.name, self._last_block, None, final, self.monitor.flags,
+                                  self.baseline.leak_coeff_40c, self.monitor.expected_eta_o))
+        return out
+
+    def stale(self, t: float, is_stale: bool) -> list[Event]:
+        return self.monitor.stale(t, is_stale)
+
+    def _run(self, blocks: list[Block]) -> list[Output]:
+        out = []
+        for b in blocks:
+            resumed, self._pending_events = self._pending_events, []
+            if self.monitor.stale_active:
+                resumed += self.monitor.stale(b.t_s, False)
+            est = self.estimator.step(b)
+            if est is not None:
+                self.baseline.observe(est)
+                self.last_estimate = est
+            events = resumed + self.monitor.update(b, est, self.baseline.leak_coeff_40c)
+            if self.verdicts is not None:
+                events += self.verdicts.update(b)
+            self._last_block = b
+            self.blocks_done += 1
+            out.append(Output(self.name, b, est, events, self.monitor.flags,
+                              self.baseline.leak_coeff_40c, self.monitor.expected_eta_o))
+        return out
+
+    def summary(self) -> dict:
+        e = self.last_estimate
+        d = {"samples": self.samples, "blocks": self.blocks_done,
+             "rejected": dict(sorted(self.rejects.items())),
+             "alarms": {k: v for k, v in sorted(self.monitor.counts.items()) if v},
+             "baseline_leak_coeff_40c": _f(self.baseline.leak_coeff_40c)}
+        if self.verdicts is not None:
+            d["cycles"] = self.verdicts.summary()
+        if e is not None:
+            d.update({"leak_coeff": _f(e.leak_coeff), "leak_coeff_40c": _f(e.leak_coeff_40c),
+                      "payload_kg": _f(e.payload_kg), "eta_v": _f(e.eta_v), "eta_m": _f(e.eta_m),
+                      "eta_o": _f(e.eta_o), "flow_gain": _f(e.flow_gain)})
+        return d
+
+
+def _f(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(f"{x:.6g}")
+
+
+class Twin:
+    """Many actuators, each with its own filter, created on first sight."""
+
+    def __init__(self, params: Params, config: TwinConfig | None = None,
+                 params_for: dict[str, Params] | None = None) -> None:
+        self.params = params
+        self.config = config or TwinConfig()
+        self.params_for = params_for or {}
+        self.baselines: dict[str, float] = {}  # actuator -> healthy C_t at 40 C, skips learning
+        self.actuators: dict[str, ActuatorTwin] = {}
+
+    def actuator(self, name: str) -> ActuatorTwin:
+        a = self.actuators.get(name)
+        if a is None:
+            cfg = self.config
+            if name in self.baselines:
+                cfg = replace(cfg, baseline_leak_40c=self.baselines[name])
+            a = ActuatorTwin(name, self.params_for.get(name, self.params), cfg)
+            self.actuators[name] = a
+        return a
+
+    def feed(self, sample: Sample) -> list[Output]:
+        return self.actuator(sample.actuator).feed(sample)
+
+    def feed_arrays(self, name: str, seq, t_s, values, faulty=None, clock=None) -> list[Output]:
+        return self.actuator(name).feed_arrays(seq, t_s, values, faulty, clock)
+
+    def check_stale(self, now_s: float) -> list[Event]:
+        """Raise or clear stale for actuators silent for ``stale_s`` of source time."""
+        out: list[Event] = []
+        for a in self.actuators.values():
+            if math.isfinite(a.last_t):
+                out += a.stale(now_s, now_s - a.last_t > self.config.stale_s)
+        return out
+
+    def flush(self) -> list[Output]:
+        out: list[Output] = []
+        for a in self.actuators.values():
+            out += a.flush()
+        return out
+
+    def summary(self) -> dict:
+        return {name: a.summary() for name, a in sorted(self.actuators.items())}
+
