@@ -13,6 +13,7 @@ from __future__ import annotations
 import re
 import shutil
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -228,7 +229,7 @@ def test_bad_security_options_are_one_line_errors(tmp_path, monkeypatch, kw, msg
 def test_cli_bad_security_option_no_traceback(tmp_path):
     """Through the real CLI: one stderr line, exit 2, before any network use."""
     r = subprocess.run(
-        ["/work/venv/bin/python", "-m", "hydrotwin", "serve", "--from", "zenoh:hydraulics/**",
+        [sys.executable, "-m", "hydrotwin", "serve", "--from", "zenoh:hydraulics/**",
          "--zenoh-tls-cert", str(tmp_path / "nope.pem"), "--zenoh-tls-key", str(tmp_path / "nope.key"),
          "--duration", "0.1", "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stderr
