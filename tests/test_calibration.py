@@ -54,23 +54,49 @@ def test_fit_recovers_known_coefficients_with_alpha_kept():
     assert cal.eff_tol == pytest.approx(cal.band_k * cal.sigma)
 
 
-def test_alpha_is_fitted_where_the_data_can_tell():
+# rounding-sized perturbations of the data (another BLAS or CPU rounds differently): the
+# identifiability decision must not depend on them
+PERTURB = (0.0, 1e-9, -1e-9)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("perturb", PERTURB)
+def test_alpha_is_fitted_where_the_data_can_tell(seed, perturb):
     # no volumetric temperature term: the temperature curve is the viscosity's alone
     truth = replace(TRUE, k_temp=0.0, k_mu=0.15)
     fluid = Fluid(alpha_per_c=0.045)
-    p, t, eta = bench(truth, fluid, noise=0.0005, t_range=(25.0, 75.0))
-    cal = fit_map(p, t, eta, EfficiencyMap(ref_pa=160e5), Fluid(), config=FitConfig(ref_pa=160e5))
+    p, t, eta = bench(truth, fluid, noise=0.0005, t_range=(25.0, 75.0), seed=seed)
+    cal = fit_map(p, t, eta * (1 + perturb), EfficiencyMap(ref_pa=160e5), Fluid(),
+                  config=FitConfig(ref_pa=160e5))
     assert cal.alpha_fitted, cal.alpha_note
     assert cal.alpha_per_c == pytest.approx(0.045, rel=0.1)
     assert cal.emap.k_mu == pytest.approx(0.15, rel=0.15)
 
 
-def test_alpha_kept_when_the_data_cannot_tell():
+@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5])
+@pytest.mark.parametrize("perturb", PERTURB)
+def test_alpha_kept_when_the_data_cannot_tell(seed, perturb):
     # k_T and k_mu alpha both set the slope; with noise and a narrow span alpha is not determined
-    p, t, eta = bench(noise=0.004, t_range=(35.0, 45.0))
-    cal = fit_map(p, t, eta, EfficiencyMap(), Fluid(alpha_per_c=0.03))
+    # (k_mu often lands on its bound 0, where alpha has no effect at all: rounding then decides
+    # the size of alpha's "sigma" from a singular J'J, which is what used to flip the decision)
+    p, t, eta = bench(noise=0.004, t_range=(35.0, 45.0), seed=seed)
+    cal = fit_map(p, t, eta * (1 + perturb), EfficiencyMap(), Fluid(alpha_per_c=0.03))
     assert not cal.alpha_fitted and cal.alpha_per_c == 0.03
     assert "not identifiable" in cal.alpha_note
+
+
+def test_a_parameter_the_data_does_not_move_has_infinite_sigma():
+    from hydrotwin.twin.calibration import _sigmas
+
+    rng = np.random.default_rng(0)
+    J = rng.normal(size=(50, 3))
+    J[:, 2] = 0.0  # alpha's column while k_mu = 0
+    sig = _sigmas(J, 1.0)
+    assert sig[2] == math.inf and all(math.isfinite(s) for s in sig[:2])
+    # a well-posed Jacobian: the sigmas of (J'J)^-1
+    J[:, 2] = rng.normal(size=50)
+    ref = np.sqrt(np.diag(np.linalg.inv(J.T @ J)))
+    assert _sigmas(J, 1.0) == pytest.approx(ref, rel=1e-9)
 
 
 def test_band_of_per_cycle_means():

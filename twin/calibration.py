@@ -59,6 +59,10 @@ class FitConfig:
     t_spread_min_c: float = 5.0
     fit_alpha: bool = True
     alpha_rel_sigma_max: float = 0.25
+    # freeing alpha must also explain the data better by this much (chi-square of the drop in
+    # the residual sum of squares, in units of its variance): a decision with a margin, so
+    # rounding (another BLAS, another CPU) cannot flip it on data near "cannot tell"
+    alpha_min_chi2: float = 25.0
     ref_pa: float | None = None  # None: the data's median pressure, rounded to 1 bar
 
 
@@ -94,6 +98,25 @@ def model(theta: np.ndarray, p_pa: np.ndarray, t_c: np.ndarray, ref_pa: float, r
 
 def _robust_sd(x: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(x - np.median(x))))
+
+
+def _sigmas(jac: np.ndarray, s2: float, rcond: float = 1e-9) -> list[float]:
+    """1-sigma of each column's parameter from J'J (via the SVD of J): a direction the data
+    does not determine (singular value below ``rcond`` of the largest) gives inf to every
+    parameter it involves, instead of a rounding-sized number from inverting a singular matrix."""
+    J = np.asarray(jac, dtype=float)
+    if J.size == 0:
+        return []
+    _u, sv, vt = np.linalg.svd(J, full_matrices=False)
+    out = []
+    weak = sv <= rcond * sv[0] if sv[0] > 0 else np.ones_like(sv, dtype=bool)
+    for i in range(J.shape[1]):
+        w = vt[:, i] ** 2
+        if np.any(weak & (w > 1e-12)):
+            out.append(math.inf)
+        else:
+            out.append(float(math.sqrt(max(s2 * float(np.sum(w[~weak] / sv[~weak] ** 2)), 0.0))))
+    return out
 
 
 def fit_map(p_pa, t_c, eta_o, base_map: EfficiencyMap | None = None, base_fluid: Fluid | None = None,
@@ -149,33 +172,35 @@ def fit_map(p_pa, t_c, eta_o, base_map: EfficiencyMap | None = None, base_fluid:
                           xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=2000)
         theta = full(r.x)
         dof = max(n - len(idx), 1)
-        s2 = float(r.fun @ r.fun) / dof
-        free = r.active_mask == 0
-        sig = dict.fromkeys((NAMES[i] for i in idx), 0.0)
-        J = r.jac[:, free]
-        try:
-            cov = np.linalg.inv(J.T @ J) * s2
-            for k, i in enumerate(np.array(idx)[free]):
-                sig[NAMES[i]] = float(math.sqrt(max(cov[k, k], 0.0)))
-        except np.linalg.LinAlgError:
-            for i in np.array(idx)[free]:
-                sig[NAMES[i]] = math.inf
+        ss = float(r.fun @ r.fun)
+        # sigmas from the Jacobian of every fitted parameter, those on a bound included: a
+        # parameter pinned on its bound still competes for the same signal (alpha acts only
+        # through k_mu, so with k_mu pinned at 0 alpha is not in the data at all)
+        sig = dict(zip((NAMES[i] for i in idx), _sigmas(r.jac, ss / dof)))
         bound = tuple(NAMES[i] for i, a in zip(idx, r.active_mask) if a != 0)
-        return theta, r.fun, sig, bound
+        return theta, ss, sig, bound
 
     alpha_fitted, note = False, f"not fitted: kept the base fluid's {alpha0:g} 1/C"
-    theta, _res, sig, bound = solve(False)
+    theta, ss0, sig, bound = solve(False)
     if cfg.fit_alpha:
-        th_a, _res_a, sig_a, bound_a = solve(True)
+        th_a, ss_a, sig_a, bound_a = solve(True)
         rel = sig_a.get("alpha_per_c", math.inf) / th_a[4]
+        # the drop in the residual sum of squares alpha buys, in units of the residual variance
+        chi2 = (ss0 - ss_a) / max(ss_a / max(n - 5, 1), 1e-300)
         if "alpha_per_c" in bound_a:
             note = f"not identifiable (pinned on a bound at {th_a[4]:g}); kept {alpha0:g} 1/C"
+        elif "k_mu" in bound_a:
+            note = (f"not identifiable (k_mu pinned on its bound: alpha acts only through k_mu); "
+                    f"kept {alpha0:g} 1/C")
         elif not rel <= cfg.alpha_rel_sigma_max:
             note = (f"not identifiable (relative sigma {rel:.2f} > {cfg.alpha_rel_sigma_max:g}); "
                     f"kept {alpha0:g} 1/C")
+        elif not chi2 >= cfg.alpha_min_chi2:
+            note = (f"not identifiable (freeing alpha explains chi2 {chi2:.1f} < "
+                    f"{cfg.alpha_min_chi2:g} of the data); kept {alpha0:g} 1/C")
         else:
             theta, sig, bound = th_a, sig_a, bound_a
-            alpha_fitted, note = True, f"fitted (relative sigma {rel:.3f})"
+            alpha_fitted, note = True, f"fitted (relative sigma {rel:.3f}, chi2 {chi2:.0f})"
     e0, kp, kt, kmu, alpha = (float(v) for v in theta)
     eta_m0 = base_map.eta_m0
     eta_v0 = e0 / eta_m0
