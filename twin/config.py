@@ -6,14 +6,15 @@ Sections ``[cylinder]``, ``[pump]``, ... are ``hydrotwin.twin.params`` (see ther
 (averaging), ``[verdicts]`` (per-cycle efficiency verdicts, ``hydrotwin.twin.verdicts``). Keys carry
 units where they have one (``temp_warn_c = 55``, ``pressure_alarm_bar = 210``,
 ``eff_debounce_s = 5``); two-element ranges are lists (``map_t_range_c = [30, 70]``).
-Every bad key or value is one line naming the file and key.
+Every bad key or value is one line naming the file and key. ``SECTIONS`` is the one registry of
+the non-circuit sections; every command reads the whole file through ``config_from_toml``.
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import replace
+from dataclasses import fields, replace
 from typing import Any
 
 from hydrotwin.twin.blocks import BlockConfig
@@ -24,8 +25,30 @@ from hydrotwin.twin.actuator import TwinConfig
 from hydrotwin.twin.units import to_si
 from hydrotwin.twin.verdicts import VerdictConfig
 
-TWIN_SECTIONS = {"twin": None, "envelope": EnvelopeConfig, "estimator": EstimatorConfig,
-                 "blocks": BlockConfig, "verdicts": VerdictConfig}
+# Every section a config file may hold besides the circuit's (the fields of ``Params``), one
+# entry each: section -> the ``TwinConfig`` field it fills ("" = ``TwinConfig`` itself), or
+# None for a section read outside the twin (by an adapter, from the same file): the twin only
+# checks that it is a table. Every command reads the whole file and uses what it needs, so a
+# section in neither table is an error for all of them alike. A new section is one entry here.
+SECTIONS: dict[str, str | None] = {
+    "twin": "",             # TwinConfig: baseline learning, stale timeout, clock
+    "envelope": "envelope",  # EnvelopeConfig: tolerances, zones, leakage multiples
+    "estimator": "estimator",  # EstimatorConfig: noise levels, gates
+    "blocks": "block",      # BlockConfig: averaging
+    "verdicts": "verdicts",  # VerdictConfig: per-cycle efficiency verdicts
+    "can": None,            # hydrotwin.adapters.can.machine: a machine's own DBC and signal map
+}
+TWIN_SECTIONS = SECTIONS  # the name before the registry held every non-circuit section
+
+
+def circuit_sections() -> tuple[str, ...]:
+    """The circuit's sections (``hydrotwin.twin.params.Params``), in file order."""
+    return tuple(f.name for f in fields(Params))
+
+
+def known_sections() -> tuple[str, ...]:
+    """Every section a config file may hold: the circuit's, then the registry's."""
+    return circuit_sections() + tuple(SECTIONS)
 _SIGNED = {"temp_warn_c", "temp_alarm_c", "map_t_range_c", "stuck_exempt"}
 _CHOICES = {"clock": ("seq", "sender"), "circuit": ("actuator", "pump")}
 _EDGE_SENSORS = ("p_pump", "p_cyl", "p_tank", "x", "q_pump", "valve_cmd", "t_oil", "n_shaft",
@@ -77,20 +100,21 @@ def _fill(obj: Any, table: dict[str, Any], where: str, section: str) -> Any:
 
 def config_from_dict(doc: dict[str, Any], where: str = "<config>") -> tuple[Params, TwinConfig]:
     """(Params, TwinConfig) from a parsed TOML document."""
-    param_doc = {k: v for k, v in doc.items() if k not in TWIN_SECTIONS}
-    params = params_from_dict(param_doc, where)
-    cfg = TwinConfig()
-    for name in TWIN_SECTIONS:
-        table = doc.get(name)
-        if table is None:
-            continue
+    circuit = set(circuit_sections())
+    for name, table in doc.items():
+        if name not in circuit and name not in SECTIONS:
+            raise ConfigError(f"{where}: [{name}]: unknown section (known: {', '.join(known_sections())})")
         if not isinstance(table, dict):
             raise ConfigError(f"{where}: {name}: expected a table [{name}]")
-        if name == "twin":
+    params = params_from_dict({k: v for k, v in doc.items() if k in circuit}, where)
+    cfg = TwinConfig()
+    for name, attr in SECTIONS.items():
+        table = doc.get(name)
+        if table is None or attr is None:
+            continue
+        if attr == "":
             cfg = _fill(cfg, table, where, name)
         else:
-            attr = {"envelope": "envelope", "estimator": "estimator", "blocks": "block",
-                    "verdicts": "verdicts"}[name]
             cfg = replace(cfg, **{attr: _fill(getattr(cfg, attr), table, where, name)})
     e = cfg.envelope
     if e.temp_alarm_c < e.temp_warn_c or e.pressure_alarm_pa < e.pressure_warn_pa \

@@ -49,8 +49,6 @@ from hydrotwin.adapters.errors import UserError
 MODES = ("peer", "client", "router")
 DEFAULT_LISTEN = ("tcp/127.0.0.1:0",)
 DEFAULT_TLS_LISTEN = ("tls/127.0.0.1:0",)
-# a suggested rendezvous on loopback: the serving side listens here, the others connect here
-LOCAL_ENDPOINT = "tcp/127.0.0.1:7447"
 LOOPBACK_HOSTS = ("127.", "[::1]", "localhost")
 # connect/retry default (Zenoh 1.x: period_init_ms 1000, period_max_ms 4000, factor 2)
 RECONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
@@ -300,3 +298,23 @@ def options_from_args(args: argparse.Namespace) -> SessionOptions:
         tls_mutual=bool(getattr(args, "zenoh_tls_mutual", False)),
         user=getattr(args, "zenoh_user", None), password_file=getattr(args, "zenoh_password_file", None),
         auth_dictionary=getattr(args, "zenoh_auth_dictionary", None))
+
+
+def wait_for_subscriber(sink, key: str, args, command: str) -> None:
+    """Wait up to ``--wait-subscriber`` s for a subscriber on ``key``: Zenoh keeps no history, so
+    what is put before one matches is lost. None: one line and exit 2, unless --publish-anyway."""
+    if args.wait_subscriber <= 0 or sink.wait_matching(key=key, timeout_s=args.wait_subscriber):
+        return
+    if not args.publish_anyway:
+        raise UserError(f"no subscriber on {key} within {args.wait_subscriber:g} s (--wait-subscriber); "
+                        "nothing published (--publish-anyway publishes into nothing)")
+    print(f"hydrotwin {command}: note: no subscriber on {key} within {args.wait_subscriber:g} s; "
+          "publishing anyway", file=sys.stderr)
+
+
+def add_wait_arguments(p) -> None:
+    p.add_argument("--wait-subscriber", type=float, default=2.0, metavar="S",
+                   help="Zenoh: wait up to S s for a matching subscriber before starting; none "
+                        "appearing is an error (default 2; 0 = do not wait)")
+    p.add_argument("--publish-anyway", action="store_true",
+                   help="Zenoh: publish even if no subscriber appeared within --wait-subscriber")

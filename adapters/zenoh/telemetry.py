@@ -538,8 +538,12 @@ class ZenohTelemetrySink:
         self._own = session is None
         self._session = open_session(options) if session is None else session
         self._pubs: dict[str, object] = {}
+        self._listeners: list = []
+        # key -> whether a subscriber matches it now (kept by a matching listener per publisher)
+        self._matching: dict[str, bool] = {}
         self.sent_messages = 0
         self.sent_samples = 0
+        self.matched_messages = 0  # put while some subscriber matched the key: could be seen
 
     @property
     def session(self):
@@ -560,7 +564,29 @@ class ZenohTelemetrySink:
             except Exception as exc:
                 raise UserError(f"cannot publish on {key!r}: {' '.join(str(exc).split())}") from None
             self._pubs[key] = pub
+
+            def changed(status, key=key) -> None:  # on a Zenoh thread: one assignment
+                self._matching[key] = bool(status.matching)
+
+            # ``pub.matching_status`` is a MatchingStatus object (always truthy): its
+            # ``.matching`` is the answer; the listener keeps it without a call per put
+            try:
+                self._listeners.append(pub.declare_matching_listener(changed))
+            except Exception:  # a session closing underneath: the status below still holds
+                pass
+            self._matching[key] = self._is_matching(pub)
         return pub
+
+    @staticmethod
+    def _is_matching(pub) -> bool:
+        try:
+            return bool(pub.matching_status.matching)
+        except Exception:  # the session is closing
+            return False
+
+    def matching(self, key: str) -> bool:
+        """Whether some subscriber matches ``key`` now."""
+        return self._is_matching(self._publisher(key))
 
     def wait_matching(self, actuator: str = "", timeout_s: float = 5.0, *, key: str = "") -> bool:
         """Wait until some subscriber matches the key of ``actuator`` (or ``key``); False on
@@ -568,11 +594,8 @@ class ZenohTelemetrySink:
         pub = self._publisher(key or self.key_for(actuator))
         deadline = time.monotonic() + timeout_s
         while True:
-            try:
-                if pub.matching_status:
-                    return True
-            except Exception:
-                return False
+            if self._is_matching(pub):
+                return True
             if time.monotonic() >= deadline:
                 return False
             time.sleep(0.01)
@@ -581,6 +604,14 @@ class ZenohTelemetrySink:
         """Publish bytes as they are (replay of recorded payloads)."""
         self._publisher(key).put(payload)
         self.sent_messages += 1
+        if self._matching.get(key):
+            self.matched_messages += 1
+
+    def delivery_line(self) -> str:
+        """One line: how many of the messages put a subscriber could have seen."""
+        lost = self.sent_messages - self.matched_messages
+        return (f"{self.matched_messages} of {self.sent_messages} messages put while a subscriber "
+                "matched" + (f" ({lost} put with none: nobody could see them)" if lost else ""))
 
     def send(self, sample: Sample) -> None:
         self.put_raw(self.key_for(sample.actuator), encode_samples(sample))
@@ -598,7 +629,8 @@ class ZenohTelemetrySink:
                 self.sent_samples += len(chunk)
 
     def close(self) -> None:
-        release(*self._pubs.values(), session=self._session if self._own else None)
+        release(*self._listeners, *self._pubs.values(), session=self._session if self._own else None)
+        self._listeners.clear()
         self._pubs.clear()
         if self._own:
             self._session = None

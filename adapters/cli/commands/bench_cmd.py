@@ -25,7 +25,8 @@ from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.rig.scenario_files import load_scenario
 from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingWriter
 from hydrotwin.adapters.rig.truth_file import TruthWriter
-from hydrotwin.adapters.zenoh.session import add_zenoh_arguments, options_from_args
+from hydrotwin.adapters.zenoh.session import (add_wait_arguments, add_zenoh_arguments, options_from_args,
+                                              wait_for_subscriber)
 from hydrotwin.adapters.zenoh.telemetry import actuator_from_key, telemetry_key
 
 HELP = ("virtual test bench: drive the plant through a scenario and publish what its sensors "
@@ -62,8 +63,7 @@ def add_arguments(p) -> None:
     p.add_argument("--start-time", type=float, metavar="EPOCH",
                    help="timestamp of sample 0 (Unix s; default now): fixed for reproducible files")
     p.add_argument("--overwrite", action="store_true", help="replace existing output files")
-    p.add_argument("--wait-subscriber", type=float, default=2.0, metavar="S",
-                   help="Zenoh: wait up to S s for a matching subscriber before starting (default 2)")
+    add_wait_arguments(p)
     add_zenoh_arguments(p)
 
 
@@ -152,6 +152,7 @@ def run(args) -> int:
     closers: list = []
     sinks: list = []
     truth = None
+    zs = None
     try:
         def file_writer(path: str):
             if carries == "can":
@@ -175,9 +176,7 @@ def run(args) -> int:
             from hydrotwin.adapters.zenoh.telemetry import ZenohTelemetrySink
             zs = ZenohTelemetrySink(options_from_args(args))
             closers.append(zs.close)
-            if args.wait_subscriber > 0 and not zs.wait_matching(key=key, timeout_s=args.wait_subscriber):
-                print(f"hydrotwin bench: note: no subscriber on {key} yet; publishing anyway",
-                      file=sys.stderr)
+            wait_for_subscriber(zs, key, args, "bench")
             sinks.append(lambda item: zs.put_raw(item[1], item[2]))
         if rec is not None:
             sinks.append(file_writer(rec.path))
@@ -198,4 +197,7 @@ def run(args) -> int:
     unit = "frames" if carries == "can" else "messages"
     print(f"bench {scenario.name} -> {args.to}: {stats.line(unit)}"
           + (" (stopped)" if stop.is_set() else ""), file=sys.stderr)
+    if zs is not None:
+        print(f"bench: {zs.delivery_line()}", file=sys.stderr)
     return 0
+

@@ -28,7 +28,8 @@ from hydrotwin.adapters.runtime import stop_signals as signals
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.runtime.pipeline import Pacer
 from hydrotwin.adapters.recording_base import Damage, damage_error
-from hydrotwin.adapters.zenoh.session import add_zenoh_arguments, options_from_args
+from hydrotwin.adapters.zenoh.session import (add_wait_arguments, add_zenoh_arguments, options_from_args,
+                                              wait_for_subscriber)
 
 HELP = ("Play a recording onto a bus or Zenoh, in real time or faster: CAN (.log .log.gz .asc "
         ".blf .mf4) to can:..., Zenoh (.jsonl .jsonl.gz) to zenoh:<key, expression or template>.")
@@ -47,8 +48,7 @@ def add_arguments(p) -> None:
     g.add_argument("--speed", type=float, default=1.0, metavar="X",
                    help="play X times faster than recorded (default 1)")
     g.add_argument("--fast", action="store_true", help="as fast as the bus takes the frames")
-    p.add_argument("--wait-subscriber", type=float, default=2.0, metavar="S",
-                   help="Zenoh: wait up to S s for a matching subscriber before starting (default 2)")
+    add_wait_arguments(p)
     add_zenoh_arguments(p)
 
 
@@ -204,9 +204,8 @@ def _run_zenoh(args, src) -> int:
     try:
         with ZenohTelemetrySink(options_from_args(args)) as sink:
             first = _first_key(src.path, keys) if args.wait_subscriber > 0 else None
-            if first is not None and not sink.wait_matching(key=first, timeout_s=args.wait_subscriber):
-                print(f"hydrotwin play: note: no subscriber on {first} yet; publishing anyway",
-                      file=sys.stderr)
+            if first is not None:
+                wait_for_subscriber(sink, first, args, "play")
             counts = play_zenoh(zenoh_records(src.path, damage), sink.put_raw, keys,
                                 speed=None if args.fast else args.speed, stop=stop)
             # closing the session at once can drop puts still queued in its transport (seen on
@@ -220,6 +219,7 @@ def _run_zenoh(args, src) -> int:
           f"{time.monotonic() - t:.2f} s" + (f" ({counts['skipped']} records with keys outside "
                                              f"{args.to} not sent)" if counts["skipped"] else ""),
           file=sys.stderr)
+    print(f"play: {sink.delivery_line()}", file=sys.stderr)
     if damage:
         raise damage_error(damage)
     return 0
