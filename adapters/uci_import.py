@@ -205,18 +205,3 @@ def _write_text(path: str | Path, text: str) -> None:
         Path(path).write_text(text, encoding="utf-8")
     except OSError as exc:
         raise UserError(f"{path}: cannot write: {exc.strerror}") from None
-
-
-def read_labels(path: str | Path) -> dict[int, dict[str, float]]:
-    """{cycle: {column: value}} from a ``write_labels`` CSV."""
-    out: dict[int, dict[str, float]] = {}
-    try:
-        lines = Path(path).read_text(encoding="utf-8").splitlines()
-    except OSError as exc:
-        raise UserError(f"{path}: cannot read: {exc.strerror}") from None
-    for n, line in enumerate(lines[1:], 2):
-        parts = line.split(",")
-        if len(parts) != 1 + len(LABEL_COLUMNS):
-            raise UserError(f"{path}:{n}: expected {1 + len(LABEL_COLUMNS)} columns")
-        out[int(parts[0])] = dict(zip(LABEL_COLUMNS, map(float, parts[1:])))
-    return out

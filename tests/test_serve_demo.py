@@ -13,10 +13,13 @@ import can
 import pytest
 
 from hydrotwin.adapters.rig.runner import Bench, CanEncoder, run_bench
-from hydrotwin.adapters.can.codec import FLAG_LEAKAGE, decode_twin_state
+from hydrotwin.adapters.can.codec import decode_twin_state
 from hydrotwin.adapters.can.layout import LAYOUT, TWIN_STATE
 from hydrotwin.adapters.cli.commands.serve_cmd import Service
 from hydrotwin.adapters.rig.scenario_files import load_builtin
+from hydrotwin.twin.envelope import FLAG_BITS
+
+FLAG_LEAKAGE = FLAG_BITS["leakage"]
 
 
 def _args(addr, tmp, **kw):

@@ -99,11 +99,3 @@ def dimension(unit: str) -> str:
 PA_PER_BAR = 1e5
 M3S_PER_LPM = 1e-3 / 60.0
 RAD_S_PER_RPM = 2.0 * math.pi / 60.0
-
-
-def bar(p_pa):
-    return p_pa / PA_PER_BAR
-
-
-def lpm(q_m3_per_s):
-    return q_m3_per_s / M3S_PER_LPM

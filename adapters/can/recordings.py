@@ -42,7 +42,6 @@ from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.recording_base import Damage
 
 CAN_ERR_FLAG = 0x20000000
-CAN_EFF_FLAG = 0x80000000
 _CHUNK = 64 * 1024
 
 

@@ -21,7 +21,8 @@ from hydrotwin.twin.params import Params
 from hydrotwin.twin.plant.sensors import SensorSpec, default_specs
 from hydrotwin.twin.actuator import Twin, TwinConfig
 
-from hydrotwin.adapters.rig.runner import DRIVE_EVERY, WRONG_DLC, Bench, _Packer
+from hydrotwin.adapters.can.codec import PACKERS
+from hydrotwin.adapters.rig.runner import DRIVE_EVERY, WRONG_DLC, Bench
 from hydrotwin.adapters.can.layout import DRIVE, LAYOUT, MOTION, PRESSURE
 from hydrotwin.adapters.runtime.decode import can_array_columns
 
@@ -76,7 +77,7 @@ class FrameArrays:
     chunk's lost and wrong-length frames applied: the DBC packing without can.Message objects."""
 
     def __init__(self, node: int = 1) -> None:
-        self.packers = (_Packer(PRESSURE), _Packer(MOTION), _Packer(DRIVE))
+        self.packers = (PACKERS[PRESSURE], PACKERS[MOTION], PACKERS[DRIVE])
         self.ids = [LAYOUT[m].frame_id(node) for m in (PRESSURE, MOTION, DRIVE)]
 
     def encode(self, chunk):
@@ -86,7 +87,7 @@ class FrameArrays:
         for k, (packer, fid) in enumerate(zip(self.packers, self.ids)):
             rows = di if k == 2 else np.arange(n)
             seq = chunk.seq[rows] // DRIVE_EVERY if k == 2 else chunk.seq[rows]
-            raw = np.frombuffer(packer.pack(chunk.values[rows], chunk.faulty[rows], seq),
+            raw = np.frombuffer(packer.pack_rows(chunk.values[rows], chunk.faulty[rows], seq),
                                 np.uint8).reshape(-1, 8)
             keep = ~chunk.lost[rows, k]
             dlc = np.where(chunk.bad_length[rows, k], WRONG_DLC, 8)

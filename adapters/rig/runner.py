@@ -48,6 +48,7 @@ from hydrotwin.twin.plant.scenario import Scenario
 from hydrotwin.twin.plant.sensor_faults import MESSAGES, FrameFault, faults_of
 from hydrotwin.twin.plant.sensors import SLOW, SensorFault, SensorModel, SensorSpec, default_specs
 
+from hydrotwin.adapters.can.codec import PACKERS, _check_node
 from hydrotwin.adapters.can.layout import DRIVE, LAYOUT, MOTION, PRESSURE, SENSOR_SIGNALS
 from hydrotwin.adapters.zenoh.telemetry import FIELDS, T_RESOLUTION_S
 
@@ -56,7 +57,6 @@ DRIVE_MAX_AGE_S = 0.05  # Zenoh: drive fields null after this long without a rea
 WRONG_DLC = 6
 _MSG_INDEX = {m: i for i, m in enumerate(MESSAGES)}  # pressure 0, motion 1, drive 2
 _SLOW_COLS = [SENSORS.index(n) for n in SLOW]
-_NSENS = len(SENSORS)
 
 
 def dbc_resolutions() -> dict[str, float]:
@@ -218,51 +218,14 @@ class Bench:
 
 # --------------------------------------------------------------------------- CAN frames
 
-_NP_CODES = {(8, False): "u1", (8, True): "i1", (16, False): "<u2", (16, True): "<i2",
-             (32, False): "<u4", (32, True): "<i4"}
-
-
-class _Packer:
-    """Vectorised DBC encoding of one sensor message (same rules as ``can_codec``): raw =
-    round((value / si - offset) / scale) clipped to the field; NaN or flagged -> raw 0 and the
-    status bit (valve_cmd has none: raw 0 = hold)."""
-
-    def __init__(self, name: str) -> None:
-        lay = LAYOUT[name]
-        self.lay = lay
-        self.dtype = np.dtype({"names": [s.name for s in lay.signals],
-                               "formats": [_NP_CODES[(s.length, s.signed)] for s in lay.signals],
-                               "offsets": [s.byte for s in lay.signals], "itemsize": lay.length})
-        self.cols = [(lay.sig(sig), SENSORS.index(f), bit) for sig, (f, bit) in SENSOR_SIGNALS[name].items()]
-
-    def pack(self, values: np.ndarray, faulty: np.ndarray, seq: np.ndarray) -> bytes:
-        n = len(seq)
-        arr = np.zeros(n, dtype=self.dtype)
-        status = np.zeros(n, dtype=np.uint8)
-        for s, col, bit in self.cols:
-            v = values[:, col]
-            bad = faulty[:, col] | ~np.isfinite(v)
-            with np.errstate(invalid="ignore"):
-                raw = np.rint((np.where(bad, 0.0, v) / s.si - s.offset) / s.scale)
-            raw = np.clip(raw, s.type_min, s.type_max)
-            raw[bad] = 0
-            arr[s.name] = raw
-            if bit is not None:
-                status |= bad.astype(np.uint8) << bit
-        arr["seq"] = seq & 0xFF
-        arr["status"] = status
-        return arr.tobytes()
-
-
 class CanEncoder:
     """Chunks -> ``can.Message``s of node ``node`` (drive, pressure, motion per sample)."""
 
     def __init__(self, node: int = 1, start_time: float = 0.0) -> None:
-        from hydrotwin.adapters.can.codec import _check_node
         _check_node(node)
         self.node = node
         self.start_time = float(start_time)
-        self._p, self._m, self._d = _Packer(PRESSURE), _Packer(MOTION), _Packer(DRIVE)
+        self._p, self._m, self._d = PACKERS[PRESSURE], PACKERS[MOTION], PACKERS[DRIVE]
         self._ids = (LAYOUT[PRESSURE].frame_id(node), LAYOUT[MOTION].frame_id(node),
                      LAYOUT[DRIVE].frame_id(node))
         self.frames = 0
@@ -272,10 +235,10 @@ class CanEncoder:
     def encode(self, chunk: Chunk) -> tuple[list[can.Message], list[int]]:
         """The frames of ``chunk`` in send order and the chunk row each belongs to."""
         n = len(chunk.seq)
-        pb = self._p.pack(chunk.values, chunk.faulty, chunk.seq)
-        mb = self._m.pack(chunk.values, chunk.faulty, chunk.seq)
+        pb = self._p.pack_rows(chunk.values, chunk.faulty, chunk.seq)
+        mb = self._m.pack_rows(chunk.values, chunk.faulty, chunk.seq)
         di = np.flatnonzero(chunk.drive)
-        db = self._d.pack(chunk.values[di], chunk.faulty[di], chunk.seq[di] // DRIVE_EVERY)
+        db = self._d.pack_rows(chunk.values[di], chunk.faulty[di], chunk.seq[di] // DRIVE_EVERY)
         dpos = {int(r): j for j, r in enumerate(di)}
         ts = (self.start_time + chunk.t_s).tolist()
         lost = chunk.lost.tolist()

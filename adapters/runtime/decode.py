@@ -16,7 +16,7 @@ Each decoder keeps ``rejects`` (reason -> count) and ``frames`` (records taken i
 from __future__ import annotations
 
 from collections import Counter
-from typing import Iterable, Iterator, Protocol
+from typing import Iterable
 
 import numpy as np
 
@@ -37,15 +37,6 @@ def columns_from_block(block: SampleBlock) -> SampleColumns:
     vals = np.column_stack([block.values[n] for n in SENSORS]) if len(block) else np.empty((0, N_CH))
     return SampleColumns(block.actuator, block.seq.astype(np.int64), block.t_s, vals,
                          fault_bits(block.fault), "seq")
-
-
-class Decoder(Protocol):
-    rejects: Counter
-    frames: int
-
-    def feed(self, record) -> list[Sample]: ...
-
-    def flush(self) -> list[Sample]: ...
 
 
 class Batcher:
@@ -251,13 +242,3 @@ def concat_by_actuator(cols: list[SampleColumns]) -> list[SampleColumns]:
     return [_join(ps) for ps in parts.values()]
 
 
-def iter_chunks(records: Iterator, n: int) -> Iterator[list]:
-    """Lists of up to ``n`` records."""
-    chunk: list = []
-    for r in records:
-        chunk.append(r)
-        if len(chunk) >= n:
-            yield chunk
-            chunk = []
-    if chunk:
-        yield chunk

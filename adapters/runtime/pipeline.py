@@ -18,9 +18,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Iterator
-
-import numpy as np
+from typing import Iterator
 
 from hydrotwin.twin.actuator import Output, Twin
 
@@ -247,7 +245,3 @@ def drain(q: queue.Queue, max_items: int = 4096) -> list:
     except queue.Empty:
         pass
     return items
-
-
-def as_float_array(x: Iterable[float]) -> np.ndarray:
-    return np.asarray(list(x), dtype=float)

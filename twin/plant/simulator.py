@@ -88,7 +88,6 @@ class Truth:
 
 
 TRUTH_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(Truth))
-_INT_FIELDS = ("phase_code", "phase_index", "cycle")
 
 
 def outputs(y: np.ndarray, t: np.ndarray, inp: Inputs, params: Params) -> dict[str, np.ndarray]:
