@@ -25,7 +25,8 @@ from hydrotwin.adapters.rerun.sink import RerunSink, actuator_root, efficiency_m
 from hydrotwin.twin import physics as ph  # noqa: E402
 from hydrotwin.twin.blocks import CH, N_CH, Block  # noqa: E402
 from hydrotwin.twin.envelope import FLAG_BITS, Event  # noqa: E402
-from hydrotwin.twin.estimator import Estimate  # noqa: E402
+from hydrotwin.twin.derived import derive  # noqa: E402
+from hydrotwin.twin.estimator import IA, Estimate  # noqa: E402
 from hydrotwin.twin.params import Params  # noqa: E402
 from hydrotwin.twin.sample import SENSORS  # noqa: E402
 from hydrotwin.twin.actuator import ActuatorTwin, Output, TwinConfig  # noqa: E402
@@ -63,7 +64,14 @@ def make_output(k: int, name: str = NAME, events=(), flags: int = 0) -> Output:
                    eta_m_sigma=0.004, eta_o=0.93 * 0.88, eta_o_sigma=0.006, flow_gain=1.0,
                    p_pump_pa=mean[CH["p_pump_pa"]], p_cyl_pa=mean[CH["p_cyl_pa"]], t_oil_c=45.0,
                    valve_cmd=1.0, loaded=True, informative_hold=False)
-    return Output(name, block, est, list(events), flags, 1.0e-12, 0.82)
+    state = np.zeros(8)
+    state[IA] = accel_of(t)
+    return Output(name, block, est, list(events), flags, 1.0e-12, 0.82, derive(block, est, P, state))
+
+
+def accel_of(t: float) -> float:
+    """The filter's acceleration state of the synthetic block at t (m/s^2)."""
+    return 0.8 * math.sin(0.5 * t)
 
 
 def read_rrd(path) -> tuple[dict, dict]:
@@ -163,12 +171,27 @@ def test_series_values_at_decimated_times(synthetic):
     np.testing.assert_allclose(y, [outs[i].block.mean[CH["x_m"]] * 1e3 for i in keep], rtol=1e-12)
     t, y = scalars(temporal, f"{ROOT}/payload/upper")
     np.testing.assert_allclose(y, [outs[i].estimate.payload_kg + 5.0 for i in keep], rtol=1e-12)
-    # Eq. (3) through an independent function: (m g + B v) / A_p
+    # Eq. (3) as the filter's measurement model has it: (m (g + a) + B v) / A_p, through
+    # physics.acceleration solved for dP (m a = A dP - m g - B v)
     t, y = scalars(temporal, f"{ROOT}/signals/cap_pressure_bar/estimated")
     cyl = P.cylinder
-    want = [ph.static_load_pressure(outs[i].estimate.payload_kg, P.load.gravity_m_per_s2, cyl.area_m2,
-                                    cyl.damping_n_s_per_m, outs[i].estimate.v_m_per_s) / 1e5 for i in keep]
+    want = []
+    for i in keep:
+        e = outs[i].estimate
+        a = accel_of(outs[i].block.t_s)
+        # dP such that Eq. (3) gives the filter's acceleration: linear in dP, so two evaluations
+        f0 = float(ph.acceleration(e.payload_kg, cyl.area_m2, 0.0, e.payload_kg * P.load.gravity_m_per_s2,
+                                   cyl.damping_n_s_per_m, e.v_m_per_s))
+        want.append((a - f0) * e.payload_kg / cyl.area_m2 / 1e5)
     np.testing.assert_allclose(y, want, rtol=1e-9)
+    # the one Eq. (3): the sink shows exactly what the filter compares the reading with
+    from hydrotwin.twin.estimator import h_cap_pressure
+    i = keep[5]
+    st = np.zeros(8)
+    st[[0, 1, 2, 3]] = (outs[i].estimate.x_m, outs[i].estimate.v_m_per_s, accel_of(outs[i].block.t_s),
+                        outs[i].estimate.payload_kg)
+    h, _ = h_cap_pressure(st, cyl.area_m2, P.load.gravity_m_per_s2, cyl.damping_n_s_per_m)
+    assert y[5] == pytest.approx(h / 1e5, rel=1e-12)
     # map values against the physics at the block's pressure and temperature
     t, y = scalars(temporal, f"{ROOT}/efficiency/eta_v_map")
     b = [outs[i].block for i in keep]
@@ -244,13 +267,20 @@ def test_loss_bars_follow_table_iii(synthetic):
     p_in = q_th * est.p_pump_pa / est.eta_m
     f, lk = ph.loss_split(p_in, est.eta_v, est.eta_m)
     q = o.block.mean[CH["q_pump_m3_per_s"]]
-    thr = q * (est.p_pump_pa - o.block.mean[CH["p_cyl_pa"]])
-    to_cyl = q * o.block.mean[CH["p_cyl_pa"]]
+    p_a = o.block.mean[CH["p_cyl_pa"]]
+    q_in = max(P.cylinder.area_m2 * est.v_m_per_s, 0.0)  # lifting: the piston's flow enters the cap
+    thr = q_in * (est.p_pump_pa - p_a)
+    to_cyl = q_in * p_a
+    relief = (q - q_in) * est.p_pump_pa  # the rest of the pump's delivery goes over the relief
     tensor = e["BarChart:values"][2][0]
-    assert tensor["shape"] == [4]
+    assert tensor["shape"] == [5]
     bars = tensor["buffer"]
-    np.testing.assert_allclose(bars, np.array([f, lk, thr, to_cyl]) / 1e3, rtol=1e-9)
-    for name, want in (("friction", f), ("leakage", lk), ("throttling", thr), ("to_cylinder", to_cyl)):
+    np.testing.assert_allclose(bars, np.array([f, lk, thr, relief, to_cyl]) / 1e3, rtol=1e-9)
+    # the split closes: friction + leakage + what the pump delivers at p_s = the shaft input
+    # (the synthetic block's flow is the estimate's, 45 L/min vs g_q eta_v D n: within 0.1 %)
+    assert f + lk + q * est.p_pump_pa == pytest.approx(p_in, rel=2e-3)
+    for name, want in (("friction", f), ("leakage", lk), ("throttling", thr), ("relief", relief),
+                       ("to_cylinder", to_cyl)):
         t, y = scalars(temporal, f"{ROOT}/losses/kw/{name}")
         np.testing.assert_allclose(y[list(t).index(t0)], want / 1e3, rtol=1e-9)
 

@@ -20,6 +20,7 @@ from hydrotwin.twin.estimator import Baseline, Estimate, Estimator, EstimatorCon
 from hydrotwin.twin.params import Params
 from hydrotwin.twin.sample import Sample
 from hydrotwin.twin.verdicts import CycleVerdicts, VerdictConfig
+from hydrotwin.twin.derived import Derived, derive
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,7 @@ class Output:
     flags: int
     baseline_leak_40c: float
     expected_eta_o: float
+    derived: Derived | None = None  # expected readings and loss split (twin/derived.py)
 
 
 class SeqUnwrapper:
@@ -231,7 +233,8 @@ class ActuatorTwin:
             self._last_block = b
             self.blocks_done += 1
             out.append(Output(self.name, b, est, events, self.monitor.flags,
-                              self.baseline.leak_coeff_40c, self.monitor.expected_eta_o))
+                              self.baseline.leak_coeff_40c, self.monitor.expected_eta_o,
+                              derive(b, est, self.params, self.estimator.x)))
         return out
 
     def summary(self) -> dict:

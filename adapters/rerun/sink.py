@@ -8,13 +8,13 @@ nests, ``bench/arm`` -> ``/actuators/bench/arm``):
 
 ==============================================  ==================================================
 ``signals/position_mm/{measured,estimated,upper,lower}``  block mean vs filter, +-1 sigma band
-``signals/cap_pressure_bar/...``                 estimate from Eq. (3): (m g + B v) / A_p
+``signals/cap_pressure_bar/...``                 estimate from Eq. (3): (m (g + a) + B v) / A_p
 ``signals/pump_flow_lpm/...``                    estimate g_q eta_v D n (pump side of Eq. 1)
 ``signals/torque_nm/...``                        estimate D p_s / (2 pi eta_m) (Eq. 5 on the shaft)
 ``leakage/{current,ref_40c,upper,lower,baseline}``  C_t in mL/min per bar (Eq. 7 referral)
 ``payload/{estimated,upper,lower}``              kg
 ``efficiency/{eta_v,eta_m,eta_o,eta_o_upper,eta_o_lower,eta_v_map,eta_m_map,eta_o_map}``  Eqs. 6-9
-``losses/kw/{friction,leakage,throttling,to_cylinder}``  scalars, and ``losses/bars`` (BarChart)
+``losses/kw/{friction,leakage,throttling,relief,to_cylinder}``  scalars, and ``losses/bars`` (BarChart)
 ``status/{flags,oil_temp_c,pump_pressure_bar}``
 ``events``                                       TextLog: warning -> WARN, alarm -> ERROR, cleared -> INFO
 ``map/surface`` (static Mesh3D), ``map/axes``, ``map/operating_point``, ``map/trail``
@@ -35,9 +35,8 @@ stays flat and the viewer shows the segments as one recording). Series are decim
 3-D scene to ``spatial_hz``, the loss bars to ``bars_hz`` (a BarChart row costs ~0.4 ms to
 build: no columnar form for tensors). Events are logged at once.
 
-Loss split (Table III / Fig. 4, from the estimate): P_in = n tq_est = Q_th p_s / eta_m;
-friction P_in (1 - eta_m); leakage P_in eta_m (1 - eta_v); throttling Q_pump (p_pump - p_cyl)
-while lifting; to cylinder Q_pump p_cyl while lifting.
+The expected readings and the loss split are the twin's (``Output.derived``, computed once in
+``hydrotwin.twin.derived`` with the filter's Eq. (3)); the sink only converts units and logs them.
 """
 
 from __future__ import annotations
@@ -61,6 +60,7 @@ from hydrotwin.twin.blocks import CH  # noqa: E402
 from hydrotwin.twin.envelope import FLAG_BITS, Event  # noqa: E402
 from hydrotwin.twin.params import Params  # noqa: E402
 from hydrotwin.twin.actuator import Output  # noqa: E402
+from hydrotwin.twin.derived import LOSS_NAMES  # noqa: E402
 
 from hydrotwin.adapters.rerun.blueprint import TIMELINE, dashboard  # noqa: E402
 
@@ -119,13 +119,13 @@ SERIES: tuple[tuple[str, str, tuple[int, int, int], float], ...] = (
     ("losses/kw/friction", "friction [kW]", _RED, 1.5),
     ("losses/kw/leakage", "leakage [kW]", _BLUE, 1.5),
     ("losses/kw/throttling", "throttling [kW]", _ORANGE, 1.5),
+    ("losses/kw/relief", "relief [kW]", _PURPLE, 1.5),
     ("losses/kw/to_cylinder", "to cylinder [kW]", _GREEN, 1.5),
     ("status/flags", "TWIN_STATE flags", _RED, 1.5),
     ("status/oil_temp_c", "oil [C]", _ORANGE, 1.5),
     ("status/pump_pressure_bar", "pump [bar]", _BLUE, 1.5),
 )
 SERIES_INDEX = {p: i for i, (p, *_rest) in enumerate(SERIES)}
-LOSS_NAMES = ("friction", "leakage", "throttling", "to_cylinder")
 
 LEVELS = {"warning": rr.TextLogLevel.WARN, "alarm": rr.TextLogLevel.ERROR}
 
@@ -176,15 +176,12 @@ def derived_row(out: Output, params: Params) -> tuple[list[float], dict]:
     m = b.mean
     nan = math.nan
     row = [nan] * len(SERIES)
-    cyl, pump, load = params.cylinder, params.pump, params.load
-    d_rad = pump.displacement_m3_per_rev / (2.0 * math.pi)
 
     def put(path: str, v: float) -> None:
         row[SERIES_INDEX[path]] = float(v)
 
     p_pump, p_cyl = m[CH["p_pump_pa"]], m[CH["p_cyl_pa"]]
-    q_meas, n_rad = m[CH["q_pump_m3_per_s"]], m[CH["n_shaft_rad_per_s"]]
-    t_oil, valve = m[CH["t_oil_c"]], m[CH["valve_cmd"]]
+    q_meas, t_oil = m[CH["q_pump_m3_per_s"]], m[CH["t_oil_c"]]
     put("signals/position_mm/measured", m[CH["x_m"]] * 1e3)
     put("signals/cap_pressure_bar/measured", p_cyl / PA_PER_BAR)
     put("signals/pump_flow_lpm/measured", q_meas * LPM_PER_M3S)
@@ -201,27 +198,9 @@ def derived_row(out: Output, params: Params) -> tuple[list[float], dict]:
 
     extra["x_m"] = e.x_m
     put("signals/position_mm/estimated", e.x_m * 1e3)
-    s_x = getattr(e, "x_sigma_m", nan)  # the Estimate has no position sigma yet
+    s_x = getattr(e, "x_sigma_m", nan)
     put("signals/position_mm/upper", (e.x_m + s_x) * 1e3)
     put("signals/position_mm/lower", (e.x_m - s_x) * 1e3)
-    area = cyl.area_m2
-    p_est = (e.payload_kg * load.gravity_m_per_s2 + cyl.damping_n_s_per_m * e.v_m_per_s) / area
-    s_p = load.gravity_m_per_s2 * e.payload_sigma_kg / area
-    put("signals/cap_pressure_bar/estimated", p_est / PA_PER_BAR)
-    put("signals/cap_pressure_bar/upper", (p_est + s_p) / PA_PER_BAR)
-    put("signals/cap_pressure_bar/lower", (p_est - s_p) / PA_PER_BAR)
-    q_th = d_rad * n_rad if math.isfinite(n_rad) else nan
-    q_est = e.flow_gain * e.eta_v * q_th
-    s_q = e.flow_gain * q_th * e.eta_v_sigma
-    put("signals/pump_flow_lpm/estimated", q_est * LPM_PER_M3S)
-    put("signals/pump_flow_lpm/upper", (q_est + s_q) * LPM_PER_M3S)
-    put("signals/pump_flow_lpm/lower", (q_est - s_q) * LPM_PER_M3S)
-    p_s = e.p_pump_pa
-    tq_est = d_rad * p_s / e.eta_m if e.eta_m > 0 else nan
-    s_tq = abs(tq_est) * e.eta_m_sigma / e.eta_m if e.eta_m > 0 else nan
-    put("signals/torque_nm/estimated", tq_est)
-    put("signals/torque_nm/upper", tq_est + s_tq)
-    put("signals/torque_nm/lower", tq_est - s_tq)
     k = ML_MIN_PER_BAR_PER_SI
     put("leakage/current", e.leak_coeff * k)
     put("leakage/ref_40c", e.leak_coeff_40c * k)
@@ -235,20 +214,20 @@ def derived_row(out: Output, params: Params) -> tuple[list[float], dict]:
     put("efficiency/eta_o", e.eta_o)
     put("efficiency/eta_o_upper", e.eta_o + e.eta_o_sigma)
     put("efficiency/eta_o_lower", e.eta_o - e.eta_o_sigma)
-
-    # loss split (Table III / Fig. 4) from the estimate, kW
-    if math.isfinite(q_th) and math.isfinite(p_s) and e.eta_m > 0:
-        p_in = q_th * max(p_s, 0.0) / e.eta_m  # = n tq_est
-        f_loss, l_loss = (float(v) for v in ph.loss_split(p_in, e.eta_v, e.eta_m))
-        lifting = math.isfinite(valve) and valve > 0.005
-        thr = to_cyl = 0.0
-        if lifting and math.isfinite(q_meas) and math.isfinite(p_cyl):
-            thr = max(q_meas * (p_s - p_cyl), 0.0)
-            to_cyl = max(q_meas * p_cyl, 0.0)
-        losses = (f_loss / 1e3, l_loss / 1e3, thr / 1e3, to_cyl / 1e3)
-        for name, v in zip(LOSS_NAMES, losses):
-            put(f"losses/kw/{name}", v)
-        extra["losses"] = losses
+    d = out.derived
+    if d is not None:  # the twin's derived quantities (twin/derived.py), only unit-converted here
+        for sig, val, sd, f in (("cap_pressure_bar", d.p_cyl_pa, d.p_cyl_sigma_pa, 1 / PA_PER_BAR),
+                                ("pump_flow_lpm", d.q_pump_m3_per_s, d.q_pump_sigma_m3_per_s, LPM_PER_M3S),
+                                ("torque_nm", d.tq_shaft_nm, d.tq_shaft_sigma_nm, 1.0)):
+            put(f"signals/{sig}/estimated", val * f)
+            put(f"signals/{sig}/upper", (val + sd) * f)
+            put(f"signals/{sig}/lower", (val - sd) * f)
+        losses = tuple(v / 1e3 for v in d.losses_w())
+        if all(math.isfinite(v) for v in losses):
+            for name, v in zip(LOSS_NAMES, losses):
+                put(f"losses/kw/{name}", v)
+            extra["losses"] = losses
+    p_s = e.p_pump_pa
     if (math.isfinite(p_s) and math.isfinite(e.t_oil_c) and math.isfinite(e.eta_o)
             and MAP_P_BAR[0] <= p_s / PA_PER_BAR <= MAP_P_BAR[1]
             and MAP_T_C[0] <= e.t_oil_c <= MAP_T_C[1]):
