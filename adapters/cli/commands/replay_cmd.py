@@ -1,20 +1,25 @@
-"""``hydrotwin replay``: a recording through the same pipeline as a live run."""
+"""``hydrotwin replay``: a recording through the same pipeline as a live run; many recordings
+(paths, directories, globs) in parallel on local processes or a Dask cluster, with one
+summary table (``hydrotwin.adapters.runtime.archive``)."""
 
 from __future__ import annotations
 
 import sys
 
-from hydrotwin.adapters.errors import DamagedInput
-from hydrotwin.adapters.runtime.pipeline import Pacer, Pipeline, Progress, write_json
+import glob
+from pathlib import Path
+
+from hydrotwin.adapters.errors import DamagedInput, UserError
 from hydrotwin.adapters.recording_base import damage_summary
-from hydrotwin.adapters.runtime.replay_source import ReplaySource
-from hydrotwin.adapters.cli.twin_options import add_twin_arguments, build_file_sinks, build_twin, write_baseline
+from hydrotwin.adapters.cli.twin_options import add_twin_arguments
 
 HELP = "Run a recording (.log, .asc, .blf, .mf4, .jsonl) through the twin."
 
 
 def add_arguments(p) -> None:
-    p.add_argument("file", metavar="FILE", help="recording to replay")
+    p.add_argument("file", metavar="RECORDING", nargs="+",
+                   help="recording to replay; several files, directories or globs make an "
+                        "archive run (per-file events and summary in --out, one table)")
     speed = p.add_mutually_exclusive_group()
     speed.add_argument("--speed", type=float, default=1.0, metavar="X",
                        help="times the original timing (default 1)")
@@ -23,41 +28,95 @@ def add_arguments(p) -> None:
     p.add_argument("--progress", action="store_true", default=None,
                    help="show the progress bar even when stderr is not a terminal")
     p.add_argument("--quiet", action="store_true", help="no result table")
+    arch = p.add_argument_group("archives (many recordings)")
+    arch.add_argument("--workers", type=int, metavar="N",
+                      help="replay on a Dask LocalCluster of N processes on loopback "
+                           "(with --dask: ignored, the cluster has its own)")
+    arch.add_argument("--dask", metavar="tcp://HOST:8786",
+                      help="replay on an existing Dask distributed cluster (recordings and --out "
+                           "must be on a file system its workers share)")
+    arch.add_argument("--out", metavar="DIR",
+                      help="archive run: per-file <name>.events.jsonl and <name>.summary.json "
+                           "here (default replay-archive/); the table goes to --summary "
+                           "(default DIR/archive-summary.json)")
+    arch.add_argument("--diff", metavar="OLD_SUMMARY",
+                      help="list the verdicts that changed against an earlier archive table")
+
+
+def is_archive(args) -> bool:
+    specs = args.file
+    return (len(specs) > 1 or args.workers is not None or args.dask is not None
+            or args.out is not None or args.diff is not None
+            or any(Path(s).is_dir() or glob.has_magic(s) for s in specs))
 
 
 def run(args) -> int:
     if not args.fast and not args.speed > 0:
-        from hydrotwin.adapters.errors import UserError
         raise UserError(f"--speed must be positive, got {args.speed}")
-    twin = build_twin(args)
-    src = ReplaySource(args.file, args.node)
-    pipe = Pipeline(twin, build_file_sinks(args, twin, source=str(args.file)))
-    pacer = Pacer(None if args.fast else args.speed)
-    progress = None
-    try:
-        for t_rec, cols in src:
-            if progress is None:
-                progress = Progress(src.span_s, "replay", args.progress)
-                t_start = t_rec
-            pacer.wait(t_rec)
-            pipe.push(cols)
-            progress.update(t_rec - t_start)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        pipe.finish()
-        if progress is not None:
-            progress.close()
-    pipe.stats.damage = list(src.damage)
-    summary = pipe.summary(src.rejects, src.frames)
-    if args.summary:
-        write_json(args.summary, summary)
-    if args.save_baseline:
-        write_baseline(args.save_baseline, twin)
+    if is_archive(args):
+        return run_archive(args)
+    from hydrotwin.adapters.runtime.archive import replay_file
+    from hydrotwin.adapters.cli.twin_options import check_twin_args
+
+    check_twin_args(args)  # --node range, outputs refused unless --overwrite
+    path = args.file[0]
+    summary, damage = replay_file(path, config=args.config, baseline=args.baseline,
+                                  nodes=args.node, events=args.events, rrd=args.rrd,
+                                  summary=args.summary, save_baseline=args.save_baseline,
+                                  speed=None if args.fast else args.speed, progress=args.progress)
     if not args.quiet:
         print_result(summary)
-    if src.damage:
-        raise DamagedInput(f"{args.file}: damaged: {damage_summary(src.damage)} (the rest was processed)")
+    if damage:
+        raise DamagedInput(f"{path}: damaged: {damage_summary(damage)} (the rest was processed)")
+    return 0
+
+
+def run_archive(args) -> int:
+    """Many recordings, each replayed as fast as possible as if alone; one table."""
+    from hydrotwin.adapters.config_files import load_config
+    from hydrotwin.adapters.cli.twin_options import read_baseline
+    from hydrotwin.adapters.runtime import archive as ar
+    from hydrotwin.adapters.runtime.pipeline import write_json
+
+    for opt, name in ((args.events, "--events"), (args.rrd, "--rrd"),
+                      (args.save_baseline, "--save-baseline")):
+        if opt:
+            raise UserError(f"{name} names one file; an archive run writes per-file events and "
+                            f"summaries into --out DIR")
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers must be at least 1, got {args.workers}")
+    load_config(args.config)  # a bad config or baseline is one error here, not one per file
+    read_baseline(args.baseline)
+    old = ar.read_table(args.diff) if args.diff else None
+    paths = ar.expand_recordings(args.file)
+    out_dir = Path(args.out or "replay-archive")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{out_dir}: cannot create the output directory: {exc.strerror}") from None
+    jobs = ar.make_jobs(paths, out_dir, args.config, args.baseline, args.node)
+    table_path = args.summary or str(out_dir / "archive-summary.json")
+
+    def done(e):
+        if args.progress:
+            print(f"{e['recording']}: {e['status']}", file=sys.stderr, flush=True)
+
+    run = ar.run_archive(jobs, workers=args.workers, scheduler=args.dask, on_done=done)
+    doc = ar.table(run)
+    if old is not None:
+        doc["diff_against"] = args.diff
+        doc["changed"] = ar.diff_tables(old, doc)
+    write_json(table_path, doc)
+    if not args.quiet:
+        ar.print_table(doc)
+        print(f"table: {table_path}; per-file events and summaries in {out_dir}/")
+    if old is not None:
+        ar.print_diff(doc["changed"], args.diff)
+    bad = [e for e in run.entries if e["status"] != "ok"]
+    if bad:
+        raise DamagedInput(f"{len(bad)} of {len(run.entries)} recordings not ok "
+                           f"(first: {bad[0]['recording']}: {bad[0]['status']}: {bad[0]['message']}); "
+                           f"the rest were processed")
     return 0
 
 
