@@ -24,7 +24,7 @@ def replay_wall(log: Path, runs: int) -> tuple[float, float]:
     walls, cpus = [], []
     with tempfile.TemporaryDirectory(prefix="ht-growth-") as tmp:
         cmd = C.HYDROTWIN + ["replay", str(log), "--fast", "--events", f"{tmp}/e.jsonl",
-                             "--summary", f"{tmp}/s.json", "--quiet"]
+                             "--summary", f"{tmp}/s.json", "--quiet", "--overwrite"]
         for _ in range(runs):
             r = C.run(cmd, every_s=0.5)
             walls.append(r.wall_s)

@@ -144,7 +144,7 @@ def start_router() -> tuple[C.Child, str]:
 def worker_cmd(ep: str, site: str, summary: Path, core: int | None) -> list[str]:
     cmd = C.HYDROTWIN + ["serve", "--zenoh-mode", "client", "--zenoh-connect", ep,
                          "--from", f"zenoh:hydraulics/{site}/**/telemetry",
-                         "--to", "zenoh:hydraulics/**", "--summary", str(summary), "--quiet"]
+                         "--to", "zenoh:hydraulics/**", "--summary", str(summary), "--quiet", "--overwrite"]
     if core is not None and shutil.which("taskset") and (C.machine()["cores"] or 1) > core:
         cmd = ["taskset", "-c", str(core)] + cmd
     return cmd

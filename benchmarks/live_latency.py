@@ -128,7 +128,7 @@ def live_run(duration_s: float, speed: float = 1.0, rss_every_s: float = 1.0, rr
     with tempfile.TemporaryDirectory(prefix="ht-live-") as tmp:
         summ = Path(tmp) / "summary.json"
         serve_cmd = C.HYDROTWIN + ["serve", "--from", can_addr, "--to", "zenoh:hydraulics/**",
-                                   "--zenoh-listen", ep, "--summary", str(summ), "--quiet"]
+                                   "--zenoh-listen", ep, "--summary", str(summ), "--quiet", "--overwrite"]
         if rrd:
             serve_cmd += ["--rrd", str(Path(tmp) / "live.rrd"), "--events", str(Path(tmp) / "e.jsonl")]
         serve_cmd += extra_serve or []

@@ -23,7 +23,7 @@ from benchmarks import reference_naive as N
 
 def replay_cmd(log: Path, out: Path, rrd: bool = True) -> list[str]:
     cmd = C.HYDROTWIN + ["replay", str(log), "--fast", "--events", str(out / "events.jsonl"),
-                         "--summary", str(out / "summary.json"), "--quiet"]
+                         "--summary", str(out / "summary.json"), "--quiet", "--overwrite"]
     return cmd + (["--rrd", str(out / "replay.rrd")] if rrd else [])
 
 

@@ -37,7 +37,7 @@ def _cli(argv: list[str]) -> str:
 
     buf, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(err):
-        rc = main(argv)
+        rc = main(argv + ["--overwrite"])  # a --work folder is reused from run to run
     if rc != 0:
         raise RuntimeError(f"hydrotwin {' '.join(argv)} -> exit {rc}: {err.getvalue().strip()}")
     return buf.getvalue()

@@ -67,16 +67,31 @@ def segment_paths(path: str | Path) -> list[Path]:
 
 
 # ------------------------------------------------------------------------------------- writing
+def require_mf4(path: str | Path, verb: str = "writing") -> None:
+    """A one-line error naming the extra if ``.mf4`` cannot be written here (asammdf missing);
+    checked before any file is created, so a failed run leaves nothing behind."""
+    if file_format(str(path)) != "mf4":
+        return
+    try:
+        from can.io import mf4
+    except ImportError:  # python-can without its mf4 module
+        mf4 = None
+    if mf4 is None or getattr(mf4, "asammdf", None) is None:
+        raise UserError(f"{path}: {verb} .mf4 needs asammdf: pip install 'hydrotwin[mf4]'")
+
+
 class _Segment:
     """One open file with its python-can writer and how to flush it."""
 
     def __init__(self, path: Path, fmt: str, overwrite: bool) -> None:
         self.fmt = fmt
+        if fmt == "mf4":
+            require_mf4(path)
         mode = "wb" if overwrite else "xb"
         try:
             self.raw = open(path, mode)
         except FileExistsError:
-            raise UserError(f"{path}: exists (choose another name or overwrite)") from None
+            raise UserError(f"{path}: exists (choose another name, or pass --overwrite)") from None
         except OSError as exc:
             raise UserError(f"{path}: cannot write: {exc.strerror}") from None
         self.gz = None
@@ -96,9 +111,10 @@ class _Segment:
             try:
                 from can.io.mf4 import MF4Writer
                 self.writer = MF4Writer(self.raw)
-            except (ImportError, NotImplementedError) as exc:
+            except (ImportError, NotImplementedError):
                 self.raw.close()
-                raise UserError(f"{path}: .mf4 needs asammdf: {exc}") from None
+                path.unlink(missing_ok=True)  # never an empty output behind
+                raise UserError(f"{path}: writing .mf4 needs asammdf: pip install 'hydrotwin[mf4]'") from None
         self.start = time.monotonic()
 
     def write(self, msg: can.Message) -> None:
@@ -155,6 +171,7 @@ class CanRecordingWriter:
         self._seg: _Segment | None = None
         self._closed = False
         self._dirty = False
+        require_mf4(self.path)
         self._open_next()
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="can-rec-flush", daemon=True)
@@ -531,8 +548,8 @@ class Mf4FileReader(_FileReader):
     def __iter__(self) -> Iterator[can.Message]:
         try:
             from can.io.mf4 import MF4Reader
-        except ImportError as exc:
-            self._damage(f"{self.path}@0", f"cannot read .mf4 without asammdf ({exc})")
+        except ImportError:
+            self._damage(f"{self.path}@0", "reading .mf4 needs asammdf: pip install 'hydrotwin[mf4]'")
             return
         try:
             if os.path.getsize(self.path) == 0:
@@ -581,6 +598,7 @@ class CanRecordingReader:
         self.fmt = can_format(self.path)
         if not self.path.exists():
             raise UserError(f"{self.path}: no such file")
+        require_mf4(self.path, "reading")
         self.paths = segment_paths(self.path)
         self.damage: list[Damage] = []
         self.records = 0

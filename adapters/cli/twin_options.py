@@ -8,6 +8,8 @@ from pathlib import Path
 
 from hydrotwin.twin.actuator import Twin
 
+from hydrotwin.adapters.can.layout import NODE_MAX, NODE_MIN
+from hydrotwin.adapters.cli.outputs import add_overwrite_argument, check_outputs, rrd_outputs
 from hydrotwin.adapters.config_files import load_config, read_text
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.runtime.sinks import EventsFileSink, RerunOut
@@ -22,7 +24,15 @@ def add_twin_arguments(p) -> None:
     p.add_argument("--rrd", metavar="FILE", help="Rerun recording of the dashboard (.rrd)")
     p.add_argument("--summary", metavar="FILE", help="summary JSON at the end")
     p.add_argument("--node", type=int, action="append", metavar="N",
-                   help="CAN node ids to estimate (default: every node seen)")
+                   help=f"CAN node id to estimate, {NODE_MIN}..{NODE_MAX}, repeatable "
+                        "(default: every node seen)")
+    add_overwrite_argument(p)
+
+
+def twin_outputs(args) -> list:
+    """Every file a twin command (serve, replay) writes, for the one overwrite policy."""
+    return ([getattr(args, k, None) for k in ("events", "summary", "save_baseline", "record")]
+            + rrd_outputs(getattr(args, "rrd", None)))
 
 
 def read_baseline(path: str | None) -> dict[str, float]:
@@ -52,7 +62,18 @@ def write_baseline(path: str, twin: Twin) -> None:
                                       "actuators": acts}, indent=1) + "\n", encoding="utf-8")
 
 
+def check_twin_args(args) -> None:
+    """``--node`` in range (as bench checks it) and the outputs under the one overwrite policy,
+    before anything is created: a refused run leaves no file behind."""
+    for n in getattr(args, "node", None) or ():
+        if not NODE_MIN <= n <= NODE_MAX:
+            raise UserError(f"--node: must be in {NODE_MIN}..{NODE_MAX}, got {n}")
+    check_outputs(twin_outputs(args), bool(getattr(args, "overwrite", False)))
+
+
 def build_twin(args) -> Twin:
+    """The twin from ``--config`` and ``--baseline``, after :func:`check_twin_args`."""
+    check_twin_args(args)
     params, cfg = load_config(getattr(args, "config", None))
     twin = Twin(params, cfg)
     twin.baselines = read_baseline(getattr(args, "baseline", None))

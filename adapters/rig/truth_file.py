@@ -69,7 +69,7 @@ class TruthWriter:
         try:
             self._raw = open(self.path, "wb" if overwrite else "xb")
         except FileExistsError:
-            raise UserError(f"{path}: exists (choose another name or overwrite)") from None
+            raise UserError(f"{path}: exists (choose another name, or pass --overwrite)") from None
         except OSError as exc:
             raise UserError(f"{path}: cannot write: {exc.strerror}") from None
         self._gz = (gzip.GzipFile(filename=self.path.name[:-3], mode="wb", fileobj=self._raw, mtime=0)

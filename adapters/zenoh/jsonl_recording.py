@@ -115,7 +115,7 @@ class JsonlRecordingWriter:
         try:
             raw = open(p, "wb" if self.overwrite else "xb")
         except FileExistsError:
-            raise UserError(f"{p}: exists (choose another name or overwrite)") from None
+            raise UserError(f"{p}: exists (choose another name, or pass --overwrite)") from None
         except OSError as exc:
             raise UserError(f"{p}: cannot write: {exc.strerror}") from None
         self._raw = raw

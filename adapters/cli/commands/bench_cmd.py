@@ -19,6 +19,7 @@ from hydrotwin.adapters.rig.runner import Bench, CanEncoder, ZenohEncoder, run_b
 from hydrotwin.adapters.can.bus import open_bus
 from hydrotwin.adapters.can.layout import NODE_MAX, NODE_MIN
 from hydrotwin.adapters.can.recordings import CanRecordingWriter
+from hydrotwin.adapters.cli.outputs import add_overwrite_argument, check_outputs
 from hydrotwin.adapters.config_files import load_params
 from hydrotwin.adapters.runtime import stop_signals as signals
 from hydrotwin.adapters.errors import UserError
@@ -62,7 +63,7 @@ def add_arguments(p) -> None:
                    help="Zenoh: N samples per message (a JSON array; default 1 = one object)")
     p.add_argument("--start-time", type=float, metavar="EPOCH",
                    help="timestamp of sample 0 (Unix s; default now): fixed for reproducible files")
-    p.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    add_overwrite_argument(p)
     add_wait_arguments(p)
     add_zenoh_arguments(p)
 
@@ -133,6 +134,8 @@ def run(args) -> int:
         raise UserError(f"--record {args.record}: expected a {carries} recording file "
                         + ("(.log .log.gz .asc .blf .mf4)" if carries == "can" else "(.jsonl .jsonl.gz)"))
     key = zenoh_key(to, args.actuator) if carries == "zenoh" else None
+    # one overwrite policy; .mf4 writable; all before any file is created
+    check_outputs([to.path if to.kind == "file" else None, args.record, args.truth], args.overwrite)
 
     scenario = load_scenario(args.scenario)
     faults_of(scenario)  # validate [[sensor_fault]] before opening anything

@@ -47,6 +47,8 @@ def add_arguments(p) -> None:
     p.add_argument("--fix-alpha", action="store_true",
                    help="keep the config's viscosity-temperature coefficient, do not fit it")
     p.add_argument("--node", type=int, action="append", metavar="N", help="CAN node ids to use")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing --out (default: refuse it)")
 
 
 class PointCollector:
@@ -117,6 +119,8 @@ def toml_text(doc: dict, comments: list[str]) -> str:
 def run(args) -> int:
     if not args.band_k > 0:
         raise UserError(f"--band-k must be positive, got {args.band_k}")
+    if Path(args.out).exists() and not args.overwrite:  # the one overwrite policy, before the fit
+        raise UserError(f"{args.out}: exists (choose another name, or pass --overwrite)")
     params, cfg = load_config(args.config)
     base_doc = {}
     if args.config:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from hydrotwin.adapters.rig.runner import Bench, CanEncoder, run_bench
 from hydrotwin.adapters.can.bus import open_bus
+from hydrotwin.adapters.cli.outputs import add_overwrite_argument, check_outputs, rrd_outputs
 from hydrotwin.adapters.config_files import load_params
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.runtime.pipeline import write_json
@@ -27,28 +28,33 @@ def add_arguments(p) -> None:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--speed", type=float, metavar="X", help="times real time (default: as fast as possible)")
     p.add_argument("--config", metavar="FILE", help="TOML config for the plant and the twin")
+    add_overwrite_argument(p)
 
 
 def run(args) -> int:
     out = Path(args.out)
+    files = {"rrd": out / "twin.rrd", "events": out / "events.jsonl",
+             "telemetry": out / "telemetry.log", "summary": out / "summary.json"}
+    earlier = [*rrd_outputs(files["rrd"]), *(f for k, f in files.items() if k != "rrd")]
+    if out.is_file():
+        raise UserError(f"{out}: is a file, expected the output folder (--out DIR)")
+    check_outputs(earlier, args.overwrite)  # one policy: an earlier demo's files need --overwrite
+    scenario = load_scenario(args.scenario)
+    params = load_params(args.config)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"{out}: cannot create the output folder: {exc.strerror}") from None
-    scenario = load_scenario(args.scenario)
-    params = load_params(args.config)
     channel = f"hydrotwin-demo-{os.getpid()}"
     address = f"can:virtual:{channel}"
-    files = {"rrd": out / "twin.rrd", "events": out / "events.jsonl",
-             "telemetry": out / "telemetry.log", "summary": out / "summary.json"}
-    for f in files.values():
+    for f in earlier:
         if f.exists():
             f.unlink()
     ns = argparse.Namespace(
         sources=[address], targets=[address], config=args.config, baseline=None,
         save_baseline=None, events=str(files["events"]), rrd=str(files["rrd"]), summary=None,
         node=None, viewer=None, record=str(files["telemetry"]), duration=None, queue=2_000_000,
-        quiet=True, zenoh_config=None, zenoh_mode="peer", zenoh_listen=None, zenoh_connect=None)
+        quiet=True, overwrite=True, zenoh_config=None, zenoh_mode="peer", zenoh_listen=None, zenoh_connect=None)
     svc = Service(ns, wall_watchdog=args.speed is not None)
     bench = Bench(params, scenario, seed=args.seed)
     bus = open_bus(address, preserve_timestamps=True)

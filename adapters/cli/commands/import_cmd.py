@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from hydrotwin.adapters import uci_import as uci
 from hydrotwin.adapters.cli.cycle_spec import parse_cycles
+from hydrotwin.adapters.cli.outputs import add_overwrite_argument, check_outputs
 from hydrotwin.adapters.errors import UserError
 
 HELP = "Convert a foreign data set into a twin recording (uci: the UCI hydraulic test rig)."
@@ -25,7 +26,7 @@ def add_arguments(p) -> None:
     u.add_argument("--labels-out", metavar="FILE", help="also write the labels as CSV (for grading)")
     u.add_argument("--healthy-out", metavar="FILE",
                    help="also write the cycles labelled leakage 0, one a line (calibrate --cycles @FILE)")
-    u.add_argument("--no-overwrite", action="store_true", help="refuse to replace an existing --out")
+    add_overwrite_argument(u)
 
 
 def run(args) -> int:
@@ -37,12 +38,13 @@ def run(args) -> int:
 
     if actuator_from_key(args.key) is None:
         raise UserError(f"--key {args.key!r}: expected hydraulics/<machine>/<actuator>/telemetry")
+    check_outputs([args.out, args.labels_out, args.healthy_out], args.overwrite)
     rig = uci.read_rig(args.dir)
     rows = uci.select_rows(rig, parse_cycles(args.cycles))
     if not len(rows):
         raise UserError(f"--cycles {args.cycles}: none of these cycles is in {args.dir}")
     n = uci.write_recording(rig, args.out, rpm=args.rpm, key=args.key, rows=rows,
-                            overwrite=not args.no_overwrite, source=str(args.dir))
+                            overwrite=args.overwrite, source=str(args.dir))
     msg = f"{n} cycles, {n * uci.CYCLE_S} samples -> {args.out}"
     if args.labels_out:
         uci.write_labels(rig, args.labels_out, rows)

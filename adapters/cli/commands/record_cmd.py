@@ -24,6 +24,7 @@ from hydrotwin.adapters.can.bus import open_bus
 from hydrotwin.adapters.can.recordings import CanRecordingWriter
 from hydrotwin.adapters.runtime import stop_signals as signals
 from hydrotwin.adapters.errors import UserError
+from hydrotwin.adapters.cli.outputs import add_overwrite_argument, check_outputs
 from hydrotwin.adapters.zenoh.session import add_zenoh_arguments, options_from_args
 
 HELP = ("Record a bus into a file: CAN to .log .log.gz .asc .blf .mf4, Zenoh to .jsonl .jsonl.gz; "
@@ -88,7 +89,7 @@ def add_arguments(p) -> None:
     g.add_argument("--rotate-size", type=float, metavar="MB", help="new segment FILE.001... every MB (10^6 bytes)")
     g.add_argument("--rotate-time", type=float, metavar="S", help="new segment every S seconds")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing FILE")
+    add_overwrite_argument(p)
     add_zenoh_arguments(p)
 
 
@@ -123,6 +124,7 @@ def run(args) -> int:
         v = getattr(args, name)
         if v is not None and not v > 0:
             raise UserError(f"--{name.replace('_', '-')} must be > 0")
+    check_outputs([out.path], args.overwrite)  # before the source is opened or a file created
     if out.fmt == "mf4" and args.rotate_time is None:
         print("hydrotwin record: note: .mf4 is written when a segment closes; a kill -9 loses the "
               "open segment (--rotate-time 1 bounds the loss to 1 s)", file=sys.stderr)

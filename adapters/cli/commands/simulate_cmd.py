@@ -13,11 +13,12 @@ from hydrotwin.twin.plant.simulator import phase_names, simulate
 
 from hydrotwin.adapters.rig.scenario_files import names
 
+from hydrotwin.adapters.cli.outputs import add_overwrite_argument, check_outputs, exists_error
 from hydrotwin.adapters.config_files import load_params
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.rig.scenario_files import load_scenario
 
-HELP = "simulate the actuator under a scenario and write the true state at 1 ms to CSV"
+HELP = "simulate the actuator under a scenario and write the true state at 1 ms to CSV (39 columns)"
 
 # (CSV column, truth key, factor from SI) in file order; bar, L/min, kW, rpm at the edge
 COLUMNS: tuple[tuple[str, str, float], ...] = (
@@ -71,6 +72,7 @@ def add_arguments(p) -> None:
     p.add_argument("--config", metavar="FILE", help="parameter TOML overlaid on the paper's values")
     p.add_argument("--every", type=int, default=1, metavar="N",
                    help="write every N-th 1 ms sample (default 1)")
+    add_overwrite_argument(p)
 
 
 def write_csv(stream, arrays: dict[str, np.ndarray], every: int = 1, chunk: int = 20000) -> int:
@@ -99,6 +101,7 @@ def run(args) -> int:
         raise UserError(f"--duration: must be in (0, 86400] s, got {args.duration}")
     if args.every < 1:
         raise UserError(f"--every: must be >= 1, got {args.every}")
+    check_outputs([args.out], args.overwrite)
     t0 = time.perf_counter()
     try:
         arrays = simulate(params, scenario, duration)
@@ -109,8 +112,10 @@ def run(args) -> int:
         rows = write_csv(sys.stdout, arrays, args.every)
     else:
         try:
-            with open(args.out, "w", encoding="utf-8", newline="") as fh:
+            with open(args.out, "w" if args.overwrite else "x", encoding="utf-8", newline="") as fh:
                 rows = write_csv(fh, arrays, args.every)
+        except FileExistsError:  # appeared since the check
+            raise exists_error(args.out) from None
         except OSError as exc:
             raise UserError(f"{args.out}: cannot write: {exc.strerror}") from None
     print(f"simulated {duration:g} s of '{scenario.name}' in {wall:.1f} s "
