@@ -20,7 +20,8 @@ from hydrotwin.adapters.can.bus import LoopbackUdpMulticastBus, open_bus
 from hydrotwin.adapters.can.codec import encode
 from hydrotwin.adapters.can.recordings import CanRecordingWriter, read_recording
 from hydrotwin.adapters.cli.main import main
-from hydrotwin.adapters.cli.commands.record_cmd import CanSource, record
+from hydrotwin.adapters.cli.commands.record_cmd import record
+from hydrotwin.adapters.runtime.live_sources import CanLiveSource
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.twin.sample import Sample
 
@@ -131,7 +132,7 @@ def test_play_to_virtual_and_record(tmp_path):
         for m in msgs:
             w.write(m)
     out = tmp_path / "out.blf"
-    source = CanSource(__import__("hydrotwin.adapters.address", fromlist=["x"]).parse_address("can:virtual:pr"))
+    source = CanLiveSource("can:virtual:pr")
     writer = CanRecordingWriter(out)
     stop = threading.Event()
     th = threading.Thread(target=lambda: record(source, writer, stop=stop))

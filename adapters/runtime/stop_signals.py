@@ -4,8 +4,9 @@
 the first thing it does, so a SIGTERM during the imports or while a live command opens its
 buses and files no longer kills the process with half-written outputs (or a traceback, for
 SIGINT). The live commands (serve, bench, record, play; ``STOPS_ON_SIGNAL = True`` in their
-module) install their own handlers and then call ``requested()``: a stop that came early stops
-them at once, through their normal clean shutdown. Every other command gets the previous
+module) then install ``install_stop``'s handlers, the only place a stop handler is made: a
+signal sets their stop event, and a stop that came early sets it at once, so they end through
+their normal clean shutdown. Every other command gets the previous
 dispositions back before it runs, and a stop remembered until then ends it as before (SIGTERM
 re-raised, SIGINT exit 130). Nothing can catch a signal that arrives before the interpreter
 runs ``main``.
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import signal
 import threading
+from collections.abc import Callable
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 _pending: list[int] = []
@@ -50,3 +52,21 @@ def restore() -> int | None:
         signal.signal(s, h)
     _saved.clear()
     return _pending[0] if _pending else None
+
+
+def install_stop(stop: threading.Event) -> Callable[[], None]:
+    """From now on SIGINT/SIGTERM set ``stop`` (main thread only: elsewhere Python cannot
+    install handlers and nothing changes); a stop requested while starting up sets it at once.
+    Returns the function that puts the previous handlers back."""
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        old = {s: signal.signal(s, lambda *_: stop.set()) for s in SIGNALS}
+    if requested():
+        stop.set()
+
+    def put_back() -> None:
+        for s, h in old.items():
+            signal.signal(s, h)
+        old.clear()
+
+    return put_back

@@ -3,7 +3,6 @@ sensors, put on a CAN bus, on Zenoh, or straight into a recording file (see ``hy
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 import time
@@ -18,13 +17,12 @@ from hydrotwin.adapters.address import Address, parse_address
 from hydrotwin.adapters.rig.runner import Bench, CanEncoder, ZenohEncoder, run_bench
 from hydrotwin.adapters.can.bus import open_bus
 from hydrotwin.adapters.can.layout import NODE_MAX, NODE_MIN
-from hydrotwin.adapters.can.recordings import CanRecordingWriter
 from hydrotwin.adapters.cli.outputs import add_overwrite_argument, check_outputs
 from hydrotwin.adapters.config_files import load_params
 from hydrotwin.adapters.runtime import stop_signals as signals
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.rig.scenario_files import load_scenario
-from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingWriter
+from hydrotwin.adapters.recording_files import open_writer
 from hydrotwin.adapters.rig.truth_file import TruthWriter
 from hydrotwin.adapters.zenoh.session import (add_wait_arguments, add_zenoh_arguments, options_from_args,
                                               wait_for_subscriber)
@@ -146,27 +144,18 @@ def run(args) -> int:
     encoder = CanEncoder(node, start) if carries == "can" else ZenohEncoder(key, args.batch, start)
 
     stop = threading.Event()
-    old = []
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            old.append((sig, signal.signal(sig, lambda *_: stop.set())))
-        if signals.requested():  # a stop that came while starting up
-            stop.set()
+    put_back = signals.install_stop(stop)
     closers: list = []
     sinks: list = []
     truth = None
     zs = None
     try:
         def file_writer(path: str):
-            if carries == "can":
-                w = CanRecordingWriter(path, overwrite=args.overwrite)
-                closers.append(w.close)
-                return w.write
-            w = JsonlRecordingWriter(path, overwrite=args.overwrite,
-                                     header={"source": "hydrotwin bench", "scenario": scenario.name,
-                                             "seed": args.seed, "start_time": start})
+            w = open_writer(path, overwrite=args.overwrite,
+                            header={"source": "hydrotwin bench", "scenario": scenario.name,
+                                    "seed": args.seed, "start_time": start})
             closers.append(w.close)
-            return lambda item: w.write_raw(*item)
+            return w.write if carries == "can" else lambda item: w.write_raw(*item)
 
         if to.kind == "file":
             sinks.append(file_writer(to.path))
@@ -195,8 +184,7 @@ def run(args) -> int:
             except Exception as exc:  # keep closing the others; report one line
                 print(f"hydrotwin bench: warning: close failed: {' '.join(str(exc).split())}",
                       file=sys.stderr)
-        for sig, h in old:
-            signal.signal(sig, h)
+        put_back()
     unit = "frames" if carries == "can" else "messages"
     print(f"bench {scenario.name} -> {args.to}: {stats.line(unit)}"
           + (" (stopped)" if stop.is_set() else ""), file=sys.stderr)

@@ -14,7 +14,6 @@ their receive times ``rt``, payload bytes as recorded. The key each record is pu
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 import time
@@ -50,17 +49,6 @@ def add_arguments(p) -> None:
     g.add_argument("--fast", action="store_true", help="as fast as the bus takes the frames")
     add_wait_arguments(p)
     add_zenoh_arguments(p)
-
-
-def _install_stop(stop: threading.Event):
-    if threading.current_thread() is not threading.main_thread():
-        return []
-    old = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        old.append((sig, signal.signal(sig, lambda *_: stop.set())))
-    if signals.requested():  # a stop that came while starting up
-        stop.set()
-    return old
 
 
 def play(reader, bus: can.BusABC, *, speed: float | None = 1.0, stop: threading.Event | None = None,
@@ -199,7 +187,7 @@ def _run_zenoh(args, src) -> int:
 
     damage: list[Damage] = []
     stop = threading.Event()
-    old = _install_stop(stop)
+    put_back = signals.install_stop(stop)
     t = time.monotonic()
     try:
         with ZenohTelemetrySink(options_from_args(args)) as sink:
@@ -213,8 +201,7 @@ def _run_zenoh(args, src) -> int:
             if counts["sent"] and not stop.is_set():
                 stop.wait(LINGER_S)
     finally:
-        for sig, h in old:
-            signal.signal(sig, h)
+        put_back()
     print(f"played {counts['sent']} messages from {args.file} to {args.to} in "
           f"{time.monotonic() - t:.2f} s" + (f" ({counts['skipped']} records with keys outside "
                                              f"{args.to} not sent)" if counts["skipped"] else ""),
@@ -241,15 +228,14 @@ def run(args) -> int:
         return _run_zenoh(args, src)
     reader = open_reader(src.path)
     stop = threading.Event()
-    old = _install_stop(stop)
+    put_back = signals.install_stop(stop)
     bus = open_bus(args.to)
     t = time.monotonic()
     try:
         counts = play(reader, bus, speed=None if args.fast else args.speed, stop=stop)
     finally:
         bus.shutdown()
-        for sig, h in old:
-            signal.signal(sig, h)
+        put_back()
     print(f"played {counts['sent']} frames from {args.file} to {args.to} in "
           f"{time.monotonic() - t:.2f} s" + (f" ({counts['error_frames_skipped']} error frames not sent)"
                                              if counts["error_frames_skipped"] else ""), file=sys.stderr)

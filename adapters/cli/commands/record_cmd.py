@@ -2,8 +2,8 @@
 
 Sources and writers are looked up by what the address carries (``Address.kind`` / ``carries``):
 ``SOURCES[kind](address, args)`` gives an object with ``recv(timeout) -> record | None`` and
-``close()``; ``WRITERS[carries](path, rotate_bytes=, rotate_s=, overwrite=, header=)`` a writer
-with ``write(record)`` and ``close()``.
+``close()`` (CAN: ``CanLiveSource``, which rides out a bus that goes away); the writer comes
+from the suffix table of ``hydrotwin.adapters.recording_files``.
 
 - CAN: python-can frames (receive timestamps by the interface) into .log .log.gz .asc .blf .mf4.
 - Zenoh: every sample on the key expression as a raw ``ZenohRecord`` (``rt`` = receive time,
@@ -13,15 +13,14 @@ with ``write(record)`` and ``close()``.
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 import time
 from collections.abc import Callable
 
 from hydrotwin.adapters.address import Address, parse_address
-from hydrotwin.adapters.can.bus import open_bus
-from hydrotwin.adapters.can.recordings import CanRecordingWriter
+from hydrotwin.adapters.recording_files import open_writer
+from hydrotwin.adapters.runtime.live_sources import CanLiveSource
 from hydrotwin.adapters.runtime import stop_signals as signals
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.cli.outputs import add_overwrite_argument, check_outputs
@@ -32,19 +31,8 @@ HELP = ("Record a bus into a file: CAN to .log .log.gz .asc .blf .mf4, Zenoh to 
 STOPS_ON_SIGNAL = True  # see hydrotwin.adapters.runtime.stop_signals
 
 
-class CanSource:
-    """Frames of a python-can bus."""
-
-    header: dict = {}
-
-    def __init__(self, addr: Address, args=None) -> None:
-        self.bus = open_bus(addr)
-
-    def recv(self, timeout: float):
-        return self.bus.recv(timeout)
-
-    def close(self) -> None:
-        self.bus.shutdown()
+def _can_source(addr: Address, args=None) -> CanLiveSource:
+    return CanLiveSource(str(addr))
 
 
 class ZenohSource:
@@ -65,18 +53,7 @@ class ZenohSource:
         self.inner.close()
 
 
-def _can_writer(path, *, header=None, **kw):
-    return CanRecordingWriter(path, **kw)
-
-
-def _zenoh_writer(path, *, header=None, **kw):
-    from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingWriter
-
-    return JsonlRecordingWriter(path, header=header, **kw)
-
-
-SOURCES: dict[str, Callable[..., object]] = {"can": CanSource, "zenoh": ZenohSource}
-WRITERS: dict[str, Callable[..., object]] = {"can": _can_writer, "zenoh": _zenoh_writer}
+SOURCES: dict[str, Callable[..., object]] = {"can": _can_source, "zenoh": ZenohSource}
 
 
 def add_arguments(p) -> None:
@@ -129,16 +106,11 @@ def run(args) -> int:
         print("hydrotwin record: note: .mf4 is written when a segment closes; a kill -9 loses the "
               "open segment (--rotate-time 1 bounds the loss to 1 s)", file=sys.stderr)
     stop = threading.Event()
-    old = []
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            old.append((sig, signal.signal(sig, lambda *_: stop.set())))
-        if signals.requested():  # a stop that came while starting up
-            stop.set()
+    put_back = signals.install_stop(stop)
     try:
         source = SOURCES[src.kind](src, args)
         try:
-            writer = WRITERS[src.kind](
+            writer = open_writer(
                 out.path, rotate_bytes=None if args.rotate_size is None else int(args.rotate_size * 1e6),
                 rotate_s=args.rotate_time, overwrite=args.overwrite,
                 header=getattr(source, "header", None) or None)
@@ -149,8 +121,7 @@ def run(args) -> int:
         finally:
             source.close()
     finally:
-        for sig, h in old:
-            signal.signal(sig, h)
+        put_back()
     segs = len(getattr(writer, "paths", [out.path]))
     print(f"recorded {n} records from {args.source} to {args.out}"
           + (f" ({segs} segments)" if segs > 1 else ""), file=sys.stderr)

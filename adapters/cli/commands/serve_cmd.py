@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import queue
-import signal
 import threading
 import time
 
@@ -176,27 +175,17 @@ def _open_recorder(path: str, addrs):
     if len(kinds) != 1 or out.carries not in kinds:
         raise UserError(f"--record {path}: a .{out.fmt} file records {out.carries} traffic; "
                         f"the sources carry {', '.join(sorted(kinds))}")
-    if out.carries == "can":
-        from hydrotwin.adapters.can.recordings import CanRecordingWriter
-        return CanRecordingWriter(path)
-    from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingWriter
-    return JsonlRecordingWriter(path)
+    from hydrotwin.adapters.recording_files import open_writer
+    return open_writer(path)
 
 
 def run(args) -> int:
     svc = Service(args)
-
-    def on_signal(signum, frame):
-        svc.stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    if signals.requested():  # a stop that came while starting up: stop cleanly at once
-        svc.stop.set()
+    put_back = signals.install_stop(svc.stop)
     try:
         summary = svc.run()
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+        put_back()
     if args.summary:
         write_json(args.summary, summary)
     if args.save_baseline:
