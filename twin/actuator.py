@@ -227,7 +227,8 @@ class ActuatorTwin:
             if est is not None:
                 self.baseline.observe(est)
                 self.last_estimate = est
-            events = resumed + self.monitor.update(b, est, self.baseline.leak_coeff_40c)
+            events = resumed + self.monitor.update(b, est, self.baseline.leak_coeff_40c,
+                                                   self.baseline.flow_gain)
             if self.verdicts is not None:
                 events += self.verdicts.update(b)
             self._last_block = b
@@ -246,9 +247,19 @@ class ActuatorTwin:
         if self.verdicts is not None:
             d["cycles"] = self.verdicts.summary()
         if e is not None:
+            # null where unknown (NaN: nothing measured it for long), each beside its sigma
             d.update({"leak_coeff": _f(e.leak_coeff), "leak_coeff_40c": _f(e.leak_coeff_40c),
-                      "payload_kg": _f(e.payload_kg), "eta_v": _f(e.eta_v), "eta_m": _f(e.eta_m),
-                      "eta_o": _f(e.eta_o), "flow_gain": _f(e.flow_gain)})
+                      "leak_coeff_40c_sigma": _f(e.leak_coeff_40c_sigma),
+                      "payload_kg": _f(e.payload_kg), "payload_sigma_kg": _f(e.payload_sigma_kg),
+                      "eta_v": _f(e.eta_v), "eta_v_sigma": _f(e.eta_v_sigma),
+                      "eta_m": _f(e.eta_m), "eta_m_sigma": _f(e.eta_m_sigma),
+                      "eta_o": _f(e.eta_o), "eta_o_sigma": _f(e.eta_o_sigma),
+                      "flow_gain": _f(e.flow_gain), "flow_gain_sigma": _f(e.flow_gain_sigma),
+                      "baseline_flow_gain": _f(self.baseline.flow_gain),
+                      "flow_separation": e.flow_separation,
+                      # names what the data cannot tell apart, or null
+                      "ambiguity": ("flow_gain vs pump leakage" if e.flow_separation == "none"
+                                    else None)})
         return d
 
 

@@ -6,6 +6,15 @@ when the estimated eta_o stays more than ``eff_tol`` below it for ``eff_debounce
 operation inside the map's validity range, and cleared with hysteresis. Zones: oil temperature
 and pump pressure warnings and alarms; leakage referred to 40 C against its healthy baseline.
 
+The flow meter is checked against what separates its gain from the pump's leakage (the piston
+while lifting with the relief shut, or readings at low pump pressure; ``Estimate.flow_separation``):
+its gain moving more than ``meter_tol`` from the baseline's is a ``sensor_fault`` of ``q_pump``
+(a drifting meter, not pump wear), which does not suspend the efficiency verdict (eta_v is then
+measured without the meter). On a circuit where nothing separates them an ``ambiguity`` event
+(severity ``info``, not an alarm, no flag bit) says so once the baseline is learned, and every
+efficiency message names the meter as the other possible cause. An estimate whose eta_o sigma
+exceeds ``eff_tol`` (or is unknown) gives no efficiency verdict.
+
 Departure from the paper: the envelope is the map itself with tolerance bands, not the paper's
 prose (its "peak at the design point" and "below 75 % beyond 210 bar" do not follow from its
 equations, NOTES.md). The paper's map is only trusted between 30 and 70 C: it is fitted at
@@ -52,6 +61,9 @@ class EnvelopeConfig:
     leak_debounce_s: float = 0.5
     clear_s: float = 2.0
     sensor_clear_s: float = 1.0
+    meter_tol: float = 0.03  # flow-meter gain off its baseline by this: a sensor_fault (3x a 1 % class)
+    meter_clear_tol: float = 0.015
+    meter_debounce_s: float = 3.0
     # sensors this machine does not have (edge names, e.g. "x", "p_cyl" on a pump rig): their
     # missing readings are not faults
     absent_sensors: tuple[str, ...] = ()
@@ -128,6 +140,8 @@ class EnvelopeMonitor:
         self.leak = {"warning": Debounced(c.leak_debounce_s, c.clear_s),
                      "alarm": Debounced(c.leak_debounce_s, c.clear_s)}
         self.sensor = {name: Debounced(0.0, c.sensor_clear_s) for name in SENSORS}
+        self.meter = Debounced(c.meter_debounce_s, c.meter_debounce_s)  # q_pump gain drift
+        self.ambiguous = False
         self.stale_active = False
         self._t_last = math.nan
         self._t_smooth = math.nan
@@ -146,7 +160,7 @@ class EnvelopeMonitor:
             bits |= FLAG_BITS["over_temperature"]
         if any(d.active for d in self.pres.values()):
             bits |= FLAG_BITS["over_pressure"]
-        if any(d.active for d in self.sensor.values()):
+        if any(d.active for d in self.sensor.values()) or self.meter.active:
             bits |= FLAG_BITS["sensor_fault"]
         if self.stale_active:
             bits |= FLAG_BITS["stale"]
@@ -173,7 +187,8 @@ class EnvelopeMonitor:
         msg = f"{what} silent" if is_stale else f"{what} resumed"
         return [self._event(t, "stale", state, "warning", math.nan, math.nan, msg)]
 
-    def update(self, block: Block, est: Estimate | None, baseline_leak_40c: float) -> list[Event]:
+    def update(self, block: Block, est: Estimate | None, baseline_leak_40c: float,
+               baseline_flow_gain: float = math.nan) -> list[Event]:
         c = self.config
         t = block.t_s
         dt = 0.0 if not math.isfinite(self._t_last) else max(0.0, min(t - self._t_last, 1.0))
@@ -229,8 +244,10 @@ class EnvelopeMonitor:
                     and c.map_p_range_pa[0] <= p <= c.map_p_range_pa[1]
                     and c.map_t_range_c[0] <= temp <= c.map_t_range_c[1]
                     and p > c.loaded_min_pa and math.isfinite(est.eta_o))
-        sensors_ok = not (self.flags & FLAG_BITS["sensor_fault"])
-        if in_range and sensors_ok:
+        # a drifting flow meter (self.meter) does not suspend it: eta_v is measured without it
+        sensors_ok = self._sensor_active == 0
+        sure = est.eta_o_sigma <= c.eff_tol  # False for NaN: unknown is no verdict
+        if in_range and sensors_ok and sure:
             exp = self.expected(p, temp)
             self.expected_eta_o = exp
             limit = exp - c.eff_tol + (c.eff_hysteresis if self.eff.active else 0.0)
@@ -238,9 +255,12 @@ class EnvelopeMonitor:
         st = self.eff.update(t, verdict, dt)
         if st:
             exp = self.expected_eta_o
+            why = (" (or the flow meter's gain: this circuit cannot tell them apart)"
+                   if est.flow_separation == "none" else "")
             out.append(self._event(t, "efficiency", st, "alarm", est.eta_o, exp,
                                    f"eta_o {100 * est.eta_o:.1f} % vs map {100 * exp:.1f} % at "
-                                   f"{p / 1e5:.0f} bar, {temp:.0f} C"))
+                                   f"{p / 1e5:.0f} bar, {temp:.0f} C{why}"))
+        out += self._flow_meter(t, dt, est, baseline_flow_gain)
 
         # leakage against the healthy baseline (referred to 40 C, so warm oil is not a leak)
         if math.isfinite(baseline_leak_40c) and baseline_leak_40c > 0 and sensors_ok:
@@ -252,6 +272,40 @@ class EnvelopeMonitor:
                 if st:
                     out.append(self._event(t, "leakage", st, sev, ratio, lim,
                                            f"leakage {ratio:.1f}x baseline (C_t40 {est.leak_coeff_40c:.3g} m3/(s Pa))"))
+        return out
+
+
+    def _flow_meter(self, t: float, dt: float, est: Estimate, g0: float) -> list[Event]:
+        """The meter's gain against its baseline where the circuit separates it from pump
+        leakage; the ambiguity notice where it does not."""
+        c = self.config
+        out: list[Event] = []
+        if not math.isfinite(g0):
+            return out  # still learning the baseline
+        sep = est.flow_separation != "none"
+        if not sep and not self.ambiguous:
+            self.ambiguous = True
+            out.append(Event(t, self.actuator, "ambiguity", "raised", "info", est.eta_v_sigma,
+                             math.nan, "flow meter gain and pump leakage cannot be told apart on "
+                             "this circuit (no low-pressure phase, relief open while lifting): "
+                             f"eta_v known to +-{100 * est.eta_v_sigma:.1f} points (meter class)",
+                             sensor="q_pump"))
+        elif sep and self.ambiguous:
+            self.ambiguous = False
+            out.append(Event(t, self.actuator, "ambiguity", "cleared", "info", est.eta_v_sigma,
+                             math.nan, f"flow meter gain separated from pump leakage "
+                             f"({est.flow_separation})", sensor="q_pump"))
+        dev = est.flow_gain / g0 - 1.0
+        cond = None
+        if sep:
+            cond = abs(dev) > (c.meter_tol if not self.meter.active else c.meter_clear_tol)
+        st = self.meter.update(t, cond, dt)
+        if st:
+            msg = (f"q_pump gain {100 * dev:+.1f} % off its baseline, against the "
+                   f"{est.flow_separation.replace('+', ' and ').replace('_', ' ')} (flow-meter drift, "
+                   "not pump wear)" if st == "raised" else "q_pump gain back within its class")
+            out.append(self._event(t, "sensor_fault", st, "warning", est.flow_gain, g0, msg,
+                                   sensor="q_pump"))
         return out
 
 

@@ -28,13 +28,26 @@ at a time so each has its own innovation gate:
 3. pump flow           z_q  = g_q (Q_th - C_p(T) p_s)                     pump, eta_v = Q_p/Q_th
 4. shaft torque        z_tq = D p_s / (2 pi eta_m)                        Eq. (5) on the shaft
 5. continuity (hold)   0    = Q_A - A_p v - C_t(T) p_A - V(x)/beta dp_A/dt Eqs. (1)+(2)
+6. delivery (lift)     0    = Q_th - C_p(T) p_s - A_p v - C_t(T) p_A
+                              - V_s/beta dp_s/dt - V(x)/beta dp_A/dt       Eqs. (1)+(2), pump line
 
 Equation 5 is used only while the valve is closed (Q_A = 0: the piston hangs on its trapped oil,
-creeps at C_t p_A / A_p, or decays in pressure against a stop). While lifting, the pump's whole
-delivery minus an unmeasured relief flow reaches the cylinder and the relief cracks within a bar
-of the steady lift pressure, so Eq. (1) there would read relief flow as leakage; and a 1 %-class
-flow meter cannot resolve 0.1 L/min of leakage out of 45 L/min (NOTES.md). The flow-meter gain is
-separable from pump leakage because the leakage vanishes at low pressure (pump unloaded at idle).
+creeps at C_t p_A / A_p, or decays in pressure against a stop): the trapped-oil holds measure
+the cylinder's leakage, immune to the flow meter.
+
+Equation 6 is used while lifting with the relief shut (pump pressure more than
+``relief_margin_pa`` below cracking, valve open and settled, piston off the stops): then the
+pump's whole delivery reaches the cylinder, so the piston's speed measures the pump's leakage
+independently of the flow meter (NOTES.md). On a circuit whose relief is open while lifting
+(our default bench lifts at 179 bar against 180) it is not used: the relief flow is unmeasured.
+
+What is observable depends on the circuit (``flow_separation`` of each estimate says which
+applies): pump leakage C_p and the flow meter's gain g_q enter the meter's reading as a product,
+so they are told apart only by (a) the piston (Eq. 6), (b) meter readings at low pump pressure
+(below ``low_p_pa``: an unloaded idle or an open-centre valve, where the leakage vanishes), or
+(c) nothing but the meter's class: the gain's prior (``flow_class``, 1 sigma) and its slow random
+walk (``flow_gain_drift_per_sqrt_h``). In case (c) ("none": no unloading, closed centre, lift
+near the relief) eta_v is known only to about the meter's class, and its sigma says so.
 
 Departure from the paper: Eq. (2) carries the leakage term; eta_v and eta_m are estimated from
 the pump's own flow and torque rather than taken from the Eqs. (8)-(9) map, which is what the
@@ -44,7 +57,14 @@ Robustness: Joseph-form updates keep P symmetric positive definite; an innovatio
 normalised square exceeds ``gate`` is rejected (spikes), unless ``gate_reset`` consecutive ones
 are, which means the plant changed (a seal failed): then the states it informs get their
 variance re-inflated and the measurement is taken. Dropped or faulty channels skip their
-update (predict-only); values are clamped to physical ranges; never NaN.
+update (predict-only); values are clamped to physical ranges; never NaN in the state. A reading
+that disagrees persistently re-opens the states it informs; the flow meter's re-opens only its
+gain when the piston or a low-pressure phase pins the pump leakage (a drifting meter is then
+followed as the meter, and flagged by the monitor, not taken for pump wear).
+
+Reported sigmas are the filter's plus the sensors' class (systematic errors a block average does
+not reduce: ``class_*``). An estimate whose sigma exceeds ``unknown_sigma`` is NaN ("unknown",
+null in a summary), e.g. eta_v while neither the meter nor the piston has said anything for long.
 """
 
 from __future__ import annotations
@@ -59,7 +79,8 @@ from hydrotwin.twin.params import Params
 
 STATE = ("x_m", "v", "a", "payload", "ln_ct40", "ln_cp40", "eta_m", "flow_gain")
 IX, IV, IA, IM, ICT, ICP, IEM, IG = range(8)
-MEAS = ("stop", "x", "p_cyl", "q_pump", "tq_shaft", "continuity")
+MEAS = ("stop", "x", "p_cyl", "q_pump", "tq_shaft", "continuity", "delivery")
+SEPARATIONS = ("piston", "low_pressure", "piston+low_pressure", "none")
 # readings outside these (SI, SENSORS order) are physically impossible: treated as missing
 PLAUSIBLE_LO = np.array([-1.5e5, -1.5e5, -1.5e5, -0.1, -1.0, -1.5, -60.0, -1.0, -1e5])
 PLAUSIBLE_HI = np.array([1e8, 1e8, 1e8, 10.0, 1.0, 1.5, 200.0, 2000.0, 1e5])
@@ -113,6 +134,24 @@ def h_continuity(x: np.ndarray, area: float, dead_volume: float, beta: float, r_
     return -area * x[IV] - ct * p_a - vol / beta * dpdt, H
 
 
+def h_delivery(x: np.ndarray, area: float, dead_volume: float, line_volume: float, beta: float,
+               r_mu: float, q_th: float, p_s: float, p_a: float, dps_dt: float,
+               dpa_dt: float) -> tuple[float, np.ndarray]:
+    """Eqs. (1)+(2) on the pump line while lifting with the relief shut: everything the pump
+    delivers, Q_th - C_p(T) p_s, enters the cap chamber and moves the piston:
+    0 = Q_th - C_p p_s - A_p v - C_t p_A - V_s/beta dp_s/dt - V(x)/beta dp_A/dt."""
+    cp = math.exp(x[ICP]) * r_mu
+    ct = math.exp(x[ICT]) * r_mu
+    vol = dead_volume + area * x[IX]
+    H = np.zeros(8)
+    H[IX] = -area / beta * dpa_dt
+    H[IV] = -area
+    H[ICT] = -ct * p_a
+    H[ICP] = -cp * p_s
+    return (q_th - cp * p_s - area * x[IV] - ct * p_a - line_volume / beta * dps_dt
+            - vol / beta * dpa_dt), H
+
+
 @dataclass(frozen=True)
 class EstimatorConfig:
     """Noise levels (1 sigma, SI) of the sensors and process; defaults match a 1 %-class bench."""
@@ -129,7 +168,21 @@ class EstimatorConfig:
     q_ln_ct: float = 0.1**2  # 1/s: a 10 s gap between holds re-opens it by about 30 %
     q_ln_cp: float = 0.01**2
     q_eta_m: float = 0.001**2
-    q_gain: float = 1e-4**2
+    # the flow meter's gain: prior 1 sigma of its class, and a slow random walk (a 1 %-class
+    # turbine meter drifts a few tenths of a percent a year; 0.2 %/sqrt(h) is generous)
+    flow_class: float = 0.01
+    flow_gain_drift_per_sqrt_h: float = 0.002
+    sigma_delivery_rel: float = 0.004  # Eq. (6) model error (bore tolerance, valve leak), of Q_th
+    relief_margin_pa: float = 5e5  # the relief counts as shut this far below cracking
+    min_lift_speed_m_s: float = 0.02  # Eq. (6) only while the piston really moves
+    low_p_pa: float = 20e5  # meter readings below this pump pressure see the gain alone
+    separation_memory_s: float = 60.0  # a separating phase this recent still pins C_p
+    # systematic (class) errors, 1 sigma, added to the reported sigmas
+    class_p_pa: float = 0.3e5
+    class_tq_rel: float = 0.005
+    class_delivery_rel: float = 0.003
+    class_ln_ct: float = 0.1
+    unknown_sigma: float = 0.03  # eta sigma above this: reported unknown (NaN / null)
     gate: float = 25.0  # NIS threshold (5 sigma)
     gate_x: float = 400.0  # position: block means are robust already; transients are large
     gate_continuity: float = 100.0  # spikes are gone from block means; a leak's change is not one
@@ -146,6 +199,11 @@ class EstimatorConfig:
     # "actuator": pump, valve and cylinder; "pump": a pump circuit without the cylinder (a test
     # rig): the cylinder states are frozen and only the pump's equations (3, 4) are used
     circuit: str = "actuator"
+
+    @property
+    def q_gain(self) -> float:
+        """Random-walk intensity of the flow meter's gain, 1/s."""
+        return self.flow_gain_drift_per_sqrt_h**2 / 3600.0
 
 
 @dataclass(frozen=True)
@@ -176,6 +234,12 @@ class Estimate:
     informative_hold: bool  # the continuity equation was applied this block
     rejected: tuple[str, ...] = ()
     x_sigma_m: float = math.nan
+    flow_gain_sigma: float = math.nan
+    leak_coeff_40c_sigma: float = math.nan
+    # what separates the meter's gain from the pump's leakage now (SEPARATIONS); "none": only
+    # the meter's class, eta_v is ambiguous with the gain
+    flow_separation: str = "none"
+    delivery_informative: bool = False  # Eq. (6) was applied this block
 
 
 class Estimator:
@@ -194,6 +258,9 @@ class Estimator:
         self._valve_prev = 0.0
         self._t_valve_change = -math.inf
         self._p_hist: list[tuple[float, float]] = []
+        self._ps_hist: list[tuple[float, float]] = []
+        self._t_piston = -math.inf  # last block Eq. (6) was applied
+        self._t_low_p = -math.inf  # last block the meter was read at low pump pressure
         self._F = np.eye(8)
         self._q = np.zeros((8, 8))
         self._q_dt = math.nan
@@ -216,7 +283,7 @@ class Estimator:
         self.x[:] = [x0, 0.0, 0.0, self.p.load.mass_kg, math.log(cyl.leak_coeff_m3_per_s_pa),
                      math.log(pump.leak_coeff_m3_per_s_pa), self.p.efficiency.eta_m0, 1.0]
         self.P = np.diag([1e-6, 1e-2, 1.0, self.cfg.init_sigma_payload_kg**2, 1.5**2, 0.7**2,
-                          0.05**2, 0.02**2])
+                          0.05**2, self.cfg.flow_class**2])
         self.started = True
         self.t_last = b.t_mid_s
 
@@ -296,11 +363,11 @@ class Estimator:
         if d.min() <= 0:
             self.P = self.P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
 
-    def _dpdt(self, t: float, p: float) -> tuple[float, float, float]:
+    def _dpdt(self, t: float, p: float, h: list | None = None) -> tuple[float, float, float]:
         """Slope of the last blocks' cap pressure (least squares), its 1-sigma noise, and the
         mean pressure of the window: the slope belongs to the window's centre, and so does the
         mean, which keeps a fast exponential decay (a big leak against a stop) unbiased."""
-        h = self._p_hist
+        h = self._p_hist if h is None else h
         if math.isfinite(p):
             h.append((t, p))
         n = self.cfg.dpdt_blocks
@@ -410,8 +477,12 @@ class Estimator:
             R = ((c.sigma_q_rel * abs(z)) ** 2 / cnt[CH["q_pump_m3_per_s"]]
                  + (self.x[IG] * cp * c.sigma_p_pa) ** 2 / cnt[CH["p_pump_pa"]]
                  + (self.x[IG] * self.d_per_rad * c.sigma_n_rad_s) ** 2)
-            if not self._update("q_pump", z - h, H, R, (ICP, IG)):
+            # a disagreeing meter re-opens only its gain while something else pins C_p
+            pinned = (b.t_s - max(self._t_piston, self._t_low_p) < c.separation_memory_s)
+            if not self._update("q_pump", z - h, H, R, (IG,) if pinned else (ICP, IG)):
                 rejected.append("q_pump")
+            elif p_s < c.low_p_pa:
+                self._t_low_p = b.t_s
 
         # 4. shaft torque: D p_s / (2 pi eta_m)
         z = m[CH["tq_shaft_nm"]]
@@ -439,37 +510,85 @@ class Estimator:
             if not informative:
                 rejected.append("continuity")
 
+        # 6. pump delivery while lifting with the relief shut: Eq. (6), the piston as flow meter
+        dps_dt, s_dps, _ = self._dpdt(b.t_s, p_s if not pump_only else math.nan, self._ps_hist)
+        delivered = False
+        settled = (b.t_s - self._t_valve_change) > c.settle_s + window_s
+        if (not pump_only and settled and valve > c.closed_cmd and not near_stop
+                and math.isfinite(p_s) and math.isfinite(n_rad) and math.isfinite(dpdt)
+                and math.isfinite(dps_dt) and math.isfinite(p_a)
+                and p_s < self.p.relief.crack_pa - c.relief_margin_pa
+                and self.x[IV] > c.min_lift_speed_m_s):
+            q_th = self.d_per_rad * n_rad
+            h, H = h_delivery(self.x, self.area, cyl.dead_volume_m3, self.p.pump.line_volume_m3,
+                              fl.bulk_modulus_pa, r_mu, q_th, p_s, p_a, dps_dt, dpdt)
+            vol = cyl.dead_volume_m3 + self.area * self.x[IX]
+            cp = math.exp(self.x[ICP]) * r_mu
+            R = ((c.sigma_delivery_rel * q_th) ** 2 + (self.d_per_rad * c.sigma_n_rad_s) ** 2
+                 + (vol / fl.bulk_modulus_pa * s_dpdt) ** 2
+                 + (self.p.pump.line_volume_m3 / fl.bulk_modulus_pa * s_dps) ** 2
+                 + (cp * c.sigma_p_pa) ** 2 / cnt[CH["p_pump_pa"]])
+            delivered = self._update("delivery", 0.0 - h, H, R, (ICP,))
+            if delivered:
+                self._t_piston = b.t_s
+            else:
+                rejected.append("delivery")
+
         self._sanitise()
         if not self.started:
             return None
-        return self._estimate(b, t_oil, r_mu, p_s, n_rad, valve, informative, tuple(rejected))
+        return self._estimate(b, t_oil, r_mu, p_s, n_rad, valve, informative, tuple(rejected),
+                              delivered)
 
-    def _estimate(self, b, t_oil, r_mu, p_s, n_rad, valve, informative, rejected) -> Estimate:
+    def separation(self, t: float) -> str:
+        """What has told the meter's gain from the pump's leakage within ``separation_memory_s``."""
+        mem = self.cfg.separation_memory_s
+        piston = t - self._t_piston < mem
+        low = t - self._t_low_p < mem
+        return SEPARATIONS[0 if piston and not low else 1 if low and not piston else 2 if low else 3]
+
+    def _estimate(self, b, t_oil, r_mu, p_s, n_rad, valve, informative, rejected,
+                  delivered=False) -> Estimate:
+        c = self.cfg
         x, d = self.x.tolist(), self.P.diagonal().tolist()
         ct40 = math.exp(x[ICT])
         cp40 = math.exp(x[ICP])
         p_use = p_s if math.isfinite(p_s) else 0.0
         q_th = self.d_per_rad * n_rad if math.isfinite(n_rad) and n_rad > 0 else math.nan
+        sep = self.separation(b.t_s)
         if math.isfinite(q_th):
             leak_frac = cp40 * r_mu * p_use / q_th
             eta_v = min(max(1.0 - leak_frac, 1e-6), 1.0)
-            s_ev = abs(leak_frac) * math.sqrt(d[ICP])
+            # the filter's sigma plus the class of what measured it (piston: bore and speed)
+            floor = c.class_delivery_rel if sep in ("piston", "piston+low_pressure") else 0.0
+            s_ev = math.hypot(abs(leak_frac) * math.sqrt(d[ICP]), floor)
         else:
             eta_v, s_ev = math.nan, math.nan
         em = x[IEM]
-        s_em = math.sqrt(d[IEM])
+        # a torque gauge's class error and the pump-pressure gauge's scale eta_m alike
+        p_rel = c.class_p_pa / p_s if math.isfinite(p_s) and p_s > c.min_p_torque_pa else 0.0
+        s_em = math.sqrt(d[IEM] + (em * c.class_tq_rel) ** 2 + (em * p_rel) ** 2)
+        if not s_ev <= c.unknown_sigma:
+            eta_v = math.nan  # nothing has measured the pump's leakage for long: unknown
+        if not s_em <= c.unknown_sigma:
+            em = math.nan
         eta_o = eta_v * em
         # d eta_o = eta_m d eta_v + eta_v d eta_m (independent to first order)
-        s_eo = math.sqrt((em * s_ev) ** 2 + (eta_v * s_em) ** 2) if math.isfinite(eta_v) else math.nan
+        s_eo = math.sqrt((em * s_ev) ** 2 + (eta_v * s_em) ** 2) if math.isfinite(eta_o) else math.nan
+        # payload: the cap-pressure gauge's class error is a force error A_p dp
+        s_m = math.hypot(math.sqrt(d[IM]), self.area * c.class_p_pa / self.p.load.gravity_m_per_s2)
+        s_lnct = math.hypot(math.sqrt(d[ICT]), c.class_ln_ct)
         return Estimate(
             t_s=b.t_mid_s, x_m=float(x[IX]), x_sigma_m=math.sqrt(d[IX]), v_m_per_s=float(x[IV]), payload_kg=float(x[IM]),
-            payload_sigma_kg=math.sqrt(d[IM]), leak_coeff=ct40 * r_mu, leak_coeff_40c=ct40,
-            leak_log_sigma=math.sqrt(d[ICT]), pump_leak_coeff_40c=cp40, eta_v=eta_v,
+            payload_sigma_kg=s_m, leak_coeff=ct40 * r_mu, leak_coeff_40c=ct40,
+            leak_log_sigma=s_lnct, pump_leak_coeff_40c=cp40, eta_v=eta_v,
             eta_v_sigma=s_ev, eta_m=float(em), eta_m_sigma=s_em, eta_o=eta_o, eta_o_sigma=s_eo,
             flow_gain=float(x[IG]), p_pump_pa=float(p_s), p_cyl_pa=float(b.mean[CH["p_cyl_pa"]]),
             t_oil_c=float(t_oil), valve_cmd=float(valve),
             loaded=bool(math.isfinite(p_s) and p_s > 100e5), informative_hold=informative,
-            rejected=rejected)
+            rejected=rejected, flow_gain_sigma=math.sqrt(d[IG]),
+            leak_coeff_40c_sigma=ct40 * s_lnct, flow_separation=sep,
+            delivery_informative=delivered)
 
 
 @dataclass
@@ -477,6 +596,7 @@ class Baseline:
     """The healthy machine's leakage, learned over an opening period or loaded from a file."""
 
     leak_coeff_40c: float = math.nan
+    flow_gain: float = math.nan  # the meter's gain at the end of the baseline (its reference)
     samples: list[float] = field(default_factory=list)
     learn_s: float = 30.0
     t_start: float = math.nan
@@ -487,10 +607,12 @@ class Baseline:
         return math.isfinite(self.leak_coeff_40c)
 
     def observe(self, est: Estimate) -> None:
-        if self.fixed or self.ready:
-            return
         if not math.isfinite(self.t_start):
             self.t_start = est.t_s
+        if not math.isfinite(self.flow_gain) and est.t_s - self.t_start >= self.learn_s:
+            self.flow_gain = est.flow_gain  # also with a leakage baseline from a file
+        if self.fixed or self.ready:
+            return
         if est.informative_hold and est.leak_log_sigma < 0.5:
             self.samples.append(math.log(est.leak_coeff_40c))
         if est.t_s - self.t_start >= self.learn_s and len(self.samples) >= 10:

@@ -10,6 +10,14 @@ Value faults (applied by ``hydrotwin.twin.plant.sensors.SensorModel``) name a se
     magnitude_bar = 50       # spikes: spike size; bias_drift: bias reached at the end
     rate_hz = 20             # spikes only: mean spike rate
 
+    [[sensor_fault]]
+    kind = "gain_drift"      # the sensor's gain moves by magnitude_pct over ramp_s, then stays
+    sensor = "q_pump"
+    start_s = 120
+    duration_s = 1e6
+    magnitude_pct = -8       # a relative change: only _pct / _frac units
+    ramp_s = 0               # optional: 0 is a step
+
 Frame faults (applied where frames are encoded) name a message::
 
     [[sensor_fault]]
@@ -54,6 +62,7 @@ _KEYS = {
     "stuck": _COMMON + ("sensor",),
     "spikes": _COMMON + ("sensor", "magnitude", "rate_hz"),
     "bias_drift": _COMMON + ("sensor", "magnitude"),
+    "gain_drift": _COMMON + ("sensor", "magnitude", "ramp_s"),
     "lost_frames": _COMMON + ("message", "fraction", "rate_hz", "count"),
     "wrong_length": _COMMON + ("message", "fraction", "rate_hz", "count"),
 }
@@ -179,6 +188,8 @@ def _one(t: Any, i: int, where: str) -> SensorFault | FrameFault:
     if sensor not in EDGE_SENSORS:
         raise _fail(where, f"{ctx}sensor: must be one of {', '.join(EDGE_SENSORS)}, got {sensor!r}")
     name, dim = EDGE_SENSORS[sensor]
+    if kind == "gain_drift":
+        dim = "fraction"  # a relative change of the gain, whatever the sensor measures
     magnitude = 0.0
     if "magnitude" in allowed:
         if mag_key is None:
@@ -199,7 +210,12 @@ def _one(t: Any, i: int, where: str) -> SensorFault | FrameFault:
             raise _fail(where, f"{ctx}rate_hz: must be positive, got {rate:g}")
         if magnitude <= 0:
             raise _fail(where, f"{ctx}{mag_key}: a spike size must be positive")
-    return SensorFault(kind, name, start, dur, magnitude, rate)
+    ramp = 0.0
+    if kind == "gain_drift" and "ramp_s" in t:
+        ramp = _number(t["ramp_s"], where, ctx + "ramp_s")
+        if ramp < 0:
+            raise _fail(where, f"{ctx}ramp_s: must not be negative, got {ramp:g}")
+    return SensorFault(kind, name, start, dur, magnitude, rate, ramp)
 
 
 def _known(kind: str) -> list[str]:

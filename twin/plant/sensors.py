@@ -7,7 +7,9 @@ resolutions are passed in from the DBC by the caller, never written here.
 
 Sensor faults are data (``SensorFault``): dropout (the node reports the sensor faulty and the
 value is NaN), stuck (the reading freezes at its last value, no fault bit: the twin must notice),
-spikes (isolated outliers at a rate), bias drift (a ramp of bias over the fault's duration).
+spikes (isolated outliers at a rate), bias drift (a ramp of bias over the fault's duration),
+gain drift (the reading's gain moves by ``magnitude`` (relative) over ``ramp_s``, then stays
+there until the fault ends: a flow meter going 8 % low).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from hydrotwin.twin.sample import SENSORS
 
 # Channels sampled at the slow (drive) rate; the rest at the fast rate.
 SLOW = ("t_oil_c", "n_shaft_rad_per_s", "tq_shaft_nm")
-VALUE_FAULT_KINDS = ("dropout", "stuck", "spikes", "bias_drift")
+VALUE_FAULT_KINDS = ("dropout", "stuck", "spikes", "bias_drift", "gain_drift")
 FRAME_FAULT_KINDS = ("lost_frames", "wrong_length")
 
 
@@ -63,6 +65,7 @@ class SensorFault:
     duration_s: float
     magnitude: float = 0.0
     rate_hz: float = 0.0
+    ramp_s: float = 0.0  # gain_drift: time to reach ``magnitude`` (0: a step)
 
     @property
     def end_s(self) -> float:
@@ -113,6 +116,10 @@ class SensorModel:
                 if f.kind == "bias_drift":
                     frac = np.clip((t - f.start_s) / max(f.duration_s, 1e-9), 0.0, 1.0)
                     y = y + np.where(on, f.magnitude * frac, 0.0)
+                elif f.kind == "gain_drift":
+                    frac = (np.clip((t - f.start_s) / f.ramp_s, 0.0, 1.0) if f.ramp_s > 0
+                            else np.ones(t.shape))
+                    y = y + np.where(on, f.magnitude * frac * spec.gain * true, 0.0)
                 elif f.kind == "spikes":
                     hit = on & (rng.random(t.shape) < f.rate_hz * _dt(t))
                     y = y + np.where(hit, f.magnitude * rng.choice([-1.0, 1.0], t.shape), 0.0)
