@@ -23,7 +23,7 @@ from hydrotwin.adapters.errors import UserError
 
 # Order is the order of ``hydrotwin --help``.
 COMMANDS = ("report", "simulate", "bench", "record", "play", "serve", "replay", "demo",
-            "calibrate", "import", "benchmark")
+            "calibrate", "import", "whatif", "benchmark")
 
 
 def _load(name: str):

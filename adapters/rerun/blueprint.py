@@ -101,3 +101,10 @@ def dashboard(actuators: Iterable[tuple[str, str]]) -> rrb.Blueprint:
         auto_layout=False,
         auto_views=False,
     )
+
+
+def whatif_view(root: str, name: str) -> rrb.TimeSeriesView:
+    """The what-if panel of ``hydrotwin whatif --rrd``: cumulative shaft energy of the recording
+    and of each alternative circuit on the same duty cycle (``root`` is ``<actuator>/whatif``)."""
+    return rrb.TimeSeriesView(origin=root, name=f"{name}: shaft energy kJ, recorded vs alternatives",
+                              plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.LeftTop, visible=True))
