@@ -4,7 +4,7 @@
 [can]
 dbc = "machine.dbc"      # relative to the config file; anything cantools loads (.dbc .kcd .sym .arxml)
 j1939 = true             # 29-bit ids matched by PGN whatever the priority; source address = actuator
-# twin_state = "TWINST"  # optional: send TWIN_STATE in this message of the DBC
+# twin_state = { message = "TWINST", eta_v = "VolEff", eta_m = "MechEff", leak_coeff_40c = "Leak", flags = "Flags" }
 # source_address = "0x2A"  # J1939: our source address for TWIN_STATE (default 0x2A)
 [can.signals]            # twin channel = "MESSAGE.SIGNAL"
 p_pump_bar = "EHYD1.PumpOutletPressure"
@@ -106,7 +106,8 @@ class MachineMap:
     j1939: bool
     signals: tuple[MappedSignal, ...]
     actuators: dict[int, str] = field(default_factory=dict)
-    twin_state: str | None = None               # DBC message for TWIN_STATE, if mapped
+    # TWIN_STATE in the machine's own message: (message, ((field, signal), ...)), if mapped
+    twin_state: tuple[str, tuple[tuple[str, str], ...]] | None = None
     source_address: int = DEFAULT_TWIN_SA       # J1939: ours, for TWIN_STATE
 
     @property
@@ -212,20 +213,40 @@ def machine_from_dict(table: dict, where: str, base_dir: Path) -> MachineMap:
         if not isinstance(v, str) or not v or any(c in v for c in " *$#?"):
             raise UserError(f"{where}: {qual}: expected a name such as \"excavator-7/boom\"")
         actuators[_int_key(k, where, qual)] = v
-    twin_state = table.get("twin_state")
-    if twin_state is not None:
-        if not isinstance(twin_state, str):
-            raise UserError(f"{where}: can.twin_state: expected a message name")
-        try:
-            db.get_message_by_name(twin_state)
-        except KeyError:
-            raise UserError(f"{where}: can.twin_state: message {twin_state!r} is not in "
-                            f"{dbc_path.name}") from None
+    twin_state = _twin_state(table.get("twin_state"), db, where, dbc_path.name)
     sa = table.get("source_address", DEFAULT_TWIN_SA)
     sa = _int_key(sa, where, "can.source_address") if isinstance(sa, str) else sa
     if isinstance(sa, bool) or not isinstance(sa, int) or not 0 <= sa <= 0xFD:
         raise UserError(f"{where}: can.source_address: expected 0..0xFD")
     return MachineMap(where, dbc_path, db, j1939, tuple(mapped), actuators, twin_state, sa)
+
+
+TWIN_STATE_FIELDS = ("leak_coeff_40c", "eta_v", "eta_m", "flags")
+
+
+def _twin_state(raw, db, where: str, dbc_name: str):
+    """``twin_state = {message = "TWINST", eta_v = "VolEfficiency", ...}`` validated."""
+    if raw is None:
+        return None
+    if not isinstance(raw, dict) or not isinstance(raw.get("message"), str):
+        raise UserError(f"{where}: can.twin_state: expected {{message = \"NAME\", eta_v = \"SIGNAL\", ...}} "
+                        f"(fields {', '.join(TWIN_STATE_FIELDS)})")
+    try:
+        msg = db.get_message_by_name(raw["message"])
+    except KeyError:
+        raise UserError(f"{where}: can.twin_state.message: {raw['message']!r} is not in {dbc_name}") from None
+    pairs = []
+    for k, v in raw.items():
+        if k == "message":
+            continue
+        if k not in TWIN_STATE_FIELDS:
+            raise UserError(f"{where}: can.twin_state.{k}: unknown field (known: {', '.join(TWIN_STATE_FIELDS)})")
+        try:
+            msg.get_signal_by_name(v)
+        except (KeyError, TypeError):
+            raise UserError(f"{where}: can.twin_state.{k}: message {msg.name} has no signal {v!r}") from None
+        pairs.append((k, v))
+    return msg.name, tuple(pairs)
 
 
 def machine_from_toml(text: str, where: str, base_dir: Path) -> MachineMap | None:

@@ -115,3 +115,105 @@ def machine_resolutions(machine: MachineMap) -> dict[str, float]:
         sig = machine.db.get_message_by_name(s.message).get_signal_by_name(s.signal)
         out[SENSORS[s.column]] = abs(float(sig.scale) * s.factor)
     return out
+
+
+# --------------------------------------------------------------------------- TWIN_STATE out
+
+TWIN_STATE_PGN = 0xFF48  # J1939 without a mapped message: our TWIN_STATE layout on this PGN
+
+
+def twin_state_frame(machine: MachineMap, actuator: str, leak_40c: float, eta_v: float,
+                     eta_m: float, flags: int, seq: int = 0, timestamp: float = 0.0) -> can.Message | None:
+    """TWIN_STATE of one actuator in the machine's layout: the mapped message (J1939: from our
+    source address), else our contract's payload on J1939 PGN 0xFF48 from our source address,
+    else our contract's 11-bit id of node n. None for an actuator the machine has no key for."""
+    key = actuator_key(machine, actuator)
+    if key is None:
+        return None
+    if machine.twin_state is not None:
+        mname, pairs = machine.twin_state
+        msg = machine.db.get_message_by_name(mname)
+        vals = {"leak_coeff_40c": leak_40c, "eta_v": eta_v, "eta_m": eta_m, "flags": flags}
+        raw = {}
+        for sig in msg.signals:
+            raw[sig.name] = ((1 << sig.length) - 1) if machine.j1939 and not sig.is_signed else 0
+        for fld, sname in pairs:
+            sig = msg.get_signal_by_name(sname)
+            v = vals[fld]
+            if fld != "flags" and not math.isfinite(v):
+                continue  # not available
+            lo, hi = _raw_range(sig)
+            raw[sname] = int(min(hi, max(lo, round((float(v) - float(sig.offset)) / float(sig.scale)))))
+        data = msg.encode(raw, scaling=False, strict=False, padding=True)
+        fid = int(msg.frame_id)
+        if machine.j1939:
+            fid = (fid & ~0xFF) | machine.source_address
+        return can.Message(timestamp=timestamp, arbitration_id=fid, data=data,
+                           is_extended_id=bool(msg.is_extended_frame))
+    from hydrotwin.adapters.can.codec import TwinState, encode_twin_state
+
+    def fin(x):
+        return x if x is not None and math.isfinite(x) else math.nan
+    st = TwinState(fin(leak_40c), fin(eta_v), fin(eta_m), flags, seq)
+    if machine.j1939:
+        m = encode_twin_state(st, 1, timestamp)
+        return can.Message(timestamp=timestamp, arbitration_id=(6 << 26) | (TWIN_STATE_PGN << 8)
+                           | machine.source_address, data=m.data, is_extended_id=True)
+    return encode_twin_state(st, key, timestamp)
+
+
+def actuator_key(machine: MachineMap, actuator: str) -> int | None:
+    """Source address (J1939) or node of an actuator name (reverse of ``actuator_name``)."""
+    for k, v in machine.actuators.items():
+        if v == actuator:
+            return k
+    prefix = "sa" if machine.j1939 else "node"
+    if actuator.startswith(prefix):
+        try:
+            return int(actuator[len(prefix):], 16 if machine.j1939 else 10)
+        except ValueError:
+            return None
+    return None
+
+
+class MachineTwinStateSink:
+    """``CanTwinStateSink`` for a machine's own layout (10 Hz per actuator)."""
+
+    def __init__(self, machine: MachineMap, bus, period_s: float = 0.1, owns_bus: bool = True) -> None:
+        from hydrotwin.adapters.runtime.sinks import Decimator
+
+        self.machine = machine
+        self.bus = bus
+        self.owns_bus = owns_bus
+        self.decim = Decimator(period_s)
+        self._seq: dict[str, int] = {}
+        self.sent = 0
+        self.errors = 0
+        self.on_sent = None
+
+    def handle(self, outputs) -> None:
+        for o in outputs:
+            if not self.decim.due(o):
+                continue
+            e = o.estimate
+            seq = self._seq.get(o.actuator, 0)
+            self._seq[o.actuator] = (seq + 1) & 0xFF
+            msg = twin_state_frame(self.machine, o.actuator, e.leak_coeff_40c, e.eta_v, e.eta_m,
+                                   o.flags, seq)
+            if msg is None:
+                continue
+            try:
+                self.bus.send(msg)
+                self.sent += 1
+                if self.on_sent:
+                    self.on_sent(o)
+            except Exception:  # a bus that went away is the reconnect logic's business
+                self.errors += 1
+
+    def close(self) -> None:
+        if self.owns_bus and self.bus is not None:
+            try:
+                self.bus.shutdown()
+            except Exception:
+                pass
+            self.bus = None
