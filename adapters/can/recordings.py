@@ -644,8 +644,9 @@ def _hex_lut():
 
 def _parse_fixed(arr, starts, L):
     """Vectorised parse of candump lines that all have length ``L`` and the layout of the first
-    one: ``(secs.frac) iface iii#hexdata[ R|T]``. Returns (ok mask, ts, ids, data[n,8], dlc);
-    rows that do not match exactly are left to the line-by-line parser."""
+    one: ``(secs.frac) iface iii#hexdata[ R|T]`` (or an 8-digit 29-bit id). Returns (ok mask,
+    ts, ids, data[n,8], dlc, extended); rows that do not match exactly are left to the
+    line-by-line parser."""
     import numpy as np
 
     n = len(starts)
@@ -658,9 +659,9 @@ def _parse_fixed(arr, starts, L):
     suffix = 2 if first[-2:] in (b" R", b" T") else 0
     ndata = L - suffix - hsh - 1
     if (first[:1] != b"(" or close < 0 or dot < 2 or sp1 != close + 1 or sp2 < 0
-            or hsh - sp2 - 1 != 3 or ndata % 2 or ndata > 16 or first[hsh + 1:hsh + 2] in (b"#", b"R", b"r")
+            or hsh - sp2 - 1 not in (3, 8) or ndata % 2 or ndata > 16 or first[hsh + 1:hsh + 2] in (b"#", b"R", b"r")
             or close - dot - 1 < 1):
-        return np.zeros(n, bool), None, None, None, None
+        return np.zeros(n, bool), None, None, None, None, False
     M = arr[starts[:, None] + np.arange(L)[None, :]]
     ok = (M[:, 0] == 40) & (M[:, close] == 41) & (M[:, dot] == 46) & (M[:, sp1] == 32) \
         & (M[:, sp2] == 32) & (M[:, hsh] == 35)
@@ -678,17 +679,18 @@ def _parse_fixed(arr, starts, L):
     ok &= (hexes < 16).all(axis=1) & (dat < 16).all(axis=1)
     nd = digits.shape[1]
     if nd > 17:  # beyond what int64 holds exactly: leave to the line parser
-        return np.zeros(n, bool), None, None, None, None
+        return np.zeros(n, bool), None, None, None, None, False
     weights = 10 ** np.arange(nd - 1, -1, -1, dtype=np.int64)
     whole = (np.clip(digits, 0, 9) * weights).sum(axis=1)
     ts = whole.astype(np.float64) / float(10 ** (close - dot - 1))  # = float("secs.frac")
-    ids = (hexes.astype(np.int64) * np.array([256, 16, 1])).sum(axis=1)
-    ok &= ids <= 0x7FF
+    nid = hsh - sp2 - 1
+    ids = (hexes.astype(np.int64) * (16 ** np.arange(nid - 1, -1, -1, dtype=np.int64))).sum(axis=1)
+    ok &= ids <= (0x7FF if nid == 3 else 0x1FFFFFFF)
     data = np.zeros((n, 8), np.uint8)
     nb = ndata // 2
     if nb:
         data[:, :nb] = (dat[:, 0::2] << 4) | dat[:, 1::2]
-    return ok, ts, ids, data, np.full(n, nb, np.int64)
+    return ok, ts, ids, data, np.full(n, nb, np.int64), nid == 8
 
 
 def read_log_arrays(path: str | Path):
@@ -738,12 +740,14 @@ def iter_log_arrays(path: str | Path, damage: list[Damage], block_bytes: int = 4
                 if L < 10:
                     continue
                 sel = np.flatnonzero(lengths == L)
-                o, t_, i_, d_, c_ = _parse_fixed(arr, starts[sel], int(L))
+                o, t_, i_, d_, c_, ext = _parse_fixed(arr, starts[sel], int(L))
                 if t_ is None or not o.any():
                     continue
                 s2 = sel[o]
                 ok[s2] = True
                 ts[s2], ids[s2], data[s2], dlc[s2] = t_[o], i_[o], d_[o], c_[o]
+                if ext:
+                    fl[s2] = FLAG_EXTENDED
             # everything else, one line at a time: the reader's own line parser and damage
             for k in np.flatnonzero(~ok):
                 m = r.parse_line(first + int(k), text[starts[k]:nl[k]])

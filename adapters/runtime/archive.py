@@ -40,7 +40,8 @@ def replay_file(path: str | Path, *, config: str | None = None, baseline: str | 
                 nodes: list[int] | None = None, events: str | None = None,
                 rrd: str | None = None, summary: str | None = None,
                 save_baseline: str | None = None, speed: float | None = None,
-                progress: bool | None = False, observe: Iterable = ()) -> tuple[dict, list]:
+                progress: bool | None = False, overwrite: bool = False,
+                observe: Iterable = ()) -> tuple[dict, list]:
     """Replay one recording through the twin and its file sinks: (summary, damage).
 
     ``speed`` None is as fast as possible; ``observe`` are extra sinks (the archive's verdict
@@ -51,9 +52,12 @@ def replay_file(path: str | Path, *, config: str | None = None, baseline: str | 
     from hydrotwin.adapters.runtime.pipeline import Pacer, Pipeline, Progress, write_json
     from hydrotwin.adapters.runtime.replay_source import ReplaySource
 
-    args = SimpleNamespace(config=config, baseline=baseline, events=events, rrd=rrd)
+    # the namespace build_twin checks (node range, the outputs under the overwrite policy)
+    args = SimpleNamespace(config=config, baseline=baseline, events=events, rrd=rrd,
+                           summary=summary, save_baseline=save_baseline, node=nodes,
+                           overwrite=overwrite)
     twin = build_twin(args)
-    src = ReplaySource(path, nodes)
+    src = ReplaySource(path, nodes, config=config, twin=twin)
     pipe = Pipeline(twin, build_file_sinks(args, twin, source=str(path)) + list(observe))
     pacer = Pacer(speed)
     bar = None
@@ -119,6 +123,7 @@ class ReplayJob:
     config: str | None = None
     baseline: str | None = None
     nodes: tuple[int, ...] | None = None
+    overwrite: bool = False
 
 
 def run_job(job: ReplayJob) -> dict:
@@ -131,7 +136,8 @@ def run_job(job: ReplayJob) -> dict:
     try:
         summary, damage = replay_file(job.path, config=job.config, baseline=job.baseline,
                                       nodes=list(job.nodes) if job.nodes else None,
-                                      events=job.events, summary=job.summary, observe=[tally])
+                                      events=job.events, summary=job.summary,
+                                      overwrite=job.overwrite, observe=[tally])
     except UserError as exc:
         return failed_entry(job, "error", str(exc), time.monotonic() - t0)
     except Exception as exc:  # one broken file must not stop the archive
@@ -225,7 +231,8 @@ def recording_names(paths: list[Path]) -> list[str]:
 
 
 def make_jobs(paths: list[Path], out_dir: Path, config: str | None = None,
-              baseline: str | None = None, nodes: list[int] | None = None) -> list[ReplayJob]:
+              baseline: str | None = None, nodes: list[int] | None = None,
+              overwrite: bool = False) -> list[ReplayJob]:
     names = recording_names(paths)
     jobs = []
     for p, name in zip(paths, names):
@@ -235,7 +242,7 @@ def make_jobs(paths: list[Path], out_dir: Path, config: str | None = None,
                               summary=str((out_dir / f"{stem}.summary.json").resolve()),
                               config=str(Path(config).resolve()) if config else None,
                               baseline=str(Path(baseline).resolve()) if baseline else None,
-                              nodes=tuple(nodes) if nodes else None))
+                              nodes=tuple(nodes) if nodes else None, overwrite=overwrite))
     return jobs
 
 
@@ -340,6 +347,12 @@ def run_dask(jobs: list[ReplayJob], client, task: Callable = run_job,
     return entries, time.monotonic() - t0  # type: ignore[return-value]
 
 
+def warm_up() -> None:
+    """Import what a job needs (numpy, the twin, the readers, the Rerun-free sinks)."""
+    import hydrotwin.adapters.cli.twin_options  # noqa: F401
+    import hydrotwin.adapters.runtime.replay_source  # noqa: F401
+
+
 def run_archive(jobs: list[ReplayJob], workers: int | None = None, scheduler: str | None = None,
                 task: Callable = run_job, on_done=None) -> ArchiveRun:
     """Run the jobs: on the Dask scheduler at ``scheduler``, on a LocalCluster of ``workers``
@@ -364,6 +377,7 @@ def run_archive(jobs: list[ReplayJob], workers: int | None = None, scheduler: st
     try:
         with distributed.Client(cluster) as client:
             client.wait_for_workers(workers, timeout=60)
+            client.run(warm_up)  # imports in every worker at once, not in each one's first job
             startup = time.monotonic() - t0
             entries, jobs_wall = run_dask(jobs, client, task, on_done)
     finally:

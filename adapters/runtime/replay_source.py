@@ -20,7 +20,15 @@ from hydrotwin.adapters.runtime.pipeline import interleave
 
 
 class ReplaySource:
-    def __init__(self, path: str | Path, nodes: list[int] | None = None, chunk: int = 1000) -> None:
+    """``config``: a config file whose ``[can]`` section names the machine's own layout (then
+    CAN frames go through ``MachineDecoder``; ``twin`` gets each actuator's rates from it)."""
+
+    def __init__(self, path: str | Path, nodes: list[int] | None = None, chunk: int = 1000,
+                 config: str | Path | None = None, twin=None) -> None:
+        from hydrotwin.adapters.can.machine import load_machine
+
+        self.machine = load_machine(config)
+        self.twin = twin
         self.path = Path(path)
         if not self.path.exists():
             raise UserError(f"{self.path}: recording not found")
@@ -38,7 +46,9 @@ class ReplaySource:
 
     def __iter__(self) -> Iterator[tuple[float, SampleColumns]]:
         """(record time of the chunk's first sample, columns), in time order."""
-        if self.fmt in ("log", "log.gz"):
+        if self.machine is not None and self.kind == "can":
+            yield from self._machine()
+        elif self.fmt in ("log", "log.gz"):
             yield from self._log_fast()
         elif self.kind == "can":
             yield from self._records(self._can_records(), CanDecoder(self.nodes), "seq",
@@ -55,6 +65,30 @@ class ReplaySource:
         for arrays in iter_log_arrays(self.path, self.damage):
             self.frames += len(arrays[0])
             cols, rejects = dec.feed(*arrays)
+            self.rejects.update(rejects)
+            for c in interleave(cols, self.chunk):
+                yield float(c.t_s[0]), c
+        cols, rejects = dec.finish()
+        self.rejects.update(rejects)
+        for c in interleave(cols, self.chunk):
+            yield float(c.t_s[0]), c
+
+    def _machine(self):
+        """A machine's own layout: frame arrays (``.log`` read as arrays, other formats in
+        batches of messages) through ``MachineDecoder``."""
+        from hydrotwin.adapters.can.machine_decoder import MachineDecoder, attach, frame_arrays
+        from hydrotwin.adapters.can.recordings import iter_log_arrays, log_span_s
+
+        dec = MachineDecoder(self.machine, attach(self.twin, self.machine) if self.twin is not None else None)
+        self.decoder = dec
+        if self.fmt in ("log", "log.gz"):
+            self.span_s = log_span_s(self.path)
+            blocks = iter_log_arrays(self.path, self.damage)
+        else:
+            blocks = (frame_arrays(b) for b in _batches(self._can_records(), 20000))
+        for arrays in blocks:
+            self.frames += len(arrays[0])
+            cols, rejects = dec.feed_arrays(*arrays)
             self.rejects.update(rejects)
             for c in interleave(cols, self.chunk):
                 yield float(c.t_s[0]), c
@@ -91,3 +125,14 @@ class ReplaySource:
         for c in batcher.add(decoder.flush()) + batcher.drain():
             yield float(c.t_s[-1]), c
         self.rejects.update(decoder.rejects)
+
+
+def _batches(records, n: int):
+    batch: list = []
+    for r in records:
+        batch.append(r)
+        if len(batch) >= n:
+            yield batch
+            batch = []
+    if batch:
+        yield batch

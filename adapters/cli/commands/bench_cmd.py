@@ -138,10 +138,21 @@ def run(args) -> int:
     scenario = load_scenario(args.scenario)
     faults_of(scenario)  # validate [[sensor_fault]] before opening anything
     params = load_params(args.config)
-    bench = Bench(params, scenario, seed=args.seed)
+    from hydrotwin.adapters.can.machine import load_machine
+    machine = load_machine(args.config) if carries == "can" else None  # [can]: the machine's layout
+    if machine is not None:
+        from hydrotwin.adapters.can.machine_encoder import machine_resolutions
+        from hydrotwin.adapters.rig.runner import dbc_resolutions
+        bench = Bench(params, scenario, seed=args.seed,
+                      resolution={**dbc_resolutions(), **machine_resolutions(machine)})
+    else:
+        bench = Bench(params, scenario, seed=args.seed)
     duration = scenario.duration_s if args.duration is None else args.duration
     start = time.time() if args.start_time is None else float(args.start_time)
     encoder = CanEncoder(node, start) if carries == "can" else ZenohEncoder(key, args.batch, start)
+    if machine is not None:
+        from hydrotwin.adapters.can.machine_encoder import MachineEncoder
+        encoder = MachineEncoder(machine, start, sa=args.node, seed=args.seed)
 
     stop = threading.Event()
     put_back = signals.install_stop(stop)

@@ -135,7 +135,7 @@ def run(args) -> int:
     damage = []
     try:
         for path in args.recordings:
-            src = ReplaySource(path, args.node)
+            src = ReplaySource(path, args.node, config=args.config, twin=twin)
             for _, cols in src:
                 if keep is not None:
                     cols = _only_cycles(cols, keep, vcfg.cycle_s)

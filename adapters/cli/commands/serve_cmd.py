@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import queue
+import sys
 import threading
 import time
 
@@ -25,7 +26,8 @@ def add_arguments(p) -> None:
     p.add_argument("--from", dest="sources", action="append", required=True, metavar="ADDRESS",
                    help="can:<interface>:<channel> or zenoh:<key expression> (repeatable)")
     p.add_argument("--to", dest="targets", action="append", default=[], metavar="ADDRESS",
-                   help="where TWIN_STATE frames (can:...) or state/alarm messages (zenoh:...) go")
+                   help="where TWIN_STATE frames (can:...) or state/alarm messages (zenoh:...) go "
+                        "(repeatable)")
     add_twin_arguments(p)
     p.add_argument("--viewer", metavar="URL",
                    help="stream the dashboard to a running Rerun server (rerun+http://127.0.0.1:9876/proxy)")
@@ -33,7 +35,8 @@ def add_arguments(p) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--queue", type=int, default=200_000, metavar="N",
                    help="bounded queue between receive threads and the filter (default 200000)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true",
+                   help="no start-up lines, no first-seen lines, no result table (errors still print)")
     add_zenoh_arguments(p)
 
 
@@ -44,6 +47,35 @@ class Service:
     """Receive threads -> bounded queue -> decode -> twin -> sinks; stale watchdog on wall time."""
 
     def __init__(self, args, wall_watchdog: bool = True) -> None:
+        self.sources: list = []
+        self.recorder = None
+        self.session = None
+        try:
+            self._setup(args, wall_watchdog)
+        except BaseException:
+            self._abandon()
+            raise
+
+    def _abandon(self) -> None:
+        """Close what a failed start-up opened (buses, recorder, session): the error stays one
+        line, without python-can's "not properly shut down" or an empty recording behind."""
+        for s in self.sources:
+            try:
+                s.close()
+            except Exception:  # noqa: BLE001 - closing after a failure must not hide it
+                pass
+        if self.recorder is not None:
+            try:
+                self.recorder.close()
+                if getattr(self.recorder, "records", None) == 0:
+                    for p in getattr(self.recorder, "paths", []):
+                        p.unlink(missing_ok=True)
+            except Exception:  # noqa: BLE001
+                pass
+        release(session=self.session)
+        self.session = None
+
+    def _setup(self, args, wall_watchdog: bool) -> None:
         self.args = args
         # live: silence is judged on the wall clock; a simulation at full speed (demo) judges it
         # on the data's own timestamps only (gaps inside the stream), as a replay does
@@ -54,7 +86,10 @@ class Service:
         self.sources: list = []
         self.threads: list[ReceiveThread] = []
         self.q: queue.Queue = queue.Queue(maxsize=args.queue)
-        self.decoders = {"can": CanDecoder(args.node), "zenoh": ZenohDecoder()}
+        from hydrotwin.adapters.can.machine_decoder import decoder_from_config
+        # [can] in the config: the machine's own layout (rates from the data, into the twin)
+        self.decoders = {"can": decoder_from_config(getattr(args, "config", None), self.twin, args.node),
+                         "zenoh": ZenohDecoder()}
         # everything one pass of the loop took off the queue goes to the twin as one chunk per
         # actuator (up to a second of samples): no wait when the twin keeps up (a pass then
         # holds a frame or a message), and chunks grow with a backlog, where the twin's per-call
@@ -83,14 +118,69 @@ class Service:
             if t.kind == "can":
                 # back onto the bus the telemetry comes from: share it (one bus, one reconnect)
                 shared = by_address.get(str(t))
+                machine = getattr(self.decoders["can"], "machine", None)  # [can]: its layout
+                if machine is not None:
+                    from hydrotwin.adapters.can.machine_encoder import MachineTwinStateSink as _S
+                    sink = (lambda bus, owns_bus=True: _S(machine, bus, owns_bus=owns_bus))
+                else:
+                    sink = CanTwinStateSink
                 if shared is not None:
-                    sinks.append(CanTwinStateSink(shared, owns_bus=False))
+                    sinks.append(sink(shared, owns_bus=False))
                 else:
                     from hydrotwin.adapters.can.bus import open_bus
-                    sinks.append(CanTwinStateSink(open_bus(str(t))))
+                    sinks.append(sink(open_bus(str(t))))
             else:
                 sinks.append(ZenohStateSink(self.session))
         self.pipe = Pipeline(self.twin, sinks)
+
+    def _say(self, line: str) -> None:
+        """A start-up or progress line on stderr (not with --quiet)."""
+        if not getattr(self.args, "quiet", False):
+            print(f"hydrotwin serve: {line}", file=sys.stderr, flush=True)
+
+    def _first_seen(self, actuator: str, kind: str) -> None:
+        line = f"first telemetry from {actuator} ({kind})"
+        if self.session is not None and any(t.startswith("zenoh:") for t in self.args.targets):
+            from hydrotwin.adapters.zenoh.telemetry import STATE_KEY_TEMPLATE, split_actuator
+
+            machine, name = split_actuator(actuator)
+            line += f"; its state on {STATE_KEY_TEMPLATE.format(machine=machine, actuator=name)}"
+        self._say(line)
+
+    def announce(self) -> None:
+        """What serve listens on and where it publishes, then that it waits for telemetry."""
+        args = self.args
+        for a in args.sources:
+            addr = parse_address(a)
+            if addr.kind == "can":
+                self._say(f"listening on {a} (python-can {addr.interface}, channel {addr.channel})")
+            else:
+                self._say(f"subscribed to {addr.key_expr} on Zenoh")
+        if self.session is not None:
+            o = options_from_args(args)
+            listen = ", ".join(o.listen) or ("none" if o.mode == "client" else
+                                             "tcp/127.0.0.1:0 (a free loopback port)")
+            self._say(f"Zenoh session: {o.mode}, listen {listen}, connect "
+                      f"{', '.join(o.connect) or 'none'}" + (f", config {o.config_file}" if o.config_file else ""))
+        for t in args.targets:
+            addr = parse_address(t)
+            if addr.kind == "can":
+                self._say(f"publishing TWIN_STATE frames on {t}")
+            else:
+                self._say("publishing hydraulics/<machine>/<actuator>/twin/state (10 Hz) and "
+                          "/twin/alarm (each event); answering queries on hydraulics/*/*/twin/state")
+        self._say("waiting for telemetry (SIGINT or SIGTERM stops, writing everything)")
+
+    def written(self) -> list[str]:
+        """The files this run wrote, for the closing line."""
+        args = self.args
+        out = []
+        for what, opt in (("events", "events"), ("dashboard", "rrd"), ("telemetry", "record"),
+                          ("summary", "summary"), ("baseline", "save_baseline")):
+            path = getattr(args, opt, None)
+            if path:
+                out.append(f"{what} {path}")
+        return out
 
     def run(self) -> dict:
         for th in self.threads:
@@ -124,6 +214,8 @@ class Service:
             else:
                 got = self.decoders[kind].feed(rec)
             for s in got:
+                if s.actuator not in self.last_rx:
+                    self._first_seen(s.actuator, kind)
                 self.last_rx[s.actuator] = now
             for cols in self.batchers[kind].add(got):
                 self.pipe.push(cols)
@@ -183,6 +275,7 @@ def run(args) -> int:
     svc = Service(args)
     put_back = signals.install_stop(svc.stop)
     try:
+        svc.announce()
         summary = svc.run()
     finally:
         put_back()
@@ -192,4 +285,9 @@ def run(args) -> int:
         write_baseline(args.save_baseline, svc.twin)
     if not args.quiet:
         print_result(summary)
+        written = svc.written()
+        print("wrote: " + ("; ".join(written) if written else "no files (--events, --rrd, --record, "
+                                                             "--summary write them)"))
+        if args.rrd:
+            print(f"open the dashboard:  rerun {args.rrd}")
     return 0
