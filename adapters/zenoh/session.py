@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from dataclasses import dataclass
 
@@ -240,14 +241,34 @@ def unsafe_settings(cfg) -> list[str]:
     return out
 
 
+_RUST_PLACE = re.compile(r"\s+at\s+/\S*?(\.rs:\d+\.?|$)")
+
+
+def zenoh_message(exc: BaseException) -> str:
+    """Zenoh's error text as one line of ours: without the Rust source places (``at
+    /root/.cargo/.../tcp.rs:61.``) it appends, which say nothing to a user."""
+    text = " ".join(str(exc).split())
+    text = _RUST_PLACE.sub("", text)
+    text = re.sub(r"\s+at\s+/\S*$", "", text).rstrip(" .")
+    return text[:300]
+
+
 def open_session(options: SessionOptions | None = None, *, warn=None):
-    """Open a Zenoh session (use as a context manager); failures become one-line UserErrors."""
+    """Open a Zenoh session (use as a context manager); failures become one-line UserErrors.
+    The config's warnings (listening beyond loopback...) are given once the session is open, so
+    a session that cannot open is one line: the error."""
     zenoh = _zenoh()
-    cfg = zenoh_config(options or SessionOptions(), warn=warn)
+    options = options or SessionOptions()
+    warnings: list[str] = []
+    cfg = zenoh_config(options, warn=warnings.append)
     try:
-        return zenoh.open(cfg)
+        session = zenoh.open(cfg)
     except Exception as exc:
-        raise UserError(f"cannot open Zenoh session: {_one_line(exc)}") from None
+        where = "".join(f" (listen {', '.join(options.listen)})" if options.listen else "")
+        raise UserError(f"cannot open Zenoh session{where}: {zenoh_message(exc)}") from None
+    for line in warnings:
+        (warn or _stderr)(line)
+    return session
 
 
 def release(*entities, session=None) -> None:
