@@ -63,7 +63,8 @@ def run(args) -> int:
     summary, damage = replay_file(path, config=args.config, baseline=args.baseline,
                                   nodes=args.node, events=args.events, rrd=args.rrd,
                                   summary=args.summary, save_baseline=args.save_baseline,
-                                  speed=None if args.fast else args.speed, progress=args.progress)
+                                  speed=None if args.fast else args.speed, progress=args.progress,
+                                  overwrite=bool(getattr(args, "overwrite", False)))
     if not args.quiet:
         print_result(summary)
     if damage:
@@ -94,7 +95,8 @@ def run_archive(args) -> int:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"{out_dir}: cannot create the output directory: {exc.strerror}") from None
-    jobs = ar.make_jobs(paths, out_dir, args.config, args.baseline, args.node)
+    jobs = ar.make_jobs(paths, out_dir, args.config, args.baseline, args.node,
+                        overwrite=bool(getattr(args, "overwrite", False)))
     table_path = args.summary or str(out_dir / "archive-summary.json")
 
     def done(e):
@@ -144,6 +146,8 @@ def print_result(summary: dict, out=sys.stdout) -> None:
     for name, a in summary["actuators"].items():
         c = a.get("cycles")
         if c:
-            print(f"{name}: cycle verdicts: {c['flagged']} flagged, {c['passed']} passed, "
-                  f"{c['undetermined']} undetermined (band {100 * c['eff_tol']:.2f} %-points)",
-                  file=out)
+            bands = (f"lost-flow bands {c['lost_flow_warning_lpm']:g}/{c['lost_flow_alarm_lpm']:g} L/min"
+                     if c.get("lost_flow_warning_lpm") or c.get("lost_flow_alarm_lpm")
+                     else f"band {100 * c['eff_tol']:.2f} %-points")
+            print(f"{name}: cycle verdicts: {c['passed']} passed, {c['warning']} warning, "
+                  f"{c['alarm']} alarm, {c['undetermined']} undetermined ({bands})", file=out)
