@@ -166,7 +166,8 @@ def write_recording(rig: RigData, out: str | Path, *, rpm: float = ASSUMED_RPM,
     """
     rows = np.arange(len(rig.cycles)) if rows is None else rows
     header = {"source": "UCI condition monitoring of hydraulic systems (ZeMA gGmbH, CC BY 4.0)",
-              "source_dir": source, "cycle_s": CYCLE_S, "samples_per_s": 1,
+              # the directory's name only: a recording that ships must not carry a machine's path
+              "source_dir": Path(source).name if source else "", "cycle_s": CYCLE_S, "samples_per_s": 1,
               "assumed": {"n_rpm": rpm, "tq_nm": "EPS1 motor electrical power / assumed speed"},
               "channels": {"p_pump_bar": "PS1", "q_pump_lpm": "FS1", "t_oil_c": "TS1",
                            "tq_nm": "EPS1"}}

@@ -9,9 +9,17 @@ every K-th cycle), through the command line the user has:
 3. ``hydrotwin import uci DIR --cycles @test --out test.jsonl`` (all cycles of the test fold);
 4. ``hydrotwin replay test.jsonl --config env.toml --fast --summary s.json --events e.jsonl``;
 
-then grades the verdicts of the replay's summary (one per cycle) against the labels: recall for
-weak and for severe leakage, false alarms on healthy cycles. No cycle is graded by a fit that saw
-it. Run: ``python benchmarks/uci_eval.py [--data DIR] [--folds 5] [--split block|interleave]``.
+then grades the verdicts of the replay's summary (one per cycle) against the labels:
+
+- severity, 3 classes: leakage none -> ``passed``, weak -> ``warning``, severe -> ``alarm``
+  (``undetermined`` counts as wrong): accuracy and the recall of each class;
+- detection, binary (``warning`` or ``alarm`` = a leak): recall for weak and for severe leakage,
+  false alarms on healthy cycles.
+
+No cycle is graded by a fit that saw it (the map is fitted per fold); the lost-flow bands are
+the config's (``configs/uci-rig.toml``), chosen once on the shared half of the data from the
+per-class lost flows this script prints. Run:
+``python benchmarks/uci_eval.py [--data DIR] [--folds 5] [--split block|interleave]``.
 """
 
 from __future__ import annotations
@@ -62,6 +70,7 @@ def evaluate(data: Path = DEFAULT_DATA, folds: int = 5, split: str = "block",
     cycles = rig.cycles
     fold = folds_of(len(cycles), folds, split)
     verdict: dict[int, str] = {}
+    lost: dict[int, float | None] = {}
     per_fold = []
     tmp = tempfile.TemporaryDirectory() if work is None else None
     wd = Path(tmp.name) if tmp else Path(work)
@@ -84,6 +93,7 @@ def evaluate(data: Path = DEFAULT_DATA, folds: int = 5, split: str = "block",
             summ = json.loads((wd / f"s{k}.json").read_text())
             (act,) = summ["actuators"].values()
             got = {v["cycle"]: v["verdict"] for v in act["cycles"]["verdicts"]}
+            lost.update({v["cycle"]: v["lost_flow_lpm"] for v in act["cycles"]["verdicts"]})
             events = [json.loads(line) for line in (wd / f"e{k}.jsonl").read_text().splitlines()]
             ev = {e["cycle"]: e["state"] for e in events if e["kind"] == "cycle_verdict"}
             if ev != got:
@@ -100,24 +110,42 @@ def evaluate(data: Path = DEFAULT_DATA, folds: int = 5, split: str = "block",
     finally:
         if tmp:
             tmp.cleanup()
-    flagged = np.array([verdict[int(c)] == "flagged" for c in cycles])
-    undetermined = np.array([verdict[int(c)] == "undetermined" for c in cycles])
+    got = np.array([verdict[int(c)] for c in cycles])
+    flagged = np.isin(got, ("warning", "alarm"))
+    undetermined = got == "undetermined"
+    want = np.array(CLASS_VERDICT)[np.clip(leak, 0, 2)]
+    right = got == want
+    lf = np.array([np.nan if lost[int(c)] is None else lost[int(c)] for c in cycles], dtype=float)
     res = {"split": split, "folds": folds, "cycles": int(len(cycles)),
            "healthy": int((leak == 0).sum()), "weak": int((leak == 1).sum()),
            "severe": int((leak == 2).sum()),
            "false_alarm_rate": float(flagged[leak == 0].mean()),
            "weak_recall": float(flagged[leak == 1].mean()),
            "severe_recall": float(flagged[leak == 2].mean()),
+           "accuracy_3class": float(right.mean()),
+           "recall_3class": {name: float(right[leak == k].mean()) for k, name in enumerate(CLASSES)},
+           "confusion": {name: {v: int(((leak == k) & (got == v)).sum()) for v in VERDICT_NAMES}
+                         for k, name in enumerate(CLASSES)},
+           "lost_flow_lpm_percentiles": {
+               name: dict(zip(("min", "p1", "p50", "p99", "max"),
+                              (round(float(x), 4) for x in np.nanpercentile(lf[leak == k], [0, 1, 50, 99, 100]))))
+               for k, name in enumerate(CLASSES) if np.isfinite(lf[leak == k]).any()},
            "undetermined": int(undetermined.sum()), "per_fold": per_fold}
     return res
 
 
-TARGETS = {"severe_recall": 0.99, "weak_recall": 0.95, "false_alarm_rate": 0.02}
+CLASSES = ("none", "weak", "severe")  # profile.txt leakage 0, 1, 2
+CLASS_VERDICT = ("passed", "warning", "alarm")
+VERDICT_NAMES = ("passed", "warning", "alarm", "undetermined")
+TARGETS = {"severe_recall": 0.99, "weak_recall": 0.95, "false_alarm_rate": 0.02,
+           "accuracy_3class": 0.98, "class_recall": 0.97}
 
 
 def meets_targets(r: dict) -> bool:
     return (r["severe_recall"] >= TARGETS["severe_recall"] and r["weak_recall"] >= TARGETS["weak_recall"]
-            and r["false_alarm_rate"] <= TARGETS["false_alarm_rate"])
+            and r["false_alarm_rate"] <= TARGETS["false_alarm_rate"]
+            and r["accuracy_3class"] >= TARGETS["accuracy_3class"]
+            and min(r["recall_3class"].values()) >= TARGETS["class_recall"])
 
 
 def main(argv=None) -> int:
@@ -144,6 +172,17 @@ def main(argv=None) -> int:
         print(f"  false alarms        {100 * r['false_alarm_rate']:6.2f} %  of {r['healthy']} healthy  "
               f"(target <= {100 * TARGETS['false_alarm_rate']:g} %)")
         print(f"  undetermined cycles {r['undetermined']}")
+        print(f"severity (none -> passed, weak -> warning, severe -> alarm):")
+        print(f"  3-class accuracy    {100 * r['accuracy_3class']:6.2f} %  of {r['cycles']}  "
+              f"(target >= {100 * TARGETS['accuracy_3class']:g} %)")
+        for name in CLASSES:
+            n = r[name if name != "none" else "healthy"]
+            print(f"  recall {name:<7}      {100 * r['recall_3class'][name]:6.2f} %  of {n}  "
+                  f"(target >= {100 * TARGETS['class_recall']:g} %)")
+        for name, row in r["confusion"].items():
+            print(f"  {name:<7} -> " + ", ".join(f"{v} {k}" for k, v in row.items() if v))
+        for name, q in r["lost_flow_lpm_percentiles"].items():
+            print(f"  lost flow {name:<7} L/min: " + ", ".join(f"{k} {v:.3f}" for k, v in q.items()))
         print("targets met" if meets_targets(r) else "targets NOT met")
     return 0 if meets_targets(r) else 1
 

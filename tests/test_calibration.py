@@ -186,8 +186,12 @@ def test_calibrate_command_recovers_bench_coefficients_and_replay_judges_cycles(
     assert 0 < doc["envelope"]["eff_tol"] < 0.01
     assert doc["estimator"]["circuit"] == "pump"  # the base config came along
 
-    # the same machine, new cycles: all pass; 3 %-points less efficient: all flagged
-    for name, drop, want in (("same", 0.0, "passed"), ("leaky", 0.03, "flagged")):
+    assert doc["verdicts"]["map_sigma"] > 0  # the map's own spread, for the lost flow's sigma
+
+    # the same machine, new cycles: all pass; 3 %-points less efficient: each cycle loses
+    # 0.03 q / eta_o of flow (Eq. 6 at the same input power), 0.3 L/min: inside the rig
+    # config's warning band (0.13-0.36 L/min)
+    for name, drop, want in (("same", 0.0, "passed"), ("leaky", 0.03, "warning")):
         rec = tmp_path / f"{name}.jsonl"
         write_bench_recording(rec, 12, drop=drop, seed=11)
         summ, ev = tmp_path / f"{name}.json", tmp_path / f"{name}.ev.jsonl"
@@ -200,6 +204,12 @@ def test_calibrate_command_recovers_bench_coefficients_and_replay_judges_cycles(
         events = [json.loads(x) for x in ev.read_text().splitlines()]
         cv = [e for e in events if e["kind"] == "cycle_verdict"]
         assert [e["cycle"] for e in cv] == list(range(12)) and {e["state"] for e in cv} == {want}
+        assert all(e["verdict"] == e["state"] for e in cv)
+        for v in verdicts:
+            eta_meas = v["departure"] + next(e["expected"] for e in cv if e["cycle"] == v["cycle"])
+            analytic = drop * 8.0 / eta_meas if drop else 0.0
+            assert 0 < v["lost_flow_sigma_lpm"] < 0.05
+            assert v["lost_flow_lpm"] == pytest.approx(analytic, abs=4 * v["lost_flow_sigma_lpm"])
 
 
 def test_calibrate_command_refuses_with_a_reason(tmp_path, capsys):

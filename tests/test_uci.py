@@ -18,10 +18,19 @@ from hydrotwin.adapters.cli.main import main
 from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingReader
 from hydrotwin.adapters.uci_import import read_rig
 from hydrotwin.adapters.zenoh.telemetry import TelemetryDecoder
+from hydrotwin.twin import physics as ph
+from hydrotwin.twin.blocks import CH, N_CH, Block
+from hydrotwin.twin.params import EfficiencyMap, Fluid
+from hydrotwin.twin.verdicts import VERDICTS, CycleVerdicts, VerdictConfig
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data" / "uci-hydraulic-1hz"
 RIG = REPO / "configs" / "uci-rig.toml"
+
+SLICE = REPO / "recordings" / "uci-rig-slice.jsonl.gz"
+SLICE_ENV = REPO / "recordings" / "uci-rig-slice.envelope.toml"
+SLICE_LABELS = REPO / "recordings" / "uci-rig-slice.labels.csv"
+CLASS_VERDICT = {0: "passed", 1: "warning", 2: "alarm"}  # leakage label none, weak, severe
 
 needs_data = pytest.mark.skipif(not (DATA / "PS1.txt").exists(),
                                 reason=f"UCI hydraulic data set not at {DATA}")
@@ -92,14 +101,97 @@ def test_replay_gives_one_verdict_per_cycle_in_events_and_summary(tmp_path):
     events = [json.loads(x) for x in ev.read_text().splitlines()]
     cv = {e["cycle"]: e["state"] for e in events if e["kind"] == "cycle_verdict"}
     assert cv == {v["cycle"]: v["verdict"] for v in verdicts}
-    assert act["cycles"]["flagged"] + act["cycles"]["passed"] + act["cycles"]["undetermined"] == 201
+    c = act["cycles"]
+    assert c["passed"] + c["warning"] + c["alarm"] + c["undetermined"] == 201
+    for v in verdicts:
+        assert v["verdict"] in VERDICTS
+        if v["verdict"] == "undetermined":
+            assert v["lost_flow_lpm"] is None and v["lost_flow_sigma_lpm"] is None
+        else:
+            assert math.isfinite(v["lost_flow_lpm"]) and 0 < v["lost_flow_sigma_lpm"] < 0.1
 
 
 @needs_data
 @pytest.mark.slow
-def test_cross_validated_leakage_detection_meets_the_targets():
+def test_cross_validated_leakage_detection_and_severity_meet_the_targets():
     ev = _eval_module()
     r = ev.evaluate(DATA, folds=5, split="block")
     assert r["severe_recall"] >= 0.99, r
     assert r["weak_recall"] >= 0.95, r
     assert r["false_alarm_rate"] <= 0.02, r
+    # severity: none -> passed, weak -> warning, severe -> alarm
+    assert r["accuracy_3class"] >= 0.98, r
+    assert min(r["recall_3class"].values()) >= 0.97, r
+
+
+# ---------------------------------------------------------------- severity, without the data set
+
+def _block(t: float, p_pa: float, q: float, t_c: float, p_in_w: float, n_rad: float = 150.0) -> Block:
+    mean = np.full(N_CH, np.nan)
+    mean[CH["p_pump_pa"]], mean[CH["q_pump_m3_per_s"]], mean[CH["t_oil_c"]] = p_pa, q, t_c
+    mean[CH["n_shaft_rad_per_s"]], mean[CH["tq_shaft_nm"]] = n_rad, p_in_w / n_rad
+    z = np.zeros(N_CH, dtype=bool)
+    return Block(t_s=t, t_mid_s=t, first_seq=int(t), expected=1, received=1, mean=mean,
+                 count=np.ones(N_CH, dtype=int), faulty=z, stuck=z)
+
+
+@pytest.mark.parametrize("lost_lpm, want", [(0.0, "passed"), (0.2, "warning"), (0.5, "alarm")])
+def test_lost_flow_is_the_flow_the_healthy_map_would_deliver_at_the_same_power(lost_lpm, want):
+    emap, fluid = EfficiencyMap(), Fluid()
+    cfg = VerdictConfig(cycle_s=100, lost_flow_warning_m3_per_s=0.13 / 60000,
+                        lost_flow_alarm_m3_per_s=0.36 / 60000, map_sigma=0.001)
+    cv = CycleVerdicts("a", emap, fluid, 0.01, cfg)
+    rng = np.random.default_rng(2)
+    expect = []
+    for k in range(40):  # one cycle: pressures and temperatures vary, the input power too
+        p, t_c, p_in = rng.uniform(130e5, 170e5), rng.uniform(35, 50), rng.uniform(2000, 2600)
+        q_map = float(ph.overall_efficiency_at(p, t_c, emap, fluid)) * p_in / p  # Eq. 6 for q
+        lost = lost_lpm / 60000 * (1 + 0.05 * rng.normal())
+        expect.append(lost)
+        # steady in p and q block to block (the selector's rule) by repeating each point twice
+        for j in range(2):
+            assert cv.update(_block(2 * k + j + 0.5, p, q_map - lost, t_c, p_in)) == []
+    (ev,) = cv.finish()
+    d = ev.as_dict()
+    assert d["kind"] == "cycle_verdict" and d["verdict"] == d["state"] == want
+    # the first block of each pair has no steady predecessor: the second ones count
+    assert d["informative"] == 40
+    assert d["lost_flow_lpm"] == pytest.approx(np.mean(expect) * 60000, abs=1e-6)
+    assert d["lost_flow_sigma_lpm"] > 0.001 * 2000 / 170e5 * 60000  # at least the map's own part
+    assert cv.summary()[want] == 1
+
+
+def test_without_bands_a_cycle_is_judged_on_the_efficiency_band():
+    cfg = VerdictConfig(cycle_s=60)
+    cv = CycleVerdicts("a", EfficiencyMap(), Fluid(), 0.01, cfg)
+    assert cv.grade(-0.02, 1.0) == "alarm" and cv.grade(-0.005, 1.0) == "passed"
+
+
+def _labels(path: Path) -> dict[int, int]:
+    rows = path.read_text().splitlines()
+    col = rows[0].split(",").index("leakage")
+    return {int(r.split(",")[0]): int(float(r.split(",")[col])) for r in rows[1:]}
+
+
+def test_the_shipped_slice_of_the_real_rig_replays_to_graded_verdicts(tmp_path):
+    # 62 real cycles (CC BY 4.0, recordings/README.md), its envelope calibrated on the healthy
+    # cycles outside the slice: the verdicts grade the leak like the labels do
+    assert SLICE.stat().st_size + SLICE_ENV.stat().st_size < 200_000
+    summ, ev = tmp_path / "s.json", tmp_path / "e.jsonl"
+    assert main(["replay", str(SLICE), "--fast", "--quiet", "--config", str(SLICE_ENV),
+                 "--summary", str(summ), "--events", str(ev)]) == 0
+    (act,) = json.loads(summ.read_text())["actuators"].values()
+    got = {v["cycle"]: v for v in act["cycles"]["verdicts"]}
+    labels = _labels(SLICE_LABELS)
+    assert sorted(got) == sorted(labels) and len(labels) == 62
+    right = {k: [got[c]["verdict"] == CLASS_VERDICT[k] for c in labels if labels[c] == k] for k in (0, 1, 2)}
+    assert all(len(r) >= 20 for r in right.values())
+    # every class at least 95 % (one severe cycle, the first after a valve change, reads weak)
+    assert all(sum(r) >= 0.95 * len(r) for r in right.values()), right
+    # more leak, more lost flow: the classes' medians in order, healthy near zero
+    med = {k: float(np.median([got[c]["lost_flow_lpm"] for c in labels if labels[c] == k])) for k in (0, 1, 2)}
+    assert abs(med[0]) < 0.05 < med[1] < med[2]
+    events = [json.loads(x) for x in ev.read_text().splitlines()]
+    cv = {e["cycle"]: e for e in events if e["kind"] == "cycle_verdict"}
+    assert {c: e["verdict"] for c, e in cv.items()} == {c: v["verdict"] for c, v in got.items()}
+    assert {e["severity"] for e in cv.values() if e["verdict"] == "alarm"} == {"alarm"}

@@ -243,4 +243,7 @@ def calibrated_doc(base_doc: dict, cal: Calibration) -> dict:
     fluid["alpha_per_c"] = round(cal.alpha_per_c, 6)
     env = doc.setdefault("envelope", {})
     env["eff_tol"] = round(cal.eff_tol, 6)
+    if isinstance(doc.get("verdicts"), dict):
+        # the map's own 1-sigma per cycle: part of each verdict's lost-flow sigma
+        doc["verdicts"]["map_sigma"] = round(cal.sigma, 7)
     return doc
