@@ -101,7 +101,7 @@ class VerdictTally:
 
     def _note(self, ev) -> None:
         if ev.state != "raised" or ev.severity not in ("warning", "alarm"):
-            return  # cycle verdicts (flagged/passed) are counted in the summary's "cycles"
+            return  # cycle verdicts (passed/warning/alarm) are counted in the summary's "cycles"
         kinds = self.raised.setdefault(ev.actuator, {})
         if SEVERITY_RANK[ev.severity] > SEVERITY_RANK.get(kinds.get(ev.kind, "ok"), 0):
             kinds[ev.kind] = ev.severity
@@ -168,7 +168,7 @@ def actuator_row(a: dict, raised: dict[str, str]) -> dict:
            "alarms": a.get("alarms", {})}
     c = a.get("cycles")
     if c:
-        row["cycles"] = {k: c[k] for k in ("flagged", "passed", "undetermined")}
+        row["cycles"] = {k: c.get(k, 0) for k in ("passed", "warning", "alarm", "undetermined")}
     for k in ESTIMATE_KEYS:
         row[k] = a.get(k)
     return row
@@ -451,7 +451,8 @@ def describe(j: dict | None) -> str:
     s = j["verdict"] + (f" ({raised})" if raised else "")
     c = j.get("cycles")
     if c:
-        s += f", cycles {c['flagged']} flagged/{c['passed']} passed/{c['undetermined']} undetermined"
+        s += (f", cycles {c['passed']} passed/{c['warning']} warning/{c['alarm']} alarm/"
+              f"{c['undetermined']} undetermined")
     if j["status"] == "damaged":
         s += " [damaged file]"
     return s
