@@ -104,8 +104,9 @@ class _Field:
         if self.length < 64:
             acc &= np.uint64((1 << self.length) - 1)
         if self.is_float:
-            return (acc.astype(np.uint32).view(np.float32).astype(float) if self.length == 32
-                    else acc.view(np.float64).copy())
+            with np.errstate(invalid="ignore"):  # random bits may be NaN patterns
+                return (acc.astype(np.uint32).view(np.float32).astype(float) if self.length == 32
+                        else acc.view(np.float64).copy())
         if self.signed:
             r = acc.astype(np.int64)
             if self.length < 64:
@@ -147,21 +148,47 @@ class _Message:
         self.numpy_ok = all(c.field.ok for c in self.channels) and self._self_check()
 
     def _self_check(self, n: int = 64) -> bool:
-        """The numpy decode equals cantools' on random frames (cantools is the reference)."""
+        """The numpy decode equals cantools' on random frames (cantools is the reference):
+        random bytes, plus frames cantools encodes from random raw values of every multiplexer
+        page, so each multiplexed signal is checked where it is present."""
         rng = np.random.default_rng(self.frame_id)
-        data = rng.integers(0, 256, (n, WIDTH), dtype=np.uint8)
         L = self.msg.length
-        try:
-            ref = [self.msg.decode(bytes(row[:L]), decode_choices=False, scaling=False,
-                                   allow_truncated=True) for row in data]
-        except Exception:
-            return False
+        rows = [rng.integers(0, 256, WIDTH, dtype=np.uint8) for _ in range(n)]
+        pages = {i for c in self.channels if c.mux for i in c.mux[1]}
+        for page in sorted(pages):
+            for _ in range(16):
+                raw = {}
+                for sig in self.msg.signals:
+                    k = int(rng.integers(0, 1 << min(sig.length, 62)))
+                    raw[sig.name] = (k - (1 << (sig.length - 1)) if sig.is_signed else k) if not sig.is_float else 0
+                    if sig.is_multiplexer:
+                        raw[sig.name] = page
+                try:
+                    b = self.msg.encode(raw, scaling=False, strict=False, padding=True)
+                except Exception:
+                    continue
+                row = np.zeros(WIDTH, np.uint8)
+                row[:len(b)] = np.frombuffer(b, np.uint8)
+                rows.append(row)
+        data = np.array(rows)
+        ref = []
+        for row in data:
+            try:
+                ref.append(self.msg.decode(bytes(row[:L]), decode_choices=False, scaling=False,
+                                           allow_truncated=True))
+            except Exception:  # a multiplexer value the database does not list
+                ref.append(None)
         for c in self.channels:
             mine = c.field.raw(data)
-            mux_ok = np.ones(n, bool) if c.mux is None else np.isin(c.mux[0].raw(data).astype(np.int64), c.mux[1])
-            for i in range(n):
+            present = (np.ones(len(data), bool) if c.mux is None
+                       else np.isin(c.mux[0].raw(data).astype(np.int64), c.mux[1]))
+            for i in range(len(data)):
+                if ref[i] is None:
+                    if present[i]:
+                        return False
+                    continue
                 r = ref[i].get(c.field.sig.name)
-                if not mux_ok[i]:
+                if not present[i]:
                     if r is not None:
                         return False
                     continue
