@@ -184,8 +184,10 @@ def test_replay_of_serve_record_matches_live_run(tmp_path):
     # The one true difference: the live run saw the data stop (bench done, serve still running)
     # and its wall-clock watchdog raised "stale" after 0.5 s; a replay has no silence. Nothing
     # else may differ: the twin's sample clock is the seq counter, so receive jitter is moot.
-    stale = a["actuators"]["node1"]["alarms"].pop("stale", 0)
+    stale = a["actuators"]["node1"]["warnings"].pop("stale", 0)  # stale is a warning
     assert stale <= 1
+    a["actuators"]["node1"]["raised"] = [r for r in a["actuators"]["node1"]["raised"]
+                                         if r["kind"] != "stale"]
     assert a == b
     live = [ln for ln in live_ev.read_bytes().splitlines(keepends=True) if b'"kind":"stale"' not in ln]
     assert b"".join(live) == rp_ev.read_bytes()

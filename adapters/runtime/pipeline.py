@@ -23,6 +23,7 @@ from typing import Iterator
 from hydrotwin.twin.actuator import Output, Twin
 
 from hydrotwin.adapters.runtime.decode import SampleColumns
+from hydrotwin.adapters.runtime.event_log import EventTally
 
 
 @dataclass
@@ -49,6 +50,7 @@ class Pipeline:
         self.twin = twin
         self.sinks = sinks
         self.stats = RunStats()
+        self.tally = EventTally()  # warnings and alarms apart, each raise with its time
         self._closed = False
         self._lock = threading.Lock()
 
@@ -68,6 +70,9 @@ class Pipeline:
         t0, t1 = outs[0].block.t_s, outs[-1].block.t_s
         st.t_first = t0 if not math.isfinite(st.t_first) else min(st.t_first, t0)
         st.t_last = t1 if not math.isfinite(st.t_last) else max(st.t_last, t1)
+        for o in outs:
+            if o.events:
+                self.tally.add(o.events)
         for s in self.sinks:
             s.handle(outs)
 
@@ -75,6 +80,7 @@ class Pipeline:
         """Events made outside a block (stale from the live watchdog)."""
         if not events:
             return
+        self.tally.add(events)
         for s in self.sinks:
             handler = getattr(s, "handle_events", None)
             if handler is not None:
@@ -101,6 +107,7 @@ class Pipeline:
         acts = self.twin.summary()
         for a in acts.values():
             rejected.update(a.pop("rejected", {}))
+        self.tally.into_summary(acts, st.t_first)
         if st.dropped:
             rejected["queue_full"] += st.dropped
         return {
@@ -109,6 +116,8 @@ class Pipeline:
             "rejected": {k: v for k, v in sorted(rejected.items()) if v},
             "damage": [f"{d.where}: {d.reason}" for d in st.damage],
             "sim_time_s": round(st.sim_time_s(), 6),
+            # epoch of the first block: events' ``t`` minus this is time since the start
+            "t_start": round(st.t_first, 6) if math.isfinite(st.t_first) else None,
             "wall_s": round(time.monotonic() - st.wall_start, 3),
             "actuators": acts,
         }

@@ -67,6 +67,10 @@ def run(args) -> int:
                                   overwrite=bool(getattr(args, "overwrite", False)))
     if not args.quiet:
         print_result(summary)
+        if args.rrd:  # as demo does
+            print(f"\nopen the dashboard:  rerun {args.rrd}\n  in a browser (loopback only):  rerun "
+                  f"--serve-web --bind 127.0.0.1 --web-viewer-port 9090 {args.rrd}   then open "
+                  "http://127.0.0.1:9090")
     if damage:
         raise DamagedInput(f"{path}: damaged: {damage_summary(damage)} (the rest was processed)")
     return 0
@@ -129,20 +133,27 @@ def print_result(summary: dict, out=sys.stdout) -> None:
     if summary["rejected"]:
         rej = ", ".join(f"{k} {v}" for k, v in summary["rejected"].items())
         print(f"rejected: {rej}", file=out)
+    if not summary["actuators"]:  # no empty table: say what happened instead
+        print("no actuator seen: nothing in the input decoded as telemetry", file=out)
+        return
     head = f"{'actuator':<14} {'C_t40 m3/(s Pa)':>16} {'x baseline':>10} {'payload kg':>10} " \
-           f"{'eta_v':>6} {'eta_m':>6} {'eta_o':>6}  alarms"
+           f"{'eta_v':>6} {'eta_m':>6} {'eta_o':>6}  alarms; warnings"
     print(head, file=out)
     for name, a in summary["actuators"].items():
         base = a.get("baseline_leak_coeff_40c")
         ct = a.get("leak_coeff_40c")
         ratio = f"{ct / base:.1f}" if ct and base else "-"
+        # counted apart: "leakage 1" under alarms is one alarm, warnings are their own list
         alarms = ", ".join(f"{k} {v}" for k, v in a.get("alarms", {}).items()) or "none"
+        warnings = ", ".join(f"{k} {v}" for k, v in a.get("warnings", {}).items()) or "none"
 
         def g(k, fmt):
             v = a.get(k)
             return format(v, fmt) if v is not None else "-"
         print(f"{name:<14} {g('leak_coeff_40c', '>16.3e')} {ratio:>10} {g('payload_kg', '>10.1f')} "
-              f"{g('eta_v', '>6.3f')} {g('eta_m', '>6.3f')} {g('eta_o', '>6.3f')}  {alarms}", file=out)
+              f"{g('eta_v', '>6.3f')} {g('eta_m', '>6.3f')} {g('eta_o', '>6.3f')}  {alarms}; {warnings}",
+              file=out)
+    print_raised(summary, out)
     for name, a in summary["actuators"].items():
         c = a.get("cycles")
         if c:
@@ -151,3 +162,19 @@ def print_result(summary: dict, out=sys.stdout) -> None:
                      else f"band {100 * c['eff_tol']:.2f} %-points")
             print(f"{name}: cycle verdicts: {c['passed']} passed, {c['warning']} warning, "
                   f"{c['alarm']} alarm, {c['undetermined']} undetermined ({bands})", file=out)
+
+
+def print_raised(summary: dict, out=sys.stdout, limit: int = 12) -> None:
+    """Each raised alarm and warning (alarms first) with its time since the start of the data and
+    in UTC; events.jsonl keeps the epoch ``t``."""
+    from hydrotwin.adapters.runtime.event_log import when
+
+    t0 = summary.get("t_start")
+    t0 = float("nan") if t0 is None else t0
+    for name, a in summary["actuators"].items():
+        raised = sorted(a.get("raised", []), key=lambda r: (r["severity"] != "alarm", r["t"]))
+        for r in raised[:limit]:
+            what = r["kind"] + (f" ({r['sensor']})" if r.get("sensor") else "")
+            print(f"  {name}: {r['severity']} {what} at {when(r['t'], t0)}", file=out)
+        if len(raised) > limit:
+            print(f"  {name}: {len(raised) - limit} more raised (see the events file)", file=out)

@@ -114,6 +114,9 @@ class Service:
             self.threads.append(ReceiveThread(str(a), src.recv, self.q, a.kind,
                                               on_record=self.recorder.write if self.recorder else None))
         sinks = build_file_sinks(args, self.twin, source="serve:" + ",".join(args.sources))
+        if not getattr(args, "quiet", False):  # each raised warning/alarm live, with its times
+            from hydrotwin.adapters.runtime.event_log import ConsoleEvents
+            sinks.append(ConsoleEvents("hydrotwin serve"))
         for t in targets:
             if t.kind == "can":
                 # back onto the bus the telemetry comes from: share it (one bus, one reconnect)
