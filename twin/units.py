@@ -95,7 +95,7 @@ def dimension(unit: str) -> str:
     return UNITS[unit][0]
 
 
-# Edge conversions used by adapters and reports.
-PA_PER_BAR = 1e5
-M3S_PER_LPM = 1e-3 / 60.0
-RAD_S_PER_RPM = 2.0 * math.pi / 60.0
+# Edge conversions used by adapters and reports: the factors of the table above, by name.
+PA_PER_BAR = UNITS["bar"][1]
+M3S_PER_LPM = UNITS["lpm"][1]
+RAD_S_PER_RPM = UNITS["rpm"][1]

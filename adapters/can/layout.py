@@ -14,7 +14,7 @@ from pathlib import Path
 
 import cantools
 
-from hydrotwin.twin.units import M3S_PER_LPM, PA_PER_BAR, RAD_S_PER_RPM
+from hydrotwin.twin.units import M3S_PER_LPM, PA_PER_BAR, RAD_S_PER_RPM, UNITS
 
 DBC_PATH = Path(__file__).with_name("hydrotwin.dbc")
 DB = cantools.database.load_file(str(DBC_PATH))
@@ -26,7 +26,7 @@ NODE_MIN, NODE_MAX = 1, 127
 
 # DBC unit string -> factor to the SI unit of the Sample field (temperature stays in C).
 DBC_UNIT_TO_SI: dict[str | None, float] = {
-    None: 1.0, "": 1.0, "bar": PA_PER_BAR, "mm": 1e-3, "L/min": M3S_PER_LPM, "%": 0.01,
+    None: 1.0, "": 1.0, "bar": PA_PER_BAR, "mm": UNITS["mm"][1], "L/min": M3S_PER_LPM, "%": UNITS["pct"][1],
     "degC": 1.0, "rpm": RAD_S_PER_RPM, "Nm": 1.0, "m3/(s Pa)": 1.0,
 }
 

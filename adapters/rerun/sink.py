@@ -61,6 +61,7 @@ from hydrotwin.twin.envelope import FLAG_BITS, Event  # noqa: E402
 from hydrotwin.twin.params import Params  # noqa: E402
 from hydrotwin.twin.actuator import Output  # noqa: E402
 from hydrotwin.twin.derived import LOSS_NAMES  # noqa: E402
+from hydrotwin.twin.units import M3S_PER_LPM, PA_PER_BAR  # noqa: E402
 
 from hydrotwin.adapters.rerun.blueprint import TIMELINE, dashboard  # noqa: E402
 
@@ -73,10 +74,9 @@ MAP_ETA_BASE = 0.70
 MAP_Z_SCALE = 5.0
 MAP_GRID = (25, 19)  # pressure x temperature vertices
 
-# unit factors at the edge
-PA_PER_BAR = 1e5
-LPM_PER_M3S = 6e4
-ML_MIN_PER_BAR_PER_SI = 1e6 * 60.0 * 1e5  # m3/(s Pa) -> mL/min per bar
+# unit factors at the edge (from twin.units)
+LPM_PER_M3S = 1.0 / M3S_PER_LPM
+ML_MIN_PER_BAR_PER_SI = PA_PER_BAR * 1e3 / M3S_PER_LPM  # m3/(s Pa) -> mL/min per bar
 
 _BLUE, _ORANGE, _GREY, _GREEN, _RED, _PURPLE = (
     (80, 160, 255), (255, 160, 40), (150, 150, 150), (90, 200, 90), (230, 60, 60), (190, 120, 255))

@@ -18,37 +18,48 @@ from pathlib import Path
 import numpy as np
 
 from hydrotwin.twin.plant.scenario import PHASE_KINDS
+from hydrotwin.twin.units import split_unit, to_si
 
 from hydrotwin.adapters.errors import UserError
 
-# (CSV column, truth key, factor from SI)
-COLUMNS: tuple[tuple[str, str, float], ...] = (
-    ("t_s", "t_s", 1.0),
-    ("x_m", "x_m", 1.0),
-    ("v_m_per_s", "v_m_per_s", 1.0),
-    ("p_pump_bar", "p_pump_pa", 1e-5),
-    ("p_cyl_bar", "p_cyl_pa", 1e-5),
-    ("p_tank_bar", "p_tank_pa", 1e-5),
-    ("q_pump_lpm", "q_pump_m3_per_s", 6e4),
-    ("valve_cmd", "valve_cmd", 1.0),
-    ("spool_pos", "spool_pos", 1.0),
-    ("t_oil_c", "t_oil_c", 1.0),
-    ("n_shaft_rpm", "n_shaft_rad_per_s", 60.0 / (2.0 * np.pi)),
-    ("tq_shaft_nm", "tq_shaft_nm", 1.0),
-    ("q_relief_lpm", "q_relief_m3_per_s", 6e4),
-    ("leak_coeff_m3_per_s_pa", "leak_coeff_m3_per_s_pa", 1.0),
-    ("leak_coeff_40c_m3_per_s_pa", "leak_coeff_40c_m3_per_s_pa", 1.0),
-    ("pump_leak_coeff_m3_per_s_pa", "pump_leak_coeff_m3_per_s_pa", 1.0),
-    ("pump_leak_coeff_40c_m3_per_s_pa", "pump_leak_coeff_40c_m3_per_s_pa", 1.0),
-    ("eta_v", "eta_v", 1.0),
-    ("eta_v_ref", "eta_v_ref", 1.0),
-    ("eta_m", "eta_m", 1.0),
-    ("payload_kg", "payload_kg", 1.0),
-    ("cooler_factor", "cooler_factor", 1.0),
-    ("seal_factor", "seal_factor", 1.0),
-    ("pump_wear_factor", "pump_wear_factor", 1.0),
-    ("p_heat_w", "p_heat_w", 1.0),
-)
+# Every truth column at the edge, in ``hydrotwin simulate``'s CSV order: CSV column -> truth key.
+# The factor from SI comes from the column's unit suffix (``twin.units``: bar, lpm, kw, rpm).
+EDGE_KEYS: dict[str, str] = {
+    "t_s": "t_s", "x_m": "x_m", "v_m_per_s": "v_m_per_s", "a_m_per_s2": "a_m_per_s2",
+    "p_pump_bar": "p_pump_pa", "p_cyl_bar": "p_cyl_pa", "p_tank_bar": "p_tank_pa",
+    "q_pump_lpm": "q_pump_m3_per_s", "q_pump_theoretical_lpm": "q_pump_theoretical_m3_per_s",
+    "q_pump_leak_lpm": "q_pump_leak_m3_per_s", "q_relief_lpm": "q_relief_m3_per_s",
+    "q_unload_lpm": "q_unload_m3_per_s", "q_valve_in_lpm": "q_valve_in_m3_per_s",
+    "q_valve_out_lpm": "q_valve_out_m3_per_s", "q_cyl_leak_lpm": "q_cyl_leak_m3_per_s",
+    "t_oil_c": "t_oil_c", "valve_cmd": "valve_cmd", "spool_pos": "spool_pos", "unload_cmd": "unload_cmd",
+    "n_shaft_rpm": "n_shaft_rad_per_s", "tq_shaft_nm": "tq_shaft_nm", "p_shaft_kw": "p_shaft_w",
+    "leak_coeff_m3_per_s_pa": "leak_coeff_m3_per_s_pa", "leak_coeff_40c_m3_per_s_pa": "leak_coeff_40c_m3_per_s_pa",
+    "pump_leak_coeff_m3_per_s_pa": "pump_leak_coeff_m3_per_s_pa",
+    "pump_leak_coeff_40c_m3_per_s_pa": "pump_leak_coeff_40c_m3_per_s_pa",
+    "eta_v": "eta_v", "eta_v_ref": "eta_v_ref", "eta_m": "eta_m", "payload_kg": "payload_kg",
+    "cooler_factor": "cooler_factor", "seal_factor": "seal_factor", "pump_wear_factor": "pump_wear_factor",
+    "p_heat_kw": "p_heat_w", "p_cooler_kw": "p_cooler_w", "loss_relief_kw": "loss_relief_w",
+    "loss_valve_kw": "loss_valve_w", "cycle": "cycle",
+}
+
+
+def edge_columns(names) -> tuple[tuple[str, str, float], ...]:
+    """(CSV column, truth key, factor from SI) of each name: an ``EDGE_KEYS`` column, or a truth
+    key written as it is (SI, e.g. ``p_heat_w``)."""
+    out = []
+    for name in names:
+        _, unit = split_unit(name)
+        out.append((name, EDGE_KEYS.get(name, name), 1.0 if unit is None else 1.0 / to_si(1.0, unit)))
+    return tuple(out)
+
+
+# the bench's truth file: these columns in this order (then seq after t_s, phase and cycle last)
+COLUMNS = edge_columns((
+    "t_s", "x_m", "v_m_per_s", "p_pump_bar", "p_cyl_bar", "p_tank_bar", "q_pump_lpm", "valve_cmd",
+    "spool_pos", "t_oil_c", "n_shaft_rpm", "tq_shaft_nm", "q_relief_lpm", "leak_coeff_m3_per_s_pa",
+    "leak_coeff_40c_m3_per_s_pa", "pump_leak_coeff_m3_per_s_pa", "pump_leak_coeff_40c_m3_per_s_pa",
+    "eta_v", "eta_v_ref", "eta_m", "payload_kg", "cooler_factor", "seal_factor", "pump_wear_factor",
+    "p_heat_w"))
 HEADER = ",".join(["t_s", "seq"] + [c for c, _, _ in COLUMNS[1:]] + ["phase", "cycle"])
 _PHASES = np.array(PHASE_KINDS, dtype=object)
 
@@ -152,4 +163,4 @@ def read_truth(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
-__all__ = ["TruthWriter", "read_truth", "COLUMNS", "HEADER"]
+__all__ = ["TruthWriter", "read_truth", "COLUMNS", "EDGE_KEYS", "HEADER", "edge_columns"]

@@ -17,50 +17,12 @@ from hydrotwin.adapters.cli.outputs import add_overwrite_argument, check_outputs
 from hydrotwin.adapters.config_files import load_params
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.rig.scenario_files import load_scenario
+from hydrotwin.adapters.rig.truth_file import EDGE_KEYS, edge_columns
 
 HELP = "simulate the actuator under a scenario and write the true state at 1 ms to CSV (39 columns)"
 
-# (CSV column, truth key, factor from SI) in file order; bar, L/min, kW, rpm at the edge
-COLUMNS: tuple[tuple[str, str, float], ...] = (
-    ("t_s", "t_s", 1.0),
-    ("x_m", "x_m", 1.0),
-    ("v_m_per_s", "v_m_per_s", 1.0),
-    ("a_m_per_s2", "a_m_per_s2", 1.0),
-    ("p_pump_bar", "p_pump_pa", 1e-5),
-    ("p_cyl_bar", "p_cyl_pa", 1e-5),
-    ("p_tank_bar", "p_tank_pa", 1e-5),
-    ("q_pump_lpm", "q_pump_m3_per_s", 6e4),
-    ("q_pump_theoretical_lpm", "q_pump_theoretical_m3_per_s", 6e4),
-    ("q_pump_leak_lpm", "q_pump_leak_m3_per_s", 6e4),
-    ("q_relief_lpm", "q_relief_m3_per_s", 6e4),
-    ("q_unload_lpm", "q_unload_m3_per_s", 6e4),
-    ("q_valve_in_lpm", "q_valve_in_m3_per_s", 6e4),
-    ("q_valve_out_lpm", "q_valve_out_m3_per_s", 6e4),
-    ("q_cyl_leak_lpm", "q_cyl_leak_m3_per_s", 6e4),
-    ("t_oil_c", "t_oil_c", 1.0),
-    ("valve_cmd", "valve_cmd", 1.0),
-    ("spool_pos", "spool_pos", 1.0),
-    ("unload_cmd", "unload_cmd", 1.0),
-    ("n_shaft_rpm", "n_shaft_rad_per_s", 60.0 / (2.0 * np.pi)),
-    ("tq_shaft_nm", "tq_shaft_nm", 1.0),
-    ("p_shaft_kw", "p_shaft_w", 1e-3),
-    ("leak_coeff_m3_per_s_pa", "leak_coeff_m3_per_s_pa", 1.0),
-    ("leak_coeff_40c_m3_per_s_pa", "leak_coeff_40c_m3_per_s_pa", 1.0),
-    ("pump_leak_coeff_m3_per_s_pa", "pump_leak_coeff_m3_per_s_pa", 1.0),
-    ("pump_leak_coeff_40c_m3_per_s_pa", "pump_leak_coeff_40c_m3_per_s_pa", 1.0),
-    ("eta_v", "eta_v", 1.0),
-    ("eta_v_ref", "eta_v_ref", 1.0),
-    ("eta_m", "eta_m", 1.0),
-    ("payload_kg", "payload_kg", 1.0),
-    ("cooler_factor", "cooler_factor", 1.0),
-    ("seal_factor", "seal_factor", 1.0),
-    ("pump_wear_factor", "pump_wear_factor", 1.0),
-    ("p_heat_kw", "p_heat_w", 1e-3),
-    ("p_cooler_kw", "p_cooler_w", 1e-3),
-    ("loss_relief_kw", "loss_relief_w", 1e-3),
-    ("loss_valve_kw", "loss_valve_w", 1e-3),
-    ("cycle", "cycle", 1.0),
-)
+# every truth column at the edge, in file order (bar, L/min, kW, rpm)
+COLUMNS = edge_columns(EDGE_KEYS)
 
 
 def add_arguments(p) -> None:
