@@ -136,6 +136,10 @@ def _pairs(pairs: list[tuple[str, object]]) -> dict:
 
 # no per-number hooks (half the parse time): decode_columns checks their cases afterwards
 _LOOSE = json.JSONDecoder(parse_constant=_no_constant)
+try:  # the fast path's parse with orjson where installed (hydrotwin[fleet]): the same values
+    import orjson as _ORJSON  # in about a quarter of the time (benchmarks.speed_targets)
+except ImportError:
+    _ORJSON = None
 _DECODER = json.JSONDecoder(parse_float=_float, parse_int=_int, parse_constant=_no_constant,
                             object_pairs_hook=_pairs)
 
@@ -217,8 +221,12 @@ class TelemetryDecoder:
         if actuator is None or len(payload) > self.max_bytes // 4:
             return None
         try:
-            text = payload if isinstance(payload, str) else bytes(payload).decode("utf-8")
-            obj = _LOOSE.decode(text)
+            if _ORJSON is not None:  # NaN literals, bad UTF-8, ints past 64 bits raise: strict path
+                text = payload if isinstance(payload, (str, bytes)) else bytes(payload)
+                obj = _ORJSON.loads(text)
+            else:
+                text = payload if isinstance(payload, str) else bytes(payload).decode("utf-8")
+                obj = _LOOSE.decode(text)
         except (ValueError, RecursionError, _Reject):
             return None
         if isinstance(obj, list) and not 0 < len(obj) <= self.max_batch:
@@ -232,7 +240,7 @@ class TelemetryDecoder:
             return None
         # parsed without the strict hooks: a key given twice leaves fewer keys than key tokens.
         # Every key token has its colon, and colons elsewhere (in strings) only add to the count
-        if text.count(":") != sum(map(len, items)):
+        if text.count(":" if isinstance(text, str) else b":") != sum(map(len, items)):
             return None
         rows = [tuple(map(it.get, _ROW_KEYS)) for it in items]
         cols = list(zip(*rows))

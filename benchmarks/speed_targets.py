@@ -1,0 +1,174 @@
+"""Benchmark (issue 15): replay cost against python-can's read of the same file, per actuator.
+
+    python -m benchmarks.speed_targets [--quick] [--runs N] [--minutes M]
+
+Measured side by side in one run (medians of ``--runs``, default 3; quick: 1 run, 1 min):
+
+- target 1: ``hydrotwin replay`` of one actuator, M min (default 10) at 1 kHz, with events,
+  summary and ``.rrd``, against reference A = ``can.LogReader`` iterating the same file
+  (target <= 0.4x A, wall and CPU);
+- target 2: a 10-actuator ``.log`` (1 min each, interleaved by time) the same way against its
+  own read (<= 0.4x), and its CPU per frame against target 1's (<= 1x: batching must not
+  cost per actuator);
+- target 5: RSS growth after warm-up of the target-1 replay (flat: < 10 %), and the CPU
+  exponent against recording length (1 min and M min, start-up taken off as a 1 s replay):
+  linear means 0.9-1.1;
+- the Zenoh telemetry decode per 20-sample message (``TelemetryDecoder.decode_columns``) and
+  its JSON parse alone with the standard library, orjson and msgspec where installed.
+
+Every replay runs as its own process (``python -m hydrotwin replay ...``): start-up is in the
+figures, as a user sees it. On a shared machine read the CPU ratios: the load average is in
+every figure.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+import time
+from pathlib import Path
+
+from benchmarks import common as C
+
+
+def replay_cmd(log: Path, out: Path, rrd: bool = True) -> list[str]:
+    cmd = C.HYDROTWIN + ["replay", str(log), "--fast", "--events", str(out / "events.jsonl"),
+                         "--summary", str(out / "summary.json"), "--quiet", "--overwrite"]
+    return cmd + (["--rrd", str(out / "replay.rrd")] if rrd else [])
+
+
+def read_cmd(log: Path) -> list[str]:
+    return [C.PY, "-c", "import can,sys\nn=0\nfor m in can.LogReader(sys.argv[1]): n+=1\nprint(n)",
+            str(log)]
+
+
+def side_by_side(log: Path, runs: int, out: Path) -> dict:
+    """Replay and read of one file, alternated, medians of wall and CPU (and the first RSS)."""
+    rep, rd, loads, rss = [], [], [], None
+    for i in range(runs):
+        loads.append(C.loadavg())
+        r = C.run(replay_cmd(log, out), every_s=0.25)
+        rep.append((r.wall_s, r.cpu_s))
+        if rss is None:
+            rss = C.growth(r.rss_mb, 0.25)
+        r = C.run(read_cmd(log), every_s=1.0)
+        rd.append((r.wall_s, r.cpu_s))
+    frames = int(r.stdout.split()[-1])
+    summary = json.loads((out / "summary.json").read_text())
+    return {"replay_wall_s": C.median(w for w, _ in rep), "replay_cpu_s": C.median(c for _, c in rep),
+            "read_wall_s": C.median(w for w, _ in rd), "read_cpu_s": C.median(c for _, c in rd),
+            "frames": frames, "runs": runs, "loadavg": loads, "rss": rss,
+            "all_replay": rep, "all_read": rd, "samples": summary["samples"],
+            "actuators": len(summary["actuators"])}
+
+
+def replay_cpu(log: Path, runs: int, out: Path) -> float:
+    return C.median(C.run(replay_cmd(log, out, rrd=False), every_s=1.0).cpu_s for _ in range(runs))
+
+
+def zenoh_decode(n_msgs: int = 2000) -> dict:
+    """Per-message cost of the telemetry decode and of the JSON parse inside it."""
+    from benchmarks.fleet import load_payloads, template
+    from hydrotwin.adapters.zenoh.telemetry import TelemetryDecoder
+
+    payloads = load_payloads(template(10.0))[:n_msgs]
+    key = "hydraulics/site-a/template/telemetry"
+    dec = TelemetryDecoder()
+
+    def per_msg(fn) -> float:
+        best = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for p in payloads:
+                fn(p)
+            best = min(best, (time.perf_counter() - t0) / len(payloads))
+        return best * 1e6
+
+    out = {"samples_per_message": len(json.loads(payloads[0])),
+           "decode_columns_us": per_msg(lambda p: dec.decode_columns(key, p)),
+           "json_loads_us": per_msg(lambda p: json.loads(p.decode()))}
+    try:
+        import orjson
+        out["orjson_loads_us"] = per_msg(orjson.loads)
+    except ImportError:
+        pass
+    try:
+        import msgspec
+        d = msgspec.json.Decoder()
+        out["msgspec_decode_us"] = per_msg(d.decode)
+    except ImportError:
+        pass
+    return out
+
+
+def main(argv=None) -> dict:
+    ap = C.argparser(__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int)
+    ap.add_argument("--minutes", type=float)
+    a = ap.parse_args(argv)
+    quick = a.quick
+    runs = a.runs or (1 if quick else 3)
+    minutes = a.minutes or (1.0 if quick else 10.0)
+    per_node_s = 10.0 if quick else 60.0
+    one_log = C.bench_log(60.0 * minutes)
+    ten_log = C.merged_log(per_node_s, 10)
+    with tempfile.TemporaryDirectory(prefix="ht-speed-") as tmp:
+        out = Path(tmp)
+        t1 = side_by_side(one_log, runs, out)
+        t2 = side_by_side(ten_log, runs, out)
+        start = replay_cpu(C.bench_log(1.0), runs, out)
+        short = replay_cpu(C.bench_log(60.0), runs, out)
+        long_ = replay_cpu(one_log, runs, out) if minutes > 1 else short
+    zd = zenoh_decode()
+    r1w, r1c = t1["replay_wall_s"] / t1["read_wall_s"], t1["replay_cpu_s"] / t1["read_cpu_s"]
+    r2w, r2c = t2["replay_wall_s"] / t2["read_wall_s"], t2["replay_cpu_s"] / t2["read_cpu_s"]
+    pf1 = t1["replay_cpu_s"] / t1["frames"] * 1e6
+    pf2 = t2["replay_cpu_s"] / t2["frames"] * 1e6
+    k = (math.log((long_ - start) / (short - start)) / math.log(minutes)
+         if minutes > 1 and long_ > start and short > start else math.nan)
+    figs = [
+        C.figure(f"T1 replay 1 actuator {minutes:g} min (events, summary, rrd) / read, wall",
+                 "<= 0.4x", t1["replay_wall_s"], "s", r1w <= 0.4, reference=t1["read_wall_s"],
+                 ratio=r1w),
+        C.figure("T1 ... same, CPU", "<= 0.4x", t1["replay_cpu_s"], "s", r1c <= 0.4,
+                 reference=t1["read_cpu_s"], ratio=r1c),
+        C.figure(f"T1 x real time (wall)", "~300x", 60.0 * minutes / t1["replay_wall_s"], "x", None),
+        C.figure(f"T2 replay 10 actuators x {per_node_s:g} s / read, wall", "<= 0.4x",
+                 t2["replay_wall_s"], "s", r2w <= 0.4, reference=t2["read_wall_s"], ratio=r2w),
+        C.figure("T2 ... same, CPU", "<= 0.4x", t2["replay_cpu_s"], "s", r2c <= 0.4,
+                 reference=t2["read_cpu_s"], ratio=r2c),
+        C.figure("T2 CPU per frame vs T1's", "<= 1x", pf2, "us", pf2 <= pf1, reference=pf1,
+                 ratio=pf2 / pf1),
+        C.figure("T5 replay RSS growth after warm-up (T1)", "< 10 %",
+                 100 * (t1["rss"].get("growth") or math.nan), "%",
+                 (t1["rss"].get("growth") or math.inf) < 0.10, peak_mb=t1["rss"].get("peak_mb")),
+        C.figure(f"T5 CPU exponent in length (1 and {minutes:g} min)", "0.9-1.1", k, "", 
+                 0.9 <= k <= 1.1 if math.isfinite(k) else None, start_cpu_s=start,
+                 short_cpu_s=short, long_cpu_s=long_),
+        C.figure("Zenoh decode_columns per 20-sample message", "-", zd["decode_columns_us"], "us",
+                 None),
+        C.figure("... its JSON parse: stdlib json.loads", "-", zd["json_loads_us"], "us", None),
+    ]
+    if "orjson_loads_us" in zd:
+        figs.append(C.figure("... orjson.loads", "-", zd["orjson_loads_us"], "us", None,
+                             reference=zd["json_loads_us"],
+                             ratio=zd["orjson_loads_us"] / zd["json_loads_us"]))
+    if "msgspec_decode_us" in zd:
+        figs.append(C.figure("... msgspec.json.decode", "-", zd["msgspec_decode_us"], "us", None,
+                             reference=zd["json_loads_us"],
+                             ratio=zd["msgspec_decode_us"] / zd["json_loads_us"]))
+    if quick:
+        for f in figs:
+            f["pass"] = None  # a minute is mostly start-up: the targets are for 10 min
+    doc = {"command": "python -m benchmarks.speed_targets" + (" --quick" if quick else ""),
+           "one_actuator": {"log": str(one_log), **t1}, "ten_actuators": {"log": str(ten_log), **t2},
+           "replay_cmd": " ".join(replay_cmd(one_log, Path("OUT"))),
+           "read_cmd": " ".join(read_cmd(one_log)), "zenoh_decode": zd, "figures": figs}
+    C.write_result("speed_targets", doc, quick)
+    C.print_table("Issue 15 speed targets (replay against python-can's LogReader read)", figs)
+    return doc
+
+
+if __name__ == "__main__":
+    main()
