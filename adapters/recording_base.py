@@ -7,12 +7,14 @@ damaged file ends with :class:`hydrotwin.adapters.errors.DamagedInput` (exit 3) 
 
 from __future__ import annotations
 
+import re
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple, Protocol, TypeVar, runtime_checkable
 
-from hydrotwin.adapters.errors import DamagedInput
+from hydrotwin.adapters.errors import DamagedInput, UserError
 
 R_co = TypeVar("R_co", covariant=True)
 
@@ -75,3 +77,65 @@ def segment_paths(path: str | Path, suffix: str) -> list[Path]:
         out.append(p)
         n += 1
     return out
+
+
+# ------------------------------------------------------------------ wrong files
+# A file that is not a recording of its suffix's format at all (empty, a PNG or a CSV under a
+# recording name) is a mistake in what was given: one line and exit 2, before anything is read.
+# Damage (exit 3) is for a recording that breaks after valid content.
+_SNIFF_BYTES = 4096
+_LOG_LINE = re.compile(rb"^\(\S*\)\s+\S+\s+\S*#")  # candump -L: (time) iface id#data
+_ASC_HEAD = (b"date", b"base", b"internal events", b"no internal events", b"//",
+             b"begin triggerblock", b"end triggerblock")
+_ASC_LINE = re.compile(rb"^\s*\d+(\.\d+)?\s")  # a frame or event line: timestamp first
+
+
+def _line1(data: bytes) -> str:
+    """The first non-blank line, shown short and printable."""
+    for raw in data.splitlines():
+        if raw.strip():
+            text = raw.strip()[:40].decode("ascii", "backslashreplace").replace("'", "\\'")
+            return f"'{text}'" + ("..." if len(raw.strip()) > 40 else "")
+    return "''"
+
+
+def _head(path: Path, gz: bool) -> bytes:
+    with open(path, "rb") as f:
+        raw = f.read(_SNIFF_BYTES)
+    if not gz:
+        return raw
+    if raw[:2] != b"\x1f\x8b":
+        raise UserError(f"{path}: not a gzip file (starts with {raw[:8]!r})")
+    d = zlib.decompressobj(wbits=31)
+    try:
+        out = d.decompress(raw, _SNIFF_BYTES)
+    except zlib.error:
+        return b"\x00"  # damaged gzip: the reader names the place (exit 3)
+    if not out and d.eof:
+        raise UserError(f"{path}: empty file (the gzip holds no data)")
+    return out or b"\x00"
+
+
+def check_recording(path: str | Path, fmt: str) -> None:
+    """A one-line UserError (exit 2) if ``path`` is no recording of format ``fmt`` at all:
+    "empty file", "not a candump log (line 1: ...)", "not a Vector BLF file", ... A recording
+    that starts right passes, however damaged later (its reader reports that, exit 3)."""
+    path = Path(path)
+    try:
+        if path.stat().st_size == 0:
+            raise UserError(f"{path}: empty file")
+        head = _head(path, fmt.endswith(".gz"))
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read: {exc.strerror}") from None
+    base = fmt.removesuffix(".gz")
+    first = next((ln.strip() for ln in head.splitlines() if ln.strip()), b"")
+    if base == "log" and not _LOG_LINE.match(first):
+        raise UserError(f"{path}: not a candump log (line 1: {_line1(head)})")
+    if base == "asc" and not (first.lower().startswith(_ASC_HEAD) or _ASC_LINE.match(first)):
+        raise UserError(f"{path}: not a Vector ASC log (line 1: {_line1(head)})")
+    if base == "blf" and head[:4] != b"LOGG":
+        raise UserError(f"{path}: not a Vector BLF file (starts with {head[:8]!r})")
+    if base == "mf4" and head[:8] not in (b"MDF     ", b"UnFinMF "):
+        raise UserError(f"{path}: not an ASAM MF4 file (starts with {head[:8]!r})")
+    if base == "jsonl" and not (first.startswith(b"{") and b"hydrotwin-zenoh-jsonl" in first[:200]):
+        raise UserError(f"{path}: not a hydrotwin Zenoh recording (line 1: {_line1(head)})")

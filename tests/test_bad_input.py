@@ -1,11 +1,11 @@
 """Damaged recordings of every format and invalid config files through the real CLI.
 
 Recordings (.log, .log.gz, .asc, .blf, .mf4, .jsonl, .jsonl.gz): truncated in the middle of a
-record, a garbage line, binary noise, an empty file, another format under a known suffix.
-``hydrotwin replay FILE --fast --summary S`` reads up to the damage, names it (``file:line``
-or ``file@byte``) in ONE stderr line without a traceback, processes the rest and exits 3; the
-summary holds the samples before the damage and, where the format lets reading go on (text
-lines), after it too.
+record, a garbage line, binary noise. ``hydrotwin replay FILE --fast --summary S`` reads up to
+the damage, names it (``file:line`` or ``file@byte``) in ONE stderr line without a traceback,
+processes the rest and exits 3; the summary holds the samples before the damage and, where the
+format lets reading go on (text lines), after it too. A wrong file (empty, a PNG or CSV, another
+format under a known suffix) is no recording at all: one line saying what it is not, exit 2.
 
 Config files: every invalid key, unit or value of ``--config`` is one line naming the key
 (the parser for the many, the CLI for a few), exit 2, no traceback.
@@ -157,14 +157,84 @@ def test_binary_noise_in_the_middle(fmt, clean, tmp_path, capsys):
     assert doc["samples"] <= want["samples"]
 
 
+def _one_wrong_file_line(err: str, path: Path, says: str) -> str:
+    """A wrong file (not damaged): one line naming the file and what it is not, exit 2."""
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    line = lines[0]
+    assert line.startswith("hydrotwin replay: error:") and path.name in line and says in line, line
+    assert "damaged" not in line and "processed" not in line, line
+    return line
+
+
 @pytest.mark.parametrize("fmt", ALL_FMTS)
 def test_empty_file(fmt, tmp_path, capsys):
+    """An empty file is a wrong file, not a damaged recording: exit 2, "empty file", no table."""
     p = tmp_path / f"empty.{fmt}"
     p.write_bytes(b"")
     rc, err, doc = replay(p, tmp_path, capsys)
-    assert rc == 3
+    assert rc == 2 and doc is None
+    _one_wrong_file_line(err, p, "empty file")
+
+
+@pytest.mark.parametrize("fmt", ("log.gz", "jsonl.gz"))
+def test_gzip_of_nothing_is_an_empty_file(fmt, tmp_path, capsys):
+    p = tmp_path / f"empty.{fmt}"
+    p.write_bytes(gzip.compress(b""))
+    rc, err, doc = replay(p, tmp_path, capsys)
+    assert rc == 2 and doc is None
+    _one_wrong_file_line(err, p, "empty file")
+
+
+PNG = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR" + bytes(40)
+CSV = b"t_s,x_m,v_m_per_s\n0,0.1,0\n0.001,0.1,0\n"
+NOT_A = {"log": "not a candump log (line 1: ", "asc": "not a Vector ASC log (line 1: ",
+         "blf": "not a Vector BLF file", "mf4": "not an ASAM MF4 file",
+         "jsonl": "not a hydrotwin Zenoh recording (line 1: ",
+         "log.gz": "not a gzip file", "jsonl.gz": "not a gzip file"}
+
+
+@pytest.mark.parametrize("what", ("png", "csv"))
+@pytest.mark.parametrize("fmt", ALL_FMTS)
+def test_png_or_csv_under_a_recording_suffix(fmt, what, tmp_path, capsys):
+    p = tmp_path / f"{what}.{fmt}"
+    p.write_bytes(PNG if what == "png" else CSV)
+    rc, err, doc = replay(p, tmp_path, capsys)
+    assert rc == 2 and doc is None
+    line = _one_wrong_file_line(err, p, NOT_A[fmt])
+    if what == "csv" and "line 1" in line:
+        assert "'t_s,x_m,v_m_per_s'" in line, line  # what line 1 holds, shown
+
+
+@pytest.mark.parametrize("what", ("png", "csv"))
+@pytest.mark.parametrize("fmt", ("log.gz", "jsonl.gz"))
+def test_png_or_csv_gzipped_under_a_gz_suffix(fmt, what, tmp_path, capsys):
+    p = tmp_path / f"{what}.{fmt}"
+    p.write_bytes(gzip.compress(PNG if what == "png" else CSV))
+    rc, err, doc = replay(p, tmp_path, capsys)
+    assert rc == 2 and doc is None
+    _one_wrong_file_line(err, p, NOT_A[fmt.removesuffix(".gz")])
+
+
+def test_play_refuses_a_wrong_file_before_opening_the_bus(tmp_path):
+    p = tmp_path / "x.log"
+    p.write_bytes(CSV)
+    r = subprocess.run([sys.executable, "-m", "hydrotwin", "play", str(p), "--to", "can:virtual:wf",
+                        "--fast"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "not a candump log (line 1: 't_s,x_m,v_m_per_s')" in r.stderr
+
+
+def test_damage_after_valid_content_stays_exit_3(clean, tmp_path, capsys):
+    """A recording that starts right and breaks later is damaged: the rest is processed, exit 3."""
+    src, want = clean["log"]
+    lines = src.read_bytes().split(b"\n")
+    p = tmp_path / "late.log"
+    p.write_bytes(b"\n".join(lines[:300]) + b"\n" + CSV)
+    rc, err, doc = replay(p, tmp_path, capsys)
+    assert rc == 3 and "damaged" in err and "the rest was processed" in err
     _one_damage_line(err, p)
-    assert doc["samples"] == 0
+    assert 0 < doc["samples"] <= want["samples"]
 
 
 @pytest.mark.parametrize("content_fmt, suffix", [
@@ -173,12 +243,13 @@ def test_empty_file(fmt, tmp_path, capsys):
     ("log.gz", "jsonl.gz"), ("jsonl.gz", "log.gz"), ("blf", "jsonl.gz"), ("log.gz", "log"),
 ])
 def test_wrong_format_under_a_known_suffix(content_fmt, suffix, clean, tmp_path, capsys):
+    """Another recording format under a suffix is a wrong file: exit 2, one line, no table."""
     p = tmp_path / f"wrong.{suffix}"
     p.write_bytes(clean[content_fmt][0].read_bytes())
     rc, err, doc = replay(p, tmp_path, capsys)
-    assert rc == 3
-    _one_damage_line(err, p)
-    assert doc["samples"] == 0
+    assert rc == 2 and doc is None
+    gz_in_gz = suffix.endswith(".gz") and content_fmt.endswith(".gz")  # gzip right, inside wrong
+    _one_wrong_file_line(err, p, NOT_A[suffix.removesuffix(".gz") if gz_in_gz else suffix])
 
 
 def test_cli_subprocess_damaged_recording(clean, tmp_path):

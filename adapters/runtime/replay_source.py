@@ -15,6 +15,7 @@ from typing import Iterator
 
 from hydrotwin.adapters.address import parse_address
 from hydrotwin.adapters.errors import UserError
+from hydrotwin.adapters.recording_base import check_recording
 from hydrotwin.adapters.runtime.decode import Batcher, CanArrayDecoder, CanDecoder, SampleColumns, ZenohDecoder
 from hydrotwin.adapters.runtime.pipeline import interleave
 
@@ -36,6 +37,7 @@ class ReplaySource:
         if addr.kind != "file":
             raise UserError(f"{path}: not a recording file")
         self.fmt = addr.fmt
+        check_recording(self.path, self.fmt)  # empty or not this format at all: exit 2, not "damaged"
         self.nodes = nodes
         self.chunk = chunk
         self.frames = 0

@@ -17,6 +17,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from pathlib import Path
 
 import can
 
@@ -26,7 +27,7 @@ from hydrotwin.adapters.can.recordings import open_reader
 from hydrotwin.adapters.runtime import stop_signals as signals
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.runtime.pipeline import Pacer
-from hydrotwin.adapters.recording_base import Damage, damage_error
+from hydrotwin.adapters.recording_base import Damage, check_recording, damage_error
 from hydrotwin.adapters.zenoh.session import (add_wait_arguments, add_zenoh_arguments, options_from_args,
                                               wait_for_subscriber)
 
@@ -224,6 +225,9 @@ def run(args) -> int:
     if to.kind != src.carries:
         raise UserError(f"--to {args.to}: {args.file} holds {src.carries} traffic, "
                         f"it plays to {src.carries}:... addresses")
+    if not Path(src.path).exists():
+        raise UserError(f"{args.file}: no such file")
+    check_recording(src.path, src.fmt)  # empty or not this format at all: exit 2, not "damaged"
     if src.carries == "zenoh":
         return _run_zenoh(args, src)
     reader = open_reader(src.path)

@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 from hydrotwin.adapters.address import Address, parse_address
 from hydrotwin.adapters.recording_files import open_writer
@@ -123,6 +124,12 @@ def run(args) -> int:
     finally:
         put_back()
     segs = len(getattr(writer, "paths", [out.path]))
+    if n == 0:  # never an empty recording behind: it would only be refused as "empty file"
+        for p in getattr(writer, "paths", [out.path]):
+            Path(p).unlink(missing_ok=True)
+        print(f"recorded 0 records from {args.source}: nothing arrived, no file written",
+              file=sys.stderr)
+        return 0
     print(f"recorded {n} records from {args.source} to {args.out}"
           + (f" ({segs} segments)" if segs > 1 else ""), file=sys.stderr)
     return 0
