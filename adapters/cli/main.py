@@ -35,12 +35,23 @@ def _load(name: str):
         raise
 
 
+def version() -> str:
+    """The installed distribution's version (the source tree's pyproject if not installed)."""
+    from importlib.metadata import PackageNotFoundError, version as dist_version
+
+    try:
+        return dist_version("hydrotwin")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The whole CLI; with ``only``, just that command's parser (the others' modules, and the
     libraries they import, are not loaded: a second of start-up for most commands)."""
     parser = argparse.ArgumentParser(
         prog="hydrotwin",
         description="Digital twin of an open-circuit hydraulic actuator.")
+    parser.add_argument("--version", action="version", version=f"hydrotwin {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMANDS if only is None else (only,):
@@ -65,6 +76,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None, early: bool) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv == ["--version"]:  # answered without loading every command
+        print(f"hydrotwin {version()}")
+        return 0
     # "hydrotwin COMMAND ...": only that command is loaded; anything else (no command, --help,
     # a misspelt one) gets the whole parser and its usage
     only = argv[0] if argv and argv[0] in COMMANDS else None

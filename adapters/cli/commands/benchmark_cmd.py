@@ -11,7 +11,8 @@ from pathlib import Path
 
 from hydrotwin.adapters.errors import UserError
 
-HELP = "speed and scale benchmarks: replay, live, fleet, memory, growth (or all); --quick for CI"
+HELP = ("speed and scale benchmarks: replay, live, fleet, memory, growth (or all), and accuracy "
+        "(the README's accuracy table); --quick for CI")
 NAMES = ("replay", "live", "fleet", "memory", "growth")
 ROOT = Path(__file__).resolve().parents[3]
 
