@@ -4,13 +4,28 @@ The sensors stream at 1 kHz; leakage, payload and efficiencies change over secon
 holds ``block_samples`` consecutive samples of one actuator (by sequence number, so lost samples
 leave a gap instead of shifting later blocks) and carries, per sensor channel, a robust mean
 (outliers beyond ``spike_sigma`` of the block median are dropped and counted), the number of
-valid readings, and whether the channel is faulty: flagged by the sender (NaN / fault bit) or
-stuck (unchanged for longer than its ``stuck_s``). Blocks are identical however the samples are
-chunked on the way in, so a live run and a replay of its recording give the same blocks.
+valid readings, and whether the channel is faulty, and why:
+
+- flagged by the sender (its fault bit: a status bit on CAN, out of range, a flag on Zenoh);
+- stuck: the reading repeats exactly for longer than its noise allows. A healthy quantised
+  reading repeats by chance, with the probability ``r`` that noise stays within one LSB (a
+  governed drive's speed with +-0.5 rpm of noise at the DBC's 0.25 rpm repeats about one time in
+  five). The channel's own repeat rate is learned as it streams (a prior, then changes per
+  reading; a run already longer than ``stuck_s`` does not teach it), and a run of
+  ``k`` equal readings is stuck only when ``r ** (k - 1)`` is below ``stuck_false_rate`` *and* it
+  lasted longer than the channel's ``stuck_s``. So a value moving within a few LSB is alive, and
+  a sensor that freezes is still caught within a few readings more than its noise allows;
+- dropped out: no reading at all (no value, no fault bit) for ``dropout_samples`` consecutive
+  received samples of a channel that has given readings before (a lost frame is not a dropout:
+  ten lost drive frames in a row, at 10 % frame loss, is one in 1e10).
+
+Blocks are identical however the samples are chunked on the way in, so a live run and a replay
+of its recording give the same blocks.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -51,6 +66,16 @@ class BlockConfig:
     stuck_exempt: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -999.0, 0.0, 0.0)
     # noise floor per channel used for the spike test (SI), so a quiet sensor is not all spikes
     spike_floor: tuple[float, ...] = (2e5, 2e5, 2e5, 0.5e-3, 2e-5, 0.05, 0.5, 2.0, 2.0)
+    # a run of equal readings must also be this improbable for healthy noise to be "stuck"
+    # (1e-9 a reading: one false "stuck" in about 12 days of a 1 kHz channel)
+    stuck_false_rate: float = 1e-9
+    # a sensor's own reading period per channel: 1 kHz frames, HYD_DRIVE at 100 Hz (held in the
+    # 1 kHz samples between its frames); samples further apart count one reading each
+    reading_s: tuple[float, ...] = (1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 0.01, 0.01, 0.01)
+    stuck_prior_repeat: float = 0.5  # the repeat rate assumed before the channel has taught it
+    stuck_prior_readings: int = 20  # ... worth this many readings
+    # received samples in a row without any reading (and no fault bit) that make a dropout
+    dropout_samples: int = 100  # 0.1 s at 1 kHz; ten drive frames at 100 Hz
 
 
 @dataclass
@@ -64,9 +89,25 @@ class Block:
     received: int  # samples it got
     mean: np.ndarray  # robust mean per channel, NaN where no valid reading
     count: np.ndarray  # valid readings per channel
-    faulty: np.ndarray  # bool per channel: sender-flagged or stuck in this block (not: missing)
+    faulty: np.ndarray  # bool per channel: sender-flagged, stuck or dropped out in this block
     stuck: np.ndarray  # bool per channel: stuck at the block's end
     spikes: int = 0
+    # why a channel is faulty (bool per channel, None: not known, e.g. a hand-made block)
+    flagged: np.ndarray | None = None  # the sender's fault bit on some sample of the block
+    stuck_any: np.ndarray | None = None  # stuck on some sample of the block
+    dropped: np.ndarray | None = None  # dropped out on some sample of the block
+
+
+FAULT_CAUSES = ("flagged by the sender", "stuck", "dropped out")
+
+
+def fault_cause(block: Block, i: int) -> str:
+    """What made channel ``i`` of ``block`` faulty, in words (the sender's flag first: it knows)."""
+    if block.flagged is None:
+        return "stuck" if block.stuck[i] else FAULT_CAUSES[0]
+    causes = [c for c, arr in zip(FAULT_CAUSES, (block.flagged, block.stuck_any, block.dropped))
+              if arr is not None and arr[i]]
+    return " and ".join(causes) if causes else "faulty"
 
 
 @dataclass
@@ -82,6 +123,19 @@ class BlockBuilder:
         self._buf_f = np.empty((0, N_CH), dtype=bool)
         self._last_val = np.full(N_CH, np.nan)
         self._last_change_t = np.full(N_CH, -np.inf)
+        self._run_rows = np.zeros(N_CH, dtype=np.int64)  # reading rows in the current run
+        c = self.config
+        # the learned repeat rate, as changes over readings: counts since the start
+        self._tot_changes = np.zeros(N_CH, dtype=np.int64)
+        self._tot_rows = np.zeros(N_CH, dtype=np.int64)
+        # samples per reading of each channel (1 where the samples are further apart)
+        self._spr = np.maximum(1, np.round(np.asarray(c.reading_s) / c.sample_period_s)).astype(np.int64)
+        stuck_s = np.asarray(c.stuck_s, dtype=float)
+        self._stuck_after = np.where(stuck_s > 0, stuck_s, np.inf)  # 0: never stuck
+        self._exempt = np.asarray(c.stuck_exempt, dtype=float)
+        self._log_rate = math.log(c.stuck_false_rate)
+        self._miss = np.zeros(N_CH, dtype=np.int64)  # received samples since the last reading
+        self._seen = np.zeros(N_CH, dtype=bool)  # the channel has given a reading
         self._spikes_total = 0
 
     @property
@@ -129,34 +183,88 @@ class BlockBuilder:
         self._buf_f = np.empty((0, N_CH), dtype=bool)
         return out
 
-    def _stuck_flags(self, t: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:
-        """Per sample and channel: unchanged for longer than the channel's stuck time."""
-        cfg = np.asarray(self.config.stuck_s)
+    def _stuck_flags(self, t: np.ndarray, v: np.ndarray, starts: np.ndarray,
+                     block_of: np.ndarray) -> np.ndarray:
+        """Per sample and channel: an exact repeat run longer than the channel's stuck time and
+        longer than its noise allows (see the module's docstring). ``starts`` are the rows the
+        blocks start at, ``block_of`` each row's block: a block is judged with the repeat rate
+        learned before its first sample, so blocks do not depend on how samples are chunked."""
+        c = self.config
+        spr = self._spr
+        reading = v == v
         prev = np.concatenate([self._last_val[None, :], v[:-1]])
-        exempt = v == np.asarray(self.config.stuck_exempt)[None, :]
-        changed = ((v != prev) | exempt) & ~np.isnan(v)
+        changed = ((v != prev) | (v == self._exempt)) & reading
         # time of the last change at or before each sample, carried across chunks
-        idx = np.where(changed, np.arange(len(t))[:, None], -1)
-        last_idx = np.maximum.accumulate(idx, axis=0)
-        t_change = np.where(last_idx >= 0, t[np.maximum(last_idx, 0)], self._last_change_t[None, :])
-        stuck = (cfg[None, :] > 0) & ((t[:, None] - t_change) > cfg[None, :]) & ~np.isnan(v)
+        rows = np.arange(len(t))[:, None]
+        last_idx = np.maximum.accumulate(np.where(changed, rows, -1), axis=0)
+        has_change = last_idx >= 0
+        t_change = np.where(has_change, t[last_idx], self._last_change_t)
+        long = (t[:, None] - t_change) > self._stuck_after
+        # reading rows in the current run (a 100 Hz drive frame is held over ten 1 kHz samples)
+        nread = np.cumsum(reading, axis=0)
+        run_rows = np.where(has_change, nread - np.take_along_axis(nread, last_idx, axis=0) + 1,
+                            nread + self._run_rows)
+        # the repeat rate, learned from readings outside runs already longer than stuck_s
+        # (integer counts: exact whatever the chunking): changes per reading
+        calm = reading & ~long if long.any() else reading
+        x = np.concatenate([calm & changed & (prev == prev), calm], axis=1)  # (changes, readings)
+        tot0 = np.concatenate([self._tot_changes, self._tot_rows])
+        if len(starts) > 1:
+            cum = np.cumsum(x, axis=0)
+            tot1 = tot0 + cum[-1]
+        else:
+            cum = None
+            tot1 = tot0 + x.sum(axis=0)
+        stuck = long & reading
+        if stuck.any():
+            before = tot0[None, :]  # counts before each block's first row
+            if cum is not None:
+                before = before + np.concatenate([np.zeros((1, 2 * N_CH), np.int64), cum[starts[1:] - 1]])
+            r = 1.0 - ((1.0 - c.stuck_prior_repeat) * c.stuck_prior_readings + before[:, :N_CH]) / (
+                c.stuck_prior_readings + before[:, N_CH:] / spr)
+            limit = 1.0 + np.ceil(self._log_rate / np.log(np.clip(r, 1e-6, 1.0 - 1e-6)))
+            run = (run_rows + spr - 1) // spr  # the sensor's own readings in the run
+            stuck &= run >= limit[block_of]
         # remember for the next chunk
-        last_row = np.where(np.isnan(v), -1, np.arange(len(t))[:, None]).max(axis=0)
+        self._tot_changes, self._tot_rows = tot1[:N_CH], tot1[N_CH:]
+        last_row = np.where(reading, rows, -1).max(axis=0)
         has = last_row >= 0
         self._last_val[has] = v[last_row[has], np.flatnonzero(has)]
         self._last_change_t = t_change[-1].copy()
+        self._run_rows = run_rows[-1].copy()
         return stuck
+
+    def repeat_rate(self) -> np.ndarray:
+        """The repeat rate per channel learned so far (prior included)."""
+        c = self.config
+        return 1.0 - ((1.0 - c.stuck_prior_repeat) * c.stuck_prior_readings + self._tot_changes) / (
+            c.stuck_prior_readings + self._tot_rows / self._spr)
+
+    def _dropout_flags(self, v: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """Per sample and channel: ``dropout_samples`` received samples in a row without a
+        reading or a fault bit, on a channel that gave readings before."""
+        heard = ~np.isnan(v) | f
+        rows = np.arange(len(v))[:, None]
+        last = np.maximum.accumulate(np.where(heard, rows, -1), axis=0)
+        seen = self._seen[None, :] | (np.maximum.accumulate(heard, axis=0))
+        since = np.where(last >= 0, rows - last, rows + 1 + self._miss[None, :])
+        dropped = seen & (since >= self.config.dropout_samples) & (self.config.dropout_samples > 0)
+        self._miss = since[-1].copy()
+        self._seen = seen[-1].copy()
+        return dropped
 
     def _make_blocks(self, seq, t, v, f) -> list[Block]:
         """All blocks of a run of samples at once: scatter into (blocks, slots, channels)."""
         n = self.config.block_samples
-        stuck = self._stuck_flags(t, v, f)
-        bad = f | stuck
         bid = seq // n
         new = np.empty(len(bid), dtype=bool)  # first sample of each block (seq is increasing)
         new[0] = True
         np.not_equal(bid[1:], bid[:-1], out=new[1:])
         uniq, inv = bid[new], np.cumsum(new) - 1
+        starts = np.flatnonzero(new)
+        stuck = self._stuck_flags(t, v, starts, inv)
+        dropped = self._dropout_flags(v, f)
+        bad = f | stuck
         nb = len(uniq)
         grid = np.full((nb, n, N_CH), np.nan)
         grid[inv, seq % n] = np.where(bad, np.nan, v)
@@ -170,11 +278,14 @@ class BlockBuilder:
         mean = np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)
         nsp = spike.sum(axis=(1, 2))
         self._spikes_total += int(nsp.sum())
-        any_bad = np.zeros((nb, N_CH), dtype=bool)
-        np.logical_or.at(any_bad, inv, bad)
+        # per block: why (three ORs over each block's samples)
+        why = np.logical_or.reduceat(np.concatenate([f, stuck, dropped], axis=1), starts, axis=0)
+        any_f, any_stuck, any_drop = why[:, :N_CH], why[:, N_CH:2 * N_CH], why[:, 2 * N_CH:]
+        any_bad = any_f | any_stuck | any_drop
         received = np.bincount(inv, minlength=nb)
         last = np.append(np.flatnonzero(new[1:]), len(seq) - 1)
         t_mid = np.bincount(inv, weights=t, minlength=nb) / received
         return [Block(t_s=float(t[last[i]]), t_mid_s=float(t_mid[i]), first_seq=int(uniq[i] * n), expected=n,
                       received=int(received[i]), mean=mean[i], count=cnt[i], faulty=any_bad[i],
-                      stuck=stuck[last[i]], spikes=int(nsp[i])) for i in range(nb)]
+                      stuck=stuck[last[i]], spikes=int(nsp[i]), flagged=any_f[i],
+                      stuck_any=any_stuck[i], dropped=any_drop[i]) for i in range(nb)]

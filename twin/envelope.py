@@ -27,7 +27,7 @@ import math
 from dataclasses import dataclass, field
 
 from hydrotwin.twin import physics as ph
-from hydrotwin.twin.blocks import Block
+from hydrotwin.twin.blocks import Block, fault_cause
 from hydrotwin.twin.estimator import Estimate
 from hydrotwin.twin.params import EfficiencyMap, Fluid
 from hydrotwin.twin.sample import SENSORS
@@ -195,7 +195,7 @@ class EnvelopeMonitor:
         self._t_last = t
         out: list[Event] = []
 
-        # sensor faults: flagged by the sender or stuck (a lost frame is not a sensor fault)
+        # sensor faults: flagged by the sender, stuck or dropped out (a lost frame is not one)
         check = block.faulty.any() or self._sensor_active > 0
         for i, name in enumerate(SENSORS if check else ()):
             if _label(name) in c.absent_sensors:
@@ -206,7 +206,7 @@ class EnvelopeMonitor:
             st = d.update(t, bad, dt)
             if st:
                 self._sensor_active += 1 if st == "raised" else -1
-                why = "stuck" if block.stuck[i] else "reported faulty by the sender"
+                why = fault_cause(block, i)
                 msg = f"{_label(name)} {why}" if st == "raised" else f"{_label(name)} healthy again"
                 out.append(self._event(t, "sensor_fault", st, "warning", 1.0 if not before else 0.0,
                                        0.0, msg, sensor=_label(name)))
