@@ -181,7 +181,15 @@ def test_random_bytes_never_crash(data):
                         max_size=6), max_leaves=20))
 def test_random_json_never_crashes(obj):
     d = TelemetryDecoder()
-    d.decode(KEY, json.dumps(obj).encode())  # NaN/inf floats come out as NaN literals: rejected
+    out = d.decode(KEY, json.dumps(obj).encode())  # NaN/inf floats come out as NaN literals: rejected
+    items = obj if isinstance(obj, list) else [obj]
+    # each object is accepted or rejected once, or the message is rejected once as a whole
+    assert d.accepted == len(out)
+    assert len(out) + d.rejected_total == len(items) or (out == [] and d.rejected_total == 1)
+    # what is accepted are the input's objects, in order, with their seq and t
+    it = iter((i["seq"], i["t"]) for i in items if isinstance(i, dict) and "seq" in i and "t" in i)
+    assert all(any(s.seq == q and s.t_s == t for q, t in it) for s in out)
+    assert all(s.actuator == "m1/boom" for s in out)
 
 
 def _sample_strategy():

@@ -50,7 +50,7 @@ from hydrotwin.twin.plant.sensors import SLOW, SensorFault, SensorModel, SensorS
 
 from hydrotwin.adapters.can.codec import PACKERS, _check_node
 from hydrotwin.adapters.can.layout import DRIVE, LAYOUT, MOTION, PRESSURE, SENSOR_SIGNALS
-from hydrotwin.adapters.zenoh.telemetry import FIELDS, T_RESOLUTION_S
+from hydrotwin.adapters.zenoh.telemetry import T_RESOLUTION_S, sample_texts
 
 DRIVE_EVERY = 10  # HYD_DRIVE every 10th sample: 100 Hz
 DRIVE_MAX_AGE_S = 0.05  # Zenoh: drive fields null after this long without a reading
@@ -284,12 +284,7 @@ class CanEncoder:
 
 # --------------------------------------------------------------------------- Zenoh messages
 
-_Z_DEC = [max(0, -math.floor(math.log10(f.resolution) + 1e-9)) for f in FIELDS]
-_Z_FACT = np.array([1.0 / f.to_si for f in FIELDS])
-_Z_WIRE = [f.wire for f in FIELDS]
 _T_DEC = max(0, -math.floor(math.log10(T_RESOLUTION_S) + 1e-9))
-# one sample object; %r of a float is the shortest repr (JSON-compatible but for nan -> null)
-_Z_TEMPLATE = '{"seq":%d,"t":%r' + "".join(f',"{w}":%r' for w in _Z_WIRE) + '%s}'
 _BITS = np.array([SENSOR_BITS[n] for n in SENSORS], dtype=np.int64)
 
 
@@ -353,23 +348,18 @@ class ZenohEncoder:
         self.lost += int(gone.sum())
         bad_rows = chunk.bad_length.any(axis=1).tolist()
         values[faulty] = np.nan
-        edge = values * _Z_FACT
-        cols = [np.round(edge[:, j], d).tolist() for j, d in enumerate(_Z_DEC)]
         rt = np.round(self.start_time + chunk.t_s, _T_DEC)
         ts = rt.tolist()
-        fault = (faulty.astype(np.int64) * _BITS).sum(axis=1).tolist()
-        seqs = chunk.seq.tolist()
+        fault = (faulty.astype(np.int64) * _BITS).sum(axis=1)
+        texts = sample_texts(chunk.seq, rt, values, fault)
         gone_l = gone.tolist()
-        tmpl = _Z_TEMPLATE
         out: list = []
         rows: list[int] = []
         pend = self._pending
-        for i in range(len(seqs)):
+        for i in range(len(texts)):
             if gone_l[i]:
                 continue
-            f = fault[i]
-            text = tmpl % (seqs[i], ts[i], *[c[i] for c in cols], f',"fault":{f}' if f else "")
-            pend.append(text.replace("nan", "null") if "nan" in text else text)
+            pend.append(texts[i])
             self._pending_bad |= bad_rows[i]
             self._pending_rt = ts[i]
             if len(pend) >= self.batch:

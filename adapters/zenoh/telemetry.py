@@ -390,31 +390,50 @@ class TelemetryDecoder:
 # ---------------------------------------------------------------- encoding
 
 
-def _round(v: float, res: float) -> float:
-    r = round(v / res) * res
-    # keep the text short: as many decimals as the resolution has
-    decimals = max(0, -math.floor(math.log10(res) + 1e-9))
-    return round(r, decimals)
+_DECIMALS = [max(0, -math.floor(math.log10(f.resolution) + 1e-9)) for f in FIELDS]
+_T_DECIMALS = max(0, -math.floor(math.log10(T_RESOLUTION_S) + 1e-9))
+_FROM_SI = np.array([1.0 / f.to_si for f in FIELDS])
+# one wire object; %r of a float is its shortest repr (JSON but for nan, which becomes null)
+_OBJ_TEMPLATE = '{"seq":%d,"t":%r' + "".join(f',"{f.wire}":%r' for f in FIELDS) + '%s}'
 
 
-def sample_to_obj(s: Sample) -> dict:
-    """A Sample as its wire object (edge units, rounded to each field's resolution)."""
-    obj: dict = {"seq": int(s.seq), "t": _round(s.t_s, T_RESOLUTION_S)}
-    for f in FIELDS:
-        v = getattr(s, f.attr)
-        obj[f.wire] = None if (v is None or not math.isfinite(v)) else _round(v / f.to_si, f.resolution)
-    if s.fault:
-        obj["fault"] = int(s.fault)
-    return obj
+def sample_texts(seq, t_s, values: np.ndarray, fault) -> list[str]:
+    """The one telemetry encoder: the wire objects of n samples as JSON text, rounded to each
+    field's resolution (edge units). ``seq``, ``t_s`` (s), ``fault`` (bits, 0 = no key): n each;
+    ``values`` [n, len(FIELDS)] in SI, wire order; NaN, inf or too large for its field -> null."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        edge = np.asarray(values, dtype=float) * _FROM_SI
+        cols = []
+        for j, d in enumerate(_DECIMALS):
+            c = np.round(edge[:, j], d)
+            c[~np.isfinite(c)] = np.nan
+            cols.append(c.tolist())
+        t = np.round(np.asarray(t_s, dtype=float), _T_DECIMALS)
+        t[~np.isfinite(t)] = np.nan
+        ts = t.tolist()
+    seqs = seq.tolist() if hasattr(seq, "tolist") else [int(q) for q in seq]
+    faults = fault.tolist() if hasattr(fault, "tolist") else [int(f) for f in fault]
+    tmpl = _OBJ_TEMPLATE
+    out = []
+    for i, (q, t, f) in enumerate(zip(seqs, ts, faults)):
+        text = tmpl % (q, t, *[c[i] for c in cols], f',"fault":{f}' if f else "")
+        out.append(text.replace("nan", "null") if "nan" in text else text)
+    return out
 
 
 def encode_samples(samples: Sample | Iterable[Sample]) -> bytes:
     """One Sample -> a JSON object; an iterable -> a JSON array (a batch)."""
-    if isinstance(samples, Sample):
-        body = sample_to_obj(samples)
-    else:
-        body = [sample_to_obj(s) for s in samples]
-    return json.dumps(body, separators=(",", ":"), allow_nan=False).encode("utf-8")
+    one = isinstance(samples, Sample)
+    ss = [samples] if one else list(samples)
+    texts = sample_texts([s.seq for s in ss], [s.t_s for s in ss],
+                         np.array([s.values() for s in ss], dtype=float).reshape(-1, len(FIELDS)),
+                         [s.fault for s in ss])
+    return (texts[0] if one else "[" + ",".join(texts) + "]").encode("ascii")
+
+
+def sample_to_obj(s: Sample) -> dict:
+    """A Sample as its wire object (edge units, rounded to each field's resolution)."""
+    return json.loads(encode_samples(s))
 
 
 def split_actuator(actuator: str, default_machine: str = "bench") -> tuple[str, str]:
