@@ -239,6 +239,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--actuators", type=int)
     ap.add_argument("--duration", type=float)
     ap.add_argument("--runs", type=int)
+    ap.add_argument("--result", default="fleet", metavar="NAME",
+                    help="write benchmarks/results/NAME.json (default fleet)")
     a = ap.parse_args(argv)
     quick = a.quick
     n = a.actuators or (4 if quick else 20)
@@ -254,8 +256,8 @@ def main(argv=None) -> dict:
               for r in two)
     cpu1 = C.median(r["workers"]["site-a"]["cpu_frac"] for r in one)
     figs = [
-        C.figure(f"1 worker: {n} actuators real time, no drops", ">= 20 act, 0 lost", n, "actuators",
-                 ok1 and (n >= 20 or quick), throughput=thr1,
+        C.figure(f"1 worker: {n} actuators real time, no drops", f">= {max(n, 20)} act, 0 lost", n,
+                 "actuators", ok1 and (n >= 20 or quick), throughput=thr1,
                  lag_s_max=max(r["lag_s_max"] for r in one)),
         C.figure("1 worker: CPU (fraction of a core)", "< 1", cpu1, "core", cpu1 < 1.0),
         C.figure(f"2 workers (router, {n}+{n}): real time, no drops", "0 lost, kept up", 2 * n,
@@ -265,7 +267,7 @@ def main(argv=None) -> dict:
     ]
     doc = {"command": "python -m benchmarks.fleet" + (" --quick" if quick else ""), "runs": runs,
            "one_worker": one, "two_workers": two, "figures": figs}
-    C.write_result("fleet", doc, quick)
+    C.write_result(a.result, doc, quick)
     C.print_table(f"Fleet over Zenoh ({dur:g} s, medians of {runs})", figs)
     return doc
 

@@ -124,3 +124,16 @@ def test_benchmark_command_rejects_unknown_name():
     r = subprocess.run(C.HYDROTWIN + ["benchmark", "nonsense"], capture_output=True, text=True,
                        cwd=ROOT)
     assert r.returncode == 2 and "invalid choice" in r.stderr
+
+
+def test_archive_replay_quick(results):
+    from benchmarks import archive_replay
+
+    archive_replay.main(["--quick", "--files", "2", "--seconds", "2"])
+    doc = _doc(results, "archive_replay")
+    runs = doc["runs"]
+    assert runs["1 worker"]["workers"] == 1 and runs["2 workers"]["workers"] == 2
+    assert runs["2 workers"]["engine"] == "dask LocalCluster"
+    assert all(len(r["per_file_s"]) == 2 for r in runs.values())
+    same = [f for f in doc["figures"] if f["name"].endswith("same events on every engine")]
+    assert same and same[0]["pass"] is True
