@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from hydrotwin.twin.blocks import N_CH, Block, BlockBuilder, BlockConfig
+from hydrotwin.twin.blocks import N_CH, Block, BlockBuilder, BlockConfig, silent_block
 from hydrotwin.twin.envelope import EnvelopeConfig, EnvelopeMonitor, Event
 from hydrotwin.twin.estimator import Baseline, Estimate, Estimator, EstimatorConfig
 from hydrotwin.twin.params import Params
@@ -33,6 +33,9 @@ class TwinConfig:
     baseline_learn_s: float = 30.0
     baseline_leak_40c: float | None = None  # from a baseline file: skips learning
     stale_s: float = 0.5
+    # while an input is silent, one stale output per this much twin time (TWIN_STATE and the
+    # Zenoh state keep their 10 Hz), on the grid of its multiples
+    state_period_s: float = 0.1
     seq_modulus: int = 256
     # "seq": sample time from the sequence counter (t0 + n * sample period), immune to bus and
     # playback timing jitter, so a live run and a replay agree; "sender": the samples' own time.
@@ -43,7 +46,9 @@ class TwinConfig:
 
 @dataclass
 class Output:
-    """What one block produced for one actuator."""
+    """What one block produced for one actuator. A block that received nothing
+    (``block.received == 0``) is a tick of a silent input: the last estimate held, the flags
+    with ``stale`` set (``ActuatorTwin.tick``)."""
 
     actuator: str
     block: Block
@@ -161,6 +166,9 @@ class ActuatorTwin:
         self.verdicts = (CycleVerdicts(name, params.efficiency, params.fluid, config.envelope.eff_tol,
                                        config.verdicts) if config.verdicts.cycle_s > 0 else None)
         self._last_block = None
+        self._rx_samples = 0  # samples counted at the last tick, and the caller's clock then
+        self._rx_s = math.nan
+        self._tick_t = -math.inf  # twin time of the last stale output
 
     def feed_arrays(self, seq: np.ndarray, t_s: np.ndarray, values: np.ndarray,
                     faulty: np.ndarray | None = None, clock: str | None = None) -> list[Output]:
@@ -214,8 +222,33 @@ class ActuatorTwin:
                                   self.baseline.leak_coeff_40c, self.monitor.expected_eta_o))
         return out
 
-    def stale(self, t: float, is_stale: bool) -> list[Event]:
-        return self.monitor.stale(t, is_stale)
+    def tick(self, now_s: float) -> list[Output]:
+        """The caller's clock ``now_s`` (live: a monotonic wall clock, the same one at every
+        call): samples that came since the last tick were heard now; while none has come for
+        ``stale_s``, stale is raised (once) and each tick is an output with the stale flag, the
+        last estimate held, at twin time last sample + silence (stale clears with the next block)."""
+        if self.samples != self._rx_samples or not math.isfinite(self._rx_s):
+            self._rx_samples, self._rx_s = self.samples, now_s
+            return []
+        silent = now_s - self._rx_s
+        if self.samples == 0 or silent <= self.config.stale_s or not math.isfinite(self.last_t):
+            return []
+        t = self.last_t + silent
+        events = self.monitor.stale(t, True)  # empty while already stale
+        # one output per state period of the silence so far (at most 50 a tick: a stalled
+        # caller does not get a burst), the raise riding on the last
+        per = self.config.state_period_s
+        lo = max(self._tick_t, self.last_t + self.config.stale_s)
+        k1 = math.floor(t / per + 1e-9)
+        k0 = max(math.floor(lo / per + 1e-9) + 1, k1 - 49)
+        times = [k * per for k in range(k0, k1 + 1)] or ([t] if events else [])
+        if not times:
+            return []
+        self._tick_t = times[-1]
+        out = [Output(self.name, silent_block(tk), self.last_estimate, [], self.monitor.flags,
+                      self.baseline.leak_coeff_40c, self.monitor.expected_eta_o) for tk in times]
+        out[-1].events = events
+        return out
 
     def _run(self, blocks: list[Block]) -> list[Output]:
         out = []
@@ -294,12 +327,14 @@ class Twin:
     def feed_arrays(self, name: str, seq, t_s, values, faulty=None, clock=None) -> list[Output]:
         return self.actuator(name).feed_arrays(seq, t_s, values, faulty, clock)
 
-    def check_stale(self, now_s: float) -> list[Event]:
-        """Raise or clear stale for actuators silent for ``stale_s`` of source time."""
-        out: list[Event] = []
+    def tick(self, now_s: float) -> list[Output]:
+        """Outputs of the time passing (``ActuatorTwin.tick``): stale raised, and the stale
+        state at each tick while an input stays silent. Live services call it ~10 times a
+        second with their own clock; replays need not (silences inside the data are judged on
+        the data's times)."""
+        out: list[Output] = []
         for a in self.actuators.values():
-            if math.isfinite(a.last_t):
-                out += a.stale(now_s, now_s - a.last_t > self.config.stale_s)
+            out += a.tick(now_s)
         return out
 
     def flush(self) -> list[Output]:

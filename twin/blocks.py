@@ -289,3 +289,12 @@ class BlockBuilder:
                       received=int(received[i]), mean=mean[i], count=cnt[i], faulty=any_bad[i],
                       stuck=stuck[last[i]], spikes=int(nsp[i]), flagged=any_f[i],
                       stuck_any=any_stuck[i], dropped=any_drop[i]) for i in range(nb)]
+
+
+def silent_block(t_s: float) -> Block:
+    """The block of a silence: no sample received by ``t_s`` (the twin's ticks while an input is
+    silent carry it, so its outputs keep their time base and say that nothing came)."""
+    z = np.zeros(N_CH, dtype=bool)
+    return Block(t_s=t_s, t_mid_s=t_s, first_seq=-1, expected=0, received=0,
+                 mean=np.full(N_CH, np.nan), count=np.zeros(N_CH, dtype=np.int64), faulty=z,
+                 stuck=z, flagged=z, stuck_any=z, dropped=z)

@@ -76,6 +76,16 @@ class Pipeline:
         for s in self.sinks:
             s.handle(outs)
 
+    def tick(self, now_s: float) -> list[Output]:
+        """The time passing (live, on the service's clock): the twin's outputs for it (stale
+        raised, and the stale state while an input is silent) go to every sink. Not data: they
+        do not count in the run's data span."""
+        outs = self.twin.tick(now_s)
+        if outs:
+            for s in self.sinks:
+                s.handle(outs)
+        return outs
+
     def emit_events(self, actuator: str, events) -> None:
         """Events made outside a block (stale from the live watchdog)."""
         if not events:

@@ -44,7 +44,8 @@ CHUNK_MAX = 1000  # samples per actuator handed to the twin in one call
 
 
 class Service:
-    """Receive threads -> bounded queue -> decode -> twin -> sinks; stale watchdog on wall time."""
+    """Receive threads -> bounded queue -> decode -> twin -> sinks; the twin ticked on the wall
+    clock (it judges silence: stale is one of its outputs)."""
 
     def __init__(self, args, wall_watchdog: bool = True) -> None:
         self.sources: list = []
@@ -202,7 +203,8 @@ class Service:
                 self._process(items)
                 now = time.monotonic()
                 if self.wall_watchdog and now >= next_watch:
-                    self._watchdog(now)
+                    # the twin's clock: stale, and the stale state at 10 Hz, are its outputs
+                    self.pipe.tick(now)
                     next_watch = now + 0.1
         finally:
             self.shutdown()
@@ -226,15 +228,6 @@ class Service:
         for b in self.batchers.values():
             for cols in b.drain():
                 self.pipe.push(cols)
-
-    def _watchdog(self, now: float) -> None:
-        stale_s = self.twin.config.stale_s
-        for name, t_rx in self.last_rx.items():
-            a = self.twin.actuators.get(name)
-            if a is None or a.monitor.stale_active or now - t_rx <= stale_s:
-                continue
-            t_evt = (a.last_t if a.last_t == a.last_t else 0.0) + (now - t_rx)
-            self.pipe.emit_events(name, a.stale(t_evt, True))
 
     def shutdown(self) -> None:
         for th in self.threads:
