@@ -530,3 +530,52 @@ def test_file_rotates_into_segments_of_one_recording(tmp_path):
         assert t_g == sorted(t_g) and np.allclose(t_g, t_w), entity
         if y_w is not None:
             assert np.array_equal(scalars(got, entity)[1], y_w), entity
+
+
+def test_envelope_band_departures_and_alarm_markers(tmp_path):
+    """The efficiency envelope as a band (map +- eff_tol), departure markers while the efficiency
+    flag is set, and a marker per event under ``alarms/<kind>`` at the event's time."""
+    outs = [make_output(k) for k in range(150)]
+    for o in outs[50:100]:
+        o.flags = FLAG_BITS["efficiency"]
+    outs[50].events.append(Event(outs[50].block.t_s, NAME, "efficiency", "raised", "alarm", 0.78,
+                                 0.82, "eta_o 78 % vs map 82 %"))
+    outs[100].events.append(Event(outs[100].block.t_s, NAME, "efficiency", "cleared", "alarm", 0.81,
+                                  0.82, "back in the band"))
+    path = tmp_path / "band.rrd"
+    with RerunSink(path=path, params=P, full_rate=True, eff_tol=0.03) as sink:
+        sink.push_many(outs)
+    temporal, static = read_rrd(path)
+    t, hi = scalars(temporal, f"{ROOT}/efficiency/band_upper")
+    _, lo = scalars(temporal, f"{ROOT}/efficiency/band_lower")
+    np.testing.assert_allclose(hi, 0.82 + 0.03, rtol=1e-12)
+    np.testing.assert_allclose(lo, 0.82 - 0.03, rtol=1e-12)
+    t, dep = scalars(temporal, f"{ROOT}/efficiency/departure")
+    np.testing.assert_allclose(t, [o.block.t_s for o in outs[50:100]], atol=1e-9)
+    np.testing.assert_allclose(dep, [o.estimate.eta_o for o in outs[50:100]], rtol=1e-12)
+    assert "SeriesPoints:markers" in static[f"{ROOT}/efficiency/departure"]
+    t, lv = scalars(temporal, f"{ROOT}/alarms/efficiency")
+    np.testing.assert_allclose(t, [outs[50].block.t_s, outs[100].block.t_s], atol=1e-9)
+    assert list(lv) == [2.0, 0.0]
+    _, active = scalars(temporal, f"{ROOT}/alarms/active")
+    assert max(active) == 1.0 and active[0] == 0.0
+
+
+def test_time_axis_is_seconds_since_start(tmp_path):
+    """A CAN recording's clock is the epoch: the timeline starts at the whole second before the
+    first block, and events share that origin."""
+    t0 = 1_797_363_819.0
+    outs = []
+    for k in range(100):
+        o = make_output(k)
+        o.block.t_s += t0
+        outs.append(o)
+    outs[60].events.append(Event(t0 + 1.5, NAME, "leakage", "raised", "alarm", 12.0, 10.0, "leak"))
+    path = tmp_path / "epoch.rrd"
+    with RerunSink(path=path, params=P, full_rate=True) as sink:
+        sink.push_many(outs)
+    assert sink.t_origin == t0
+    temporal, _ = read_rrd(path)
+    t, _ = scalars(temporal, f"{ROOT}/signals/position_mm/measured")
+    assert t[0] == pytest.approx(0.02, abs=1e-6) and t[-1] == pytest.approx(2.0, abs=1e-6)
+    assert temporal[f"{ROOT}/events"]["t"] == [pytest.approx(1.5, abs=1e-6)]

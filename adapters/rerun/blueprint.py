@@ -19,16 +19,17 @@ TREND_WINDOW_S = 60.0
 
 # panel titles (the browser check looks for some of them in the page)
 TITLES = {
-    "eff": "Efficiency vs map",
+    "eff": "Efficiency vs map: band = map +- tolerance, x = departure",
     "leak": "Leakage C_t vs baseline",
     "payload": "Payload",
+    "alarms": "Alarms: markers 2 alarm, 1 warning, 0 cleared (click one to jump); line: flags set",
     "pos": "Position mm: measured (blue) vs estimated (orange) +-1 sigma",
     "pcyl": "Cap pressure bar: measured vs Eq. (3) estimate",
     "flow": "Pump flow L/min: measured vs estimate",
     "tq": "Shaft torque N m: measured vs Eq. (5) estimate",
     "map": "Efficiency map (Fig. 2) and operating point",
     "cyl": "Cylinder",
-    "loss": "Loss split kW: friction | leakage | throttling | to cylinder",
+    "loss": "Loss split kW: friction | leakage | throttling | relief | to cylinder",
     "events": "Alarms and events",
 }
 
@@ -47,12 +48,48 @@ def _trend(origin: str, sub: str, title: str, window: bool = True,
                               **kw)
 
 
+# the layout's shares (also what tests/browser/check_dashboard.py locates the panels by)
+COLUMN_SHARES = (1, 1)  # left (trends) | right (3-D, losses, events)
+LEFT_ROW_SHARES = (3, 2)  # health | measured vs estimated
+HEALTH_ROW_SHARES = (3, 2, 2, 2)  # efficiency | leakage | payload | alarms
+RIGHT_ROW_SHARES = (3, 2, 2)  # 3-D | loss bars | events
+THREE_D_SHARES = (3, 2)  # map | cylinder
+
+
+def _split(lo: float, hi: float, shares) -> list[tuple[float, float]]:
+    edges = [lo]
+    for w in shares:
+        edges.append(edges[-1] + (hi - lo) * w / sum(shares))
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def panel_fractions() -> dict[str, tuple[float, float, float, float]]:
+    """Each panel's (x0, y0, x1, y1) as fractions of the viewer's content area, from the shares."""
+    (lx, rx) = _split(0.0, 1.0, COLUMN_SHARES)
+    health, signals = _split(0.0, 1.0, LEFT_ROW_SHARES)
+    out = {}
+    for key, (y0, y1) in zip(("eff", "leak", "payload", "alarms"), _split(*health, HEALTH_ROW_SHARES)):
+        out[key] = (lx[0], y0, lx[1], y1)
+    cols = _split(*lx, (1, 1))
+    rows = _split(*signals, (1, 1))
+    for i, key in enumerate(("pos", "pcyl", "flow", "tq")):
+        out[key] = (cols[i % 2][0], rows[i // 2][0], cols[i % 2][1], rows[i // 2][1])
+    three_d, loss, events = _split(0.0, 1.0, RIGHT_ROW_SHARES)
+    for key, (x0, x1) in zip(("map", "cyl"), _split(*rx, THREE_D_SHARES)):
+        out[key] = (x0, three_d[0], x1, three_d[1])
+    out["loss"] = (rx[0], loss[0], rx[1], loss[1])
+    out["events"] = (rx[0], events[0], rx[1], events[1])
+    return out
+
+
 def actuator_tab(name: str, origin: str) -> rrb.Container:
     """The dashboard of one actuator (``origin`` is its entity root, e.g. ``/actuators/bench/arm``)."""
     health = rrb.Vertical(
         _trend(origin, "efficiency", TITLES["eff"]),
         _trend(origin, "leakage", TITLES["leak"]),
         _trend(origin, "payload", TITLES["payload"]),
+        _trend(origin, "alarms", TITLES["alarms"], window=False),  # the whole run
+        row_shares=list(HEALTH_ROW_SHARES),
         name="Health",
     )
     signals = rrb.Grid(
@@ -72,16 +109,16 @@ def actuator_tab(name: str, origin: str) -> rrb.Container:
                           eye_controls=rrb.EyeControls3D(position=(1.1, -1.1, 0.55),
                                                          look_target=(0.0, 0.0, 0.4),
                                                          eye_up=(0.0, 0.0, 1.0))),
-        column_shares=[3, 2],
+        column_shares=list(THREE_D_SHARES),
     )
     right = rrb.Vertical(
         three_d,
         rrb.BarChartView(origin=f"{origin}/losses/bars", name=TITLES["loss"]),
         rrb.TextLogView(origin=f"{origin}/events", name=TITLES["events"]),
-        row_shares=[3, 2, 2],
+        row_shares=list(RIGHT_ROW_SHARES),
     )
-    left = rrb.Vertical(health, signals, row_shares=[3, 2])
-    return rrb.Horizontal(left, right, column_shares=[1, 1], name=name)
+    left = rrb.Vertical(health, signals, row_shares=list(LEFT_ROW_SHARES))
+    return rrb.Horizontal(left, right, column_shares=list(COLUMN_SHARES), name=name)
 
 
 def dashboard(actuators: Iterable[tuple[str, str]]) -> rrb.Blueprint:

@@ -17,11 +17,15 @@ nests, ``bench/arm`` -> ``/actuators/bench/arm``):
 ``losses/kw/{friction,leakage,throttling,relief,to_cylinder}``  scalars, and ``losses/bars`` (BarChart)
 ``status/{flags,oil_temp_c,pump_pressure_bar}``
 ``events``                                       TextLog: warning -> WARN, alarm -> ERROR, cleared -> INFO
+``alarms/<kind>``, ``alarms/active``             a marker per event (2 alarm, 1 warning, 0 cleared);
+                                                 the number of flags set
+``efficiency/{band_upper,band_lower,departure}``  the envelope band (map +- eff_tol), departures
 ``map/surface`` (static Mesh3D), ``map/axes``, ``map/operating_point``, ``map/trail``
 ``cylinder/barrel`` (static), ``cylinder/piston`` (Transform3D: z = x), ``cylinder/piston/{head,rod,load}``
 ==============================================  ==================================================
 
-Time is data time: the duration timeline ``t`` from ``Block.t_s``; the wall-clock ``log_time`` and
+Time is data time: the duration timeline ``t``, seconds since the whole second before the first
+data the sink saw (``Block.t_s`` minus ``t_origin``: a CAN recording's clock is the epoch); the wall-clock ``log_time`` and
 ``log_tick`` timelines and the wall-clock start-time property are off, and the recording id is
 derived from ``source`` (or the path/url), so the same input gives the same data (Rerun's row ids
 still differ between runs). Series are buffered and sent as columns (``send_columns``) when they
@@ -116,16 +120,25 @@ SERIES: tuple[tuple[str, str, tuple[int, int, int], float], ...] = (
     ("efficiency/eta_v_map", "eta_v map", (140, 190, 255), 1.0),
     ("efficiency/eta_m_map", "eta_m map", (220, 180, 255), 1.0),
     ("efficiency/eta_o_map", "eta_o map (expected)", _GREEN, 2.0),
+    ("efficiency/band_upper", "map + tolerance", (60, 140, 60), 1.0),
+    ("efficiency/band_lower", "map - tolerance: departure below", (60, 140, 60), 1.0),
+    ("efficiency/departure", "efficiency departure", _RED, 6.0),
     ("losses/kw/friction", "friction [kW]", _RED, 1.5),
     ("losses/kw/leakage", "leakage [kW]", _BLUE, 1.5),
     ("losses/kw/throttling", "throttling [kW]", _ORANGE, 1.5),
     ("losses/kw/relief", "relief [kW]", _PURPLE, 1.5),
     ("losses/kw/to_cylinder", "to cylinder [kW]", _GREEN, 1.5),
     ("status/flags", "TWIN_STATE flags", _RED, 1.5),
+    ("alarms/active", "active alarms and warnings", (240, 220, 60), 1.5),
     ("status/oil_temp_c", "oil [C]", _ORANGE, 1.5),
     ("status/pump_pressure_bar", "pump [bar]", _BLUE, 1.5),
 )
 SERIES_INDEX = {p: i for i, (p, *_rest) in enumerate(SERIES)}
+# drawn as markers, not lines (the width is the marker size)
+POINT_SERIES = {"efficiency/departure"}
+# alarm markers (``alarms/<kind>``): 2 alarm raised, 1 warning raised, 0 cleared
+ALARM_LEVEL = {"alarm": 2.0, "warning": 1.0}
+_KIND_COLOURS = (_RED, _ORANGE, _PURPLE, _BLUE, _GREEN, (240, 220, 60), (0, 200, 200), (255, 120, 200))
 
 LEVELS = {"warning": rr.TextLogLevel.WARN, "alarm": rr.TextLogLevel.ERROR}
 
@@ -170,7 +183,7 @@ def efficiency_mesh(params: Params, grid: tuple[int, int] = MAP_GRID):
     return verts, tris, colors, eta_o
 
 
-def derived_row(out: Output, params: Params) -> tuple[list[float], dict]:
+def derived_row(out: Output, params: Params, eff_tol: float = 0.03) -> tuple[list[float], dict]:
     """One buffer row (``SERIES`` order, display units, NaN where unknown) and the 3-D extras."""
     b, e = out.block, out.estimate
     m = b.mean
@@ -187,10 +200,14 @@ def derived_row(out: Output, params: Params) -> tuple[list[float], dict]:
     put("signals/pump_flow_lpm/measured", q_meas * LPM_PER_M3S)
     put("signals/torque_nm/measured", m[CH["tq_shaft_nm"]])
     put("status/flags", out.flags)
+    put("alarms/active", bin(int(out.flags)).count("1"))
     put("status/oil_temp_c", t_oil)
     put("status/pump_pressure_bar", p_pump / PA_PER_BAR)
     put("leakage/baseline", out.baseline_leak_40c * ML_MIN_PER_BAR_PER_SI)
     put("efficiency/eta_o_map", out.expected_eta_o)
+    # the envelope as a band: the map +- the monitor's tolerance (a departure is below the band)
+    put("efficiency/band_upper", out.expected_eta_o + eff_tol)
+    put("efficiency/band_lower", out.expected_eta_o - eff_tol)
     extra: dict = {"x_m": m[CH["x_m"]], "op": None, "losses": None}
     # eta_v_map / eta_m_map are filled in per flush, vectorised (fill_map_columns)
     if e is None:
@@ -214,6 +231,8 @@ def derived_row(out: Output, params: Params) -> tuple[list[float], dict]:
     put("efficiency/eta_o", e.eta_o)
     put("efficiency/eta_o_upper", e.eta_o + e.eta_o_sigma)
     put("efficiency/eta_o_lower", e.eta_o - e.eta_o_sigma)
+    if out.flags & FLAG_BITS["efficiency"]:
+        put("efficiency/departure", e.eta_o)
     d = out.derived
     if d is not None:  # the twin's derived quantities (twin/derived.py), only unit-converted here
         for sig, val, sd, f in (("cap_pressure_bar", d.p_cyl_pa, d.p_cyl_sigma_pa, 1 / PA_PER_BAR),
@@ -268,6 +287,7 @@ class _Actuator:
     sp_op: list[tuple[float, tuple]] = field(default_factory=list)
     sp_loss: list[tuple[float, tuple]] = field(default_factory=list)
     trail: deque = field(default_factory=lambda: deque(maxlen=50))
+    alarm_kinds: set = field(default_factory=set)
 
 
 class RerunSink:
@@ -285,7 +305,8 @@ class RerunSink:
                  full_rate: bool = False,
                  flush_span_s: float | None = None, flush_wall_s: float | None = None,
                  trail_points: int = 50, rotate_chunks: int | None = 20_000,
-                 actuators: Iterable[str] = (), flush_timeout_s: float = 5.0) -> None:
+                 actuators: Iterable[str] = (), flush_timeout_s: float = 5.0,
+                 eff_tol: float | None = None) -> None:
         if (path is None) == (url is None):
             raise ValueError("RerunSink needs exactly one of path= or url=")
         if min(series_hz, spatial_hz, bars_hz) <= 0:
@@ -313,6 +334,13 @@ class RerunSink:
         self.recording_id = recording_id or str(uuid.uuid5(uuid.NAMESPACE_URL, f"hydrotwin:{src}"))
         self._acts: dict[str, _Actuator] = {}
         self._buf_t0: float | None = None  # data time of the first output since the last flush
+        # the timeline is seconds since the first data (a CAN recording's clock is the epoch)
+        self.t_origin: float | None = None
+        if eff_tol is None:
+            from hydrotwin.twin.envelope import EnvelopeConfig
+
+            eff_tol = EnvelopeConfig().eff_tol
+        self.eff_tol = float(eff_tol)
         self._wall0 = time.monotonic()
         self._closed = False
         self.outputs = 0
@@ -338,15 +366,18 @@ class RerunSink:
         t = out.block.t_s
         if not math.isfinite(t):
             return
+        if self.t_origin is None:
+            self.t_origin = float(math.floor(t))
+        t_rel = t - self.t_origin
         keep_series = self.full_rate or self._new_slot(act, "series_slot", t, self.series_hz)
         keep_spatial = self._new_slot(act, "spatial_slot", t, self.spatial_hz)
         if keep_series or keep_spatial:
-            row, extra = derived_row(out, act.params)
+            row, extra = derived_row(out, act.params, self.eff_tol)
             if keep_series:
-                act.t.append(t)
+                act.t.append(t_rel)
                 act.rows.append(row)
             if keep_spatial:
-                self._buffer_spatial(act, t, out, extra)
+                self._buffer_spatial(act, t_rel, out, extra)
         if self._buf_t0 is None:
             self._buf_t0 = t
         if t - self._buf_t0 >= self.flush_span_s or time.monotonic() - self._wall0 >= self.flush_wall_s:
@@ -367,10 +398,21 @@ class RerunSink:
                 text += f" ({ev.sensor})"
             text += f": {ev.message}"
             if math.isfinite(ev.t):
-                self.rec.set_time(TIMELINE, duration=float(ev.t))
+                if self.t_origin is None:
+                    self.t_origin = float(math.floor(ev.t))
+                self.rec.set_time(TIMELINE, duration=float(ev.t) - self.t_origin)
             self.rec.log(f"{act.root}/events", rr.TextLog(text, level=event_level(ev)))
+            # a marker per event in the alarms plot: click it to jump the time cursor there
+            ent = f"{act.root}/alarms/{rr.escape_entity_path_part(ev.kind)}"
+            if ev.kind not in act.alarm_kinds:
+                act.alarm_kinds.add(ev.kind)
+                colour = _KIND_COLOURS[len(act.alarm_kinds) % len(_KIND_COLOURS)]
+                self.rec.log(ent, rr.SeriesPoints(names=ev.kind, colors=[colour], markers="diamond",
+                                                  marker_sizes=6.0), static=True)
+            level = 0.0 if ev.state == "cleared" else ALARM_LEVEL.get(ev.severity, 1.0)
+            self.rec.log(ent, rr.Scalars(level))
             self.events_logged += 1
-            self._chunks += 1  # at most one chunk a row (Rerun batches rows)
+            self._chunks += 2  # at most one chunk a row (Rerun batches rows)
 
     def flush(self, rotate: bool = True) -> None:
         """Send the buffered series and 3-D rows as columns (then start the next segment if
@@ -463,8 +505,10 @@ class RerunSink:
     def _log_static(self, act: _Actuator) -> None:
         rec, root = self.rec, act.root
         for path, name, color, width in SERIES:
-            rec.log(f"{root}/{path}", rr.SeriesLines(names=name, colors=[color], widths=width),
-                    static=True)
+            style = (rr.SeriesPoints(names=name, colors=[color], markers="cross", marker_sizes=width)
+                     if path in POINT_SERIES else rr.SeriesLines(names=name, colors=[color], widths=width))
+            rec.log(f"{root}/{path}", style, static=True)
+        act.alarm_kinds.clear()  # a new segment logs the alarm styles again
         verts, tris, colors, _ = efficiency_mesh(act.params)
         rec.log(f"{root}/map/surface", rr.Mesh3D(vertex_positions=verts, triangle_indices=tris,
                                                  vertex_colors=colors), static=True)

@@ -2,14 +2,15 @@
 
     python tests/browser/check_dashboard.py [--rrd FILE] [--out docs/dashboard.png]
 
-Without ``--rrd`` it builds a 60 s recording of the nominal scenario (plant -> sensors -> twin ->
-RerunSink, ``make_demo.py``). Then: ``rerun --serve-web --bind 127.0.0.1`` serves it (gRPC and
+Without ``--rrd`` it builds a 90 s recording of the seal-failure scenario, the demo's (plant ->
+sensors -> twin -> RerunSink, ``make_demo.py``), so the alarms show. Then: ``rerun --serve-web --bind 127.0.0.1`` serves it (gRPC and
 the web viewer's HTTP both on loopback, checked), Chromium runs headless with software GL and
 its DevTools endpoint on 127.0.0.1, and a small stdlib WebSocket client drives it over the
 DevTools protocol: navigate, wait until the viewer has rendered the dashboard (the picture is
 no longer the loading screen: many distinct colours, the efficiency surface's yellow and blue,
-plot colours; stable over two shots), save the screenshot. Exit 0 when the dashboard rendered,
-1 when it did not, 2 when a tool is missing. Everything is bound to loopback; all processes it
+plot colours; stable over two shots; every panel holds saturated pixels, located by the
+blueprint's shares), save the screenshot. Exit 0 when the dashboard rendered with every panel
+drawn, 1 when it did not, 2 when a tool is missing. Everything is bound to loopback; all processes it
 starts are ended by their pid.
 """
 
@@ -190,6 +191,38 @@ def picture_stats(png: bytes) -> dict:
             "bluish": bluish, "orange": orange}
 
 
+# the viewer's chrome at 1600 x 1000: the top bar and the collapsed time panel
+TOP_BAR_PX = 36
+TIME_PANEL_PX = 32
+PANEL_TITLE_PX = 26
+MIN_CONTENT_PX = 120  # saturated pixels a panel needs to count as drawn
+
+
+def panel_content(png: bytes) -> dict[str, int]:
+    """Per dashboard panel: the number of saturated pixels (plot lines, markers, the surface,
+    coloured log levels) inside it, away from its title bar and edges. Axes, grid lines, labels
+    and the background are grey, so an empty panel scores near 0. The panels are located from
+    the blueprint's own shares (``panel_fractions``)."""
+    from PIL import Image
+    import numpy as np
+
+    sys.path.insert(0, str(REPO))
+    from hydrotwin.adapters.rerun.blueprint import panel_fractions
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
+    h, w, _ = img.shape
+    sat = (img.max(axis=2) - img.min(axis=2)) >= 70
+    y_lo, y_hi = TOP_BAR_PX, h - TIME_PANEL_PX
+    out = {}
+    for key, (fx0, fy0, fx1, fy1) in panel_fractions().items():
+        x0, x1 = int(fx0 * w), int(fx1 * w)
+        y0 = int(y_lo + fy0 * (y_hi - y_lo)) + PANEL_TITLE_PX
+        y1 = int(y_lo + fy1 * (y_hi - y_lo))
+        dx, dy = int(0.04 * (x1 - x0)), int(0.06 * (y1 - y0))
+        out[key] = int(np.count_nonzero(sat[y0 + dy:y1 - dy, x0 + dx:x1 - dx]))
+    return out
+
+
 def looks_like_dashboard(s: dict) -> bool:
     if not s.get("pillow"):
         return s["bytes"] > 100_000
@@ -250,7 +283,7 @@ def run(rrd: Path, out: Path, timeout_s: float = 120.0, verbose: bool = True) ->
             return 1
         targets = json.load(urllib.request.urlopen(f"http://127.0.0.1:{dt_port}/json/list", timeout=10))
         page = next(t for t in targets if t.get("type") == "page")
-        ws = WebSocket(page["webSocketDebuggerUrl"])
+        ws = WebSocket(page["webSocketDebuggerUrl"], timeout=90.0)  # a loaded machine is slow to shoot
         ws.call("Page.enable")
         ws.call("Emulation.setDeviceMetricsOverride", width=1600, height=1000, deviceScaleFactor=1,
                 mobile=False)
@@ -270,6 +303,11 @@ def run(rrd: Path, out: Path, timeout_s: float = 120.0, verbose: bool = True) ->
             stats = picture_stats(png)
             log(f"{time.monotonic() - t0:5.1f}s", {k: stats[k] for k in stats if k != "background_code"})
             ok = looks_like_dashboard(stats)
+            if ok and stats.get("pillow"):
+                content = panel_content(png)
+                empty = sorted(k for k, n in content.items() if n < MIN_CONTENT_PX)
+                log("   panels", content, "empty:", empty or "none")
+                ok = not empty
             same = last is not None and abs(stats.get("colours", 0) - last.get("colours", 0)) < 0.1 * max(1, last.get("colours", 1))
             good = good + 1 if ok and same else (1 if ok else 0)
             last = stats
@@ -283,9 +321,9 @@ def run(rrd: Path, out: Path, timeout_s: float = 120.0, verbose: bool = True) ->
         out.write_bytes(png)
         log("saved", out, len(png), "bytes")
         if good >= 2:
-            log("dashboard rendered")
+            log("dashboard rendered, every panel drawn")
             return 0
-        log("the page never looked like the dashboard")
+        log("the page never looked like the dashboard with every panel drawn")
         return 1
     finally:
         if ws is not None:
@@ -299,7 +337,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rrd", type=Path, help="recording to show (default: build a 60 s demo)")
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "dashboard.png")
-    ap.add_argument("--seconds", type=float, default=60.0, help="length of the demo recording")
+    ap.add_argument("--seconds", type=float, default=90.0, help="length of the demo recording")
+    ap.add_argument("--scenario", default="seal-failure",
+                    help="scenario of the demo recording (default: the demo's seal failure at 60 s)")
     ap.add_argument("--timeout", type=float, default=120.0)
     args = ap.parse_args(argv)
     rrd = args.rrd
@@ -310,7 +350,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.path.insert(0, str(HERE))
         import make_demo
 
-        make_demo.main(["make_demo", str(rrd), str(args.seconds)])
+        make_demo.main(["make_demo", str(rrd), str(args.seconds), args.scenario])
     try:
         return run(rrd, args.out, args.timeout)
     finally:

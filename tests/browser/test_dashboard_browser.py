@@ -1,4 +1,5 @@
-"""Runs check_dashboard.py when Chromium is installed: the dashboard renders in a real browser."""
+"""Runs check_dashboard.py when Chromium is installed: the dashboard renders in a real browser,
+after the demo's seal failure, and every panel has content (saturated pixels, not only axes)."""
 
 from __future__ import annotations
 
@@ -19,13 +20,16 @@ HERE = Path(__file__).resolve().parent
 def test_dashboard_renders_in_chromium(tmp_path):
     out = tmp_path / "dashboard.png"
     before = _web_viewers()
-    r = subprocess.run([sys.executable, str(HERE / "check_dashboard.py"), "--seconds", "30",
-                        "--out", str(out), "--timeout", "150"],
+    # the demo's seal failure (C_t x20 at 60 s): the alarm log and the alarm markers have rows
+    r = subprocess.run([sys.executable, str(HERE / "check_dashboard.py"), "--seconds", "75",
+                        "--scenario", "seal-failure", "--out", str(out), "--timeout", "150"],
                        capture_output=True, text=True, timeout=400, cwd=HERE.parent.parent)
     left = _web_viewers() - before
     for pid in left:  # do not leave it burning a core for the rest of the run
         os.kill(pid, signal.SIGKILL)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    # every panel (trends, alarms, signals, 3-D views, loss bars, event log) has drawn pixels
+    assert "every panel drawn" in r.stdout and "empty: none" in r.stdout, r.stdout[-3000:]
     assert out.stat().st_size > 50_000
     assert not left, "the rerun web viewer outlived the check"
 
