@@ -49,6 +49,7 @@ from hydrotwin.twin.plant.sensor_faults import MESSAGES, FrameFault, faults_of
 from hydrotwin.twin.plant.sensors import SLOW, SensorFault, SensorModel, SensorSpec, default_specs
 
 from hydrotwin.adapters.can.codec import PACKERS, _check_node
+from hydrotwin.adapters.runtime.pipeline import Pacer
 from hydrotwin.adapters.can.layout import DRIVE, LAYOUT, MOTION, PRESSURE, SENSOR_SIGNALS
 from hydrotwin.adapters.zenoh.telemetry import T_RESOLUTION_S, sample_texts
 
@@ -482,7 +483,8 @@ def run_bench(bench: Bench, encoder, sinks: Sequence[Callable], *,
     old_switch = sys.getswitchinterval()
     inner_stop = threading.Event()
     t_wall0 = time.perf_counter()
-    t_sim0 = None
+    started = False
+    pacer = Pacer(speed, clock=time.perf_counter, sleep=sleep)
     try:
         if paced:
             sys.setswitchinterval(1e-4)  # the plant thread must not hold the GIL for 5 ms
@@ -490,8 +492,8 @@ def run_bench(bench: Bench, encoder, sinks: Sequence[Callable], *,
         else:
             source = produce()
         for chunk, items, rows, text in source:
-            if t_sim0 is None:
-                t_sim0 = float(chunk.t_s[0]) if len(chunk.t_s) else 0.0
+            if not started:  # wall time from the first chunk (the plant may take a while to start)
+                started = True
                 t_wall0 = time.perf_counter()
             if paced:
                 tt = chunk.t_s
@@ -500,11 +502,8 @@ def run_bench(bench: Bench, encoder, sinks: Sequence[Callable], *,
                     if r != last_row:
                         if stop.is_set():
                             break
-                        due = t_wall0 + (tt[r] - t_sim0) / speed
-                        d = due - time.perf_counter()
-                        if d > 0:
-                            sleep(d)
-                        late.append(max(0.0, time.perf_counter() - due))
+                        pacer.wait(float(tt[r]))
+                        late.append(pacer.late_s)
                         last_row = r
                     for s in sinks:
                         s(item)

@@ -165,11 +165,17 @@ def interleave(columns: list[SampleColumns], chunk: int = 1000) -> Iterator[Samp
 
 class Pacer:
     """Sleeps so records come out at ``speed`` times their original rate (None: no pacing);
-    with a ``stop`` event the wait ends early when it is set, and ``wait`` returns False."""
+    with a ``stop`` event the wait ends early when it is set, and ``wait`` returns False.
+    The one pacing loop: play, replay and the virtual bench use it. ``late_s``: how late the
+    last wait woke up (0 for the first record, which sets the time origin)."""
 
-    def __init__(self, speed: float | None, stop: threading.Event | None = None) -> None:
+    def __init__(self, speed: float | None, stop: threading.Event | None = None, *,
+                 clock=time.monotonic, sleep=None) -> None:
         self.speed = speed
         self.stop = stop
+        self.clock = clock
+        self.sleep = sleep
+        self.late_s = 0.0
         self._t0: float | None = None
         self._w0 = 0.0
 
@@ -177,14 +183,17 @@ class Pacer:
         if not self.speed:
             return True
         if self._t0 is None:
-            self._t0, self._w0 = t_record, time.monotonic()
+            self._t0, self._w0 = t_record, self.clock()
             return True
         due = self._w0 + (t_record - self._t0) / self.speed
-        delay = due - time.monotonic()
+        delay = due - self.clock()
         if delay > 0:
-            if self.stop is not None:
-                return not self.stop.wait(delay)
-            time.sleep(delay)
+            if self.sleep is None and self.stop is not None:
+                if self.stop.wait(delay):
+                    return False
+            else:
+                (self.sleep or time.sleep)(delay)
+        self.late_s = max(0.0, self.clock() - due)
         return True
 
 
