@@ -4,7 +4,7 @@
                                            can:udp_multicast:239.74.163.2 (the channel may hold ':')
     zenoh:<key expression>                 zenoh:hydraulics/**/telemetry
     <file path>                            recordings; the suffix chooses the format:
-        .log .log.gz .asc .blf .mf4        CAN recordings
+        .log .log.gz .asc .asc.gz .blf .mf4 .trc   CAN recordings
         .jsonl .jsonl.gz                   Zenoh telemetry recordings (hydrotwin.adapters.zenoh.jsonl_recording)
     file:<path>                            a file path that would otherwise look like a scheme
 
@@ -22,7 +22,9 @@ from hydrotwin.adapters.errors import UserError
 FILE_FORMATS: dict[str, tuple[str, str]] = {
     ".log.gz": ("log.gz", "can"),
     ".log": ("log", "can"),
+    ".asc.gz": ("asc.gz", "can"),
     ".asc": ("asc", "can"),
+    ".trc": ("trc", "can"),
     ".blf": ("blf", "can"),
     ".mf4": ("mf4", "can"),
     ".jsonl.gz": ("jsonl.gz", "zenoh"),

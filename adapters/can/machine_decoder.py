@@ -537,7 +537,11 @@ def frame_arrays(msgs) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, 
 
 # --------------------------------------------------------------------------- the twin's side
 
-def twin_config_for(cfg, rates: Rates, machine: MachineMap | None = None):
+MIN_BLOCK_SAMPLES = 1  # 20 ms blocks whatever the rate: the hold phases (leakage) need them short
+
+
+def twin_config_for(cfg, rates: Rates, machine: MachineMap | None = None,
+                    min_block_samples: int = MIN_BLOCK_SAMPLES):
     """``cfg`` (a ``TwinConfig``) adapted to an actuator's rates (pure): 20 ms blocks (at least
     one sample), the sample period from the data, stuck times scaled to each channel's own
     period (as many readings as the built-in contract's: 30 of a fast channel, 6.5 of a
@@ -545,7 +549,7 @@ def twin_config_for(cfg, rates: Rates, machine: MachineMap | None = None):
     marked absent."""
     P = rates.sample_period_s
     b = cfg.block
-    n = max(1, int(round(0.02 / P)))
+    n = max(min_block_samples, int(round(0.02 / P)))
     builtin = (1e-3,) * 6 + (1e-2,) * 3  # the contract's period of each channel
     stuck = tuple(s if not s else s * max(1.0, (cp if math.isfinite(cp) else P) / bp)
                   for s, cp, bp in zip(b.stuck_s, rates.channel_period_s, builtin))

@@ -87,6 +87,8 @@ class _Segment:
         self.fmt = fmt
         if fmt == "mf4":
             require_mf4(path)
+        if fmt in ("asc.gz", "trc"):  # read (logs of other tools), not written
+            raise UserError(f"{path}: .{fmt} is read, not written (write .log .log.gz .asc .blf .mf4)")
         mode = "wb" if overwrite else "xb"
         try:
             self.raw = open(path, mode)
@@ -400,16 +402,46 @@ def inflate_until_error(d, data: bytes) -> tuple[bytes, int | None, Exception | 
         return b"".join(out), 0, exc
 
 
+# Event lines Vector tools (CANalyzer, CANoe) write between frames: counted by kind, never
+# damage. Kinds: chip status, statistic, J1939 transport protocol, error frame (with or
+# without details, classic or FD), start of measurement, trigger, system variables, log events.
+ASC_EVENTS = (
+    ("chip status", re.compile(r"^\d+\.\d+\s+CAN(FD)?\s+\d+\s+(Rx\s+|Tx\s+)?Status:", re.I)),
+    ("statistic", re.compile(r"^\d+\.\d+\s+(CANFD\s+)?\d+\s+(Rx\s+|Tx\s+)?Statistic:", re.I)),
+    ("J1939TP", re.compile(r"^\d+\.\d+\s+\d+\s+J1939TP\b", re.I)),
+    ("error frame", re.compile(r"^\d+\.\d+\s+(CANFD\s+)?\d+\s+(Rx\s+|Tx\s+)?ErrorFrame\b", re.I)),
+    ("trigger", re.compile(r"^\d+\.\d+\s+(log trigger event|trigger|pre-?trigger)\b", re.I)),
+    ("system variable", re.compile(r"^\d+\.\d+\s+SV:", re.I)),
+    ("log event", re.compile(r"^\d+\.\d+\s+(\d+\s+)?(Log|Comment|Marker|Begin|End)\b.*", re.I)),
+)
+
+
+def asc_event_kind(line: str) -> str | None:
+    """The kind of a Vector event line (``ASC_EVENTS``), or None."""
+    for kind, rx in ASC_EVENTS:
+        if rx.match(line):
+            return kind
+    return None
+
+
 class AscFileReader(_FileReader):
-    """Vector ``.asc`` through python-can's ASCReader, line by line: a line that is neither a
-    known header/event line nor a valid frame is reported; a missing ``End TriggerBlock`` too."""
+    """Vector ``.asc`` / ``.asc.gz`` through python-can's ASCReader, line by line: a line that
+    is neither a known header/event line nor a valid frame is reported. Vector event lines
+    (chip status, ``Statistic:``, ``J1939TP``, error frames with details, ...) are counted in
+    ``events`` by kind; a missing ``End TriggerBlock`` is a note (``notes``), not damage: Vector
+    tools cut short and python-can's own test logs leave it out."""
 
     _KNOWN = re.compile(r"^(date |base |internal events|no internal events|Begin Triggerblock|"
                         r"End TriggerBlock|//|\d+\.\d+\s+Start of measurement)", re.IGNORECASE)
 
     def __iter__(self) -> Iterator[can.Message]:
+        from collections import Counter
+
+        self.events: Counter = getattr(self, "events", None) or Counter()
+        self.notes: list[str] = getattr(self, "notes", None) or []
         try:
-            text = open(self.path, "rb")
+            text = (gzip.open(self.path, "rb") if str(self.path).lower().endswith(".gz")
+                    else open(self.path, "rb"))
         except OSError as exc:
             self._damage(f"{self.path}:0", f"cannot read: {exc.strerror}")
             return
@@ -461,11 +493,18 @@ class AscFileReader(_FileReader):
                     self._damage(f"{self.path}:{lineno}", f"bad frame ({exc})")
                     continue
                 if msg is None:
+                    kind = asc_event_kind(line)
+                    if kind is not None:
+                        self.events[kind] += 1
+                        continue
                     self._damage(f"{self.path}:{lineno}", "not an ASC frame or known event line")
                     continue
+                if msg.is_error_frame:  # an error frame is a bus event, not telemetry
+                    self.events["error frame"] += 1
                 yield msg
             if not ended:
-                self._damage(f"{self.path}:{lineno}", "truncated: no 'End TriggerBlock'")
+                self.notes.append(f"{self.path}: no 'End TriggerBlock' (cut short, or written "
+                                  f"by a tool that leaves it out); every frame before it was read")
 
 
 class BlfFileReader(_FileReader):
@@ -586,8 +625,47 @@ def _quiet_collect() -> None:
         sys.unraisablehook = hook
 
 
+class TrcFileReader(_FileReader):
+    """PCAN-View ``.trc`` (versions 1.0-2.1) through python-can's TRCReader: a line it cannot
+    parse is reported with its line number and reading goes on."""
+
+    def __iter__(self) -> Iterator[can.Message]:
+        import logging
+
+        from can.io.trc import TRCReader
+
+        log = logging.getLogger("can.io.trc")
+        bad: list[str] = []
+
+        class _Catch(logging.Handler):
+            def emit(self, record) -> None:  # TRCReader logs the lines it cannot parse
+                bad.append(record.getMessage())
+
+        h = _Catch(logging.INFO)
+        log.addHandler(h)
+        try:
+            try:
+                rd = TRCReader(str(self.path))
+            except (OSError, ValueError, UnicodeDecodeError) as exc:
+                self._damage(f"{self.path}:0", f"not a readable TRC file ({exc})")
+                return
+            with rd:
+                n = 0
+                try:
+                    for msg in rd:
+                        n += 1
+                        yield msg
+                except (ValueError, IndexError, UnicodeDecodeError) as exc:
+                    self._damage(f"{self.path}:?", f"bad line after {n} frames ({exc})")
+        finally:
+            log.removeHandler(h)
+        for b in bad:
+            self._damage(f"{self.path}", " ".join(b.split())[:160])
+
+
 _READERS = {"log": LogFileReader, "log.gz": LogFileReader, "asc": AscFileReader,
-            "blf": BlfFileReader, "mf4": Mf4FileReader}
+            "asc.gz": AscFileReader, "blf": BlfFileReader, "mf4": Mf4FileReader,
+            "trc": TrcFileReader}
 
 
 class CanRecordingReader:
@@ -602,6 +680,9 @@ class CanRecordingReader:
         self.paths = segment_paths(self.path)
         self.damage: list[Damage] = []
         self.records = 0
+        from collections import Counter
+        self.events: Counter = Counter()  # Vector event lines by kind (never damage)
+        self.notes: list[str] = []        # worth saying, not damage (no End TriggerBlock)
 
     def __iter__(self) -> Iterator[can.Message]:
         for p in self.paths:
@@ -612,6 +693,8 @@ class CanRecordingReader:
                     yield msg
             finally:
                 self.damage.extend(r.damage)
+                self.events.update(getattr(r, "events", {}))
+                self.notes.extend(getattr(r, "notes", []))
 
 
 def open_reader(path: str | Path) -> CanRecordingReader:

@@ -42,7 +42,7 @@ def run_graded_machine(scenario, machine: MachineMap, seed: int = 1, specs=None,
                 if o.estimate is not None:
                     e = o.estimate
                     t_rows.append(e.t_s)
-                    est_rows.append(tuple(float(getattr(e, k)) for k in EST_KEYS))
+                    est_rows.append(tuple(_num(getattr(e, k, None)) for k in EST_KEYS))
 
     for chunk in bench.chunks(duration_s, chunk_s):
         msgs, _ = enc.encode(chunk)
@@ -66,3 +66,10 @@ def run_graded_machine(scenario, machine: MachineMap, seed: int = 1, specs=None,
     g.other_ids = dict(dec.other_ids)
     g.period_s = a.config.block.sample_period_s
     return g
+
+
+def _num(x) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return float("nan")

@@ -107,6 +107,12 @@ class ReplaySource:
             yield from reader
         finally:
             self.damage += reader.damage
+            # Vector event lines: counted by kind, never damage; notes (no End TriggerBlock) said once
+            for kind, n in getattr(reader, "events", {}).items():
+                self.rejects[f"vector event: {kind}"] += n
+            for note in getattr(reader, "notes", []) if not reader.damage else []:  # damage says more
+                import sys
+                print(f"hydrotwin: note: {note}", file=sys.stderr)
 
     def _zenoh_records(self):
         from hydrotwin.adapters.zenoh.jsonl_recording import JsonlRecordingReader, segment_paths

@@ -1,0 +1,137 @@
+"""Replay through a mapped DBC against the built-in contract, for the same number of frames.
+
+    python benchmarks/mapped_replay.py [--frames N] [--repeat K] [--json FILE]
+
+Two candump ``.log`` recordings of the nominal scenario with the same number of frames: the
+built-in 1 kHz contract (``hydrotwin bench``), and the example J1939 machine
+(configs/example-j1939.toml: 100 Hz and 10 Hz messages, +-0.5 ms jitter, engine traffic beside
+it). Each is replayed as ``hydrotwin replay --fast`` does (ReplaySource -> Pipeline -> twin,
+events and summary), median of ``--repeat`` runs of each, interleaved. Target: mapped <= 1.5x.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def write_builtin(path: Path, frames: int) -> int:
+    from hydrotwin.adapters.can.recordings import CanRecordingWriter
+    from hydrotwin.adapters.rig.runner import Bench, CanEncoder
+    from hydrotwin.adapters.rig.scenario_files import load_builtin
+
+    bench = Bench(None, load_builtin("nominal"), seed=1)
+    enc = CanEncoder(1, 0.0)
+    n = 0
+    with CanRecordingWriter(path, overwrite=True) as w:
+        for chunk in bench.chunks(frames / 2100.0 + 1.0, 1.0):
+            for m in enc.encode(chunk)[0]:
+                if n < frames:
+                    w.write(m)
+                    n += 1
+            if n >= frames:
+                break
+    return n
+
+
+def write_machine(path: Path, frames: int, machine) -> int:
+    from hydrotwin.adapters.can.machine_encoder import MachineEncoder, machine_resolutions
+    from hydrotwin.adapters.can.recordings import CanRecordingWriter
+    from hydrotwin.adapters.rig.runner import Bench, dbc_resolutions
+    from hydrotwin.adapters.rig.scenario_files import load_builtin
+
+    bench = Bench(None, load_builtin("nominal"), seed=1,
+                  resolution={**dbc_resolutions(), **machine_resolutions(machine)})
+    enc = MachineEncoder(machine, 0.0, sa=0x21, jitter_s=0.0005, other_traffic=True, seed=1)
+    n = 0
+    with CanRecordingWriter(path, overwrite=True) as w:
+        while n < frames:
+            for chunk in bench.chunks(10.0, 1.0):
+                for m in enc.encode(chunk)[0]:
+                    if n < frames:
+                        w.write(m)
+                        n += 1
+                if n >= frames:
+                    break
+    return n
+
+
+def replay(path: Path, config: str | None) -> tuple[float, dict]:
+    from hydrotwin.adapters.config_files import load_config
+    from hydrotwin.adapters.runtime.pipeline import Pipeline
+    from hydrotwin.adapters.runtime.replay_source import ReplaySource
+    from hydrotwin.twin.actuator import Twin
+
+    t0 = time.perf_counter()
+    params, cfg = load_config(config)
+    twin = Twin(params, cfg)
+    src = ReplaySource(path, None, config=config, twin=twin)
+    pipe = Pipeline(twin, [])
+    for _t, cols in src:
+        pipe.push(cols)
+    pipe.finish()
+    s = pipe.summary(src.rejects, src.frames)
+    return time.perf_counter() - t0, s
+
+
+def read_decode(path: Path, config: str | None) -> tuple[float, int]:
+    """Read and decode only (ReplaySource without the twin): (seconds, samples)."""
+    from hydrotwin.adapters.runtime.replay_source import ReplaySource
+
+    t0 = time.perf_counter()
+    n = 0
+    for _t, cols in ReplaySource(path, None, config=config):
+        n += len(cols)
+    return time.perf_counter() - t0, n
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=126_000)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--json", metavar="FILE")
+    a = ap.parse_args()
+    from hydrotwin.adapters.can.machine import load_machine
+
+    cfg = str(ROOT / "configs" / "example-j1939.toml")
+    machine = load_machine(cfg)
+    with tempfile.TemporaryDirectory() as d:
+        pb, pm = Path(d) / "builtin.log", Path(d) / "machine.log"
+        nb, nm = write_builtin(pb, a.frames), write_machine(pm, a.frames, machine)
+        tb, tm, db, dm = [], [], [], []
+        for _ in range(a.repeat):
+            t, sb = replay(pb, None)
+            tb.append(t)
+            t, sm = replay(pm, cfg)
+            tm.append(t)
+            db.append(read_decode(pb, None)[0])
+            dm.append(read_decode(pm, cfg)[0])
+    b, m = statistics.median(tb), statistics.median(tm)
+    ratio = m / b
+    d_b, d_m = statistics.median(db), statistics.median(dm)
+    print(f"| read + decode only (no twin), {nm:,} frames | <= 1.5x the built-in contract | {d_m:.2f} s "
+          f"({nm / d_m / 1e3:.0f} k frames/s) | built-in: {d_b:.2f} s ({nb / d_b / 1e3:.0f} k frames/s) | "
+          f"{d_m / d_b:.2f}x | {'yes' if d_m / d_b <= 1.5 else 'NO'} |")
+    print(f"| replay through a mapped DBC (J1939, 100 Hz + 10 Hz, engine traffic), {nm:,} frames | "
+          f"<= 1.5x the built-in contract | {m:.2f} s ({nm / m / 1e3:.0f} k frames/s, {sm['samples']:,} samples) | "
+          f"built-in contract, {nb:,} frames: {b:.2f} s ({sb['samples']:,} samples) | {ratio:.2f}x | "
+          f"{'yes' if ratio <= 1.5 else 'NO'} |")
+    if a.json:
+        Path(a.json).write_text(json.dumps({
+            "command": "python benchmarks/mapped_replay.py" + (f" --frames {a.frames}" if a.frames != 126_000 else ""),
+            "frames": {"builtin": nb, "mapped": nm}, "builtin_s": tb, "mapped_s": tm,
+            "decode_builtin_s": db, "decode_mapped_s": dm, "decode_ratio": d_m / d_b,
+            "samples": {"builtin": sb["samples"], "mapped": sm["samples"]},
+            "ratio": ratio, "holds": ratio <= 1.5}, indent=1) + "\n")
+    return 0 if ratio <= 1.5 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
