@@ -244,6 +244,10 @@ class Service:
             s.close()
         if self.recorder is not None:
             self.recorder.close()
+            if getattr(self.recorder, "records", None) == 0:  # never an empty recording behind
+                for p in getattr(self.recorder, "paths", []):
+                    p.unlink(missing_ok=True)
+                self.args.record = None  # not among what was written
         release(session=self.session)
         self.session = None
 
