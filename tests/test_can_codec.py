@@ -95,6 +95,29 @@ def test_twin_state_round_trip_and_cantools():
     assert decode_twin_state(can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False)) is None
 
 
+
+def test_twin_state_efficiency_without_estimate_reads_back_as_nan():
+    # a non-finite value is sent as the raw maximum: for the efficiencies that is outside the
+    # DBC range [0, 1], so a receiver reads NaN
+    m = encode_twin_state(TwinState(1e-12, math.nan, math.inf, flags=1, seq=3), node=2)
+    raw = LAYOUT["TWIN_STATE"].fmt.unpack_from(m.data)
+    assert raw[1:3] == (0xFFFF, 0xFFFF)
+    back = decode_twin_state(m)
+    assert math.isnan(back.eta_v) and math.isnan(back.eta_m)
+    assert (back.flags, back.seq) == (1, 3)
+
+
+def test_flag_bits_documented_in_the_dbc_are_the_envelopes():
+    from hydrotwin.twin.envelope import FLAG_BITS
+
+    sig = DB.get_message_by_name("TWIN_STATE").get_signal_by_name("flags")
+    assert sig.maximum == sum(FLAG_BITS.values())  # every bit the twin sets, and no other
+    words = {"leakage": "leakage", "efficiency": "efficiency departure", "over_temperature": "over-temperature",
+             "over_pressure": "over-pressure", "sensor_fault": "sensor fault", "stale": "stale input"}
+    want = ", ".join(f"bit {b.bit_length() - 1} {words[k]}" for k, b in FLAG_BITS.items())
+    assert sig.comment == f"Alarms: {want}."
+
+
 def _sample(i: int) -> Sample:
     return Sample(t_s=i * 1e-3, seq=i, p_pump_pa=120e5, p_cyl_pa=80e5, p_tank_pa=2e5, x_m=0.2,
                   q_pump_m3_per_s=5e-4, valve_cmd=0.5, t_oil_c=50.0, n_shaft_rad_per_s=150.0, tq_shaft_nm=40.0)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from hydrotwin.twin.blocks import N_CH, Block, BlockBuilder, BlockConfig, silent_block
+from hydrotwin.twin.finite import json_number
 from hydrotwin.twin.envelope import EnvelopeConfig, EnvelopeMonitor, Event
 from hydrotwin.twin.estimator import Baseline, Estimate, Estimator, EstimatorConfig
 from hydrotwin.twin.params import Params
@@ -296,8 +297,7 @@ class ActuatorTwin:
         return d
 
 
-def _f(x: float | None) -> float | None:
-    return None if x is None or not math.isfinite(x) else float(f"{x:.6g}")
+_f = json_number
 
 
 class Twin:

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Protocol
 
 from hydrotwin.twin.actuator import Output
+from hydrotwin.twin.finite import json_number
 
 from hydrotwin.adapters.errors import UserError
 
@@ -99,9 +100,7 @@ def state_dict(o: Output) -> dict:
     e = o.estimate
     from hydrotwin.twin.envelope import KINDS, FLAG_BITS
 
-    def f(x, k=1.0, nd=6):
-        return None if x is None or not math.isfinite(x) else float(f"{x * k:.{nd}g}")
-
+    f = json_number
     return {
         "t": round(o.block.t_s, 6), "actuator": o.actuator,
         "leak_coeff_m3_per_s_pa": f(e.leak_coeff), "leak_coeff_40c_m3_per_s_pa": f(e.leak_coeff_40c),
@@ -140,8 +139,8 @@ class CanTwinStateSink:
             e = o.estimate
             seq = self._seq.get(node, 0)
             self._seq[node] = (seq + 1) & 0xFF
-            st = TwinState(leak_coeff_m3_per_s_pa=_finite(e.leak_coeff_40c), eta_v=_finite(e.eta_v),
-                           eta_m=_finite(e.eta_m), flags=o.flags, seq=seq)
+            st = TwinState(leak_coeff_m3_per_s_pa=_or_zero(e.leak_coeff_40c), eta_v=_or_zero(e.eta_v),
+                           eta_m=_or_zero(e.eta_m), flags=o.flags, seq=seq)
             try:
                 self.bus.send(encode_twin_state(st, node))
                 self.sent += 1
@@ -159,8 +158,11 @@ class CanTwinStateSink:
             self.bus = None
 
 
-def _finite(x: float) -> float:
-    return x if x is not None and math.isfinite(x) else 0.0
+def _or_zero(x: float | None) -> float:
+    """CAN has no null, and leak_coeff's DBC range is its whole raw field (no out-of-range value
+    to mean "none"): no estimate goes out as 0, as it always has."""
+    v = json_number(x, digits=17)  # 17 digits: the value itself
+    return 0.0 if v is None else v
 
 
 class ZenohStateSink:
