@@ -62,7 +62,7 @@ def derive(block: Block, est: Estimate | None, params: Params,
     if est is None:
         return None
     nan = math.nan
-    m = block.mean
+    m = block.mean.tolist()  # Python floats: numpy scalar arithmetic costs ~10x, every block
     cyl, pump, load = params.cylinder, params.pump, params.load
     g, area = load.gravity_m_per_s2, cyl.area_m2
     d_rad = pump.displacement_m3_per_rev / (2.0 * math.pi)
@@ -70,7 +70,7 @@ def derive(block: Block, est: Estimate | None, params: Params,
     p_cyl = (est.payload_kg * (g + acc) + cyl.damping_n_s_per_m * est.v_m_per_s) / area
     s_p = abs(g + acc) * est.payload_sigma_kg / area
 
-    n_rad = float(m[CH["n_shaft_rad_per_s"]])
+    n_rad = m[CH["n_shaft_rad_per_s"]]
     q_th = d_rad * n_rad if math.isfinite(n_rad) else nan
     q_est = est.flow_gain * est.eta_v * q_th
     s_q = est.flow_gain * q_th * est.eta_v_sigma
@@ -84,9 +84,9 @@ def derive(block: Block, est: Estimate | None, params: Params,
         p_in = q_th * max(p_s, 0.0) / em
         # physics.loss_split in scalar math (numpy's per-call cost on 0-d arrays, every block)
         f_loss, l_loss = p_in * (1.0 - em), p_in * em * (1.0 - est.eta_v)
-        q_meas = float(m[CH["q_pump_m3_per_s"]])
-        p_a = float(m[CH["p_cyl_pa"]])
-        valve = float(m[CH["valve_cmd"]])
+        q_meas = m[CH["q_pump_m3_per_s"]]
+        p_a = m[CH["p_cyl_pa"]]
+        valve = m[CH["valve_cmd"]]
         q_p = q_meas if math.isfinite(q_meas) else q_est
         lifting = math.isfinite(valve) and valve > CLOSED_CMD
         q_in = min(max(area * est.v_m_per_s, 0.0), max(q_p, 0.0)) if lifting else 0.0

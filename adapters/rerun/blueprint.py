@@ -35,9 +35,13 @@ TITLES = {
 
 
 def _trend(origin: str, sub: str, title: str, window: bool = True,
-           legend: bool = True) -> rrb.TimeSeriesView:
+           legend: bool = True, since_start: bool = False) -> rrb.TimeSeriesView:
     kw = {}
-    if window:
+    if since_start:  # the whole run up to the cursor (t = 0 is the start: sink's t_origin)
+        kw["time_ranges"] = rrb.VisibleTimeRange(
+            TIMELINE, start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
+            end=rrb.TimeRangeBoundary.cursor_relative())
+    elif window:
         kw["time_ranges"] = rrb.VisibleTimeRange(
             TIMELINE,
             start=rrb.TimeRangeBoundary.cursor_relative(seconds=-TREND_WINDOW_S),
@@ -88,7 +92,7 @@ def actuator_tab(name: str, origin: str) -> rrb.Container:
         _trend(origin, "efficiency", TITLES["eff"]),
         _trend(origin, "leakage", TITLES["leak"]),
         _trend(origin, "payload", TITLES["payload"]),
-        _trend(origin, "alarms", TITLES["alarms"], window=False),  # the whole run
+        _trend(origin, "alarms", TITLES["alarms"], since_start=True),
         row_shares=list(HEALTH_ROW_SHARES),
         name="Health",
     )
