@@ -46,7 +46,8 @@ def pgn_of(frame_id):
     fid = np.asarray(frame_id, dtype=np.int64)
     pf = (fid >> 16) & 0xFF
     pgn = (fid >> 8) & 0x3FFFF
-    return np.where(pf < 240, pgn & 0x3FF00, pgn)
+    out = np.where(pf < 240, pgn & 0x3FF00, pgn)
+    return int(out) if out.ndim == 0 else out
 
 
 def snap_period(p: float) -> float:
