@@ -304,6 +304,8 @@ class Estimator:
         q = np.zeros((8, 8))
         j = c.jerk_psd
         if c.circuit == "actuator":
+            # = filterpy.common.Q_continuous_white_noise(3, dt, j) (tests/test_estimator_q.py),
+            # written out: importing filterpy.common costs seconds (filterpy.kalman, scipy)
             q[:3, :3] = j * np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6],
                                       [dt**4 / 8, dt**3 / 3, dt**2 / 2],
                                       [dt**3 / 6, dt**2 / 2, dt]])

@@ -126,8 +126,9 @@ def run_archive(args) -> int:
     return 0
 
 
-def print_result(summary: dict, out=sys.stdout) -> None:
-    """A short table of what the twin found."""
+def print_result(summary: dict, out=None) -> None:
+    """A short table of what the twin found (on ``out``, default the current sys.stdout)."""
+    out = out or sys.stdout
     print(f"{summary['frames']} frames, {summary['samples']} samples, "
           f"{summary['sim_time_s']:.1f} s of data in {summary['wall_s']:.1f} s", file=out)
     if summary["rejected"]:
@@ -164,11 +165,12 @@ def print_result(summary: dict, out=sys.stdout) -> None:
                   f"{c['alarm']} alarm, {c['undetermined']} undetermined ({bands})", file=out)
 
 
-def print_raised(summary: dict, out=sys.stdout, limit: int = 12) -> None:
+def print_raised(summary: dict, out=None, limit: int = 12) -> None:
     """Each raised alarm and warning (alarms first) with its time since the start of the data and
     in UTC; events.jsonl keeps the epoch ``t``."""
     from hydrotwin.adapters.runtime.event_log import when
 
+    out = out or sys.stdout
     t0 = summary.get("t_start")
     t0 = float("nan") if t0 is None else t0
     for name, a in summary["actuators"].items():

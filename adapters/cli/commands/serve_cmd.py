@@ -106,7 +106,7 @@ class Service:
         if any(a.kind == "zenoh" for a in addrs + targets):
             self.session = open_session(options_from_args(args)).__enter__()
         if args.record:
-            self.recorder = _open_recorder(args.record, addrs)
+            self.recorder = _open_recorder(args.record, addrs, bool(getattr(args, "overwrite", False)))
         by_address = {}
         for a in addrs:
             src = CanLiveSource(str(a)) if a.kind == "can" else ZenohLiveSource(self.session, a.key_expr)
@@ -259,7 +259,7 @@ class Service:
         return s
 
 
-def _open_recorder(path: str, addrs):
+def _open_recorder(path: str, addrs, overwrite: bool = False):
     kinds = {a.kind for a in addrs}
     out = parse_address(path)
     if out.kind != "file":
@@ -268,7 +268,7 @@ def _open_recorder(path: str, addrs):
         raise UserError(f"--record {path}: a .{out.fmt} file records {out.carries} traffic; "
                         f"the sources carry {', '.join(sorted(kinds))}")
     from hydrotwin.adapters.recording_files import open_writer
-    return open_writer(path)
+    return open_writer(path, overwrite=overwrite)  # checked against --overwrite at start-up
 
 
 def run(args) -> int:
