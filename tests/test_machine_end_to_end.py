@@ -129,3 +129,19 @@ def test_serve_reads_the_machine_and_answers_in_its_layout(tmp_path, machine):
     assert abs(len(states) - 200) <= 10
     d = machine.db.decode_message("TWINST", states[-1].data)
     assert 0.85 < d["VolEfficiency"] <= 1.0 and 0.8 < d["MechEfficiency"] < 0.95
+
+
+def test_missing_sensors_run_absent_and_the_twin_says_what_it_cannot_estimate(tmp_path):
+    """No speed or torque gauge on the machine: those channels absent, eta_m and eta_o null (not a
+    guess), payload and leakage still estimated; replayed from the shipped recording."""
+    text = EXAMPLE.read_text()
+    text = "\n".join(ln for ln in text.splitlines() if not ln.startswith(("tq_nm", "n_rpm")))
+    text = text.replace('dbc = "example-j1939.dbc"', f'dbc = "{(ROOT / "configs" / "example-j1939.dbc").as_posix()}"')
+    cfg = tmp_path / "no-torque.toml"
+    cfg.write_text(text)
+    r = _run("replay", str(ROOT / "recordings" / "example-j1939.log.gz"), "--fast", "--config", str(cfg),
+             "--summary", str(tmp_path / "s.json"), "--quiet")
+    assert r.returncode == 0, r.stderr
+    a = json.loads((tmp_path / "s.json").read_text())["actuators"]["excavator-7/boom"]
+    assert a["eta_m"] is None and a["eta_o"] is None
+    assert 450 < a["payload_kg"] < 550 and a["leak_coeff_40c"] > 1e-11  # the seal failed at 60 s
