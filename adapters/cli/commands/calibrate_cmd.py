@@ -17,6 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 
 from hydrotwin.twin.calibration import CalibrationRefused, FitConfig, calibrated_doc, fit_map
 from hydrotwin.twin.params import ConfigError
@@ -80,40 +81,26 @@ def _only_cycles(cols: SampleColumns, keep: set[int], cycle_s: float) -> SampleC
                          cols.clock)
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        if isinstance(v, float) and not math.isfinite(v):
-            raise UserError(f"cannot write a non-finite value {v} to TOML")
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise UserError(f"cannot write {type(v).__name__} to TOML")
+def _check_finite(v, where: str = "") -> None:
+    # TOML could hold nan/inf, but a config that says nan is a fit gone wrong: refuse it
+    if isinstance(v, float) and not math.isfinite(v):
+        raise UserError(f"cannot write a non-finite value {v} to TOML ({where.lstrip('.')})")
+    if isinstance(v, dict):
+        for k, x in v.items():
+            _check_finite(x, f"{where}.{k}")
+    elif isinstance(v, (list, tuple)):
+        for x in v:
+            _check_finite(x, where)
 
 
 def toml_text(doc: dict, comments: list[str]) -> str:
-    lines = [f"# {c}" for c in comments] + [""]
-    top = {k: v for k, v in doc.items() if not isinstance(v, dict)}
-    for k, v in top.items():
-        lines.append(f"{k} = {_toml_value(v)}")
-
-    def table(prefix: str, t: dict) -> None:
-        scalars = {k: v for k, v in t.items() if not isinstance(v, dict)}
-        lines.append(f"[{prefix}]")
-        for k, v in scalars.items():
-            lines.append(f"{k} = {_toml_value(v)}")
-        lines.append("")
-        for k, v in t.items():
-            if isinstance(v, dict):
-                table(f"{prefix}.{k}", v)
-
-    for k, v in doc.items():
-        if isinstance(v, dict):
-            table(k, v)
-    return "\n".join(lines).rstrip() + "\n"
+    """``doc`` as TOML (tomli-w) under ``comments``."""
+    _check_finite(doc)
+    try:
+        body = tomli_w.dumps(doc)
+    except TypeError as exc:
+        raise UserError(f"cannot write to TOML: {exc}") from None
+    return "".join(f"# {c}\n" for c in comments) + "\n" + body
 
 
 def run(args) -> int:
