@@ -86,24 +86,21 @@ _BLUE, _ORANGE, _GREY, _GREEN, _RED, _PURPLE = (
     (80, 160, 255), (255, 160, 40), (150, 150, 150), (90, 200, 90), (230, 60, 60), (190, 120, 255))
 _BAND = 1.0  # width of the sigma-band lines
 
+
+def _signal_series(sig: str, estimate: str) -> tuple[tuple[str, str, tuple[int, int, int], float], ...]:
+    """A measured signal's rows: the reading, the twin's expected value and its +-1 sigma band."""
+    return ((f"signals/{sig}/measured", "measured", _BLUE, 2.0),
+            (f"signals/{sig}/estimated", estimate, _ORANGE, 2.0),
+            (f"signals/{sig}/upper", "est +1 sigma", _GREY, _BAND),
+            (f"signals/{sig}/lower", "est -1 sigma", _GREY, _BAND))
+
+
 # (path under the actuator root, legend name, colour, width); the row layout of the buffer
 SERIES: tuple[tuple[str, str, tuple[int, int, int], float], ...] = (
-    ("signals/position_mm/measured", "measured", _BLUE, 2.0),
-    ("signals/position_mm/estimated", "estimated", _ORANGE, 2.0),
-    ("signals/position_mm/upper", "est +1 sigma", _GREY, _BAND),
-    ("signals/position_mm/lower", "est -1 sigma", _GREY, _BAND),
-    ("signals/cap_pressure_bar/measured", "measured", _BLUE, 2.0),
-    ("signals/cap_pressure_bar/estimated", "estimated (Eq. 3)", _ORANGE, 2.0),
-    ("signals/cap_pressure_bar/upper", "est +1 sigma", _GREY, _BAND),
-    ("signals/cap_pressure_bar/lower", "est -1 sigma", _GREY, _BAND),
-    ("signals/pump_flow_lpm/measured", "measured", _BLUE, 2.0),
-    ("signals/pump_flow_lpm/estimated", "estimated", _ORANGE, 2.0),
-    ("signals/pump_flow_lpm/upper", "est +1 sigma", _GREY, _BAND),
-    ("signals/pump_flow_lpm/lower", "est -1 sigma", _GREY, _BAND),
-    ("signals/torque_nm/measured", "measured", _BLUE, 2.0),
-    ("signals/torque_nm/estimated", "estimated (Eq. 5)", _ORANGE, 2.0),
-    ("signals/torque_nm/upper", "est +1 sigma", _GREY, _BAND),
-    ("signals/torque_nm/lower", "est -1 sigma", _GREY, _BAND),
+    *_signal_series("position_mm", "estimated"),
+    *_signal_series("cap_pressure_bar", "estimated (Eq. 3)"),
+    *_signal_series("pump_flow_lpm", "estimated"),
+    *_signal_series("torque_nm", "estimated (Eq. 5)"),
     ("leakage/current", "C_t at oil temp [mL/min/bar]", _BLUE, 1.5),
     ("leakage/ref_40c", "C_t referred to 40 C", _ORANGE, 2.0),
     ("leakage/upper", "40 C +1 sigma", _GREY, _BAND),
