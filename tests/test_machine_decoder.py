@@ -109,7 +109,7 @@ def test_j1939_any_priority_source_address_names_actuator(machine):
 
 
 def test_rates_read_from_the_data(machine):
-    for fast, slow in ((100, 10), (1000, 20), (50, 10)):
+    for fast, slow in ((100, 10), (1000, 20), (50, 10), (10, 10)):
         cols, dec, rates = decode_all(machine, frames(machine, 4.0, fast_hz=fast, slow_hz=slow))
         r = rates["excavator-7/boom"]
         assert r.sample_period_s == pytest.approx(1 / fast) and r.clock_message == "EHYD1"

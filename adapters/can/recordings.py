@@ -1,4 +1,5 @@
-"""CAN recordings: candump ``.log`` / ``.log.gz``, Vector ``.asc`` / ``.blf``, ASAM ``.mf4``.
+"""CAN recordings: candump ``.log`` / ``.log.gz``, Vector ``.asc`` / ``.blf``, ASAM ``.mf4``
+(and, read only, Vector ``.asc.gz`` and PCAN-View ``.trc``: logs of other tools).
 
 Like python-can: one writer and one reader interface, the implementation chosen by the suffix;
 the frames go through python-can's own writers (CanutilsLogWriter, ASCWriter, BLFWriter,
@@ -48,7 +49,7 @@ _CHUNK = 64 * 1024
 def can_format(path: str | Path) -> str:
     fmt = file_format(str(path))
     if fmt not in CAN_FORMATS:
-        raise UserError(f"{path}: not a CAN recording (suffixes: .log .log.gz .asc .blf .mf4)")
+        raise UserError(f"{path}: not a CAN recording (suffixes: .log .log.gz .asc .asc.gz .blf .mf4 .trc)")
     return fmt
 
 
