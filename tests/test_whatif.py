@@ -32,8 +32,11 @@ def run(tmp_path_factory):
     d = tmp_path_factory.mktemp("whatif")
     rec = d / "run.log"
     assert main(["bench", "--scenario", "nominal", "--to", str(rec), "--duration", str(DURATION_S),
-                 "--fast", "--seed", "1"]) == 0
-    truth = simulate(P, load_builtin("nominal"), DURATION_S)  # the bench's plant, deterministic
+                 "--fast", "--seed", "1", "--truth", str(d / "truth.csv"), "--truth-every", "10"]) == 0
+    # the bench's truth file has no loss columns: the same plant run again (deterministic) has
+    # them; test_truth_is_the_bench_truth checks that the two agree
+    truth = simulate(P, load_builtin("nominal"), DURATION_S)
+    truth["csv"] = np.genfromtxt(d / "truth.csv", delimiter=",", names=True, dtype=None, encoding="utf-8")
     return rec, truth
 
 
@@ -44,6 +47,16 @@ def doc(run):
     with contextlib.redirect_stdout(buf):
         assert main(["whatif", str(rec), "--json"]) == 0
     return json.loads(buf.getvalue())
+
+
+def test_truth_is_the_bench_truth(run):
+    _, tr = run
+    csv = tr["csv"]
+    rows = np.rint(csv["t_s"] / 1e-3).astype(int)
+    assert len(rows) > 3000 and rows[-1] >= 31_990
+    np.testing.assert_allclose(csv["tq_shaft_nm"], tr["tq_shaft_nm"][rows], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(csv["p_pump_bar"], tr["p_pump_pa"][rows] / 1e5, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(csv["x_m"], tr["x_m"][rows], rtol=1e-6, atol=1e-9)
 
 
 def _kj(truth, power) -> float:
