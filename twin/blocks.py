@@ -202,36 +202,41 @@ class BlockBuilder:
         long = (t[:, None] - t_change) > self._stuck_after
         # reading rows in the current run (a 100 Hz drive frame is held over ten 1 kHz samples)
         nread = np.cumsum(reading, axis=0)
-        run_rows = np.where(has_change, nread - np.take_along_axis(nread, last_idx, axis=0) + 1,
-                            nread + self._run_rows)
         # the repeat rate, learned from readings outside runs already longer than stuck_s
         # (integer counts: exact whatever the chunking): changes per reading
-        calm = reading & ~long if long.any() else reading
-        x = np.concatenate([calm & changed & (prev == prev), calm], axis=1)  # (changes, readings)
-        tot0 = np.concatenate([self._tot_changes, self._tot_rows])
+        any_long = bool(long.any())
+        calm = reading & ~long if any_long else reading
+        new_ch = calm & changed & (prev == prev)
+        tot0_ch, tot0_rd = self._tot_changes, self._tot_rows
         if len(starts) > 1:
-            cum = np.cumsum(x, axis=0)
-            tot1 = tot0 + cum[-1]
+            cum_ch, cum_rd = np.cumsum(new_ch, axis=0), np.cumsum(calm, axis=0)
+            self._tot_changes, self._tot_rows = tot0_ch + cum_ch[-1], tot0_rd + cum_rd[-1]
         else:
-            cum = None
-            tot1 = tot0 + x.sum(axis=0)
-        stuck = long & reading
-        if stuck.any():
-            before = tot0[None, :]  # counts before each block's first row
-            if cum is not None:
-                before = before + np.concatenate([np.zeros((1, 2 * N_CH), np.int64), cum[starts[1:] - 1]])
-            r = 1.0 - ((1.0 - c.stuck_prior_repeat) * c.stuck_prior_readings + before[:, :N_CH]) / (
-                c.stuck_prior_readings + before[:, N_CH:] / spr)
+            cum_ch = cum_rd = None
+            self._tot_changes = tot0_ch + new_ch.sum(axis=0)
+            self._tot_rows = tot0_rd + calm.sum(axis=0)
+        stuck = long & reading if any_long else np.zeros(v.shape, dtype=bool)
+        if any_long and stuck.any():
+            run_rows = np.where(has_change, nread - np.take_along_axis(nread, last_idx, axis=0) + 1,
+                                nread + self._run_rows)
+            b_ch, b_rd = tot0_ch[None, :], tot0_rd[None, :]  # counts before each block's first row
+            if cum_ch is not None:
+                z = np.zeros((1, N_CH), np.int64)
+                b_ch = b_ch + np.concatenate([z, cum_ch[starts[1:] - 1]])
+                b_rd = b_rd + np.concatenate([z, cum_rd[starts[1:] - 1]])
+            r = 1.0 - ((1.0 - c.stuck_prior_repeat) * c.stuck_prior_readings + b_ch) / (
+                c.stuck_prior_readings + b_rd / spr)
             limit = 1.0 + np.ceil(self._log_rate / np.log(np.clip(r, 1e-6, 1.0 - 1e-6)))
             run = (run_rows + spr - 1) // spr  # the sensor's own readings in the run
             stuck &= run >= limit[block_of]
-        # remember for the next chunk
-        self._tot_changes, self._tot_rows = tot1[:N_CH], tot1[N_CH:]
+        # remember for the next chunk (the run of the last row)
+        li = last_idx[-1]
+        self._run_rows = np.where(li >= 0, nread[-1] - nread[li, np.arange(N_CH)] + 1,
+                                  nread[-1] + self._run_rows)
         last_row = np.where(reading, rows, -1).max(axis=0)
         has = last_row >= 0
         self._last_val[has] = v[last_row[has], np.flatnonzero(has)]
         self._last_change_t = t_change[-1].copy()
-        self._run_rows = run_rows[-1].copy()
         return stuck
 
     def repeat_rate(self) -> np.ndarray:
@@ -244,6 +249,10 @@ class BlockBuilder:
         """Per sample and channel: ``dropout_samples`` received samples in a row without a
         reading or a fault bit, on a channel that gave readings before."""
         heard = ~np.isnan(v) | f
+        if heard.all():  # the common case: every channel heard on every sample
+            self._miss[:] = 0
+            self._seen[:] = True
+            return np.zeros(v.shape, dtype=bool)
         rows = np.arange(len(v))[:, None]
         last = np.maximum.accumulate(np.where(heard, rows, -1), axis=0)
         seen = self._seen[None, :] | (np.maximum.accumulate(heard, axis=0))
