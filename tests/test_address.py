@@ -1,5 +1,7 @@
 """The one address syntax: can:<interface>:<channel>, zenoh:<key>, recording file paths."""
 
+import dataclasses
+
 import pytest
 import zenoh
 
@@ -37,7 +39,7 @@ def test_bad_zenoh_keys_are_refused_like_zenoh_does(key):
     with pytest.raises(UserError):
         check_key_expr(key)
     if key and " " not in key:
-        with pytest.raises(Exception):
+        with pytest.raises(zenoh.ZError):
             zenoh.KeyExpr(key)
 
 
@@ -90,5 +92,5 @@ def test_suffix_precedence():
 
 def test_address_is_frozen():
     a = parse_address("can:virtual:x")
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         a.channel = "y"

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from benchmarks import common as C
 
-from benchmarks import common as C  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 pytestmark = pytest.mark.slow
 FIG_KEYS = {"name", "target", "measured", "unit", "reference", "ratio", "pass", "loadavg"}

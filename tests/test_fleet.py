@@ -6,16 +6,12 @@ another session answers for every actuator."""
 from __future__ import annotations
 
 import json
-import sys
 import time
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-
-from benchmarks import common as C  # noqa: E402
-from benchmarks.fleet import StateWatch, start_router, worker_cmd  # noqa: E402
+from benchmarks import common as C
+from benchmarks.fleet import StateWatch, start_router, worker_cmd
 
 ACTUATORS = ("site-a/a1", "site-a/a2", "site-b/b1", "site-b/b2", "site-b/b3")
 

@@ -1,5 +1,6 @@
 """Parameters: the paper's Table I defaults and TOML loading with units."""
 
+import dataclasses
 import math
 import subprocess
 import sys
@@ -25,7 +26,7 @@ def test_table_one_defaults():
 
 
 def test_frozen():
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         Params().cylinder.bore_m = 1.0  # type: ignore[misc]
 
 

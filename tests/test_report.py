@@ -64,4 +64,5 @@ def test_cli_json_shape():
 def test_cli_table():
     r = subprocess.run([sys.executable, "-m", "hydrotwin", "report"], capture_output=True,
                        text=True, check=True)
-    assert "friction_loss_kW" in r.stdout and "NO" in r.stdout
+    row = next(ln.split() for ln in r.stdout.splitlines() if ln.startswith("friction_loss_kW "))
+    assert row[:5] == ["friction_loss_kW", "1.26", row[2], "kW", "NO"]  # the paper's value does not hold

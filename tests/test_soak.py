@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -19,7 +20,9 @@ def test_soak_sim_short():
     r = subprocess.run(SOAK + ["sim", "--sim-minutes", "1.5"], cwd=REPO, capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "windows without a raise: 0" in r.stdout and "accounting" in r.stdout and ": yes" in r.stdout
+    assert re.search(r"windows without a raise: 0$", r.stdout, re.M), r.stdout
+    assert re.search(r"^  accounting frames = .*: yes$", r.stdout, re.M), r.stdout
+    assert re.search(r"^  exception escaped: no$", r.stdout, re.M), r.stdout
 
 
 def test_soak_live_short(tmp_path):
@@ -27,4 +30,4 @@ def test_soak_live_short(tmp_path):
                                "--workdir", str(tmp_path)], cwd=REPO, capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "nothing lost from the recording: yes" in r.stdout, r.stdout
+    assert re.search(r"nothing lost from the recording: yes; samples [1-9]", r.stdout), r.stdout
