@@ -20,8 +20,9 @@ from hydrotwin.adapters.errors import UserError
 
 
 class Sink(Protocol):
-    """``handle`` each step's outputs; optionally ``handle_events`` for events made outside a
-    block (the live stale watchdog); ``close`` once (idempotent)."""
+    """``handle`` each step's outputs (blocks, and the twin's ticks while an input is silent:
+    ``block.received == 0``, the stale flag set); optionally ``handle_events`` for events that
+    come without an output; ``close`` once (idempotent)."""
 
     def handle(self, outputs: list[Output]) -> None: ...
 
@@ -115,7 +116,8 @@ def state_dict(o: Output) -> dict:
 
 
 class CanTwinStateSink:
-    """TWIN_STATE frames at 10 Hz per CAN actuator (``node<n>``) on a python-can bus."""
+    """TWIN_STATE frames at 10 Hz per CAN actuator (``node<n>``) on a python-can bus; while the
+    actuator's input is silent they keep coming, with the stale bit (the twin's ticks)."""
 
     def __init__(self, bus, period_s: float = 0.1, owns_bus: bool = True) -> None:
         self.bus = bus
