@@ -185,3 +185,49 @@ def test_rrd_whatif_panel(run, tmp_path):
         assert want in names, names
     rec_kj = next(v for k, v in series.items() if k.endswith("recorded"))
     assert np.all(np.diff(rec_kj) >= 0) and rec_kj[-1] > 100
+
+
+def _trace(n=500, dt=0.02, **over):
+    """A synthetic steady lift at the design point: 45 L/min at 180 bar, 18.3 bar in the cap."""
+    from hydrotwin.twin.energy import Trace
+
+    v = 45e-3 / 60 / P.cylinder.area_m2
+    cols = dict(t_s=np.arange(n) * dt, p_pump_pa=np.full(n, 180e5), p_cyl_pa=np.full(n, 18.28e5),
+                q_pump_m3_per_s=np.full(n, 45e-3 / 60), valve_cmd=np.ones(n), t_oil_c=np.full(n, 40.0),
+                n_shaft_rad_per_s=np.full(n, P.pump.speed_rad_per_s),
+                tq_shaft_nm=np.full(n, P.pump.displacement_m3_per_rev * 180e5 / (2 * math.pi * 0.88)),
+                v_m_per_s=np.full(n, v), payload_kg=np.full(n, 500.0), leak_coeff=np.zeros(n),
+                eta_m=np.full(n, 0.88))
+    cols.update(over)
+    return Trace(**cols)
+
+
+def test_steady_lift_balance_is_the_design_point():
+    """On a steady lift the balance is the report's design point times the duration."""
+    from hydrotwin.twin.energy import balance
+    from hydrotwin.twin.report import design_point
+
+    tr = _trace()
+    b = balance(tr, P)
+    dur = 500 * 0.02
+    assert b.duration_s == pytest.approx(dur)
+    d = design_point(P)
+    q_th = P.pump.theoretical_flow_m3_per_s
+    assert b.input_j == pytest.approx(q_th * 180e5 / 0.88 * dur, rel=1e-9)
+    assert b.losses_j["throttling"] == pytest.approx(d["throttling_loss"] * dur, rel=0.01)
+    assert b.useful_j == pytest.approx(500 * P.load.gravity_m_per_s2 * d["velocity"] * dur, rel=1e-9)
+    assert b.closure < 0.01
+
+
+def test_missing_speed_says_what_is_not_computed():
+    from hydrotwin.twin.whatif import what_if
+
+    n = 500
+    wi = what_if(_trace(n, n_shaft_rad_per_s=np.full(n, np.nan), tq_shaft_nm=np.full(n, np.nan)), P)
+    d = wi.as_dict()
+    assert set(d["missing"]) == {"shaft speed", "shaft torque"}
+    assert d["input_energy_kJ"] is None and d["losses"]["pump_leakage"] is None
+    assert d["losses"]["throttling"] > 0 and d["useful_work_kJ"] > 0
+    ls, acc, unl = d["alternatives"]
+    assert ls["input_energy_kJ"] > d["useful_work_kJ"] and ls["saving_pct"] is None
+    assert acc["input_energy_kJ"] is None and unl["input_energy_kJ"] is None
