@@ -123,12 +123,16 @@ def main() -> int:
           f"<= 1.5x the built-in contract | {m:.2f} s ({nm / m / 1e3:.0f} k frames/s, {sm['samples']:,} samples) | "
           f"built-in contract, {nb:,} frames: {b:.2f} s ({sb['samples']:,} samples) | {ratio:.2f}x | "
           f"{'yes' if ratio <= 1.5 else 'NO'} |")
+    rt_m, rt_b = sm["sim_time_s"] / m, sb["sim_time_s"] / b
+    print(f"| the same replays per second of data | - | mapped {sm['sim_time_s']:.0f} s of data: {rt_m:.0f}x real time | "
+          f"built-in {sb['sim_time_s']:.0f} s of data: {rt_b:.0f}x real time | {rt_b / rt_m:.2f}x | - |")
     if a.json:
         Path(a.json).write_text(json.dumps({
             "command": "python benchmarks/mapped_replay.py" + (f" --frames {a.frames}" if a.frames != 126_000 else ""),
             "frames": {"builtin": nb, "mapped": nm}, "builtin_s": tb, "mapped_s": tm,
             "decode_builtin_s": db, "decode_mapped_s": dm, "decode_ratio": d_m / d_b,
             "samples": {"builtin": sb["samples"], "mapped": sm["samples"]},
+            "data_s": {"builtin": sb["sim_time_s"], "mapped": sm["sim_time_s"]},
             "ratio": ratio, "holds": ratio <= 1.5}, indent=1) + "\n")
     return 0 if ratio <= 1.5 else 1
 

@@ -119,3 +119,31 @@ def test_replay_foreign_logs_exit_0(tmp_path):
     import json
     s = json.loads((tmp_path / "s.json").read_text())
     assert s["frames"] == 10
+
+
+def test_machine_recording_same_twin_from_log_trc_and_asc(tmp_path):
+    """The shipped J1939 recording converted by python-can's own writers (.trc, .asc) replays
+    through the mapping to the same summary as the .log.gz."""
+    import json
+
+    root = Path(__file__).resolve().parents[1]
+    src = root / "recordings" / "example-j1939.log.gz"
+    cfg = root / "configs" / "example-j1939.toml"
+    msgs = list(can.LogReader(str(src)))
+    with can.io.TRCWriter(str(tmp_path / "ex.trc")) as w:
+        for m in msgs:
+            w.on_message_received(m)
+    with can.io.ASCWriter(str(tmp_path / "ex.asc")) as w:
+        for m in msgs:
+            w.on_message_received(m)
+    out = {}
+    for p in (src, tmp_path / "ex.trc", tmp_path / "ex.asc"):
+        s = tmp_path / f"{p.name}.json"
+        r = subprocess.run([sys.executable, "-m", "hydrotwin", "replay", str(p), "--fast", "--quiet",
+                            "--config", str(cfg), "--summary", str(s)], capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        d = json.loads(s.read_text())
+        out[p.suffix] = (d["frames"], d["samples"], json.dumps(d["actuators"]["excavator-7/boom"]["alarms"]),
+                         d["actuators"]["excavator-7/boom"]["payload_kg"])
+    assert len(set(out.values())) == 1, out
+    assert out[".gz"][0] == len(msgs)
