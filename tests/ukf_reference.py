@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from hydrotwin.twin.blocks import CH
@@ -65,9 +66,7 @@ class UkfReference:
     def _Q(self, dt):
         c = self.c
         q = np.zeros((8, 8))
-        q[:3, :3] = c.jerk_psd * np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6],
-                                           [dt**4 / 8, dt**3 / 3, dt**2 / 2],
-                                           [dt**3 / 6, dt**2 / 2, dt]])
+        q[:3, :3] = Q_continuous_white_noise(3, dt, c.jerk_psd)  # white jerk
         q[IM, IM] = c.q_payload * dt
         q[ICT, ICT] = c.q_ln_ct * dt
         q[ICP, ICP] = c.q_ln_cp * dt

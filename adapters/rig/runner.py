@@ -251,28 +251,16 @@ class CanEncoder:
         nlost = nbad = 0
         for i in range(n):
             lo, ba, t = lost[i], bad[i], ts[i]
-            j = dpos.get(i)
-            if j is not None:
-                if lo[2]:
+            # send order within a sample: drive (when due), pressure, motion; k: lost/bad column
+            for k, fid, buf, j in ((2, idd, db, dpos.get(i)), (0, idp, pb, i), (1, idm, mb, i)):
+                if j is None:
+                    continue
+                if lo[k]:
                     nlost += 1
-                else:
-                    d = db[8 * j: 8 * j + (WRONG_DLC if ba[2] else 8)]
-                    nbad += ba[2]
-                    msgs.append(Msg(timestamp=t, arbitration_id=idd, is_extended_id=False, data=d))
-                    rows.append(i)
-            if lo[0]:
-                nlost += 1
-            else:
-                msgs.append(Msg(timestamp=t, arbitration_id=idp, is_extended_id=False,
-                                data=pb[8 * i: 8 * i + (WRONG_DLC if ba[0] else 8)]))
-                nbad += ba[0]
-                rows.append(i)
-            if lo[1]:
-                nlost += 1
-            else:
-                msgs.append(Msg(timestamp=t, arbitration_id=idm, is_extended_id=False,
-                                data=mb[8 * i: 8 * i + (WRONG_DLC if ba[1] else 8)]))
-                nbad += ba[1]
+                    continue
+                msgs.append(Msg(timestamp=t, arbitration_id=fid, is_extended_id=False,
+                                data=buf[8 * j: 8 * j + (WRONG_DLC if ba[k] else 8)]))
+                nbad += ba[k]
                 rows.append(i)
         self.frames += len(msgs)
         self.lost += nlost
