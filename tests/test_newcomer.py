@@ -224,6 +224,41 @@ def test_serve_help_marks_repeatable_options_and_quiet():
     assert re.search(r"--quiet\s+no start-up lines", text)
 
 
+# ------------------------------------------------------------------ 6. output that says what happened
+
+def test_replay_counts_sensor_fault_warnings_apart_and_says_how_to_open_the_dashboard(tmp_path, capsys):
+    """A p_cyl dropout at 15-17 s is a sensor_fault *warning*: counted under warnings, not
+    alarms, and printed with its time since the start; replay --rrd names the viewer command."""
+    import json
+
+    log, rrd, ev, summ = (tmp_path / n for n in ("sf.log", "sf.rrd", "sf.jsonl", "sf.json"))
+    assert main(["bench", "--scenario", "sensor-faults", "--to", str(log), "--fast", "--duration", "20",
+                 "--start-time", str(START)]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(log), "--fast", "--rrd", str(rrd), "--events", str(ev),
+                 "--summary", str(summ)]) == 0
+    out = capsys.readouterr().out
+    a = json.loads(summ.read_text())["actuators"]["node1"]
+    assert a["warnings"].get("sensor_fault", 0) >= 1 and "sensor_fault" not in a["alarms"]
+    events = [json.loads(ln) for ln in ev.read_text().splitlines()]
+    sf = next(e for e in events if e["kind"] == "sensor_fault" and e["state"] == "raised")
+    assert sf["severity"] == "warning" and sf["t"] > START  # epoch t kept in the events file
+    rel = sf["t"] - json.loads(summ.read_text())["t_start"]
+    assert 14.9 < rel < 17.5
+    assert re.search(rf"node1: warning sensor_fault \(p_cyl\) at \+{rel:.2f} s \(\d{{4}}-\d\d-\d\d "
+                     rf"\d\d:\d\d:\d\d\.\d{{3}} UTC\)", out), out
+    assert f"open the dashboard:  rerun {rrd}" in out and "--bind 127.0.0.1" in out
+
+
+def test_replay_of_nothing_decoded_prints_no_empty_table(tmp_path, capsys):
+    p = tmp_path / "other.log"
+    p.write_text("(1.000000) can0 7FF#0011223344556677\n")  # valid candump, no actuator's frame
+    capsys.readouterr()
+    assert main(["replay", str(p), "--fast"]) == 0
+    out = capsys.readouterr().out
+    assert "no actuator seen" in out and "C_t40" not in out
+
+
 # ------------------------------------------------------------------ 8. consistent CLI
 
 @pytest.mark.parametrize("node", ["0", "128", "-1"])
