@@ -297,6 +297,7 @@ def outputs_of(d: Path, rec: Path) -> dict[str, tuple[list, Path]]:
                    d / "rec.log"),
         "demo": (["demo", "--duration", "0.2", "--out", d / "demo"], d / "demo" / "summary.json"),
         "calibrate": (["calibrate", rec, "--out", d / "env.toml"], d / "env.toml"),
+        "whatif --rrd": (["whatif", rec, "--json", "--rrd", d / "w.rrd"], d / "w.rrd"),
     }
 
 

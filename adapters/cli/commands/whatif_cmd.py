@@ -21,6 +21,7 @@ def add_arguments(p) -> None:
     p.add_argument("--rrd", metavar="FILE", help="Rerun recording of the what-if panel (energy over time)")
     p.add_argument("--node", type=int, action="append", metavar="N",
                    help="CAN node ids to analyse (default: every node seen)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --rrd (default: refuse it)")
 
 
 def analyse(path: str, config: str | None = None, nodes=None) -> tuple[dict, ReplaySource]:
@@ -105,6 +106,9 @@ def log_rrd(path: str, results: dict, source: str) -> None:
 
 
 def run(args) -> int:
+    from hydrotwin.adapters.cli.twin_options import check_twin_args
+
+    check_twin_args(args)  # --node 1..127; --rrd refused if it exists, unless --overwrite
     results, src = analyse(args.recording, args.config, args.node)
     docs = {name: wi.as_dict() for name, wi in results.items()}
     for name, d in docs.items():
