@@ -10,67 +10,37 @@ from __future__ import annotations
 
 import math
 
+# dimension -> {unit token: factor to SI}; the SI unit of each dimension has factor 1
+_FACTORS: dict[str, dict[str, float]] = {
+    "length": {"m": 1.0, "mm": 1e-3, "cm": 1e-2},
+    "area": {"m2": 1.0, "mm2": 1e-6, "cm2": 1e-4},
+    "volume": {"m3": 1.0, "l": 1e-3, "cm3": 1e-6},
+    "displacement": {"m3_per_rev": 1.0, "cm3_per_rev": 1e-6},  # volume per revolution
+    "pressure": {"pa": 1.0, "kpa": 1e3, "mpa": 1e6, "bar": 1e5},
+    "flow": {"m3_per_s": 1.0, "lpm": 1e-3 / 60.0},
+    "leakage": {"m3_per_s_pa": 1.0, "lpm_per_bar": 1e-3 / 60.0 / 1e5},  # leakage coefficient
+    "mass": {"kg": 1.0},
+    "force": {"n": 1.0, "kn": 1e3},
+    "damping": {"n_s_per_m": 1.0},
+    "stiffness": {"n_per_m": 1.0, "kn_per_mm": 1e6},
+    "acceleration": {"m_per_s2": 1.0},
+    "density": {"kg_per_m3": 1.0},
+    "viscosity": {"pa_s": 1.0, "mpa_s": 1e-3},
+    "temperature": {"c": 1.0, "k": 1.0},  # kept in C inside (module docstring); k has an offset
+    "per_temperature": {"per_c": 1.0},
+    "angular_speed": {"rad_per_s": 1.0, "rpm": 2.0 * math.pi / 60.0},
+    "time": {"s": 1.0, "ms": 1e-3, "min": 60.0},
+    "power": {"w": 1.0, "kw": 1e3},
+    "energy": {"j": 1.0, "kj": 1e3},
+    "heat_capacity": {"j_per_k": 1.0, "kj_per_k": 1e3},
+    "conductance": {"w_per_k": 1.0, "kw_per_k": 1e3},
+    "fraction": {"pct": 0.01, "frac": 1.0},
+}
+_OFFSETS = {"k": -273.15}
+
 # unit token -> (dimension, factor to SI, offset to SI); SI value = value * factor + offset
 UNITS: dict[str, tuple[str, float, float]] = {
-    # length
-    "m": ("length", 1.0, 0.0),
-    "mm": ("length", 1e-3, 0.0),
-    "cm": ("length", 1e-2, 0.0),
-    # area
-    "m2": ("area", 1.0, 0.0),
-    "mm2": ("area", 1e-6, 0.0),
-    "cm2": ("area", 1e-4, 0.0),
-    # volume
-    "m3": ("volume", 1.0, 0.0),
-    "l": ("volume", 1e-3, 0.0),
-    "cm3": ("volume", 1e-6, 0.0),
-    # volume per revolution
-    "m3_per_rev": ("displacement", 1.0, 0.0),
-    "cm3_per_rev": ("displacement", 1e-6, 0.0),
-    # pressure
-    "pa": ("pressure", 1.0, 0.0),
-    "kpa": ("pressure", 1e3, 0.0),
-    "mpa": ("pressure", 1e6, 0.0),
-    "bar": ("pressure", 1e5, 0.0),
-    # flow
-    "m3_per_s": ("flow", 1.0, 0.0),
-    "lpm": ("flow", 1e-3 / 60.0, 0.0),
-    # leakage coefficient
-    "m3_per_s_pa": ("leakage", 1.0, 0.0),
-    "lpm_per_bar": ("leakage", 1e-3 / 60.0 / 1e5, 0.0),
-    # mass, force, damping, stiffness
-    "kg": ("mass", 1.0, 0.0),
-    "n": ("force", 1.0, 0.0),
-    "kn": ("force", 1e3, 0.0),
-    "n_s_per_m": ("damping", 1.0, 0.0),
-    "n_per_m": ("stiffness", 1.0, 0.0),
-    "kn_per_mm": ("stiffness", 1e6, 0.0),
-    "m_per_s2": ("acceleration", 1.0, 0.0),
-    # fluid properties
-    "kg_per_m3": ("density", 1.0, 0.0),
-    "pa_s": ("viscosity", 1.0, 0.0),
-    "mpa_s": ("viscosity", 1e-3, 0.0),
-    # temperature (kept in C inside, see module docstring)
-    "c": ("temperature", 1.0, 0.0),
-    "k": ("temperature", 1.0, -273.15),
-    "per_c": ("per_temperature", 1.0, 0.0),
-    # speed, time, power, energy, heat
-    "rad_per_s": ("angular_speed", 1.0, 0.0),
-    "rpm": ("angular_speed", 2.0 * math.pi / 60.0, 0.0),
-    "s": ("time", 1.0, 0.0),
-    "ms": ("time", 1e-3, 0.0),
-    "min": ("time", 60.0, 0.0),
-    "w": ("power", 1.0, 0.0),
-    "kw": ("power", 1e3, 0.0),
-    "j": ("energy", 1.0, 0.0),
-    "kj": ("energy", 1e3, 0.0),
-    "j_per_k": ("heat_capacity", 1.0, 0.0),
-    "kj_per_k": ("heat_capacity", 1e3, 0.0),
-    "w_per_k": ("conductance", 1.0, 0.0),
-    "kw_per_k": ("conductance", 1e3, 0.0),
-    "pct": ("fraction", 0.01, 0.0),
-    "frac": ("fraction", 1.0, 0.0),
-}
+    tok: (dim, f, _OFFSETS.get(tok, 0.0)) for dim, toks in _FACTORS.items() for tok, f in toks.items()}
 
 # longest tokens first so "m3_per_s_pa" wins over "pa" and "s"
 _TOKENS = sorted(UNITS, key=len, reverse=True)
