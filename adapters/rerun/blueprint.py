@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
+import rerun as rr
 import rerun.blueprint as rrb
 
 TIMELINE = "t"
@@ -38,9 +39,11 @@ def _trend(origin: str, sub: str, title: str, window: bool = True,
            legend: bool = True, since_start: bool = False) -> rrb.TimeSeriesView:
     kw = {}
     if since_start:  # the whole run up to the cursor (t = 0 is the start: sink's t_origin)
-        kw["time_ranges"] = rrb.VisibleTimeRange(
-            TIMELINE, start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
-            end=rrb.TimeRangeBoundary.cursor_relative())
+        start, end = rrb.TimeRangeBoundary.absolute(seconds=0.0), rrb.TimeRangeBoundary.cursor_relative()
+        kw["time_ranges"] = rrb.VisibleTimeRange(TIMELINE, start=start, end=end)
+        # the query range alone leaves the plot's x axis at its own default (a minute around
+        # the cursor): the axis gets the same range
+        kw["axis_x"] = rrb.TimeAxis(view_range=rr.TimeRange(start=start, end=end))
     elif window:
         kw["time_ranges"] = rrb.VisibleTimeRange(
             TIMELINE,
