@@ -62,6 +62,28 @@ def test_version():
     assert r.returncode == 0 and r.stdout.strip() == f"hydrotwin {version('hydrotwin')}"
 
 
+# ------------------------------------------------------------------ 2. one config file
+
+def test_a_section_is_one_registry_entry(monkeypatch, tmp_path):
+    """A section read outside the twin is one entry (None) in twin.config.SECTIONS: then every
+    command accepts it and its reader gets the table; before that entry it is refused."""
+    from hydrotwin.adapters.config_files import load_config, load_section
+    from hydrotwin.twin import config as tc
+    from hydrotwin.twin.params import ConfigError
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[cylinder]\nbore_mm = 60\n[plugin]\nmode = 'x'\n")
+    with pytest.raises(ConfigError, match=r"c.toml: \[plugin\]: unknown section \(known: cylinder, "):
+        load_config(cfg)
+    monkeypatch.setitem(tc.SECTIONS, "plugin", None)
+    params, _ = load_config(cfg)
+    assert abs(params.cylinder.bore_m - 0.06) < 1e-12
+    assert load_section(cfg, "plugin") == {"mode": "x"} and load_section(cfg, "twin") == {}
+    cfg.write_text("plugin = 3\n")
+    with pytest.raises(ConfigError, match="plugin: expected a table"):
+        load_config(cfg)
+
+
 # ------------------------------------------------------------------ 3. no silent loss on Zenoh
 
 def test_wait_matching_sees_a_real_subscriber_come_and_go():
