@@ -35,7 +35,8 @@ def run_engine(paths, out: Path, workers: int | None) -> tuple[dict, dict]:
         raise RuntimeError(f"{bad[0]['recording']}: {bad[0]['status']}: {bad[0]['message']}")
     return {"engine": run.engine, "workers": run.workers, "wall_s": round(wall, 3),
             "jobs_wall_s": round(run.jobs_wall_s, 3), "startup_s": run.extra.get("startup_s"),
-            "per_file_s": [e["wall_s"] for e in run.entries], "loadavg": load}, events
+            "per_file_s": [e["wall_s"] for e in run.entries],
+            "cpu_s": round(sum(e["cpu_s"] for e in run.entries), 3), "loadavg": load}, events
 
 
 def main(argv=None) -> dict:
@@ -60,6 +61,8 @@ def main(argv=None) -> dict:
         C.figure("archive: 1 worker vs in-process serial", "-", one["jobs_wall_s"], "s", None,
                  reference=serial["jobs_wall_s"], ratio=serial["jobs_wall_s"] / one["jobs_wall_s"]),
         C.figure("archive: 2 workers, data s per wall s", "-", frames_s / two["jobs_wall_s"], "x", None),
+        C.figure("archive: jobs' CPU, 2 workers vs 1 (no per-job cost of parallelism)", "~1x",
+                 two["cpu_s"], "s", None, reference=one["cpu_s"], ratio=two["cpu_s"] / one["cpu_s"]),
         C.figure("archive: LocalCluster start-up (2 workers)", "-", two["startup_s"], "s", None),
         C.figure("archive: same events on every engine", "identical", float(same), "bool", same),
     ]

@@ -131,7 +131,7 @@ def run_job(job: ReplayJob) -> dict:
     a bad recording: the failure is the entry's status)."""
     from hydrotwin.adapters.recording_base import damage_summary
 
-    t0 = time.monotonic()
+    t0, c0 = time.monotonic(), time.process_time()
     tally = VerdictTally()
     try:
         summary, damage = replay_file(job.path, config=job.config, baseline=job.baseline,
@@ -148,7 +148,7 @@ def run_job(job: ReplayJob) -> dict:
             "events": job.events, "summary": job.summary,
             "frames": summary["frames"], "samples": summary["samples"],
             "sim_time_s": summary["sim_time_s"], "wall_s": round(time.monotonic() - t0, 3),
-            "rejected": summary["rejected"],
+            "cpu_s": round(time.process_time() - c0, 3), "rejected": summary["rejected"],
             "actuators": {name: actuator_row(a, tally.raised.get(name, {}))
                           for name, a in summary["actuators"].items()}}
 
@@ -157,7 +157,7 @@ def failed_entry(job: ReplayJob, status: str, message: str, wall_s: float = math
     return {"recording": job.recording, "path": job.path, "status": status, "message": message,
             "events": job.events, "summary": job.summary, "frames": 0, "samples": 0,
             "sim_time_s": 0.0, "wall_s": None if math.isnan(wall_s) else round(wall_s, 3),
-            "rejected": {}, "actuators": {}}
+            "cpu_s": None, "rejected": {}, "actuators": {}}
 
 
 def actuator_row(a: dict, raised: dict[str, str]) -> dict:
@@ -401,8 +401,9 @@ def table(run: ArchiveRun) -> dict:
     return {"format": TABLE_FORMAT, "version": 1, "engine": run.engine, "workers": run.workers,
             "wall_s": round(run.wall_s, 3), "jobs_wall_s": round(run.jobs_wall_s, 3),
             "recordings": len(run.entries), "not_ok": failed,
-            "files": [{k: e[k] for k in ("recording", "status", "message", "frames", "samples",
-                                          "sim_time_s", "wall_s", "events", "summary", "rejected")}
+            "files": [{k: e.get(k) for k in ("recording", "status", "message", "frames", "samples",
+                                              "sim_time_s", "wall_s", "cpu_s", "events", "summary",
+                                              "rejected")}
                       for e in run.entries],
             "rows": rows}
 
