@@ -15,6 +15,7 @@ import can
 import numpy as np
 
 from hydrotwin.adapters.can.machine import MachineMap
+from hydrotwin.adapters.runtime.sinks import CanTwinStateSink
 
 # other ECUs on a construction machine's bus (J1939 ids, source address 0x00 = engine)
 ENGINE_TRAFFIC = ((0x0CF00400, 10), (0x18FEF100, 100), (0x18FEEE00, 1000))  # (id, period ms)
@@ -176,44 +177,13 @@ def actuator_key(machine: MachineMap, actuator: str) -> int | None:
     return None
 
 
-class MachineTwinStateSink:
+class MachineTwinStateSink(CanTwinStateSink):
     """``CanTwinStateSink`` for a machine's own layout (10 Hz per actuator)."""
 
     def __init__(self, machine: MachineMap, bus, period_s: float = 0.1, owns_bus: bool = True) -> None:
-        from hydrotwin.adapters.runtime.sinks import Decimator
-
+        super().__init__(bus, period_s, owns_bus)
         self.machine = machine
-        self.bus = bus
-        self.owns_bus = owns_bus
-        self.decim = Decimator(period_s)
-        self._seq: dict[str, int] = {}
-        self.sent = 0
-        self.errors = 0
-        self.on_sent = None
 
-    def handle(self, outputs) -> None:
-        for o in outputs:
-            if not self.decim.due(o):
-                continue
-            e = o.estimate
-            seq = self._seq.get(o.actuator, 0)
-            self._seq[o.actuator] = (seq + 1) & 0xFF
-            msg = twin_state_frame(self.machine, o.actuator, e.leak_coeff_40c, e.eta_v, e.eta_m,
-                                   o.flags, seq)
-            if msg is None:
-                continue
-            try:
-                self.bus.send(msg)
-                self.sent += 1
-                if self.on_sent:
-                    self.on_sent(o)
-            except Exception:  # a bus that went away is the reconnect logic's business
-                self.errors += 1
-
-    def close(self) -> None:
-        if self.owns_bus and self.bus is not None:
-            try:
-                self.bus.shutdown()
-            except Exception:
-                pass
-            self.bus = None
+    def frame(self, o, seq: int):
+        e = o.estimate
+        return twin_state_frame(self.machine, o.actuator, e.leak_coeff_40c, e.eta_v, e.eta_m, o.flags, seq)

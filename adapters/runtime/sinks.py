@@ -123,28 +123,38 @@ class CanTwinStateSink:
         self.bus = bus
         self.owns_bus = owns_bus
         self.decim = Decimator(period_s)
-        self._seq: dict[int, int] = {}
+        self._seq: dict[str, int] = {}  # per actuator
         self.sent = 0
         self.errors = 0
         self.on_sent = None  # optional callback(output) for latency measurement
 
-    def handle(self, outputs: list[Output]) -> None:
+    def frame(self, o: Output, seq: int):
+        """The TWIN_STATE frame of ``o`` (actuator ``node<n>``), None for any other actuator;
+        a subclass puts it in another layout (``MachineTwinStateSink``)."""
         from hydrotwin.adapters.can.codec import TwinState, encode_twin_state
 
+        if not o.actuator.startswith("node"):
+            return None
+        try:
+            node = int(o.actuator[4:])
+        except ValueError:
+            return None
+        e = o.estimate
+        return encode_twin_state(TwinState(leak_coeff_m3_per_s_pa=_or_zero(e.leak_coeff_40c),
+                                           eta_v=_or_zero(e.eta_v), eta_m=_or_zero(e.eta_m),
+                                           flags=o.flags, seq=seq), node)
+
+    def handle(self, outputs: list[Output]) -> None:
         for o in outputs:
-            if not o.actuator.startswith("node") or not self.decim.due(o):
+            if not self.decim.due(o):
                 continue
-            try:
-                node = int(o.actuator[4:])
-            except ValueError:
+            seq = self._seq.get(o.actuator, 0)
+            msg = self.frame(o, seq)
+            if msg is None:
                 continue
-            e = o.estimate
-            seq = self._seq.get(node, 0)
-            self._seq[node] = (seq + 1) & 0xFF
-            st = TwinState(leak_coeff_m3_per_s_pa=_or_zero(e.leak_coeff_40c), eta_v=_or_zero(e.eta_v),
-                           eta_m=_or_zero(e.eta_m), flags=o.flags, seq=seq)
+            self._seq[o.actuator] = (seq + 1) & 0xFF
             try:
-                self.bus.send(encode_twin_state(st, node))
+                self.bus.send(msg)
                 self.sent += 1
                 if self.on_sent:
                     self.on_sent(o)
