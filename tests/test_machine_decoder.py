@@ -304,3 +304,57 @@ def test_missing_sensor_runs_absent(tmp_path, machine):
     cols, _, _ = decode_all(m, frames(machine, 3.0))
     v = cols["excavator-7/boom"][2]
     assert np.isnan(v[:, COL["tq_shaft_nm"]]).all() and np.isfinite(v[:, COL["t_oil_c"]]).all()
+
+
+COUNTER_DBC = '''VERSION ""
+NS_ :
+BS_:
+BU_: ECU
+BO_ 2365526049 EHYD1: 8 ECU
+ SG_ PumpP : 0|16@1+ (0.01,0) [0|600] "bar" Vector__XXX
+ SG_ CapP : 16|16@1+ (0.01,0) [0|600] "bar" Vector__XXX
+ SG_ Pos : 32|16@1+ (0.01,0) [0|600] "mm" Vector__XXX
+ SG_ Ctr : 60|4@1+ (1,0) [0|15] "" Vector__XXX
+'''
+
+
+@pytest.mark.parametrize("with_counter", [True, False])
+def test_optional_rolling_counter(tmp_path, with_counter):
+    """A 4-bit counter (wraps every 16 frames): with it, timestamp jitter beyond half a period and
+    outages longer than its wrap still give the right sample numbers (the time gap sizes the
+    wraps); without it, such jitter is seen as repeats and gaps."""
+    (tmp_path / "c.dbc").write_text(COUNTER_DBC)
+    (tmp_path / "c.toml").write_text('[can]\ndbc = "c.dbc"\nj1939 = true\n'
+                                     + ('counter = "EHYD1.Ctr"\n' if with_counter else "")
+                                     + '[can.signals]\np_pump_bar = "EHYD1.PumpP"\np_cyl_bar = "EHYD1.CapP"\n'
+                                     'x_mm = "EHYD2.Pos"\n'.replace("EHYD2", "EHYD1"))
+    m = load_machine(tmp_path / "c.toml")
+    msg = m.db.get_message_by_name("EHYD1")
+    rng = np.random.default_rng(4)
+    lost = set(range(500, 540)) | {100, 101, 102}   # 40 frames: more than two counter wraps
+    msgs = []
+    for k in range(1000):
+        if k in lost:
+            continue
+        jit = rng.uniform(-0.008, 0.008) if 200 <= k < 300 else rng.uniform(-0.001, 0.001)
+        msgs.append(can.Message(timestamp=50.0 + k * 0.01 + jit, arbitration_id=0x0CFF1021, is_extended_id=True,
+                                data=msg.encode({"PumpP": 100 + 0.01 * k, "CapP": 50, "Pos": 10, "Ctr": k % 16})))
+    cols, dec, rates = decode_all(m, msgs, chunks=9)
+    seq, t, v = cols["sa21"]
+    if with_counter:
+        assert (seq == np.array([k for k in range(1000) if k not in lost])).all()
+        assert dec.rejects["lost_samples"] == len(lost) and not dec.rejects["slot_repeat"]
+        assert v[:, COL["p_pump_pa"]] == pytest.approx((100 + 0.01 * seq) * 1e5)
+    else:
+        assert dec.rejects["slot_repeat"] + dec.rejects["lost_samples"] > len(lost)
+
+
+def test_bad_counter_is_one_line(tmp_path):
+    from hydrotwin.adapters.errors import UserError
+
+    (tmp_path / "c.dbc").write_text(COUNTER_DBC)
+    (tmp_path / "c.toml").write_text('[can]\ndbc = "c.dbc"\nj1939 = true\ncounter = "EHYD1.PumpP"\n'
+                                     '[can.signals]\np_pump_bar = "EHYD1.PumpP"\np_cyl_bar = "EHYD1.CapP"\n'
+                                     'x_mm = "EHYD1.Pos"\n')
+    with pytest.raises(UserError, match=r"c\.toml: can\.counter: EHYD1\.PumpP is not a plain unsigned"):
+        load_machine(tmp_path / "c.toml")

@@ -4,6 +4,7 @@
 [can]
 dbc = "machine.dbc"      # relative to the config file; anything cantools loads (.dbc .kcd .sym .arxml)
 j1939 = true             # 29-bit ids matched by PGN whatever the priority; source address = actuator
+# counter = "EHYD1.Counter"  # optional: a rolling counter where the machine has one
 # twin_state = { message = "TWINST", eta_v = "VolEff", eta_m = "MechEff", leak_coeff_40c = "Leak", flags = "Flags" }
 # source_address = "0x2A"  # J1939: our source address for TWIN_STATE (default 0x2A)
 [can.signals]            # twin channel = "MESSAGE.SIGNAL"
@@ -109,6 +110,8 @@ class MachineMap:
     # TWIN_STATE in the machine's own message: (message, ((field, signal), ...)), if mapped
     twin_state: tuple[str, tuple[tuple[str, str], ...]] | None = None
     source_address: int = DEFAULT_TWIN_SA       # J1939: ours, for TWIN_STATE
+    # optional rolling counter ("MESSAGE", "SIGNAL"): its message is then the sample clock
+    counter: tuple[str, str] | None = None
 
     @property
     def messages(self) -> tuple[str, ...]:
@@ -162,9 +165,6 @@ def machine_from_dict(table: dict, where: str, base_dir: Path) -> MachineMap:
     dbc = table.get("dbc")
     if not isinstance(dbc, str) or not dbc:
         raise UserError(f"{where}: can.dbc: expected the path of a database file")
-    if "counter" in table:
-        raise UserError(f"{where}: can.counter: not supported yet; the sample clock comes from "
-                        "the frame timestamps")
     j1939 = table.get("j1939", False)
     if not isinstance(j1939, bool):
         raise UserError(f"{where}: can.j1939: expected true or false")
@@ -214,11 +214,31 @@ def machine_from_dict(table: dict, where: str, base_dir: Path) -> MachineMap:
             raise UserError(f"{where}: {qual}: expected a name such as \"excavator-7/boom\"")
         actuators[_int_key(k, where, qual)] = v
     twin_state = _twin_state(table.get("twin_state"), db, where, dbc_path.name)
+    counter = _counter(table.get("counter"), db, {s.message for s in mapped}, where)
     sa = table.get("source_address", DEFAULT_TWIN_SA)
     sa = _int_key(sa, where, "can.source_address") if isinstance(sa, str) else sa
     if isinstance(sa, bool) or not isinstance(sa, int) or not 0 <= sa <= 0xFD:
         raise UserError(f"{where}: can.source_address: expected 0..0xFD")
-    return MachineMap(where, dbc_path, db, j1939, tuple(mapped), actuators, twin_state, sa)
+    return MachineMap(where, dbc_path, db, j1939, tuple(mapped), actuators, twin_state, sa, counter)
+
+
+def _counter(raw, db, mapped_messages: set[str], where: str) -> tuple[str, str] | None:
+    """``counter = "MESSAGE.SIGNAL"``: an unsigned integer signal of a mapped message."""
+    if raw is None:
+        return None
+    if not isinstance(raw, str) or raw.count(".") != 1:
+        raise UserError(f"{where}: can.counter: expected \"MESSAGE.SIGNAL\", got {raw!r}")
+    mname, sname = raw.split(".")
+    if mname not in mapped_messages:
+        raise UserError(f"{where}: can.counter: {mname} is not a message the signal map uses")
+    try:
+        sig = db.get_message_by_name(mname).get_signal_by_name(sname)
+    except KeyError:
+        raise UserError(f"{where}: can.counter: message {mname} has no signal {sname!r}") from None
+    if sig.is_signed or getattr(sig, "is_float", False) or sig.scale != 1 or sig.offset != 0 \
+            or not 2 <= sig.length <= 32:
+        raise UserError(f"{where}: can.counter: {raw} is not a plain unsigned 2-32 bit counter")
+    return mname, sname
 
 
 TWIN_STATE_FIELDS = ("leak_coeff_40c", "eta_v", "eta_m", "flags")

@@ -16,8 +16,11 @@ lost frame leaves a gap, counted ``lost_samples``, and jitter below P/2 changes 
 channel is the latest reading of its signal at the slot's end (the clock frame + P/2), held for
 at most 1.5 of its own periods (a slower message is held, like the built-in contract's
 100 Hz HYD_DRIVE). Frames are sorted by time and a sample is made only once ``REORDER_S`` of
-later data has arrived, so reordering by a few ms changes nothing. Other traffic is counted by
-id (``other traffic 0x...``), never an error.
+later data has arrived, so reordering by a few ms changes nothing. The clock message's own
+channels are read from the clock frame itself. With ``counter = "MESSAGE.SIGNAL"`` (optional)
+that message is the clock and its counter's steps number the samples instead (frames in arrival
+order; a wrap hidden in an outage is sized by the time gap), so any jitter is harmless. Other
+traffic is counted by id (``other traffic 0x...``), never an error.
 """
 
 from __future__ import annotations
@@ -278,6 +281,8 @@ class _Actuator:
         self.v: list[list[np.ndarray]] = [[] for _ in range(N_CH)]
         self.f: list[list[np.ndarray]] = [[] for _ in range(N_CH)]
         self.msg_t: list[list[np.ndarray]] = [[] for _ in range(n_msgs)]
+        self.msg_c: list[np.ndarray] = []   # counter values of the clock frames (with a counter)
+        self.last_counter: int | None = None
         self.t_first = math.inf
         self.t_max = -math.inf
         self.rates: Rates | None = None
@@ -312,6 +317,12 @@ class MachineDecoder:
         self.msgs = [_Message(machine.db.get_message_by_name(m), machine, sigs)
                      for m, sigs in by_msg.items()]
         self.keys = np.array([m.key for m in self.msgs], np.int64)
+        # a rolling counter: its message is the clock, its steps count the samples
+        self.counter = None
+        if machine.counter is not None:
+            ci = next(i for i, m in enumerate(self.msgs) if m.name == machine.counter[0])
+            sig = self.msgs[ci].msg.get_signal_by_name(machine.counter[1])
+            self.counter = (ci, _Field(sig), 1 << int(sig.length))
         self.actuators: dict[int, _Actuator] = {}
         self.rejects: Counter = Counter()
         self.other_ids: Counter = Counter()
@@ -367,6 +378,8 @@ class MachineDecoder:
                     continue
                 t = ts[r]
                 st.msg_t[i].append(t)
+                if self.counter is not None and i == self.counter[0]:
+                    st.msg_c.append(self.counter[1].raw(data[r]).astype(np.int64))
                 for col, ok, phys, bad in m.decode(data[r], dlc[r], self.machine.j1939, rej):
                     if not ok.any():
                         continue
@@ -441,6 +454,9 @@ class MachineDecoder:
         if not cand:
             return False
         p_clock, ci = min(cand)
+        if self.counter is not None and math.isfinite(mp.get(self.msgs[self.counter[0]].name, math.nan)):
+            ci = self.counter[0]
+            p_clock = mp[self.msgs[ci].name]
         P = snap_period(p_clock)
         chp = np.full(N_CH, np.nan)
         for col in range(N_CH):
@@ -455,6 +471,68 @@ class MachineDecoder:
             self.on_rates(st.name, st.rates)
         return True
 
+    def _time_slots(self, st: _Actuator, P: float, horizon: float, rej: Counter):
+        """(clock frame times, sample numbers) of the clock frames ready: each advances
+        round(dt / P) >= 1 slots from the one before (sorted by time: reordering is undone)."""
+        ct = np.sort(_cat(st.msg_t[st.clock]))
+        ready = ct + 0.5 * P <= horizon
+        if not ready.any():
+            return None
+        tk = ct[ready]
+        st.msg_t[st.clock] = [ct[~ready]]
+        prev = st.last_clock_t
+        d = np.diff(tk, prepend=tk[0] if prev is None else prev)
+        steps = np.rint(d / P).astype(np.int64)
+        if prev is None:
+            steps[0] = 1  # the first sample is slot 0 (st.slot starts at -1)
+        rep = steps <= 0
+        if rep.any():
+            rej["slot_repeat"] += int(rep.sum())
+            tk, steps = tk[~rep], steps[~rep]
+        if not len(tk):
+            return None
+        gaps = steps[steps > 1] - 1
+        if len(gaps):
+            rej["lost_samples"] += int(gaps.sum())
+        slots = st.slot + np.cumsum(steps)
+        st.slot, st.last_clock_t = int(slots[-1]), float(tk[-1])
+        return tk, slots
+
+    def _counter_slots(self, st: _Actuator, P: float, horizon: float, rej: Counter):
+        """The same with a rolling counter: frames in arrival order, each advancing by its
+        counter step (a wrap unseen in an outage sized by the time gap); a repeated counter, or
+        one that steps back (a late frame), is dropped as ``slot_repeat``."""
+        ct = _cat(st.msg_t[st.clock])
+        cc = _cat(st.msg_c, np.int64)
+        not_ready = np.flatnonzero(ct + 0.5 * P > horizon)
+        k = int(not_ready[0]) if len(not_ready) else len(ct)  # a prefix: arrival order kept
+        if k == 0:
+            return None
+        st.msg_t[st.clock], st.msg_c = [ct[k:]], [cc[k:]]
+        mod = self.counter[2]
+        tk_out, slots = [], []
+        slot, last_c, last_t = st.slot, st.last_counter, st.last_clock_t
+        for t, c in zip(ct[:k].tolist(), cc[:k].tolist()):
+            if last_c is None:
+                step = 1
+            else:
+                dc = (c - last_c) % mod
+                n_time = round((t - last_t) / P)
+                if dc == 0 or (dc > mod // 2 and n_time < mod // 2):
+                    rej["slot_repeat"] += 1
+                    continue
+                step = dc + mod * max(0, round((n_time - dc) / mod))
+                if step > 1:
+                    rej["lost_samples"] += step - 1
+            slot += step
+            last_c, last_t = c, t
+            tk_out.append(t)
+            slots.append(slot)
+        st.slot, st.last_counter, st.last_clock_t = slot, last_c, last_t
+        if not tk_out:
+            return None
+        return np.array(tk_out), np.array(slots, np.int64)
+
     def _emit(self, final: bool) -> tuple[list[SampleColumns], Counter]:
         rej: Counter = Counter()
         out: list[SampleColumns] = []
@@ -463,37 +541,17 @@ class MachineDecoder:
                 continue
             P = st.rates.sample_period_s
             horizon = math.inf if final else st.t_max - self.reorder_s
-            ct = np.sort(_cat(st.msg_t[st.clock]))
-            ready = ct + 0.5 * P <= horizon
-            if not ready.any():
+            got = (self._time_slots(st, P, horizon, rej) if self.counter is None
+                   else self._counter_slots(st, P, horizon, rej))
+            if got is None:
                 continue
-            tk = ct[ready]
-            st.msg_t[st.clock] = [ct[~ready]]
+            tk, slots = got
             for i in range(len(self.msgs)):
                 if i != st.clock:
                     t = _cat(st.msg_t[i])
-                    st.msg_t[i] = [t[t > tk[-1]]] if len(t) else []
-            # slots: each clock frame advances round(dt / P) >= 1 slots from the one before
-            prev = st.last_clock_t
-            d = np.diff(tk, prepend=tk[0] if prev is None else prev)
-            steps = np.rint(d / P).astype(np.int64)
-            if prev is None:
-                steps[0] = 0
-            rep = steps <= 0
-            if prev is None:
-                rep[0] = False
-            if rep[1:].any() if prev is None else rep.any():
-                rej["slot_repeat"] += int(rep.sum())
-                keep = ~rep
-                tk, steps = tk[keep], steps[keep]
-            if not len(tk):
-                continue
-            gaps = steps[steps > 1] - 1
-            if len(gaps):
-                rej["lost_samples"] += int(gaps.sum())
-            slots = st.slot + np.cumsum(np.maximum(steps, 0)) + (1 if prev is None else 0)
-            st.slot, st.last_clock_t = int(slots[-1]), float(tk[-1])
+                    st.msg_t[i] = [t[t > tk.max()]] if len(t) else []
             asof = tk + 0.5 * P
+            clock_cols = {c.column for c in self.msgs[st.clock].channels if c.mux is None}
             vals = np.full((len(tk), N_CH), np.nan)
             fault = np.zeros((len(tk), N_CH), bool)
             for col in range(N_CH):
@@ -503,16 +561,17 @@ class MachineDecoder:
                 v, f = _cat(st.v[col]), _cat(st.f[col], bool)
                 order = np.argsort(t, kind="stable")
                 t, v, f = t[order], v[order], f[order]
-                j = np.searchsorted(t, asof, side="right") - 1
+                own = col in clock_cols  # read from the clock frame itself, not the latest
+                j = np.searchsorted(t, tk if own else asof, side="right") - 1
                 has = j >= 0
                 jj = np.maximum(j, 0)
-                fresh = has & (asof - t[jj] <= st.max_age[col])
+                fresh = has & ((t[jj] == tk) if own else (asof - t[jj] <= st.max_age[col]))
                 vals[:, col] = np.where(fresh, v[jj], np.nan)
                 fault[:, col] = fresh & f[jj]
                 # keep the last reading at or before the last sample (it may still be held)
-                keep_from = max(int(j[-1]), 0)
+                keep_from = max(int(j.max()), 0)
                 st.t[col], st.v[col], st.f[col] = [t[keep_from:]], [v[keep_from:]], [f[keep_from:]]
-            st.emitted_to = float(asof[-1])
+            st.emitted_to = float(asof.max())
             out.append(SampleColumns(st.name, slots.astype(np.int64), tk, vals, fault, "seq"))
         return out, rej
 
