@@ -42,6 +42,10 @@ class EnvelopeConfig:
     eff_tol: float = 0.03  # fraction: 3 %-points below the map
     eff_hysteresis: float = 0.01
     eff_debounce_s: float = 5.0  # of loaded operation
+    # a run of the other verdict shorter than this (of loaded operation) pauses the debounce
+    # instead of restarting it: on a short duty cycle the pressure passes through the map's
+    # range on every transition, where a worn pump's deficit is smaller
+    eff_gap_s: float = 1.0
     loaded_min_pa: float = 100e5
     map_p_range_pa: tuple[float, float] = (100e5, 220e5)
     map_t_range_c: tuple[float, float] = (30.0, 70.0)
@@ -142,6 +146,7 @@ class EnvelopeMonitor:
         self.sensor = {name: Debounced(0.0, c.sensor_clear_s) for name in SENSORS}
         self.meter = Debounced(c.meter_debounce_s, c.meter_debounce_s)  # q_pump gain drift
         self.ambiguous = False
+        self._eff_other = 0.0  # loaded time of the verdict that keeps the present state
         self.stale_active = False
         self._t_last = math.nan
         self._t_smooth = math.nan
@@ -252,6 +257,12 @@ class EnvelopeMonitor:
             self.expected_eta_o = exp
             limit = exp - c.eff_tol + (c.eff_hysteresis if self.eff.active else 0.0)
             verdict = est.eta_o < limit
+            if verdict != self.eff.active:
+                self._eff_other = 0.0
+            else:
+                self._eff_other += dt
+                if self._eff_other < c.eff_gap_s:
+                    verdict = None  # a short run: pause, do not restart
         st = self.eff.update(t, verdict, dt)
         if st:
             exp = self.expected_eta_o

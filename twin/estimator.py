@@ -172,6 +172,10 @@ class EstimatorConfig:
     # turbine meter drifts a few tenths of a percent a year; 0.2 %/sqrt(h) is generous)
     flow_class: float = 0.01
     flow_gain_drift_per_sqrt_h: float = 0.002
+    # while the piston or a low-pressure phase measures the gain, it may follow the meter
+    # quickly (a drift is then flagged against the baseline, not absorbed silently): between
+    # two such phases a meter's disagreement goes to its gain, not to the pump
+    flow_gain_track_per_sqrt_s: float = 0.003
     sigma_delivery_rel: float = 0.004  # Eq. (6) model error (bore tolerance, valve leak), of Q_th
     relief_margin_pa: float = 5e5  # the relief counts as shut this far below cracking
     min_lift_speed_m_s: float = 0.02  # Eq. (6) only while the piston really moves
@@ -181,6 +185,7 @@ class EstimatorConfig:
     class_p_pa: float = 0.3e5
     class_tq_rel: float = 0.005
     class_delivery_rel: float = 0.003
+    class_eta_v: float = 0.001  # the leakage law and the thermometer (C_p(T) through Eq. 7)
     class_ln_ct: float = 0.1
     unknown_sigma: float = 0.03  # eta sigma above this: reported unknown (NaN / null)
     gate: float = 25.0  # NIS threshold (5 sigma)
@@ -240,6 +245,7 @@ class Estimate:
     # the meter's class, eta_v is ambiguous with the gain
     flow_separation: str = "none"
     delivery_informative: bool = False  # Eq. (6) was applied this block
+    t_separated_s: float = -math.inf  # last block the piston or a low-pressure reading pinned C_p
 
 
 class Estimator:
@@ -318,8 +324,13 @@ class Estimator:
         self.P = F @ self.P @ F.T + q
 
     def _update(self, name: str, y: float, H: np.ndarray, R: float, informs: tuple[int, ...],
-                gate: float | None = None) -> bool:
-        """Scalar update with innovation ``y`` (z - h(x)); returns True if applied."""
+                gate: float | None = None, consider: tuple[int, ...] = ()) -> bool:
+        """Scalar update with innovation ``y`` (z - h(x)); returns True if applied.
+
+        ``consider`` states (Schmidt-Kalman) are not changed by this measurement, but their
+        uncertainty still widens what it says about the others: a meter whose gain nothing else
+        pins may not learn its own gain, yet the pump leakage it implies is only as sure as the
+        gain's class."""
         if not (math.isfinite(y) and math.isfinite(R)):
             return False
         PHt = self.P @ H
@@ -337,6 +348,18 @@ class Estimator:
             PHt = self.P @ H
             S = float(H @ PHt) + R
         self._reject_run[name] = 0
+        if consider:
+            K = PHt / S
+            K[list(consider)] = 0.0
+            dx = K * y
+            big = max(abs(dx[ICT]), abs(dx[ICP]))
+            if big > self.cfg.max_log_step:
+                dx *= self.cfg.max_log_step / big
+            self.x += dx
+            A = np.eye(8) - K[:, None] * H[None, :]
+            self.P = A @ self.P @ A.T + R * (K[:, None] * K[None, :])
+            self.P = 0.5 * (self.P + self.P.T)
+            return True
         dx = PHt * (y / S)  # K y with the gain K = P H' / S
         # a linearised step in a log state beyond one e-fold overshoots: take it in stages
         big = max(abs(dx[ICT]), abs(dx[ICP]))
@@ -412,6 +435,8 @@ class Estimator:
         dt = min(dt, 5.0)
         self.t_last = b.t_mid_s
         self._predict(dt)
+        if self.separation(b.t_s) != "none":
+            self.P[IG, IG] += c.flow_gain_track_per_sqrt_s**2 * dt
 
         # inputs, held over dropouts
         for name in ("t_oil_c", "n_shaft_rad_per_s", "p_pump_pa", "valve_cmd"):
@@ -479,9 +504,21 @@ class Estimator:
             R = ((c.sigma_q_rel * abs(z)) ** 2 / cnt[CH["q_pump_m3_per_s"]]
                  + (self.x[IG] * cp * c.sigma_p_pa) ** 2 / cnt[CH["p_pump_pa"]]
                  + (self.x[IG] * self.d_per_rad * c.sigma_n_rad_s) ** 2)
-            # a disagreeing meter re-opens only its gain while something else pins C_p
-            pinned = (b.t_s - max(self._t_piston, self._t_low_p) < c.separation_memory_s)
-            if not self._update("q_pump", z - h, H, R, (IG,) if pinned else (ICP, IG)):
+            # a persistent disagreement re-opens what the other evidence does not pin: the gain
+            # at low pressure or while the piston pins C_p; C_p while only a recent
+            # low-pressure reading pins the gain; both when nothing does
+            mem = c.separation_memory_s
+            if p_s < c.low_p_pa or b.t_s - self._t_piston < mem:
+                opens: tuple[int, ...] = (IG,)
+            elif b.t_s - self._t_low_p < mem:
+                opens = (ICP,)
+            else:
+                opens = (ICP, IG)
+            # nothing separates gain and leakage: the meter may not learn its own gain (only
+            # its class says it), so the leakage it implies carries the gain's uncertainty
+            alone = self.separation(b.t_s) == "none" and not p_s < c.low_p_pa
+            if not self._update("q_pump", z - h, H, R, opens,
+                                consider=(IG,) if alone else ()):
                 rejected.append("q_pump")
             elif p_s < c.low_p_pa:
                 self._t_low_p = b.t_s
@@ -530,7 +567,10 @@ class Estimator:
                  + (vol / fl.bulk_modulus_pa * s_dpdt) ** 2
                  + (self.p.pump.line_volume_m3 / fl.bulk_modulus_pa * s_dps) ** 2
                  + (cp * c.sigma_p_pa) ** 2 / cnt[CH["p_pump_pa"]])
-            delivered = self._update("delivery", 0.0 - h, H, R, (ICP,))
+            # C_t p_A is a tenth of a percent of the delivery: the holds measure C_t, not this
+            # a persistent disagreement re-opens the meter's gain too: the pump changed, and
+            # the meter must not be what decides by how much
+            delivered = self._update("delivery", 0.0 - h, H, R, (ICP, IG), consider=(ICT,))
             if delivered:
                 self._t_piston = b.t_s
             else:
@@ -563,7 +603,7 @@ class Estimator:
             eta_v = min(max(1.0 - leak_frac, 1e-6), 1.0)
             # the filter's sigma plus the class of what measured it (piston: bore and speed)
             floor = c.class_delivery_rel if sep in ("piston", "piston+low_pressure") else 0.0
-            s_ev = math.hypot(abs(leak_frac) * math.sqrt(d[ICP]), floor)
+            s_ev = math.sqrt((leak_frac * math.sqrt(d[ICP])) ** 2 + floor**2 + c.class_eta_v**2)
         else:
             eta_v, s_ev = math.nan, math.nan
         em = x[IEM]
@@ -590,7 +630,8 @@ class Estimator:
             loaded=bool(math.isfinite(p_s) and p_s > 100e5), informative_hold=informative,
             rejected=rejected, flow_gain_sigma=math.sqrt(d[IG]),
             leak_coeff_40c_sigma=ct40 * s_lnct, flow_separation=sep,
-            delivery_informative=delivered)
+            delivery_informative=delivered,
+            t_separated_s=max(self._t_piston, self._t_low_p))
 
 
 @dataclass

@@ -20,6 +20,7 @@ from hydrotwin.twin import physics as ph
 from hydrotwin.twin.params import Params
 from hydrotwin.twin.plant.sensors import SensorSpec, default_specs
 from hydrotwin.twin.actuator import Twin, TwinConfig
+from hydrotwin.twin.estimator import SEPARATIONS
 
 from hydrotwin.adapters.can.codec import PACKERS
 from hydrotwin.adapters.rig.runner import DRIVE_EVERY, WRONG_DLC, Bench
@@ -29,7 +30,8 @@ from hydrotwin.adapters.runtime.decode import can_array_columns
 TRUTH_KEYS = ("eta_v", "eta_m", "payload_kg", "leak_coeff_40c_m3_per_s_pa", "leak_coeff_m3_per_s_pa",
               "t_oil_c", "p_pump_pa", "x_m", "phase_code", "valve_cmd")
 EST_KEYS = ("eta_v", "eta_m", "eta_o", "payload_kg", "leak_coeff_40c", "leak_coeff", "x_m",
-            "t_oil_c", "p_pump_pa", "loaded")
+            "t_oil_c", "p_pump_pa", "loaded", "eta_v_sigma", "eta_m_sigma", "eta_o_sigma",
+            "payload_sigma_kg", "leak_log_sigma", "flow_gain", "flow_gain_sigma", "separation")
 
 
 @dataclass
@@ -177,7 +179,8 @@ def run_graded(scenario, seed: int = 1, specs: dict[str, SensorSpec] | None = No
                 if o.estimate is not None:
                     e = o.estimate
                     t_rows.append(e.t_s)
-                    est_rows.append(tuple(float(getattr(e, k)) for k in EST_KEYS))
+                    est_rows.append(tuple(float(getattr(e, k)) for k in EST_KEYS[:-1])
+                                    + (float(SEPARATIONS.index(e.flow_separation)),))
     for o in twin.flush():
         events += o.events
     if isinstance(bench.plant, _RecordingPlant):
@@ -233,3 +236,61 @@ def leak_ratio_truth(g: Graded) -> np.ndarray:
     """True C_t at 40 C over its healthy (first) value."""
     tr = g.truth["leak_coeff_40c_m3_per_s_pa"]
     return tr / tr[0]
+
+
+# ------------------------------------------------------------------ honest uncertainty, family
+
+COVERAGE_KEYS = ("eta_v", "eta_m", "eta_o", "payload", "leak_40c")
+
+
+def coverage(g: Graded, after_s: float = 30.0, after_change_s: float = 5.0) -> dict[str, float]:
+    """Fraction of the blocks after the baseline (``after_s`` from the first) where the truth
+    lies within +-2 sigma of the estimate, for eta_v, eta_m, eta_o, payload and C_t at 40 C (in
+    log space: C_t's sigma is relative). Unknown estimates (NaN) count as not covered; payload
+    leaves out ``after_change_s`` after each true change (as ``payload_error``)."""
+    ok = g.t > g.t[0] + after_s
+    tv, tm = g.truth["eta_v"], g.truth["eta_m"]
+    tr = g.truth["payload_kg"]
+    pay_ok = ok.copy()
+    for tc in g.t[np.flatnonzero(np.diff(tr) != 0) + 1]:
+        pay_ok &= ~((g.t >= tc) & (g.t < tc + after_change_s))
+    e = g.est
+    with np.errstate(invalid="ignore", divide="ignore"):
+        hits = {
+            "eta_v": np.abs(e["eta_v"] - tv) <= 2 * e["eta_v_sigma"],
+            "eta_m": np.abs(e["eta_m"] - tm) <= 2 * e["eta_m_sigma"],
+            "eta_o": np.abs(e["eta_o"] - tv * tm) <= 2 * e["eta_o_sigma"],
+            "payload": np.abs(e["payload_kg"] - tr) <= 2 * e["payload_sigma_kg"],
+            "leak_40c": np.abs(np.log(e["leak_coeff_40c"] / g.truth["leak_coeff_40c_m3_per_s_pa"]))
+            <= 2 * e["leak_log_sigma"],
+        }
+    out = {}
+    for k, h in hits.items():
+        sel = pay_ok if k == "payload" else ok
+        out[k] = float(np.mean(h[sel])) if sel.any() else math.nan
+    return out
+
+
+def run_member(member, seed: int | None = None, config: TwinConfig | None = None) -> Graded:
+    """One plant of ``hydrotwin.twin.plant.family`` through bench, frames and twin (the twin
+    is told the plant's parameters, as a user configures their machine; its config is the
+    default one for every plant)."""
+    return run_graded(member.scenario, seed=member.seed if seed is None else seed,
+                      specs=member.specs, duration_s=member.duration_s, config=config)
+
+
+def healthy_errors(g: Graded, settle_s: float = 30.0) -> dict[str, float]:
+    """Worst |estimate - truth| of eta_v and eta_m over loaded blocks after ``settle_s``,
+    taken on a 10 s running median (single blocks carry noise the table is not about)."""
+    m = loaded_mask(g, settle_s)
+    out = {}
+    for k in ("eta_v", "eta_m"):
+        err = np.abs(g.est[k][m] - g.truth[k][m])
+        n = 500  # 10 s of 20 ms blocks
+        if len(err) == 0:
+            out[k] = math.nan
+            continue
+        if len(err) > n:
+            err = np.array([np.median(err[i:i + n]) for i in range(0, len(err) - n + 1, n // 5)])
+        out[k] = float(np.nanmax(err)) if np.isfinite(err).any() else math.nan
+    return out
