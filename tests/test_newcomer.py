@@ -216,10 +216,10 @@ def test_serve_says_what_it_listens_on_sees_and_wrote(tmp_path, capsys):
     th = threading.Thread(target=feed, daemon=True)
     th.start()
     capsys.readouterr()
-    ev = tmp_path / "e.jsonl"
+    ev, summ = tmp_path / "e.jsonl", tmp_path / "s.json"
     rc = main(["serve", "--from", f"can:virtual:{chan}", "--to", "zenoh:hydraulics/**",
                "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--events", str(ev),
-               "--duration", "3"])
+               "--summary", str(summ), "--duration", "3"])
     th.join(5)
     out = capsys.readouterr()
     assert rc == 0, out.err
@@ -230,7 +230,16 @@ def test_serve_says_what_it_listens_on_sees_and_wrote(tmp_path, capsys):
     assert err.index("waiting for telemetry") < err.index("first telemetry from node3 (can)")
     assert "first telemetry from node3 (can); its state on hydraulics/bench/node3/twin/state" in err
     assert err.count("first telemetry from") == 1
-    assert f"wrote: events {ev}" in out.out and ev.exists()
+    assert f"wrote: events {ev}; summary {summ}" in out.out and ev.exists()
+    # the input fell silent after 1 s of data: stale is raised live, printed, and counted
+    import json
+
+    stale = [e for e in map(json.loads, ev.read_text().splitlines())
+             if e["kind"] == "stale" and e["state"] == "raised"]
+    assert len(stale) == 1 and stale[0]["severity"] == "warning"
+    a = json.loads(summ.read_text())["actuators"]["node3"]
+    assert a["warnings"].get("stale") == 1 and "stale" not in a["alarms"]
+    assert "node3: WARNING stale raised at +" in err
 
 
 def test_serve_quiet_says_nothing(tmp_path):

@@ -82,6 +82,9 @@ class Pipeline:
         do not count in the run's data span."""
         outs = self.twin.tick(now_s)
         if outs:
+            for o in outs:
+                if o.events:
+                    self.tally.add(o.events)  # a stale warning counts like any other raise
             for s in self.sinks:
                 s.handle(outs)
         return outs
