@@ -64,13 +64,17 @@ class ReplaySource:
 
         self.span_s = log_span_s(self.path)
         dec = CanArrayDecoder(self.nodes)
-        for arrays in iter_log_arrays(self.path, self.damage):
+        yield from self._decoded(iter_log_arrays(self.path, self.damage), dec.feed, dec.finish)
+
+    def _decoded(self, frame_arrays, feed, finish):
+        """(t, columns) of frame arrays decoded by ``feed`` (and what ``finish`` still holds)."""
+        for arrays in frame_arrays:
             self.frames += len(arrays[0])
-            cols, rejects = dec.feed(*arrays)
+            cols, rejects = feed(*arrays)
             self.rejects.update(rejects)
             for c in interleave(cols, self.chunk):
                 yield float(c.t_s[0]), c
-        cols, rejects = dec.finish()
+        cols, rejects = finish()
         self.rejects.update(rejects)
         for c in interleave(cols, self.chunk):
             yield float(c.t_s[0]), c
@@ -88,16 +92,7 @@ class ReplaySource:
             blocks = iter_log_arrays(self.path, self.damage)
         else:
             blocks = (frame_arrays(b) for b in _batches(self._can_records(), 20000))
-        for arrays in blocks:
-            self.frames += len(arrays[0])
-            cols, rejects = dec.feed_arrays(*arrays)
-            self.rejects.update(rejects)
-            for c in interleave(cols, self.chunk):
-                yield float(c.t_s[0]), c
-        cols, rejects = dec.finish()
-        self.rejects.update(rejects)
-        for c in interleave(cols, self.chunk):
-            yield float(c.t_s[0]), c
+        yield from self._decoded(blocks, dec.feed_arrays, dec.finish)
 
     def _can_records(self):
         from hydrotwin.adapters.can.recordings import open_reader
