@@ -3,7 +3,8 @@
 Each mapped message is sent at its DBC cycle time (``GenMsgCycleTime``, default 10 ms) from the
 bench's 1 ms samples, encoded by cantools (raw values, so a NaN or flagged reading is the J1939
 error indicator 0xFE.. where the field has room, and a signal the map does not use is "not
-available" 0xFF..). No counters. Optional timestamp jitter and other ECUs' traffic (engine
+available" 0xFF..). No counters. The scenario's frame faults hit a message by what it carries
+(lost: not sent; wrong length: its first 6 bytes). Optional timestamp jitter and other ECUs' traffic (engine
 EEC1 at 100 Hz, CCVS at 10 Hz, random payloads) make it look like a real bus.
 """
 
@@ -61,7 +62,9 @@ class MachineEncoder:
                     rest[sig.name] = 0
                 else:
                     rest[sig.name] = ((1 << sig.length) - 1) if machine.j1939 and not sig.is_signed else 0
-            self.msgs.append((msg, fid, period_ms, cols, rest))
+            # the bench's frame faults hit a message by what it carries (pressure, motion, drive)
+            groups = [0 if s.column < 3 else 1 if s.column < 6 else 2 for s, _ in cols]
+            self.msgs.append((msg, fid, period_ms, cols, rest, min(groups)))
         self.frames = 0
         self.lost = 0
         self.wrong_length = 0
@@ -82,14 +85,20 @@ class MachineEncoder:
         seq = chunk.seq.tolist()
         for i, sq in enumerate(seq):
             t = self.start_time + float(chunk.t_s[i])
-            for msg, fid, period, cols, rest in self.msgs:
+            for msg, fid, period, cols, rest, group in self.msgs:
                 if sq % period:
+                    continue
+                if chunk.lost[i, group]:
+                    self.lost += 1
                     continue
                 raw = dict(rest)
                 for s, sig in cols:
                     raw[sig.name] = self._raw(s, sig, float(chunk.values[i, s.column]),
                                               bool(chunk.faulty[i, s.column]))
                 data = msg.encode(raw, scaling=False, strict=False, padding=True)
+                if chunk.bad_length[i, group]:
+                    data = data[:6]  # the bench's wrong-length fault (as the contract's WRONG_DLC)
+                    self.wrong_length += 1
                 tj = t + (self._rng.uniform(-self.jitter_s, self.jitter_s) if self.jitter_s else 0.0)
                 out.append((tj, i, can.Message(timestamp=tj, arbitration_id=fid, data=data,
                                                is_extended_id=bool(msg.is_extended_frame),
