@@ -6,21 +6,16 @@ from pathlib import Path
 
 from hydrotwin.twin.params import Params
 
-from hydrotwin.adapters.errors import UserError
+from hydrotwin.adapters.errors import UserError, open_input
 
 
 def read_text(path: str | Path, what: str = "file") -> str:
     p = Path(path)
-    try:
-        return p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"{p}: {what} not found") from None
-    except IsADirectoryError:
-        raise UserError(f"{p}: is a directory, expected a {what}") from None
-    except UnicodeDecodeError as exc:
-        raise UserError(f"{p}: not UTF-8 text at byte {exc.start}") from None
-    except OSError as exc:
-        raise UserError(f"{p}: cannot read: {exc.strerror}") from None
+    with open_input(p, what, "r", encoding="utf-8") as f:
+        try:
+            return f.read()
+        except UnicodeDecodeError as exc:
+            raise UserError(f"{p}: not UTF-8 text at byte {exc.start}") from None
 
 
 def load_params(path: str | Path | None) -> Params:

@@ -278,6 +278,13 @@ def write_result(name: str, doc: dict, quick: bool) -> Path:
     return p
 
 
+def publish(name: str, title: str, doc: dict, quick: bool) -> dict:
+    """Write ``doc`` as the result ``name`` and print its figures under ``title``; returns it."""
+    write_result(name, doc, quick)
+    print_table(title, doc["figures"])
+    return doc
+
+
 def print_table(title: str, figures: list[dict], out=sys.stdout) -> None:
     print(f"\n{title}", file=out)
     head = f"{'figure':<44} {'target':<22} {'measured':>12} {'reference':>12} {'ratio':>8} {'pass':>5}  load"

@@ -87,9 +87,7 @@ def main(argv=None) -> dict:
            "exponents": {"length_wall": k_len, "length_cpu": k_len_cpu, "nodes_wall": k_nodes,
                          "nodes_cpu": k_nodes_cpu},
            "figures": figs}
-    C.write_result("cost_growth", doc, quick)
-    C.print_table("Cost growth (replay, medians)", figs)
-    return doc
+    return C.publish("cost_growth", "Cost growth (replay, medians)", doc, quick)
 
 
 if __name__ == "__main__":

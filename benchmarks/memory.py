@@ -51,9 +51,7 @@ def main(argv=None) -> dict:
            "live": {"cmd": live["serve_cmd"], "bench_cmd": live["bench_cmd"], **lg,
                     "dropped": live["dropped"], "rss_series": live["rss_series"]},
            "figures": figs}
-    C.write_result("memory", doc, quick)
-    C.print_table("Memory (RSS of the twin process)", figs)
-    return doc
+    return C.publish("memory", "Memory (RSS of the twin process)", doc, quick)
 
 
 if __name__ == "__main__":

@@ -133,9 +133,8 @@ def main(argv=None) -> dict:
         "loadavg_per_run": loads,
         "figures": figs,
     }
-    C.write_result("replay_throughput", doc, quick)
-    C.print_table(f"Replay throughput ({dur:g} s recording, {frames} frames, median of {runs})", figs)
-    return doc
+    return C.publish("replay_throughput",
+                     f"Replay throughput ({dur:g} s recording, {frames} frames, median of {runs})", doc, quick)
 
 
 if __name__ == "__main__":

@@ -165,9 +165,8 @@ def main(argv=None) -> dict:
            "one_actuator": {"log": str(one_log), **t1}, "ten_actuators": {"log": str(ten_log), **t2},
            "replay_cmd": " ".join(replay_cmd(one_log, Path("OUT"))),
            "read_cmd": " ".join(read_cmd(one_log)), "zenoh_decode": zd, "figures": figs}
-    C.write_result("speed_targets", doc, quick)
-    C.print_table("Issue 15 speed targets (replay against python-can's LogReader read)", figs)
-    return doc
+    return C.publish("speed_targets",
+                     "Issue 15 speed targets (replay against python-can's LogReader read)", doc, quick)
 
 
 if __name__ == "__main__":

@@ -38,7 +38,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from hydrotwin.adapters import recording_base
-from hydrotwin.adapters.errors import UserError
+from hydrotwin.adapters.errors import UserError, open_input
 from hydrotwin.adapters.recording_base import Damage, ZenohRecord
 
 FORMAT = "hydrotwin-zenoh-jsonl"
@@ -288,14 +288,7 @@ class JsonlRecordingReader:
 
     def _lines(self) -> Iterator[tuple[int, bytes, bool]]:
         """(line number, line without newline, complete?)"""
-        try:
-            f = open(self.path, "rb")
-        except FileNotFoundError:
-            raise UserError(f"{self.path}: recording not found") from None
-        except IsADirectoryError:
-            raise UserError(f"{self.path}: is a directory, expected a recording") from None
-        except OSError as exc:
-            raise UserError(f"{self.path}: cannot read: {exc.strerror}") from None
+        f = open_input(self.path, "recording")
         with f:
             buf = bytearray()
             n = 0
