@@ -43,3 +43,32 @@ def test_no_command_or_an_unknown_one_gets_the_whole_usage():
                              text=True, timeout=120)
         assert out.returncode == 2 and "COMMAND" in out.stderr
         assert "invalid choice" in out.stderr or "required" in out.stderr
+
+
+def test_every_option_of_every_command_has_help():
+    """A newcomer reads --help: no option is listed without a word on what it does."""
+    import argparse
+
+    from hydrotwin.adapters.cli.main import build_parser
+
+    bare = []
+
+    def walk(parser, name):
+        for a in parser._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for sub_name, sub in a.choices.items():
+                    walk(sub, f"{name} {sub_name}")
+            elif a.option_strings and a.help is None:
+                bare.append(f"{name} {a.option_strings[-1]}")
+
+    for name in COMMANDS:
+        walk(build_parser(name), "hydrotwin")
+    assert bare == [], bare
+
+
+def test_version_is_answered_without_loading_the_commands():
+    rc_out = subprocess.run([sys.executable, "-c", "import sys\nfrom hydrotwin.adapters.cli.main import main\n"
+                             "rc = main(['--version'])\nprint(rc, 'hydrotwin.adapters.cli.commands.serve_cmd' in sys.modules)"],
+                            capture_output=True, text=True, timeout=120)
+    lines = rc_out.stdout.split("\n")
+    assert lines[0].startswith("hydrotwin ") and lines[1] == "0 False", rc_out.stdout + rc_out.stderr

@@ -294,7 +294,9 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("Zenoh session (default: peer, loopback only, no scouting)")
     g.add_argument("--zenoh-config", metavar="FILE",
                    help="Zenoh JSON5 config file (warns if it scouts or listens beyond loopback)")
-    g.add_argument("--zenoh-mode", choices=MODES, default="peer")
+    g.add_argument("--zenoh-mode", choices=MODES, default="peer",
+                   help="peer (default: meets peers it connects to or that connect to it), client "
+                        "(through a router it connects to) or router")
     g.add_argument("--zenoh-listen", metavar="ENDPOINT", action="append", default=[],
                    help="listen endpoint, repeatable (default tcp/127.0.0.1:0)")
     g.add_argument("--zenoh-connect", metavar="ENDPOINT", action="append", default=[],

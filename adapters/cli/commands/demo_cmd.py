@@ -25,7 +25,7 @@ def add_arguments(p) -> None:
     p.add_argument("--scenario", default="seal-failure", help="scenario name or TOML file (default seal-failure)")
     p.add_argument("--out", default="hydrotwin-demo", metavar="DIR", help="output folder (default ./hydrotwin-demo)")
     p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int, default=1, help="seed of the bench's sensor noise and faults (default 1)")
     p.add_argument("--speed", type=float, metavar="X", help="times real time (default: as fast as possible)")
     p.add_argument("--config", metavar="FILE", help="TOML config for the plant and the twin")
     add_overwrite_argument(p)
