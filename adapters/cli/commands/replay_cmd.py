@@ -13,7 +13,8 @@ from hydrotwin.adapters.errors import DamagedInput, UserError
 from hydrotwin.adapters.recording_base import damage_summary
 from hydrotwin.adapters.cli.twin_options import add_twin_arguments
 
-HELP = "Run a recording (.log, .asc, .blf, .mf4, .jsonl) through the twin."
+HELP = ("Run a recording (.log, .asc, .blf, .mf4, .jsonl) through the twin; many recordings "
+        "(files, directories, globs) in parallel on Dask with one summary table.")
 
 
 def add_arguments(p) -> None:
