@@ -358,3 +358,35 @@ def test_bad_counter_is_one_line(tmp_path):
                                      'x_mm = "EHYD1.Pos"\n')
     with pytest.raises(UserError, match=r"c\.toml: can\.counter: EHYD1\.PumpP is not a plain unsigned"):
         load_machine(tmp_path / "c.toml")
+
+
+def test_non_j1939_machine_ids_match_exactly(tmp_path):
+    """Without j1939 the ids match exactly (11-bit and 29-bit alike) and the machine is node1;
+    the same PGN from another priority or source address is other traffic."""
+    (tmp_path / "s.dbc").write_text('''VERSION ""
+NS_ :
+BS_:
+BU_: ECU
+BO_ 291 PRESS: 8 ECU
+ SG_ Pump : 0|16@1+ (0.01,0) [0|600] "bar" Vector__XXX
+ SG_ Cap : 16|16@1+ (0.01,0) [0|600] "bar" Vector__XXX
+BO_ 2365526049 MOTION: 8 ECU
+ SG_ Pos : 0|16@1+ (0.01,0) [0|600] "mm" Vector__XXX
+''')
+    (tmp_path / "s.toml").write_text('[can]\ndbc = "s.dbc"\n[can.signals]\np_pump_bar = "PRESS.Pump"\n'
+                                     'p_cyl_bar = "PRESS.Cap"\nx_mm = "MOTION.Pos"\n[can.actuators]\n"1" = "rig/arm"\n')
+    m = load_machine(tmp_path / "s.toml")
+    p, mo = m.db.get_message_by_name("PRESS"), m.db.get_message_by_name("MOTION")
+    msgs = []
+    for k in range(300):
+        t = k * 0.01
+        msgs.append(can.Message(timestamp=t, arbitration_id=0x123, is_extended_id=False,
+                                data=p.encode({"Pump": 100, "Cap": 50})))
+        msgs.append(can.Message(timestamp=t + 1e-4, arbitration_id=0x0CFF1021, is_extended_id=True,
+                                data=mo.encode({"Pos": 10 + 0.01 * k})))
+        msgs.append(can.Message(timestamp=t + 2e-4, arbitration_id=0x18FF1022, is_extended_id=True,
+                                data=mo.encode({"Pos": 99})))
+    cols, dec, rates = decode_all(m, msgs)
+    assert set(cols) == {"rig/arm"} and len(cols["rig/arm"][0]) == 300
+    assert dec.other_ids == {"0x18FF1022": 300}
+    assert cols["rig/arm"][2][5, COL["x_m"]] == pytest.approx((10 + 0.05) * 1e-3)
