@@ -199,3 +199,14 @@ def test_diff_refuses_a_file_that_is_not_a_table(archive_dir, tmp_path):
     bad.write_text(json.dumps({"frames": 1}))
     rc, _, err = cli("replay", archive_dir / "nominal.log.gz", "--diff", bad, "--out", tmp_path / "o")
     assert rc == 2 and "not an archive summary" in err
+
+
+def test_an_unreachable_scheduler_is_one_line(archive_dir, tmp_path):
+    import socket
+
+    with socket.socket() as s:  # a loopback port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    rc, _, err = cli("replay", archive_dir / "nominal.log.gz", "--dask", f"tcp://127.0.0.1:{port}",
+                     "--out", tmp_path / "out")
+    assert rc == 2 and "cannot reach the scheduler" in err and len(err.splitlines()) == 1, err
