@@ -143,7 +143,7 @@ def twin_feed(twin, samples, chunk: int = 20) -> int:
 
 
 def as_arrays(msgs):
-    from hydrotwin.adapters.can.block_decoder import flags_of
+    from hydrotwin.adapters.can.frame_batch import flags_of
 
     return flags_of(msgs)
 

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hydrotwin.adapters.can.assembler import REASONS, SampleAssembler
-from hydrotwin.adapters.can.block_decoder import decode_block, flags_of
+from hydrotwin.adapters.can.frame_batch import decode_frame_batch, flags_of
 from hydrotwin.adapters.can.codec import (TwinState, decode_physical, decode_twin_state, encode, encode_drive,
                                 encode_twin_state)
 from hydrotwin.adapters.can.layout import DBC_PATH, LAYOUT, MESSAGES
@@ -216,10 +216,10 @@ def _random_stream(rng: random.Random, n: int) -> list[can.Message]:
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_block_decoder_equals_streaming(seed):
+def test_frame_batch_decoder_equals_streaming(seed):
     msgs = _random_stream(random.Random(seed), 3000)
     out, rej = _run(msgs)
-    blk = decode_block(*flags_of(msgs)[:4], node=1, flags=flags_of(msgs)[4])
+    blk = decode_frame_batch(*flags_of(msgs)[:4], node=1, flags=flags_of(msgs)[4])
     assert blk.rejects == +rej
     got = blk.to_samples()
     assert len(got) == len(out)

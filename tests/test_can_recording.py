@@ -215,7 +215,7 @@ def test_log_arrays_in_small_blocks_equal_the_whole(tmp_path):
         f.write(b"garbage\n(9.0) can0 181#0102030405060708\n(9.1) can0 181#01")
     whole, damage = read_log_arrays(p)
     small: list = []
-    parts = list(iter_log_arrays(p, small, block_bytes=1000))
+    parts = list(iter_log_arrays(p, small, chunk_bytes=1000))
     assert len(parts) > 20
     joined = [np.concatenate([q[i] for q in parts]) for i in range(5)]
     assert all(np.array_equal(a, b) for a, b in zip(whole, joined))
@@ -229,7 +229,7 @@ def test_read_log_arrays_equals_reader_path(tmp_path):
     import numpy as np
 
     from hydrotwin.adapters.can.assembler import SampleAssembler
-    from hydrotwin.adapters.can.block_decoder import decode_block, flags_of
+    from hydrotwin.adapters.can.frame_batch import decode_frame_batch, flags_of
     from hydrotwin.adapters.can.recordings import read_log_arrays
     msgs = frames(500)
     p = tmp_path / "f.log.gz"
@@ -242,7 +242,7 @@ def test_read_log_arrays_equals_reader_path(tmp_path):
     ref = flags_of(list(reader))
     assert all(np.array_equal(a, b) for a, b in zip(arrays, ref))
     assert damage == reader.damage and len(damage) == 4
-    blk = decode_block(*arrays[:4], node=1, flags=arrays[4])
+    blk = decode_frame_batch(*arrays[:4], node=1, flags=arrays[4])
     asm = SampleAssembler(1)
     out = list(asm.feed_all(read_recording(p)[0]))
     assert len(blk) == len(out) == 500 and blk.rejects == +asm.rejects

@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 
 import frame_fuzz as ff
 from hydrotwin.adapters.can.assembler import REASONS, SampleAssembler
-from hydrotwin.adapters.can.block_decoder import decode_block
+from hydrotwin.adapters.can.frame_batch import decode_frame_batch
 from hydrotwin.adapters.runtime.decode import (CanArrayDecoder, CanDecoder, can_array_columns, columns_from_samples,
                              concat_by_actuator)
 from hydrotwin.adapters.zenoh.telemetry import REJECT_REASONS, TelemetryDecoder
@@ -245,7 +245,7 @@ def test_assembler_raw_frames(frames):
     out = list(a.feed_all(msgs))
     assert a.frames == len(msgs) and a.samples == len(out)
     ids, data, dlc, ts, flags = ff.as_arrays(msgs)
-    blk = decode_block(ids, data, dlc, ts, 1, flags)
+    blk = decode_frame_batch(ids, data, dlc, ts, 1, flags)
     assert blk.rejects == +a.rejects
     assert ff.same_samples(blk.to_samples(), out)
 

@@ -19,7 +19,7 @@ import pytest
 
 from hydrotwin.adapters.cli.main import main
 from hydrotwin.adapters.zenoh.session import SessionOptions, open_session, release
-from hydrotwin.adapters.zenoh.telemetry import ZenohTelemetrySink
+from hydrotwin.adapters.zenoh.telemetry import ZenohTelemetryPublisher
 from zenoh_util import free_port, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -91,7 +91,7 @@ def test_wait_matching_sees_a_real_subscriber_come_and_go():
     ep = f"tcp/127.0.0.1:{free_port()}"
     key = "hydraulics/nc/arm/telemetry"
     listener = open_session(SessionOptions(listen=(ep,)))
-    sink = ZenohTelemetrySink(SessionOptions(mode="client", connect=(ep,)))
+    sink = ZenohTelemetryPublisher(SessionOptions(mode="client", connect=(ep,)))
     try:
         t = time.monotonic()
         assert sink.wait_matching(key=key, timeout_s=0.3) is False

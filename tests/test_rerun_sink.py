@@ -21,7 +21,7 @@ os.environ["RERUN_ANALYTICS"] = "0"
 rr = pytest.importorskip("rerun")
 
 from hydrotwin.adapters.rerun import sink as rs  # noqa: E402
-from hydrotwin.adapters.rerun.sink import RerunSink, actuator_root, efficiency_mesh  # noqa: E402
+from hydrotwin.adapters.rerun.sink import RerunDashboard, actuator_root, efficiency_mesh  # noqa: E402
 from hydrotwin.twin import physics as ph  # noqa: E402
 from hydrotwin.twin.blocks import CH, N_CH, Block  # noqa: E402
 from hydrotwin.twin.envelope import FLAG_BITS, Event  # noqa: E402
@@ -128,7 +128,7 @@ def synthetic(tmp_path_factory):
     outs[99].flags = FLAG_BITS["leakage"]
     outs[124].events.append(ev_warn)
     outs[199].events.append(ev_clear)
-    sink = RerunSink(path=path, params=P, source="synthetic-test", flush_span_s=1.0)
+    sink = RerunDashboard(path=path, params=P, source="synthetic-test", flush_span_s=1.0)
     for o in outs:
         sink.push(o)
     sink.close()
@@ -295,8 +295,8 @@ def test_blueprint_and_ids(synthetic, tmp_path):
     bp_entities = {c.entity_path for c in reader.stream(store=reader.blueprints()[-1])}
     assert any("view" in e for e in bp_entities)
     # same input -> same recording id; different input -> different
-    a = RerunSink(path=tmp_path / "a.rrd", source="synthetic-test")
-    b = RerunSink(path=tmp_path / "b.rrd", source="other")
+    a = RerunDashboard(path=tmp_path / "a.rrd", source="synthetic-test")
+    b = RerunDashboard(path=tmp_path / "b.rrd", source="other")
     a.close()
     b.close()
     assert a.recording_id == sink.recording_id != b.recording_id
@@ -305,7 +305,7 @@ def test_blueprint_and_ids(synthetic, tmp_path):
 def test_full_rate_keeps_every_block(tmp_path):
     outs = [make_output(k) for k in range(60)]
     path = tmp_path / "full.rrd"
-    with RerunSink(path=path, full_rate=True) as sink:
+    with RerunDashboard(path=path, full_rate=True) as sink:
         sink.push_many(outs)
     t, y = scalars(read_rrd(path)[0], f"{ROOT}/signals/torque_nm/measured")
     np.testing.assert_allclose(t, [o.block.t_s for o in outs], atol=1e-9)
@@ -317,7 +317,7 @@ def test_same_input_same_data(tmp_path):
     dumps = []
     for i in range(2):
         p = tmp_path / f"d{i}.rrd"
-        with RerunSink(path=p, source="same") as s:
+        with RerunDashboard(path=p, source="same") as s:
             s.push_many(outs)
         temporal, static = read_rrd(p)
         dumps.append({e: {k: [str(x) for x in v] for k, v in d.items()} for e, d in temporal.items()})
@@ -326,7 +326,7 @@ def test_same_input_same_data(tmp_path):
 
 def test_close_is_idempotent_and_drops_late_pushes(tmp_path):
     path = tmp_path / "c.rrd"
-    s = RerunSink(path=path)
+    s = RerunDashboard(path=path)
     s.push(make_output(0))
     s.close()
     s.close()
@@ -337,7 +337,7 @@ def test_close_is_idempotent_and_drops_late_pushes(tmp_path):
 
 def test_close_from_sigterm_handler(tmp_path):
     path = tmp_path / "sig.rrd"
-    s = RerunSink(path=path, flush_span_s=1e9, flush_wall_s=1e9)
+    s = RerunDashboard(path=path, flush_span_s=1e9, flush_wall_s=1e9)
     old = signal.signal(signal.SIGTERM, lambda *_: s.close())
     try:
         for k in range(100):
@@ -360,7 +360,7 @@ def test_outputs_without_estimate_and_several_actuators(tmp_path):
         a = make_output(k, "crane/boom")
         a.estimate = None
         outs += [a, make_output(k, "node3")]
-    with RerunSink(path=path) as s:
+    with RerunDashboard(path=path) as s:
         s.push_many(outs)
     temporal, _ = read_rrd(path)
     assert "/actuators/crane/boom/signals/position_mm/measured" in temporal
@@ -389,7 +389,7 @@ def test_real_twin_outputs(tmp_path):
     outs = twin.feed_arrays(np.arange(n) % 256, t, v) + twin.flush()
     assert len(outs) >= 140
     path = tmp_path / "twin.rrd"
-    with RerunSink(path=path, params=P) as s:
+    with RerunDashboard(path=path, params=P) as s:
         s.push_many(outs)
     temporal, _ = read_rrd(path)
     keep = expected_slots([o.block.t_s for o in outs], 10.0)
@@ -432,7 +432,7 @@ def test_grpc_stream_to_loopback_server(tmp_path):
             assert line.split()[3].startswith("127.0.0.1:"), line
         outs = [make_output(k) for k in range(100)]
         outs[10].events.append(Event(0.22, NAME, "efficiency", "raised", "alarm", 0.7, 0.82, "eta_o low"))
-        with RerunSink(url=f"rerun+http://127.0.0.1:{port}/proxy", source="grpc-test") as s:
+        with RerunDashboard(url=f"rerun+http://127.0.0.1:{port}/proxy", source="grpc-test") as s:
             s.push_many(outs)
         temporal = {}
         for _ in range(100):  # the server writes as it receives
@@ -458,7 +458,7 @@ def test_grpc_stream_to_loopback_server(tmp_path):
 
 def test_close_does_not_hang_without_server():
     port = _free_port()  # nothing listens here
-    s = RerunSink(url=f"rerun+http://127.0.0.1:{port}/proxy", flush_timeout_s=1.0)
+    s = RerunDashboard(url=f"rerun+http://127.0.0.1:{port}/proxy", flush_timeout_s=1.0)
     s.push_many(make_output(k) for k in range(30))
     s.close()  # bounded by flush_timeout_s; must return
     assert s.closed
@@ -466,9 +466,9 @@ def test_close_does_not_hang_without_server():
 
 def test_needs_exactly_one_destination(tmp_path):
     with pytest.raises(ValueError):
-        RerunSink()
+        RerunDashboard()
     with pytest.raises(ValueError):
-        RerunSink(path=tmp_path / "x.rrd", url="rerun+http://127.0.0.1:1/proxy")
+        RerunDashboard(path=tmp_path / "x.rrd", url="rerun+http://127.0.0.1:1/proxy")
     assert SENSORS  # the channel order the synthetic blocks use
 
 
@@ -483,7 +483,7 @@ def test_flush_by_data_span_or_wall_time(tmp_path, span_s, wall_s, chunks):
     series, which bounds what Rerun's file sink keeps per chunk for its footer), or when
     flush_wall_s has passed (0: every output), or at close."""
     path = tmp_path / "f.rrd"
-    s = RerunSink(path=path, flush_span_s=span_s, flush_wall_s=wall_s, full_rate=True)
+    s = RerunDashboard(path=path, flush_span_s=span_s, flush_wall_s=wall_s, full_rate=True)
     for k in range(200):  # t = 0.02 .. 4.0 s
         s.push(make_output(k))
     s.close()
@@ -500,8 +500,8 @@ def test_file_rotates_into_segments_of_one_recording(tmp_path):
     whole = tmp_path / "whole.rrd"
     path = tmp_path / "run.rrd"
     kw = dict(params=P, source="rotation-test", flush_span_s=1.0, full_rate=True)
-    one = RerunSink(path=whole, rotate_chunks=None, **kw)
-    rot = RerunSink(path=path, rotate_chunks=100, **kw)
+    one = RerunDashboard(path=whole, rotate_chunks=None, **kw)
+    rot = RerunDashboard(path=path, rotate_chunks=100, **kw)
     for k in range(600):  # 12 s of data
         o = make_output(k)
         one.push(o)
@@ -543,7 +543,7 @@ def test_envelope_band_departures_and_alarm_markers(tmp_path):
     outs[100].events.append(Event(outs[100].block.t_s, NAME, "efficiency", "cleared", "alarm", 0.81,
                                   0.82, "back in the band"))
     path = tmp_path / "band.rrd"
-    with RerunSink(path=path, params=P, full_rate=True, eff_tol=0.03) as sink:
+    with RerunDashboard(path=path, params=P, full_rate=True, eff_tol=0.03) as sink:
         sink.push_many(outs)
     temporal, static = read_rrd(path)
     t, hi = scalars(temporal, f"{ROOT}/efficiency/band_upper")
@@ -572,7 +572,7 @@ def test_time_axis_is_seconds_since_start(tmp_path):
         outs.append(o)
     outs[60].events.append(Event(t0 + 1.5, NAME, "leakage", "raised", "alarm", 12.0, 10.0, "leak"))
     path = tmp_path / "epoch.rrd"
-    with RerunSink(path=path, params=P, full_rate=True) as sink:
+    with RerunDashboard(path=path, params=P, full_rate=True) as sink:
         sink.push_many(outs)
     assert sink.t_origin == t0
     temporal, _ = read_rrd(path)

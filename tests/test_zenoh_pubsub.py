@@ -10,7 +10,7 @@ import pytest
 
 from hydrotwin.adapters.zenoh.session import open_session
 from hydrotwin.adapters.zenoh.telemetry import (
-    FIELDS, TelemetryDecoder, ZenohTelemetrySink, ZenohTelemetrySource, publish_json,
+    FIELDS, TelemetryDecoder, ZenohTelemetryPublisher, ZenohTelemetrySource, publish_json,
 )
 from hydrotwin.twin.sample import Sample
 from zenoh_util import pair_options
@@ -43,7 +43,7 @@ def drain(src, n, timeout_s=10.0):
 
 def test_round_trip_two_sessions_one_process():
     listen, connect = pair_options()
-    with ZenohTelemetrySource(listen) as src, ZenohTelemetrySink(connect) as sink:
+    with ZenohTelemetrySource(listen) as src, ZenohTelemetryPublisher(connect) as sink:
         assert sink.wait_matching("m1/boom", 10)
         sent = [make_sample(i) for i in range(200)]
         for s in sent:
@@ -62,7 +62,7 @@ def test_round_trip_two_sessions_one_process():
 def test_batched_arrays_for_a_fleet():
     listen, connect = pair_options()
     fleet = [f"m{m}/a{a}" for m in range(3) for a in range(2)]
-    with ZenohTelemetrySource(listen) as src, ZenohTelemetrySink(connect) as sink:
+    with ZenohTelemetrySource(listen) as src, ZenohTelemetryPublisher(connect) as sink:
         assert all(sink.wait_matching(act, 10) for act in fleet)
         batch = [make_sample(i, act) for i in range(10) for act in fleet]
         sink.send_batch(batch)
@@ -84,7 +84,7 @@ def test_bad_payloads_over_the_wire_are_counted_not_fatal():
     key = "hydraulics/m1/boom/telemetry"
     bad = [b"{", b'{"seq":1,"t":NaN}', b"x" * (10 * 1024 * 1024), b'{"t":1}', b"\xff\xfe",
            b'{"seq":1,"t":1,"x_mm":1e999}']
-    with ZenohTelemetrySource(listen) as src, ZenohTelemetrySink(connect) as sink:
+    with ZenohTelemetrySource(listen) as src, ZenohTelemetryPublisher(connect) as sink:
         assert sink.wait_matching(key=key)
         for p in bad:
             sink.put_raw(key, p)
@@ -117,10 +117,10 @@ def test_publish_json_twin_state_and_alarm():
 PUBLISHER = textwrap.dedent("""
     import sys
     from hydrotwin.adapters.zenoh.session import SessionOptions
-    from hydrotwin.adapters.zenoh.telemetry import ZenohTelemetrySink
+    from hydrotwin.adapters.zenoh.telemetry import ZenohTelemetryPublisher
     from hydrotwin.twin.sample import Sample
     ep, n = sys.argv[1], int(sys.argv[2])
-    with ZenohTelemetrySink(SessionOptions(mode="client", connect=(ep,))) as sink:
+    with ZenohTelemetryPublisher(SessionOptions(mode="client", connect=(ep,))) as sink:
         if not sink.wait_matching("m9/arm", 20):
             sys.exit(4)
         for i in range(n):
@@ -159,7 +159,7 @@ def test_round_trip_between_two_processes():
 
 def test_source_iteration_ends_on_idle_and_duration():
     listen, connect = pair_options()
-    with ZenohTelemetrySource(listen, idle_s=0.3) as src, ZenohTelemetrySink(connect) as sink:
+    with ZenohTelemetrySource(listen, idle_s=0.3) as src, ZenohTelemetryPublisher(connect) as sink:
         assert sink.wait_matching("m1/boom")
         sink.send(make_sample(1))
         assert [r.key for r in src] == ["hydraulics/m1/boom/telemetry"]

@@ -1,6 +1,6 @@
 """Build Samples of one actuator node from its CAN frames (streaming, one frame at a time).
 
-Rules (``decode_block`` in ``can_block`` follows the same ones, vectorised):
+Rules (``decode_frame_batch`` in ``frame_batch`` follows the same ones, vectorised):
 
 - Frames are checked in this order; the first reason that applies is counted in ``rejects`` and
   the frame is dropped: ``error_frame``, ``remote_frame``, ``fd_frame``, ``extended_id``,

@@ -41,7 +41,7 @@ PROBE_S = 2.0          # data of an actuator read before its rates are settled
 REORDER_S = 0.005      # frames may arrive this much out of time order
 NICE_PERIODS_S = (1e-3, 2e-3, 2.5e-3, 4e-3, 5e-3, 1e-2, 2e-2, 2.5e-2, 5e-2, 0.1, 0.2, 0.5, 1.0)
 WIDTH = 64             # CAN FD: up to 64 data bytes
-FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR, FLAG_FD = 1, 2, 4, 8  # as in block_decoder
+FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR, FLAG_FD = 1, 2, 4, 8  # as in frame_batch
 
 
 def pgn_of(frame_id):

@@ -305,7 +305,7 @@ def parse_log_line(line: str) -> can.Message:
 class LogFileReader(_FileReader):
     """candump ``.log`` / ``.log.gz``, parsed line by line: a bad line is reported and skipped."""
 
-    def _blocks(self, chunk_bytes: int = _CHUNK) -> Iterator[tuple[int, bytes, bool]]:
+    def _text_chunks(self, chunk_bytes: int = _CHUNK) -> Iterator[tuple[int, bytes, bool]]:
         """(number of the first line, text of whole lines without the last newline, True) per
         chunk read, then (line number, incomplete last line, False) if the file ends inside a
         line — gzip decoded in chunks to locate damage."""
@@ -354,7 +354,7 @@ class LogFileReader(_FileReader):
 
     def _lines(self) -> Iterator[tuple[int, bytes, bool]]:
         """(line number, line bytes, complete?)."""
-        for first, text, complete in self._blocks():
+        for first, text, complete in self._text_chunks():
             if not complete:
                 yield first, text, False
                 continue
@@ -779,7 +779,7 @@ def _parse_fixed(arr, starts, L):
 
 def read_log_arrays(path: str | Path):
     """A candump ``.log``/``.log.gz`` (and its segments) straight into the arrays of
-    ``can_block.decode_block``: ``(ids, data[N,8], dlc, timestamps, flags), damage``."""
+    ``frame_batch.decode_frame_batch``: ``(ids, data[N,8], dlc, timestamps, flags), damage``."""
     import numpy as np
 
     damage: list[Damage] = []
@@ -791,21 +791,21 @@ def read_log_arrays(path: str | Path):
     return arrays, damage
 
 
-def iter_log_arrays(path: str | Path, damage: list[Damage], block_bytes: int = 4 << 20):
+def iter_log_arrays(path: str | Path, damage: list[Damage], chunk_bytes: int = 4 << 20):
     """Fast path for replay: a candump ``.log``/``.log.gz`` (and its segments) as frame arrays
-    ``(ids, data[N,8], dlc, timestamps, flags)`` of about ``block_bytes`` of text each, in file
+    ``(ids, data[N,8], dlc, timestamps, flags)`` of about ``chunk_bytes`` of text each, in file
     order; damage is appended to ``damage`` as it is found. Same lines accepted and same damage
     as :class:`LogFileReader`: lines of the common shape are parsed all at once with numpy, the
     rest line by line."""
     import numpy as np
 
-    from hydrotwin.adapters.can.block_decoder import FLAG_ERROR, FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE
+    from hydrotwin.adapters.can.frame_batch import FLAG_ERROR, FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE
     if can_format(path) not in ("log", "log.gz"):
         raise UserError(f"{path}: read_log_arrays reads .log / .log.gz only")
     for p in segment_paths(path):
         r = LogFileReader(p)
         r.damage = damage  # shared: damage is seen as soon as it is found
-        for first, text, complete in r._blocks(block_bytes):
+        for first, text, complete in r._text_chunks(chunk_bytes):
             if not complete:
                 r._damage(f"{p}:{first}", "truncated last line (no newline)")
                 continue

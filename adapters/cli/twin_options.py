@@ -12,7 +12,7 @@ from hydrotwin.adapters.can.layout import NODE_MAX, NODE_MIN
 from hydrotwin.adapters.cli.outputs import add_overwrite_argument, check_outputs, rrd_outputs
 from hydrotwin.adapters.config_files import load_config, read_text
 from hydrotwin.adapters.errors import UserError
-from hydrotwin.adapters.runtime.sinks import EventsFileSink, RerunOut
+from hydrotwin.adapters.runtime.sinks import EventsFileSink, RerunDashboardSink
 
 
 def add_twin_arguments(p) -> None:
@@ -85,7 +85,7 @@ def build_file_sinks(args, twin: Twin, source: str) -> list:
     if getattr(args, "events", None):
         sinks.append(EventsFileSink(args.events))
     if getattr(args, "rrd", None):
-        sinks.append(RerunOut(path=args.rrd, params=twin.params, source=source))
+        sinks.append(RerunDashboardSink(path=args.rrd, params=twin.params, source=source))
     if getattr(args, "viewer", None):
-        sinks.append(RerunOut(url=args.viewer, params=twin.params, source=source))
+        sinks.append(RerunDashboardSink(url=args.viewer, params=twin.params, source=source))
     return sinks

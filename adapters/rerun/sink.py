@@ -1,6 +1,6 @@
 """Rerun sink: the twin's ``Output`` stream as a condition-monitoring dashboard.
 
-``RerunSink(path="run.rrd")`` writes a recording file; ``RerunSink(url="rerun+http://127.0.0.1:9876/proxy")``
+``RerunDashboard(path="run.rrd")`` writes a recording file; ``RerunDashboard(url="rerun+http://127.0.0.1:9876/proxy")``
 streams to a running viewer or server over gRPC. It never starts a viewer or a server.
 
 Each actuator ``<name>`` lives under ``/actuators/<name>`` (``actuator_root``; a ``/`` in the name
@@ -287,7 +287,7 @@ class _Actuator:
     alarm_kinds: set = field(default_factory=set)
 
 
-class RerunSink:
+class RerunDashboard:
     """Logs ``Output`` objects to one Rerun recording (file or gRPC), with the dashboard blueprint.
 
     ``push(out)`` / ``push_many(outs)`` buffer; ``log_events(events)`` logs events that come without
@@ -305,7 +305,7 @@ class RerunSink:
                  actuators: Iterable[str] = (), flush_timeout_s: float = 5.0,
                  eff_tol: float | None = None) -> None:
         if (path is None) == (url is None):
-            raise ValueError("RerunSink needs exactly one of path= or url=")
+            raise ValueError("RerunDashboard needs exactly one of path= or url=")
         if min(series_hz, spatial_hz, bars_hz) <= 0:
             raise ValueError("series_hz, spatial_hz and bars_hz must be positive")
         self.path = None if path is None else os.fspath(path)
@@ -435,7 +435,7 @@ class RerunSink:
     def closed(self) -> bool:
         return self._closed
 
-    def __enter__(self) -> RerunSink:
+    def __enter__(self) -> RerunDashboard:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -7,7 +7,7 @@ One protocol, interchangeable implementations chosen by what the address carries
 - ``ZenohDecoder``: Zenoh records -> ``SampleColumns`` per actuator key, through the JSON
   ``TelemetryDecoder``.
 - ``CanArrayDecoder``: frame arrays (a candump ``.log`` read block by block) decoded per node
-  with the vectorised ``can_block.BlockDecoder`` (the replay fast path; same samples and
+  with the vectorised ``frame_batch.FrameBatchDecoder`` (the replay fast path; same samples and
   rejects as above).
 
 Each decoder keeps ``rejects`` (reason -> count) and ``frames`` (records taken in).
@@ -23,17 +23,17 @@ import numpy as np
 from hydrotwin.twin.sample import SENSORS, Sample, SampleColumns, columns_from_samples, fault_bits  # noqa: F401 (re-exported)
 
 from hydrotwin.adapters.can.assembler import SampleAssembler
-from hydrotwin.adapters.can.block_decoder import BlockDecoder, SampleBlock
+from hydrotwin.adapters.can.frame_batch import FrameBatchDecoder, BatchSamples
 from hydrotwin.adapters.can.layout import BASE_IDS, NODE_MAX, NODE_MIN
 
 N_CH = len(SENSORS)
-# frame-level reasons BlockDecoder counts for every node it is asked about: count them once
+# frame-level reasons FrameBatchDecoder counts for every node it is asked about: count them once
 _FRAME_LEVEL = ("error_frame", "remote_frame", "fd_frame", "extended_id", "unknown_id")
 _FRAME_FLAGS = (("is_error_frame", "error_frame"), ("is_remote_frame", "remote_frame"),
                 ("is_fd", "fd_frame"), ("is_extended_id", "extended_id"))
 
 
-def columns_from_block(block: SampleBlock) -> SampleColumns:
+def columns_from_batch(block: BatchSamples) -> SampleColumns:
     vals = np.column_stack([block.values[n] for n in SENSORS]) if len(block) else np.empty((0, N_CH))
     return SampleColumns(block.actuator, block.seq.astype(np.int64), block.t_s, vals,
                          fault_bits(block.fault), "seq")
@@ -178,12 +178,12 @@ class ZenohDecoder:
 
 class CanArrayDecoder:
     """Vectorised decode of frame arrays of any nodes, fed in blocks cut anywhere, into columns
-    per node and the rejects: one ``can_block.BlockDecoder`` per node id seen so far."""
+    per node and the rejects: one ``frame_batch.FrameBatchDecoder`` per node id seen so far."""
 
     def __init__(self, nodes: Iterable[int] | None = None, drive_max_age_s: float = 0.05) -> None:
         self.nodes = set(nodes) if nodes else None
         self.drive_max_age_s = drive_max_age_s
-        self._decoders: dict[int, BlockDecoder] = {}
+        self._decoders: dict[int, FrameBatchDecoder] = {}
 
     def feed(self, ids, data, dlc, ts, flags=None) -> tuple[list[SampleColumns], Counter]:
         ids = np.asarray(ids, np.int64)
@@ -192,12 +192,12 @@ class CanArrayDecoder:
         ours = np.isin(base, np.fromiter(BASE_IDS, np.int64)) & (nid >= NODE_MIN) & (ids <= 0x7FF)
         for n in np.unique(nid[ours]).tolist():
             if n not in self._decoders and (self.nodes is None or n in self.nodes):
-                self._decoders[n] = BlockDecoder(n, self.drive_max_age_s)
+                self._decoders[n] = FrameBatchDecoder(n, self.drive_max_age_s)
         found = sorted(self._decoders)
         rejects: Counter = Counter()
         cols: list[SampleColumns] = []
         for i, node in enumerate(found or [NODE_MIN]):
-            dec = self._decoders.get(node) or BlockDecoder(node, self.drive_max_age_s)
+            dec = self._decoders.get(node) or FrameBatchDecoder(node, self.drive_max_age_s)
             blk = dec.feed(ids, data, dlc, ts, flags)
             for k, v in blk.rejects.items():
                 if k == "other_node" or (k in _FRAME_LEVEL and i > 0):
@@ -206,7 +206,7 @@ class CanArrayDecoder:
                     continue
                 rejects[k] += v
             if found and len(blk):
-                cols.append(columns_from_block(blk))
+                cols.append(columns_from_batch(blk))
         if self.nodes:
             plain = ours if flags is None else ours & (np.asarray(flags) == 0)  # flagged: counted above
             rejects["other_node"] += int(np.count_nonzero(plain & ~np.isin(nid, found)))
@@ -220,7 +220,7 @@ class CanArrayDecoder:
             blk = self._decoders[node].finish()
             rejects.update(blk.rejects)
             if len(blk):
-                cols.append(columns_from_block(blk))
+                cols.append(columns_from_batch(blk))
         return cols, rejects
 
 

@@ -259,13 +259,13 @@ class ZenohStateSink:
         self._queryable = None
 
 
-class RerunOut:
+class RerunDashboardSink:
     """The Rerun dashboard behind the ``Sink`` protocol (``hydrotwin.adapters.rerun.sink`` does the work)."""
 
     def __init__(self, path=None, url=None, **kwargs) -> None:
-        from hydrotwin.adapters.rerun.sink import RerunSink
+        from hydrotwin.adapters.rerun.sink import RerunDashboard
 
-        self.inner = RerunSink(path=path, url=url, **kwargs)
+        self.inner = RerunDashboard(path=path, url=url, **kwargs)
 
     def handle(self, outputs: list[Output]) -> None:
         self.inner.push_many(outputs)

@@ -550,7 +550,7 @@ class ZenohTelemetrySource:
         self.close()
 
 
-class ZenohTelemetrySink:
+class ZenohTelemetryPublisher:
     """Publish Samples as telemetry JSON: ``send(sample)`` one object, ``send_batch`` arrays.
 
     The key comes from ``key_template`` with ``{machine}`` and ``{actuator}`` taken from
@@ -662,7 +662,7 @@ class ZenohTelemetrySink:
         if self._own:
             self._session = None
 
-    def __enter__(self) -> ZenohTelemetrySink:
+    def __enter__(self) -> ZenohTelemetryPublisher:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -3,7 +3,7 @@
     python tests/browser/check_dashboard.py [--rrd FILE] [--out docs/dashboard.png]
 
 Without ``--rrd`` it builds a 90 s recording of the seal-failure scenario, the demo's (plant ->
-sensors -> twin -> RerunSink, ``make_demo.py``), so the alarms show. Then: ``rerun --serve-web --bind 127.0.0.1`` serves it (gRPC and
+sensors -> twin -> RerunDashboard, ``make_demo.py``), so the alarms show. Then: ``rerun --serve-web --bind 127.0.0.1`` serves it (gRPC and
 the web viewer's HTTP both on loopback, checked), Chromium runs headless with software GL and
 its DevTools endpoint on 127.0.0.1, and a small stdlib WebSocket client drives it over the
 DevTools protocol: navigate, wait until the viewer has rendered the dashboard (the picture is

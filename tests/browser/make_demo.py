@@ -1,4 +1,4 @@
-"""Build a realistic dashboard recording: plant -> sensors -> twin -> RerunSink.
+"""Build a realistic dashboard recording: plant -> sensors -> twin -> RerunDashboard.
 
 Usage: python tests/browser/make_demo.py OUT.rrd [seconds] [scenario]
 Falls back to synthetic outputs if the plant pipeline fails (prints which one was used).
@@ -14,7 +14,7 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 import numpy as np  # noqa: E402
 
-from hydrotwin.adapters.rerun.sink import RerunSink  # noqa: E402
+from hydrotwin.adapters.rerun.sink import RerunDashboard  # noqa: E402
 from hydrotwin.twin.sample import SENSORS  # noqa: E402
 
 
@@ -48,7 +48,7 @@ def main(argv: list[str]) -> int:
     t0 = time.perf_counter()
     outs, params = plant_outputs(seconds, scenario)
     t1 = time.perf_counter()
-    sink = RerunSink(path=out, params=params, source=f"demo:{scenario}:{seconds:g}s")
+    sink = RerunDashboard(path=out, params=params, source=f"demo:{scenario}:{seconds:g}s")
     for o in outs:
         sink.push(o)
     sink.close()

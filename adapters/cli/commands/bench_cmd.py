@@ -176,8 +176,8 @@ def run(args) -> int:
             closers.append(bus.shutdown)
             sinks.append(_can_sender(bus))
         else:
-            from hydrotwin.adapters.zenoh.telemetry import ZenohTelemetrySink
-            zs = ZenohTelemetrySink(options_from_args(args))
+            from hydrotwin.adapters.zenoh.telemetry import ZenohTelemetryPublisher
+            zs = ZenohTelemetryPublisher(options_from_args(args))
             closers.append(zs.close)
             wait_for_subscriber(zs, key, args, "bench")
             sinks.append(lambda item: zs.put_raw(item[1], item[2]))

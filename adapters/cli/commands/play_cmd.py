@@ -184,14 +184,14 @@ def _run_zenoh(args, src) -> int:
     keys = ZenohKeys(to.key_expr)
     if args.wait_subscriber < 0:
         raise UserError("--wait-subscriber must be >= 0")
-    from hydrotwin.adapters.zenoh.telemetry import ZenohTelemetrySink
+    from hydrotwin.adapters.zenoh.telemetry import ZenohTelemetryPublisher
 
     damage: list[Damage] = []
     stop = threading.Event()
     put_back = signals.install_stop(stop)
     t = time.monotonic()
     try:
-        with ZenohTelemetrySink(options_from_args(args)) as sink:
+        with ZenohTelemetryPublisher(options_from_args(args)) as sink:
             first = _first_key(src.path, keys) if args.wait_subscriber > 0 else None
             if first is not None:
                 wait_for_subscriber(sink, first, args, "play")

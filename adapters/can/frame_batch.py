@@ -1,6 +1,7 @@
-"""Vectorised decoding of a block of CAN frames into samples of one node (numpy).
+"""Vectorised decoding of a batch of CAN frames (arrays of ids, data, lengths, times) into the
+samples of one node (numpy).
 
-Same rules, reasons and results as ``can_assembler.SampleAssembler`` fed the same frames and
+Same rules, reasons and results as ``hydrotwin.adapters.can.assembler.SampleAssembler`` fed the same frames and
 flushed at the end (tests check that); meant for replaying long recordings quickly.
 """
 
@@ -16,12 +17,12 @@ from hydrotwin.twin.sample import SENSORS, Sample
 from hydrotwin.adapters.can.assembler import _KIND_NAMES, _RESERVED, KIND_D, KIND_M, KIND_P
 from hydrotwin.adapters.can.layout import LAYOUT, NODE_MAX, NODE_MIN, SENSOR_SIGNALS, TWIN_STATE, BASE_IDS
 
-# bits of the optional ``flags`` array of decode_block
+# bits of the optional ``flags`` array of decode_frame_batch
 FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR, FLAG_FD = 1, 2, 4, 8
 
 
 @dataclass
-class SampleBlock:
+class BatchSamples:
     """Samples as columns: ``values[name]`` for each name of ``hydrotwin.twin.sample.SENSORS``."""
 
     t_s: np.ndarray
@@ -102,11 +103,11 @@ def _sensors(kind: int, data: np.ndarray, rej: Counter, skip: int = 0) -> tuple[
 _NO_ROWS = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 8), np.uint8))
 
 
-class BlockDecoder:
+class FrameBatchDecoder:
     """The samples of one node from a frame stream fed in blocks cut anywhere.
 
-    ``feed`` each block of frames in order, then ``finish``: the samples of all the calls, one
-    after the other, and their rejects summed, are those of one ``decode_block`` over the
+    ``feed`` each batch of frames in order, then ``finish``: the samples of all the calls, one
+    after the other, and their rejects summed, are those of one ``decode_frame_batch`` over the
     whole stream (tests check that for random cuts). What crosses a cut: the running maximum of
     the time (for ``time_backwards``), the last seq of each stream (for repeats and skips), a
     HYD_PRESSURE frame still waiting for its HYD_MOTION, and the latest HYD_DRIVE frames the
@@ -124,15 +125,15 @@ class BlockDecoder:
         self._carry = _NO_ROWS  # (kind, seq, t, data) of rows carried over the last cut
         self._carried_drives = 0
 
-    def finish(self) -> SampleBlock:
+    def finish(self) -> BatchSamples:
         """The samples still held (a HYD_PRESSURE frame whose HYD_MOTION never came)."""
         return self.feed(np.zeros(0, np.int64), np.zeros((0, 8), np.uint8), np.zeros(0, np.int64),
                          np.zeros(0), final=True)
 
-    def feed(self, ids, data, dlc, timestamps, flags=None, final: bool = False) -> SampleBlock:
+    def feed(self, ids, data, dlc, timestamps, flags=None, final: bool = False) -> BatchSamples:
         """Decode N frames (``ids`` [N], ``data`` uint8 [N,8] zero-padded, ``dlc`` [N] data
         length, ``timestamps`` [N] s, ``flags`` [N] OR of FLAG_* or None); ``final``: nothing
-        follows, so nothing is held for the next block."""
+        follows, so nothing is held for the next batch."""
         node = self.node
         ids = np.asarray(ids, np.int64)
         n = len(ids)
@@ -203,14 +204,14 @@ class BlockDecoder:
         kind, seq, t, d = (np.r_[ck, kind[kept]], np.r_[cs, seq[kept]], np.r_[ct, t[kept]],
                            np.concatenate([cd, d[kept]]))
 
-        # drive stream (drives carried over were counted in the block they came in)
+        # drive stream (drives carried over were counted in the batch they came in)
         drows = np.flatnonzero(kind == KIND_D)
         dvals, dfault = _sensors(KIND_D, d[drows], rej, skip=self._carried_drives)
         # pressure/motion stream in order
         pm = np.flatnonzero(kind != KIND_D)
         held = -1
         if not final and len(pm) and kind[pm[-1]] == KIND_P:
-            held, pm = int(pm[-1]), pm[:-1]  # its HYD_MOTION may open the next block
+            held, pm = int(pm[-1]), pm[:-1]  # its HYD_MOTION may open the next batch
         pk, ps = kind[pm], seq[pm]
         pair = np.zeros(len(pm), bool)
         if len(pm) > 1:
@@ -254,7 +255,7 @@ class BlockDecoder:
         if len(drows):
             fault[ok] |= dfault[dsafe[ok]]
 
-        # what the next block needs: the held frame, the drive before it, the latest drive
+        # what the next batch needs: the held frame, the drive before it, the latest drive
         if final:
             carry = np.zeros(0, np.int64)
         elif held >= 0:
@@ -265,11 +266,11 @@ class BlockDecoder:
         self._carry = (kind[carry], seq[carry], t[carry], d[carry])
         self._carried_drives = int(np.count_nonzero(kind[carry] == KIND_D))
         rej = Counter({k: v for k, v in rej.items() if v})
-        return SampleBlock(st, sseq, fault, out, f"node{node}", rej)
+        return BatchSamples(st, sseq, fault, out, f"node{node}", rej)
 
 
-def decode_block(ids, data, dlc, timestamps, node: int, flags=None,
-                 drive_max_age_s: float = 0.05) -> SampleBlock:
+def decode_frame_batch(ids, data, dlc, timestamps, node: int, flags=None,
+                 drive_max_age_s: float = 0.05) -> BatchSamples:
     """Decode N frames (``ids`` [N], ``data`` uint8 [N,8] zero-padded, ``dlc`` [N] data length,
     ``timestamps`` [N] s, ``flags`` [N] OR of FLAG_* or None) into the samples of ``node``."""
-    return BlockDecoder(node, drive_max_age_s).feed(ids, data, dlc, timestamps, flags, final=True)
+    return FrameBatchDecoder(node, drive_max_age_s).feed(ids, data, dlc, timestamps, flags, final=True)
