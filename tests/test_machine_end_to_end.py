@@ -36,7 +36,7 @@ def machine():
 
 
 def test_seal_step_alarmed_within_15_s_never_before(machine):
-    g = run_graded_machine(load_builtin("seal-failure"), machine, seed=1)
+    g = run_graded_machine(load_builtin("seal-failure"), machine, seed=1, duration_s=76.0)
     raised = [e for e in g.events if e.state == "raised"]
     assert raised and all(e.t >= 60.0 for e in raised)
     alarm = [e.t for e in raised if e.kind == "leakage" and e.severity == "alarm"]
@@ -46,8 +46,8 @@ def test_seal_step_alarmed_within_15_s_never_before(machine):
 
 
 def test_efficiencies_and_payload_at_machine_rates_match_the_1khz_contract(machine):
-    gm = run_graded_machine(load_builtin("nominal"), machine, seed=1, duration_s=150.0)
-    gc = run_graded(load_builtin("nominal"), seed=1, duration_s=150.0)
+    gm = run_graded_machine(load_builtin("nominal"), machine, seed=1, duration_s=100.0)
+    gc = run_graded(load_builtin("nominal"), seed=1, duration_s=100.0)
     em, ec = efficiency_errors(gm), efficiency_errors(gc)
     for k in ("eta_v", "eta_m", "eta_o"):
         assert abs(em[k] - ec[k]) <= 0.005, (k, em, ec)

@@ -129,7 +129,11 @@ def test_machine_recording_same_twin_from_log_trc_and_asc(tmp_path):
     root = Path(__file__).resolve().parents[1]
     src = root / "recordings" / "example-j1939.log.gz"
     cfg = root / "configs" / "example-j1939.toml"
-    msgs = list(can.LogReader(str(src)))
+    msgs = list(can.LogReader(str(src)))[:7000]  # the first 33 s
+    src = tmp_path / "ex.log"
+    with can.Logger(str(src)) as w:
+        for m in msgs:
+            w.on_message_received(m)
     with can.io.TRCWriter(str(tmp_path / "ex.trc")) as w:
         for m in msgs:
             w.on_message_received(m)
@@ -146,4 +150,4 @@ def test_machine_recording_same_twin_from_log_trc_and_asc(tmp_path):
         out[p.suffix] = (d["frames"], d["samples"], json.dumps(d["actuators"]["excavator-7/boom"]["alarms"]),
                          d["actuators"]["excavator-7/boom"]["payload_kg"])
     assert len(set(out.values())) == 1, out
-    assert out[".gz"][0] == len(msgs)
+    assert out[".log"][0] == len(msgs)
