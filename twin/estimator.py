@@ -180,6 +180,7 @@ class EstimatorConfig:
     relief_margin_pa: float = 5e5  # the relief counts as shut this far below cracking
     min_lift_speed_m_s: float = 0.02  # Eq. (6) only while the piston really moves
     low_p_pa: float = 20e5  # meter readings below this pump pressure see the gain alone
+    low_p_blocks: int = 25  # ... in a run of this many blocks (a start-up transient is not one)
     separation_memory_s: float = 60.0  # a separating phase this recent still pins C_p
     # systematic (class) errors, 1 sigma, added to the reported sigmas
     class_p_pa: float = 0.3e5
@@ -188,6 +189,7 @@ class EstimatorConfig:
     class_eta_v: float = 0.001  # the leakage law and the thermometer (C_p(T) through Eq. 7)
     class_ln_ct: float = 0.1
     unknown_sigma: float = 0.03  # eta sigma above this: reported unknown (NaN / null)
+    unknown_after_s: float = 30.0  # ... and so is an eta nothing has measured for this long
     gate: float = 25.0  # NIS threshold (5 sigma)
     gate_x: float = 400.0  # position: block means are robust already; transients are large
     gate_continuity: float = 100.0  # spikes are gone from block means; a leak's change is not one
@@ -267,6 +269,9 @@ class Estimator:
         self._ps_hist: list[tuple[float, float]] = []
         self._t_piston = -math.inf  # last block Eq. (6) was applied
         self._t_low_p = -math.inf  # last block the meter was read at low pump pressure
+        self._t_cp_info = -math.inf  # last block the meter or the piston informed C_p
+        self._low_run = 0  # consecutive accepted low-pressure meter readings
+        self._t_em_info = -math.inf  # last block the torque informed eta_m
         self._F = np.eye(8)
         self._q = np.zeros((8, 8))
         self._q_dt = math.nan
@@ -324,13 +329,8 @@ class Estimator:
         self.P = F @ self.P @ F.T + q
 
     def _update(self, name: str, y: float, H: np.ndarray, R: float, informs: tuple[int, ...],
-                gate: float | None = None, consider: tuple[int, ...] = ()) -> bool:
-        """Scalar update with innovation ``y`` (z - h(x)); returns True if applied.
-
-        ``consider`` states (Schmidt-Kalman) are not changed by this measurement, but their
-        uncertainty still widens what it says about the others: a meter whose gain nothing else
-        pins may not learn its own gain, yet the pump leakage it implies is only as sure as the
-        gain's class."""
+                gate: float | None = None) -> bool:
+        """Scalar update with innovation ``y`` (z - h(x)); returns True if applied."""
         if not (math.isfinite(y) and math.isfinite(R)):
             return False
         PHt = self.P @ H
@@ -348,18 +348,6 @@ class Estimator:
             PHt = self.P @ H
             S = float(H @ PHt) + R
         self._reject_run[name] = 0
-        if consider:
-            K = PHt / S
-            K[list(consider)] = 0.0
-            dx = K * y
-            big = max(abs(dx[ICT]), abs(dx[ICP]))
-            if big > self.cfg.max_log_step:
-                dx *= self.cfg.max_log_step / big
-            self.x += dx
-            A = np.eye(8) - K[:, None] * H[None, :]
-            self.P = A @ self.P @ A.T + R * (K[:, None] * K[None, :])
-            self.P = 0.5 * (self.P + self.P.T)
-            return True
         dx = PHt * (y / S)  # K y with the gain K = P H' / S
         # a linearised step in a log state beyond one e-fold overshoots: take it in stages
         big = max(abs(dx[ICT]), abs(dx[ICP]))
@@ -513,15 +501,19 @@ class Estimator:
             elif b.t_s - self._t_low_p < mem:
                 opens = (ICP,)
             else:
-                opens = (ICP, IG)
+                opens = (ICP,)  # the gain stays what its class says: nothing can learn it
             # nothing separates gain and leakage: the meter may not learn its own gain (only
-            # its class says it), so the leakage it implies carries the gain's uncertainty
-            alone = self.separation(b.t_s) == "none" and not p_s < c.low_p_pa
-            if not self._update("q_pump", z - h, H, R, opens,
-                                consider=(IG,) if alone else ()):
+            # its class says it: it is taken as known here, and its class is added to eta_v's
+            # sigma in the estimate), so the whole reading goes to the pump's leakage
+            if self.separation(b.t_s) == "none" and not p_s < c.low_p_pa:
+                H[IG] = 0.0
+            if not self._update("q_pump", z - h, H, R, opens):
                 rejected.append("q_pump")
-            elif p_s < c.low_p_pa:
-                self._t_low_p = b.t_s
+            else:
+                self._t_cp_info = b.t_s
+                self._low_run = self._low_run + 1 if p_s < c.low_p_pa else 0
+                if self._low_run >= c.low_p_blocks:
+                    self._t_low_p = b.t_s
 
         # 4. shaft torque: D p_s / (2 pi eta_m)
         z = m[CH["tq_shaft_nm"]]
@@ -531,6 +523,8 @@ class Estimator:
                  + (self.d_per_rad * c.sigma_p_pa / self.x[IEM]) ** 2 / cnt[CH["p_pump_pa"]])
             if not self._update("tq_shaft", z - h, H, R, (IEM,)):
                 rejected.append("tq_shaft")
+            else:
+                self._t_em_info = b.t_s
 
         # 5. continuity while the valve is closed: Eqs. (1)+(2) with Q_A = 0
         p_now = m[CH["p_cyl_pa"]] if not pump_only else math.nan
@@ -567,12 +561,15 @@ class Estimator:
                  + (vol / fl.bulk_modulus_pa * s_dpdt) ** 2
                  + (self.p.pump.line_volume_m3 / fl.bulk_modulus_pa * s_dps) ** 2
                  + (cp * c.sigma_p_pa) ** 2 / cnt[CH["p_pump_pa"]])
-            # C_t p_A is a tenth of a percent of the delivery: the holds measure C_t, not this
-            # a persistent disagreement re-opens the meter's gain too: the pump changed, and
-            # the meter must not be what decides by how much
-            delivered = self._update("delivery", 0.0 - h, H, R, (ICP, IG), consider=(ICT,))
+            # C_t p_A is a tenth of a percent of the delivery: the holds measure C_t, not this;
+            # C_t is taken as known here, its uncertainty as noise. A persistent disagreement
+            # re-opens the meter's gain too: the pump changed, and the meter must not be what
+            # decides by how much
+            R += H[ICT] ** 2 * self.P[ICT, ICT]
+            H[ICT] = 0.0
+            delivered = self._update("delivery", 0.0 - h, H, R, (ICP, IG))
             if delivered:
-                self._t_piston = b.t_s
+                self._t_piston = self._t_cp_info = b.t_s
             else:
                 rejected.append("delivery")
 
@@ -603,16 +600,19 @@ class Estimator:
             eta_v = min(max(1.0 - leak_frac, 1e-6), 1.0)
             # the filter's sigma plus the class of what measured it (piston: bore and speed)
             floor = c.class_delivery_rel if sep in ("piston", "piston+low_pressure") else 0.0
-            s_ev = math.sqrt((leak_frac * math.sqrt(d[ICP])) ** 2 + floor**2 + c.class_eta_v**2)
+            # nothing separates: the meter's gain (its class, never learned) is eta_v's error
+            amb = eta_v * math.sqrt(d[IG]) if sep == "none" else 0.0
+            s_ev = math.sqrt((leak_frac * math.sqrt(d[ICP])) ** 2 + floor**2 + c.class_eta_v**2
+                             + amb**2)
         else:
             eta_v, s_ev = math.nan, math.nan
         em = x[IEM]
         # a torque gauge's class error and the pump-pressure gauge's scale eta_m alike
         p_rel = c.class_p_pa / p_s if math.isfinite(p_s) and p_s > c.min_p_torque_pa else 0.0
         s_em = math.sqrt(d[IEM] + (em * c.class_tq_rel) ** 2 + (em * p_rel) ** 2)
-        if not s_ev <= c.unknown_sigma:
+        if not s_ev <= c.unknown_sigma or b.t_s - self._t_cp_info > c.unknown_after_s:
             eta_v = math.nan  # nothing has measured the pump's leakage for long: unknown
-        if not s_em <= c.unknown_sigma:
+        if not s_em <= c.unknown_sigma or b.t_s - self._t_em_info > c.unknown_after_s:
             em = math.nan
         eta_o = eta_v * em
         # d eta_o = eta_m d eta_v + eta_v d eta_m (independent to first order)

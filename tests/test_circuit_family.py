@@ -1,0 +1,162 @@
+"""The twin on circuits it has never seen (issue 10): a few plants of the family, short runs.
+
+The full family (>= 30 plants per scenario, worst case) is ``benchmarks/circuit_family.py``;
+these are the same checks on one plant of each kind of circuit that matters, through the bench,
+the DBC frames and the decoder, with the twin's one default configuration.
+"""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from hydrotwin.adapters.rig.evaluation import (coverage, healthy_errors, loaded_mask, map_eta_o,
+                                               payload_error, run_graded, run_member)
+from hydrotwin.adapters.rig.scenario_files import load_builtin
+from hydrotwin.twin.plant.family import KINDS, draw
+from hydrotwin.twin.plant.scenario import parse_scenario
+from hydrotwin.twin.plant.sensor_faults import faults_of
+from hydrotwin.twin.plant.sensors import SensorModel, default_specs
+from hydrotwin.twin.sample import SENSORS
+
+pytestmark = pytest.mark.slow
+
+# plants of the family by circuit (family.draw is seeded: these never change)
+PAPER_BELOW = 3  # the paper's circuit, no unloading, lift ~140 bar with the relief shut
+PAPER_NEAR = 4  # the paper's circuit lifting against an open relief: nothing separates
+UNLOADING_NEAR = 2  # unloading at idle, lift near the relief (our bench's kind)
+OPEN_CENTRE_NEAR = 1
+
+ALARMS = ("leakage", "efficiency", "over_temperature", "over_pressure", "sensor_fault", "stale")
+
+
+def raised(g, kinds=ALARMS):
+    return [e for e in g.events if e.state == "raised" and e.kind in kinds]
+
+
+def test_family_plants_are_data():
+    a, b = draw("healthy", PAPER_BELOW), draw("pump-wear", PAPER_BELOW)
+    assert a.params == replace(b.params, load=a.params.load, thermal=a.params.thermal)
+    assert a.specs == b.specs  # the same plant in every scenario kind
+    paper = draw("healthy", PAPER_NEAR).scenario.phases
+    assert not any(p.unload for p in paper)  # no unloading, closed centre
+    oc = draw("healthy", OPEN_CENTRE_NEAR).scenario.phases
+    assert all(p.unload for p in oc if p.kind in ("hold", "idle"))
+    assert not draw("healthy", PAPER_NEAR).separable and draw("healthy", PAPER_BELOW).separable
+    for kind in KINDS:
+        assert draw(kind, 5).scenario.duration_s > 0
+
+
+def test_gain_drift_sensor_fault():
+    sc = parse_scenario("""
+duration_s = 10
+[[phase]]
+kind = "hold"
+duration_s = 10
+[[sensor_fault]]
+kind = "gain_drift"
+sensor = "q_pump"
+start_s = 2
+duration_s = 100
+magnitude_pct = -8
+ramp_s = 4
+""")
+    (f,), _ = faults_of(sc)
+    assert (f.kind, f.sensor, f.magnitude, f.ramp_s) == ("gain_drift", "q_pump_m3_per_s", -0.08, 4.0)
+    specs = {k: replace(v, noise_abs=0.0, noise_rel=0.0) for k, v in default_specs().items()}
+    model = SensorModel(specs, (f,))
+    t = np.array([0.0, 4.0, 6.0, 9.0])
+    truth = {k: np.full(4, 1.0 if k != "q_pump_m3_per_s" else 7e-4) for k in SENSORS}
+    truth["t_s"] = t
+    q = model.measure(truth)[0]["q_pump_m3_per_s"]
+    assert q == pytest.approx(7e-4 * np.array([1.0, 0.96, 0.92, 0.92]))
+
+
+def test_paper_circuit_meter_drift_is_a_flow_meter_event():
+    m = draw("meter-drift", PAPER_BELOW, 140.0)
+    g = run_member(m)
+    assert not raised(g, ("efficiency",)), [e.as_dict() for e in raised(g)]
+    meter = [e for e in raised(g, ("sensor_fault",)) if e.sensor == "q_pump"]
+    assert meter and 100.0 <= meter[0].t <= 130.0, [e.as_dict() for e in raised(g)]
+    assert "flow-meter drift" in meter[0].message
+    j = -1
+    assert abs(g.est["eta_v"][j] - g.truth["eta_v"][j]) < 0.01
+    assert g.summary["flow_separation"] == "piston"
+    assert abs(g.summary["flow_gain"] / g.summary["baseline_flow_gain"] - 1 - m.meter_step) < 0.01
+    assert all(v >= 0.9 for v in coverage(g).values()), coverage(g)
+
+
+def test_unloading_circuit_meter_drift_is_a_flow_meter_event():
+    m = draw("meter-drift", UNLOADING_NEAR, 140.0)
+    g = run_member(m)
+    assert not raised(g, ("efficiency",)), [e.as_dict() for e in raised(g)]
+    meter = [e for e in raised(g, ("sensor_fault",)) if e.sensor == "q_pump"]
+    assert meter and 100.0 <= meter[0].t <= 130.0, [e.as_dict() for e in raised(g)]
+    assert g.summary["flow_separation"] == "low_pressure"
+
+
+def test_paper_circuit_pump_wear_is_an_efficiency_departure():
+    m = draw("pump-wear", PAPER_BELOW, 200.0)
+    g = run_member(m)
+    deficit = map_eta_o(g, m.params) - g.truth["eta_v"] * g.truth["eta_m"]
+    lm = loaded_mask(g, 0.0)
+    t3 = float(g.t[np.flatnonzero(lm & (deficit > 0.03))[0]])
+    t15 = float(g.t[np.flatnonzero(lm & (deficit > 0.015))[0]])
+    t = g.first_raise("efficiency")
+    assert t15 <= t <= t3 + 30.0, (t15, t, t3)
+    assert not raised(g, ("sensor_fault", "leakage")), [e.as_dict() for e in raised(g)]
+    assert all(v >= 0.9 for v in coverage(g).values()), coverage(g)
+
+
+def test_ambiguous_circuit_says_so_with_a_wide_sigma():
+    m = draw("healthy", PAPER_NEAR, 60.0)
+    g = run_member(m)
+    assert not raised(g), [e.as_dict() for e in raised(g)]
+    amb = [e for e in g.events if e.kind == "ambiguity"]
+    assert amb and amb[0].state == "raised" and amb[0].severity == "info"
+    assert g.summary["ambiguity"] == "flow_gain vs pump leakage"
+    assert g.summary["flow_separation"] == "none"
+    # eta_v known only to about the meter's class (1 %-class meter, ~7 % leakage at 180 bar)
+    assert g.summary["eta_v_sigma"] > 0.003
+    after = g.t > 30.0
+    err = np.abs(g.est["eta_v"][after] - g.truth["eta_v"][after])
+    assert np.mean(err <= 2 * g.est["eta_v_sigma"][after]) >= 0.9
+
+
+def test_healthy_plant_no_event_and_honest_sigma():
+    m = draw("healthy", OPEN_CENTRE_NEAR, 120.0)
+    g = run_member(m)
+    assert not raised(g), [e.as_dict() for e in raised(g)]
+    err = healthy_errors(g)
+    assert err["eta_v"] < 0.01 and err["eta_m"] < 0.01, err
+    assert payload_error(g) < 0.05
+    cov = coverage(g)
+    assert all(v >= 0.9 for v in cov.values()), cov
+    s = g.summary
+    for k in ("eta_v_sigma", "eta_m_sigma", "eta_o_sigma", "payload_sigma_kg", "leak_coeff_40c_sigma"):
+        assert s[k] is not None and s[k] > 0, k
+    assert s["ambiguity"] is None
+
+
+def test_seal_step_on_the_paper_circuit():
+    m = draw("seal-step", PAPER_BELOW, 100.0)
+    g = run_member(m)
+    t = g.first_raise("leakage", "alarm")
+    assert 60.0 <= t <= 70.0, t
+    j = np.searchsorted(g.t, 90.0)
+    assert abs(g.est["leak_coeff_40c"][j] / g.truth["leak_coeff_40c_m3_per_s_pa"][j] - 1) < 0.25
+
+
+def test_unobservable_eta_v_is_null():
+    # our bench lifts against an open relief: with the flow meter gone nothing measures the
+    # pump's leakage, so after unknown_after_s eta_v (and eta_o) are unknown, not 1.000
+    sc = load_builtin("nominal")
+    sc = replace(sc, extra={"sensor_fault": [{"kind": "dropout", "sensor": "q_pump",
+                                              "start_s": 20.0, "duration_s": 100.0}]})
+    g = run_graded(sc, seed=2, duration_s=70.0)
+    s = g.summary
+    assert s["eta_v"] is None and s["eta_o"] is None, s
+    assert s["eta_m"] is not None and math.isfinite(s["eta_m"])
+    assert np.all(np.isnan(g.est["eta_v"][g.t > 55.0]))
+    assert np.all(np.isfinite(g.est["eta_v"][(g.t > 5.0) & (g.t < 20.0)]))
