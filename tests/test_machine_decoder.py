@@ -390,3 +390,12 @@ BO_ 2365526049 MOTION: 8 ECU
     assert set(cols) == {"rig/arm"} and len(cols["rig/arm"][0]) == 300
     assert dec.other_ids == {"0x18FF1022": 300}
     assert cols["rig/arm"][2][5, COL["x_m"]] == pytest.approx((10 + 0.05) * 1e-3)
+
+
+def test_node_option_selects_source_addresses(machine):
+    msgs = sorted(frames(machine, 3.0, sa=0x21) + frames(machine, 3.0, sa=0x22, t0=100.003),
+                  key=lambda m: m.timestamp)
+    dec = MachineDecoder(machine, nodes=[0x22])
+    cols = dec.feed_arrays(*frame_arrays(msgs))[0] + dec.finish()[0]
+    assert {c.actuator for c in cols} == {"sa22"}
+    assert dec.rejects["other_node"] == len(msgs) // 2

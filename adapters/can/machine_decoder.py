@@ -306,8 +306,9 @@ class MachineDecoder:
     per actuator, before its first samples leave (the twin takes its sample period from it)."""
 
     def __init__(self, machine: MachineMap, on_rates: Callable[[str, Rates], None] | None = None,
-                 probe_s: float = PROBE_S, reorder_s: float = REORDER_S) -> None:
+                 probe_s: float = PROBE_S, reorder_s: float = REORDER_S, nodes=None) -> None:
         self.machine = machine
+        self.only = set(nodes) if nodes else None  # --node: source addresses (J1939) or node 1
         self.on_rates = on_rates
         self.probe_s = probe_s
         self.reorder_s = reorder_s
@@ -367,6 +368,11 @@ class MachineDecoder:
                 width = 8 if k >> 40 else 3
                 self.other_ids[f"0x{k & 0x1FFFFFFF:0{width}X}"] += v
             rej["other traffic"] += int(other.sum())
+        if self.only is not None:
+            skip = (which >= 0) & ~np.isin(actor, list(self.only))
+            if skip.any():
+                rej["other_node"] += int(skip.sum())
+                which[skip] = -1
         for a in np.unique(actor[which >= 0]).tolist():
             rows = np.flatnonzero((which >= 0) & (actor == a))
             st = self.actuators.get(a)
@@ -646,4 +652,4 @@ def decoder_from_config(path, twin=None, nodes=None):
     if machine is None:
         from hydrotwin.adapters.runtime.decode import CanDecoder
         return CanDecoder(nodes)
-    return MachineDecoder(machine, attach(twin, machine) if twin is not None else None)
+    return MachineDecoder(machine, attach(twin, machine) if twin is not None else None, nodes=nodes)

@@ -85,7 +85,8 @@ class ReplaySource:
         from hydrotwin.adapters.can.machine_decoder import MachineDecoder, attach, frame_arrays
         from hydrotwin.adapters.can.recordings import iter_log_arrays, log_span_s
 
-        dec = MachineDecoder(self.machine, attach(self.twin, self.machine) if self.twin is not None else None)
+        dec = MachineDecoder(self.machine, attach(self.twin, self.machine) if self.twin is not None else None,
+                             nodes=self.nodes)
         self.decoder = dec
         if self.fmt in ("log", "log.gz"):
             self.span_s = log_span_s(self.path)
