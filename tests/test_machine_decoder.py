@@ -9,7 +9,6 @@ import math
 from pathlib import Path
 
 import can
-import cantools
 import numpy as np
 import pytest
 
@@ -125,8 +124,9 @@ def test_twin_config_follows_the_rates(machine):
     from hydrotwin.adapters.can.machine_decoder import attach
     from hydrotwin.twin.actuator import Twin
 
-    twin = Twin.__new__(Twin)
-    Twin.__init__(twin, __import__("hydrotwin.twin.params", fromlist=["Params"]).Params())
+    from hydrotwin.twin.params import Params
+
+    twin = Twin(Params())
     dec = MachineDecoder(machine, attach(twin, machine))
     dec.feed_arrays(*frame_arrays(frames(machine, 3.0)))
     cfg = twin.actuators["excavator-7/boom"].config
