@@ -165,7 +165,7 @@ def actuator_row(a: dict, raised: dict[str, str]) -> dict:
     worst = max((SEVERITY_RANK[s] for s in raised.values()), default=0)
     row = {"verdict": next(k for k, v in SEVERITY_RANK.items() if v == worst),
            "raised": {k: raised[k] for k in sorted(raised)},
-           "alarms": a.get("alarms", {})}
+           "alarms": a.get("alarms", {}), "warnings": a.get("warnings", {})}
     c = a.get("cycles")
     if c:
         row["cycles"] = {k: c.get(k, 0) for k in ("passed", "warning", "alarm", "undetermined")}
