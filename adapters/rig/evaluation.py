@@ -147,6 +147,17 @@ class _RecordingPlant:
 _PLANT_RUNS: OrderedDict = OrderedDict()
 
 
+def aligned(t_rows, est_rows, truth_t, truth_cols) -> tuple[np.ndarray, dict, dict]:
+    """Block times, estimates per ``EST_KEYS`` and the truth at those times (the truth row at
+    or just after each block time)."""
+    t = np.array(t_rows)
+    E = np.array(est_rows).reshape(-1, len(EST_KEYS))
+    est = {k: E[:, i] for i, k in enumerate(EST_KEYS)}
+    tt = np.concatenate(truth_t)
+    idx = np.clip(np.searchsorted(tt, t), 0, len(tt) - 1)
+    return t, est, {k: np.concatenate(v)[idx] for k, v in truth_cols.items()}
+
+
 def run_graded(scenario, seed: int = 1, specs: dict[str, SensorSpec] | None = None,
                duration_s: float | None = None, params: Params | None = None,
                config: TwinConfig | None = None, chunk_s: float = 10.0) -> Graded:
@@ -187,12 +198,7 @@ def run_graded(scenario, seed: int = 1, specs: dict[str, SensorSpec] | None = No
         _PLANT_RUNS[key] = (bench.plant.first, bench.plant.chunks)
         while len(_PLANT_RUNS) > 2:
             _PLANT_RUNS.popitem(last=False)
-    t = np.array(t_rows)
-    E = np.array(est_rows).reshape(-1, len(EST_KEYS))
-    est = {k: E[:, i] for i, k in enumerate(EST_KEYS)}
-    tt = np.concatenate(truth_t)
-    idx = np.clip(np.searchsorted(tt, t), 0, len(tt) - 1)
-    truth = {k: np.concatenate(v)[idx] for k, v in truth_cols.items()}
+    t, est, truth = aligned(t_rows, est_rows, truth_t, truth_cols)
     a = twin.actuators[name]
     return Graded(bench.scenario.name, seed, t, est, truth, events, a.summary(),
                   a.baseline.leak_coeff_40c)

@@ -16,7 +16,7 @@ from hydrotwin.twin.params import Params
 from hydrotwin.adapters.can.machine import MachineMap
 from hydrotwin.adapters.can.machine_decoder import MachineDecoder, attach, frame_arrays
 from hydrotwin.adapters.can.machine_encoder import MachineEncoder, machine_resolutions
-from hydrotwin.adapters.rig.evaluation import EST_KEYS, TRUTH_KEYS, Graded
+from hydrotwin.adapters.rig.evaluation import EST_KEYS, TRUTH_KEYS, Graded, aligned
 from hydrotwin.adapters.rig.runner import Bench, dbc_resolutions
 
 
@@ -53,12 +53,7 @@ def run_graded_machine(scenario, machine: MachineMap, seed: int = 1, specs=None,
     feed(dec.finish()[0])
     for o in twin.flush():
         events.extend(o.events)
-    t = np.array(t_rows)
-    E = np.array(est_rows).reshape(-1, len(EST_KEYS))
-    est = {k: E[:, i] for i, k in enumerate(EST_KEYS)}
-    tt = np.concatenate(truth_t)
-    idx = np.clip(np.searchsorted(tt, t), 0, len(tt) - 1)
-    truth = {k: np.concatenate(v)[idx] for k, v in truth_cols.items()}
+    t, est, truth = aligned(t_rows, est_rows, truth_t, truth_cols)
     name = machine.actuator_name(0x21)
     a = twin.actuators[name]
     g = Graded(bench.scenario.name, seed, t, est, truth, events, a.summary(), a.baseline.leak_coeff_40c)

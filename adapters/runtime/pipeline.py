@@ -200,6 +200,24 @@ class Pacer:
         return True
 
 
+def add_speed_arguments(p, speed_help: str, fast_help: str = "as fast as possible") -> None:
+    """``--speed X`` / ``--fast`` (one or the other) of the commands that pace (``speed_of``)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--speed", type=float, default=1.0, metavar="X", help=speed_help)
+    g.add_argument("--fast", action="store_true", help=fast_help)
+
+
+def speed_of(args) -> float | None:
+    """The ``Pacer`` speed the options ask for (None: --fast); UserError for a speed <= 0."""
+    if args.fast:
+        return None
+    if not args.speed > 0:
+        from hydrotwin.adapters.errors import UserError
+
+        raise UserError(f"--speed must be > 0, got {args.speed}")
+    return args.speed
+
+
 class Progress:
     """A one-line progress bar on stderr (only when it is a terminal, or forced)."""
 

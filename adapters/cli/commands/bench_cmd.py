@@ -24,6 +24,7 @@ from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.rig.scenario_files import load_scenario
 from hydrotwin.adapters.recording_files import open_writer
 from hydrotwin.adapters.rig.truth_file import TruthWriter
+from hydrotwin.adapters.runtime.pipeline import add_speed_arguments, speed_of
 from hydrotwin.adapters.zenoh.session import (add_wait_arguments, add_zenoh_arguments, options_from_args,
                                               wait_for_subscriber)
 from hydrotwin.adapters.zenoh.telemetry import actuator_from_key, telemetry_key
@@ -47,9 +48,7 @@ def add_arguments(p) -> None:
                    help=f"Zenoh actuator (default {DEFAULT_ACTUATOR} -> "
                         "hydraulics/bench/arm/telemetry); used when the key expression has wildcards")
     p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
-    s = p.add_mutually_exclusive_group()
-    s.add_argument("--speed", type=float, default=1.0, metavar="X", help="X times real time (default 1)")
-    s.add_argument("--fast", action="store_true", help="as fast as possible")
+    add_speed_arguments(p, "X times real time (default 1)")
     p.add_argument("--seed", type=int, default=0, help="seed of sensor noise and faults (default 0)")
     p.add_argument("--record", metavar="FILE", help="also write what is put on the wire to FILE "
                    "(CAN: .log .log.gz .asc .blf .mf4; Zenoh: .jsonl .jsonl.gz)")
@@ -104,8 +103,7 @@ def _can_sender(bus: can.BusABC, retry_s: float = 1.0):
 
 
 def _check(args) -> None:
-    if not args.fast and not args.speed > 0:
-        raise UserError("--speed must be > 0")
+    speed_of(args)  # checked before anything opens
     if args.duration is not None and not 0 < args.duration <= 7 * 86400:
         raise UserError(f"--duration: must be in (0, 604800] s, got {args.duration:g}")
     if args.batch < 1:
@@ -187,7 +185,7 @@ def run(args) -> int:
             truth = TruthWriter(args.truth, args.truth_every, overwrite=args.overwrite)
             closers.append(truth.close)
         stats = run_bench(bench, encoder, sinks, duration_s=duration,
-                          speed=None if args.fast else args.speed, stop=stop, truth=truth)
+                          speed=speed_of(args), stop=stop, truth=truth)
     finally:
         for close in reversed(closers):
             try:

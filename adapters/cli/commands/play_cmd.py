@@ -26,7 +26,7 @@ from hydrotwin.adapters.can.bus import open_bus
 from hydrotwin.adapters.can.recordings import open_reader
 from hydrotwin.adapters.runtime import stop_signals as signals
 from hydrotwin.adapters.errors import UserError
-from hydrotwin.adapters.runtime.pipeline import Pacer
+from hydrotwin.adapters.runtime.pipeline import Pacer, add_speed_arguments, speed_of
 from hydrotwin.adapters.recording_base import Damage, check_recording, damage_error
 from hydrotwin.adapters.zenoh.session import (add_wait_arguments, add_zenoh_arguments, options_from_args,
                                               wait_for_subscriber)
@@ -44,12 +44,31 @@ def add_arguments(p) -> None:
                    "can:socketcan:vcan0, can:udp_multicast:239.74.163.2; or zenoh:<key> (all records "
                    "on that key), zenoh:<expression> (recorded keys inside it), zenoh:<template> "
                    "({key}, {machine}, {actuator} of the recorded key)")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--speed", type=float, default=1.0, metavar="X",
-                   help="play X times faster than recorded (default 1)")
-    g.add_argument("--fast", action="store_true", help="as fast as the bus takes the frames")
+    add_speed_arguments(p, "play X times faster than recorded (default 1)", "as fast as the bus takes the frames")
     add_wait_arguments(p)
     add_zenoh_arguments(p)
+
+
+class _Paced:
+    """Records released at their recorded time (``Pacer``) until ``stop``; those ``target``
+    gives None for are skipped (counted)."""
+
+    def __init__(self, speed: float | None, stop: threading.Event) -> None:
+        self.pacer = Pacer(speed, stop)
+        self.stop = stop
+        self.skipped = 0
+
+    def each(self, records, t_of, target):
+        for rec in records:
+            if self.stop.is_set():
+                return
+            where = target(rec)
+            if where is None:
+                self.skipped += 1
+                continue
+            if not self.pacer.wait(t_of(rec)):
+                return
+            yield rec, where
 
 
 def play(reader, bus: can.BusABC, *, speed: float | None = 1.0, stop: threading.Event | None = None,
@@ -57,16 +76,9 @@ def play(reader, bus: can.BusABC, *, speed: float | None = 1.0, stop: threading.
     """Send the frames of ``reader`` on ``bus``; ``speed`` None = as fast as possible.
     Error frames are not sent (counted). Returns counts."""
     stop = stop or threading.Event()
-    pacer = Pacer(speed, stop)
-    sent = skipped = 0
-    for msg in reader:
-        if stop.is_set():
-            break
-        if msg.is_error_frame:
-            skipped += 1
-            continue
-        if not pacer.wait(msg.timestamp):
-            break
+    paced = _Paced(speed, stop)
+    sent = 0
+    for msg, _ in paced.each(reader, lambda m: m.timestamp, lambda m: None if m.is_error_frame else bus):
         deadline = time.monotonic() + send_retry_s
         while True:
             try:
@@ -77,7 +89,7 @@ def play(reader, bus: can.BusABC, *, speed: float | None = 1.0, stop: threading.
                 if time.monotonic() > deadline or stop.is_set():
                     raise UserError(f"cannot send frame {sent + 1}: {exc}") from None
                 time.sleep(0.001)
-    return {"sent": sent, "error_frames_skipped": skipped}
+    return {"sent": sent, "error_frames_skipped": paced.skipped}
 
 
 class ZenohKeys:
@@ -154,20 +166,12 @@ def play_zenoh(records, put, keys: ZenohKeys, *, speed: float | None = 1.0,
     """Put the payload of each ``ZenohRecord`` with ``put(key, payload)`` at its ``rt`` (scaled
     by ``speed``; None: as fast as possible). Returns counts."""
     stop = stop or threading.Event()
-    pacer = Pacer(speed, stop)
-    sent = skipped = 0
-    for rec in records:
-        if stop.is_set():
-            break
-        key = keys.key_for(rec.key)
-        if key is None:
-            skipped += 1
-            continue
-        if not pacer.wait(rec.rt):
-            break
+    paced = _Paced(speed, stop)
+    sent = 0
+    for rec, key in paced.each(records, lambda r: r.rt, lambda r: keys.key_for(r.key)):
         put(key, rec.payload)
         sent += 1
-    return {"sent": sent, "skipped": skipped}
+    return {"sent": sent, "skipped": paced.skipped}
 
 
 def _first_key(path: str, keys: ZenohKeys) -> str | None:
@@ -196,7 +200,7 @@ def _run_zenoh(args, src) -> int:
             if first is not None:
                 wait_for_subscriber(sink, first, args, "play")
             counts = play_zenoh(zenoh_records(src.path, damage), sink.put_raw, keys,
-                                speed=None if args.fast else args.speed, stop=stop)
+                                speed=speed_of(args), stop=stop)
             # closing the session at once can drop puts still queued in its transport (seen on
             # a loaded machine with --fast): give them a moment to leave
             if counts["sent"] and not stop.is_set():
@@ -214,8 +218,7 @@ def _run_zenoh(args, src) -> int:
 
 
 def run(args) -> int:
-    if not args.fast and not args.speed > 0:
-        raise UserError("--speed must be > 0")
+    speed_of(args)  # checked before anything opens
     src = parse_address(args.file)
     to = parse_address(args.to)
     if src.kind != "file":
@@ -236,7 +239,7 @@ def run(args) -> int:
     bus = open_bus(args.to)
     t = time.monotonic()
     try:
-        counts = play(reader, bus, speed=None if args.fast else args.speed, stop=stop)
+        counts = play(reader, bus, speed=speed_of(args), stop=stop)
     finally:
         bus.shutdown()
         put_back()

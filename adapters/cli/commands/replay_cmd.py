@@ -11,6 +11,7 @@ from pathlib import Path
 
 from hydrotwin.adapters.errors import DamagedInput, UserError
 from hydrotwin.adapters.recording_base import damage_summary
+from hydrotwin.adapters.runtime.pipeline import add_speed_arguments, speed_of
 from hydrotwin.adapters.cli.twin_options import add_twin_arguments
 
 HELP = ("Run a recording (.log, .asc, .blf, .mf4, .jsonl) through the twin; many recordings "
@@ -21,10 +22,7 @@ def add_arguments(p) -> None:
     p.add_argument("file", metavar="RECORDING", nargs="+",
                    help="recording to replay; several files, directories or globs make an "
                         "archive run (per-file events and summary in --out, one table)")
-    speed = p.add_mutually_exclusive_group()
-    speed.add_argument("--speed", type=float, default=1.0, metavar="X",
-                       help="times the original timing (default 1)")
-    speed.add_argument("--fast", action="store_true", help="as fast as possible")
+    add_speed_arguments(p, "times the original timing (default 1)")
     add_twin_arguments(p)
     p.add_argument("--progress", action="store_true", default=None,
                    help="show the progress bar even when stderr is not a terminal")
@@ -52,8 +50,7 @@ def is_archive(args) -> bool:
 
 
 def run(args) -> int:
-    if not args.fast and not args.speed > 0:
-        raise UserError(f"--speed must be positive, got {args.speed}")
+    speed = speed_of(args)
     if is_archive(args):
         return run_archive(args)
     from hydrotwin.adapters.runtime.archive import replay_file
@@ -64,7 +61,7 @@ def run(args) -> int:
     summary, damage = replay_file(path, config=args.config, baseline=args.baseline,
                                   nodes=args.node, events=args.events, rrd=args.rrd,
                                   summary=args.summary, save_baseline=args.save_baseline,
-                                  speed=None if args.fast else args.speed, progress=args.progress,
+                                  speed=speed, progress=args.progress,
                                   overwrite=bool(getattr(args, "overwrite", False)))
     if not args.quiet:
         print_result(summary)
