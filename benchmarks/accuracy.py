@@ -19,9 +19,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from hydrotwin.adapters.rig.evaluation import (ALARM_KINDS, efficiency_errors, leak_ratio_truth,  # noqa: E402
+from hydrotwin.adapters.rig.evaluation import (ALARM_KINDS, efficiency_errors,  # noqa: E402
                                  loaded_mask, map_eta_o, payload_error)
-from test_accuracy import VARIANTS, graded  # noqa: E402
+from test_accuracy import VARIANTS, graded, truth_crossings  # noqa: E402
 from hydrotwin.twin.params import Params  # noqa: E402
 from hydrotwin.adapters.rig.scenario_files import load_builtin  # noqa: E402
 
@@ -63,9 +63,7 @@ def row_seal_failure(v):
 
 def row_seal_wear(v):
     g = graded("seal-wear", v, 240.0)
-    r = leak_ratio_truth(g)
-    t10 = float(g.t[np.flatnonzero(r > 10)[0]])
-    t5 = float(g.t[np.flatnonzero(r > 5)[0]])
+    t10, t5 = truth_crossings(g, 10.0, 5.0)
     t = g.first_raise("leakage", "alarm")
     return {"scenario": "seal-wear", "figures": f"alarm {t - t10:+.2f} s from truth crossing 10x; "
             f"{t - t5:.1f} s after truth reached 5x"}

@@ -88,13 +88,17 @@ def test_seal_failure(variant):
     assert not [e for e in g.raised("leakage") if e.t < t_step]
 
 
+def truth_crossings(g, *ratios: float) -> list[float]:
+    """When the true leakage first exceeds each multiple of its healthy value (s)."""
+    r = leak_ratio_truth(g)
+    return [float(g.t[np.flatnonzero(r > k)[0]]) for k in ratios]
+
+
 @pytest.mark.xdist_group("accuracy-seal_wear")
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_seal_wear(variant):
     g = graded("seal-wear", variant, 240.0)
-    ratio = leak_ratio_truth(g)
-    t10 = float(g.t[np.flatnonzero(ratio > 10.0)[0]])
-    t5 = float(g.t[np.flatnonzero(ratio > 5.0)[0]])
+    t10, t5 = truth_crossings(g, 10.0, 5.0)
     t_alarm = g.first_raise("leakage", "alarm")
     assert t_alarm <= t10 + 10.0, (t_alarm, t10)
     assert t_alarm >= t5, (t_alarm, t5)
