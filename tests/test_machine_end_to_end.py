@@ -10,8 +10,6 @@ import json
 import os
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 
 import can
@@ -23,8 +21,9 @@ from hydrotwin.adapters.can.machine_encoder import MachineEncoder, machine_resol
 from hydrotwin.adapters.cli.commands.serve_cmd import Service
 from hydrotwin.adapters.rig.evaluation import efficiency_errors, payload_error, run_graded
 from hydrotwin.adapters.rig.machine_evaluation import run_graded_machine
-from hydrotwin.adapters.rig.runner import Bench, dbc_resolutions, run_bench
+from hydrotwin.adapters.rig.runner import Bench, dbc_resolutions
 from hydrotwin.adapters.rig.scenario_files import load_builtin
+from serve_util import serve_bench
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "configs" / "example-j1939.toml"
@@ -102,19 +101,7 @@ def test_serve_reads_the_machine_and_answers_in_its_layout(tmp_path, machine):
                   resolution={**dbc_resolutions(), **machine_resolutions(machine)})
     enc = MachineEncoder(machine, 1.8e9, sa=0x21, jitter_s=0.0005, other_traffic=True, seed=2)
 
-    def drive():
-        run_bench(bench, enc, [bus.send], duration_s=20.0, speed=None)
-        while svc.threads[0].received < enc.frames:
-            time.sleep(0.05)
-        while not svc.q.empty():
-            time.sleep(0.05)
-        time.sleep(0.3)
-        svc.stop.set()
-
-    th = threading.Thread(target=drive, daemon=True)
-    th.start()
-    summary = svc.run()
-    th.join(10)
+    summary = serve_bench(svc, bench, enc, bus, 20.0)
     states = []
     while (m := listener.recv(0.0)) is not None:
         if m.is_extended_id and pgn_of(m.arbitration_id) == 0xFF20:

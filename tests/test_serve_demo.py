@@ -6,17 +6,16 @@ import json
 import os
 import subprocess
 import sys
-import threading
-import time
 
 import can
 import pytest
 
-from hydrotwin.adapters.rig.runner import Bench, CanEncoder, run_bench
+from hydrotwin.adapters.rig.runner import Bench, CanEncoder
 from hydrotwin.adapters.can.codec import decode_twin_state
 from hydrotwin.adapters.can.layout import LAYOUT, TWIN_STATE
 from hydrotwin.adapters.cli.commands.serve_cmd import Service
 from hydrotwin.adapters.rig.scenario_files import load_builtin
+from serve_util import serve_bench
 from hydrotwin.twin.envelope import FLAG_BITS
 
 FLAG_LEAKAGE = FLAG_BITS["leakage"]
@@ -40,19 +39,7 @@ def test_serve_publishes_twin_state_on_the_bus_it_reads(tmp_path):
     enc = CanEncoder(1, start_time=1.8e9)
     states = []
 
-    def drive():
-        run_bench(bench, enc, [bus.send], duration_s=75.0, speed=None)
-        while svc.threads[0].received < enc.frames:
-            time.sleep(0.05)
-        while not svc.q.empty():
-            time.sleep(0.05)
-        time.sleep(0.3)
-        svc.stop.set()
-
-    th = threading.Thread(target=drive, daemon=True)
-    th.start()
-    summary = svc.run()
-    th.join(10)
+    summary = serve_bench(svc, bench, enc, bus, 75.0)
     while (m := listener.recv(0.0)) is not None:
         if m.arbitration_id == LAYOUT[TWIN_STATE].frame_id(1):
             states.append(decode_twin_state(m))
