@@ -12,6 +12,7 @@ events and summary), median of ``--repeat`` runs of each, interleaved. Target: m
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import statistics
 import sys
@@ -22,45 +23,39 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def write_builtin(path: Path, frames: int) -> int:
+def _write_first(path: Path, frames: int, chunks, encoder) -> int:
+    """The first ``frames`` frames ``encoder`` makes of ``chunks``, written to ``path``."""
     from hydrotwin.adapters.can.recordings import CanRecordingWriter
-    from hydrotwin.adapters.rig.runner import Bench, CanEncoder
-    from hydrotwin.adapters.rig.scenario_files import load_builtin
 
-    bench = Bench(None, load_builtin("nominal"), seed=1)
-    enc = CanEncoder(1, 0.0)
     n = 0
     with CanRecordingWriter(path, overwrite=True) as w:
-        for chunk in bench.chunks(frames / 2100.0 + 1.0, 1.0):
-            for m in enc.encode(chunk)[0]:
-                if n < frames:
-                    w.write(m)
-                    n += 1
+        for chunk in chunks:
+            for m in encoder.encode(chunk)[0][:frames - n]:
+                w.write(m)
+                n += 1
             if n >= frames:
                 break
     return n
 
 
+def write_builtin(path: Path, frames: int) -> int:
+    from hydrotwin.adapters.rig.runner import Bench, CanEncoder
+    from hydrotwin.adapters.rig.scenario_files import load_builtin
+
+    bench = Bench(None, load_builtin("nominal"), seed=1)
+    return _write_first(path, frames, bench.chunks(frames / 2100.0 + 1.0, 1.0), CanEncoder(1, 0.0))
+
+
 def write_machine(path: Path, frames: int, machine) -> int:
     from hydrotwin.adapters.can.machine_encoder import MachineEncoder, machine_resolutions
-    from hydrotwin.adapters.can.recordings import CanRecordingWriter
     from hydrotwin.adapters.rig.runner import Bench, dbc_resolutions
     from hydrotwin.adapters.rig.scenario_files import load_builtin
 
     bench = Bench(None, load_builtin("nominal"), seed=1,
                   resolution={**dbc_resolutions(), **machine_resolutions(machine)})
     enc = MachineEncoder(machine, 0.0, sa=0x21, jitter_s=0.0005, other_traffic=True, seed=1)
-    n = 0
-    with CanRecordingWriter(path, overwrite=True) as w:
-        while n < frames:
-            for chunk in bench.chunks(10.0, 1.0):
-                for m in enc.encode(chunk)[0]:
-                    if n < frames:
-                        w.write(m)
-                        n += 1
-                if n >= frames:
-                    break
-    return n
+    forever = itertools.chain.from_iterable(bench.chunks(10.0, 1.0) for _ in itertools.count())
+    return _write_first(path, frames, forever, enc)
 
 
 def replay(path: Path, config: str | None) -> tuple[float, dict]:
