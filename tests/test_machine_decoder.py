@@ -11,6 +11,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from dbc_util import DBC_HEAD
 
 from hydrotwin.adapters.can.machine import load_machine
 from hydrotwin.adapters.can.machine_decoder import MachineDecoder, frame_arrays, pgn_of
@@ -178,11 +179,7 @@ def test_other_traffic_counted_by_id_never_an_error(machine):
     assert len(cols["excavator-7/boom"][0]) == 300
 
 
-MUX_FD_DBC = '''VERSION ""
-NS_ :
-BS_:
-BU_: ECU
-BO_ 2365538593 MUXED: 8 ECU
+MUX_FD_DBC = DBC_HEAD + '''BO_ 2365538593 MUXED: 8 ECU
  SG_ Page M : 0|8@1+ (1,0) [0|255] "" Vector__XXX
  SG_ PumpP m0 : 8|16@1+ (0.01,0) [0|600] "bar" Vector__XXX
  SG_ CapP m1 : 8|16@1+ (0.01,0) [0|600] "bar" Vector__XXX
@@ -248,11 +245,7 @@ def test_multiplexed_signals_and_can_fd_64_bytes(tmp_path):
 
 def test_numpy_layouts_equal_cantools_on_random_frames(tmp_path):
     """Big-endian, signed, unaligned and float fields: numpy and cantools give the same values."""
-    dbc = '''VERSION ""
-NS_ :
-BS_:
-BU_: ECU
-BO_ 2365540641 ODD: 8 ECU
+    dbc = DBC_HEAD + '''BO_ 2365540641 ODD: 8 ECU
  SG_ A : 3|13@1- (0.1,-5) [-1000|1000] "bar" Vector__XXX
  SG_ B : 23|12@0+ (0.5,0) [0|2000] "bar" Vector__XXX
  SG_ C : 35|21@0- (0.001,0) [-1000|1000] "mm" Vector__XXX
@@ -306,11 +299,7 @@ def test_missing_sensor_runs_absent(tmp_path, machine):
     assert np.isnan(v[:, COL["tq_shaft_nm"]]).all() and np.isfinite(v[:, COL["t_oil_c"]]).all()
 
 
-COUNTER_DBC = '''VERSION ""
-NS_ :
-BS_:
-BU_: ECU
-BO_ 2365526049 EHYD1: 8 ECU
+COUNTER_DBC = DBC_HEAD + '''BO_ 2365526049 EHYD1: 8 ECU
  SG_ PumpP : 0|16@1+ (0.01,0) [0|600] "bar" Vector__XXX
  SG_ CapP : 16|16@1+ (0.01,0) [0|600] "bar" Vector__XXX
  SG_ Pos : 32|16@1+ (0.01,0) [0|600] "mm" Vector__XXX
@@ -363,11 +352,7 @@ def test_bad_counter_is_one_line(tmp_path):
 def test_non_j1939_machine_ids_match_exactly(tmp_path):
     """Without j1939 the ids match exactly (11-bit and 29-bit alike) and the machine is node1;
     the same PGN from another priority or source address is other traffic."""
-    (tmp_path / "s.dbc").write_text('''VERSION ""
-NS_ :
-BS_:
-BU_: ECU
-BO_ 291 PRESS: 8 ECU
+    (tmp_path / "s.dbc").write_text(DBC_HEAD + '''BO_ 291 PRESS: 8 ECU
  SG_ Pump : 0|16@1+ (0.01,0) [0|600] "bar" Vector__XXX
  SG_ Cap : 16|16@1+ (0.01,0) [0|600] "bar" Vector__XXX
 BO_ 2365526049 MOTION: 8 ECU

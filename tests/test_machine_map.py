@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from dbc_util import DBC_HEAD
 
 from hydrotwin.adapters.can.machine import UNITS, load_machine, unit_to_si
 from hydrotwin.adapters.errors import UserError
@@ -16,11 +17,7 @@ from hydrotwin.adapters.errors import UserError
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "configs" / "example-j1939.toml"
 
-DBC = '''VERSION ""
-NS_ :
-BS_:
-BU_: ECU
-BO_ 2365526049 EHYD1: 8 ECU
+DBC = DBC_HEAD + '''BO_ 2365526049 EHYD1: 8 ECU
  SG_ Pump : 0|16@1+ (0.1,0) [0|6000] "{punit}" Vector__XXX
  SG_ Cap : 16|16@1+ (0.01,0) [0|600] "bar" Vector__XXX
 BO_ 2365526305 EHYD2: 8 ECU
