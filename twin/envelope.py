@@ -44,8 +44,9 @@ class EnvelopeConfig:
     eff_debounce_s: float = 5.0  # of loaded operation
     # a run of the other verdict shorter than this (of loaded operation) pauses the debounce
     # instead of restarting it: on a short duty cycle the pressure passes through the map's
-    # range on every transition, where a worn pump's deficit is smaller
-    eff_gap_s: float = 1.0
+    # range on every transition, and a lift (up to ~3.5 s) runs below the relief, where a worn
+    # pump's deficit is smaller (leakage grows with pressure)
+    eff_gap_s: float = 4.0
     loaded_min_pa: float = 100e5
     map_p_range_pa: tuple[float, float] = (100e5, 220e5)
     map_t_range_c: tuple[float, float] = (30.0, 70.0)
