@@ -85,7 +85,9 @@ def build_file_sinks(args, twin: Twin, source: str) -> list:
     if getattr(args, "events", None):
         sinks.append(EventsFileSink(args.events))
     if getattr(args, "rrd", None):
-        sinks.append(RerunDashboardSink(path=args.rrd, params=twin.params, source=source))
+        sinks.append(RerunDashboardSink(path=args.rrd, params=twin.params, source=source,
+                                            eff_tol=twin.config.envelope.eff_tol))
     if getattr(args, "viewer", None):
-        sinks.append(RerunDashboardSink(url=args.viewer, params=twin.params, source=source))
+        sinks.append(RerunDashboardSink(url=args.viewer, params=twin.params, source=source,
+                                            eff_tol=twin.config.envelope.eff_tol))
     return sinks

@@ -31,7 +31,7 @@ def analyse(path: str, config: str | None = None, nodes=None) -> tuple[dict, Rep
 
     params, cfg = load_config(config)
     twin = Twin(params, cfg)
-    src = ReplaySource(path, nodes)
+    src = ReplaySource(path, nodes, config=config, twin=twin)  # a machine's [can] map too
     outs: dict[str, list] = {}
     for _t, cols in src:
         for o in twin.feed_arrays(cols.actuator, cols.seq, cols.t_s, cols.values, cols.faulty,
