@@ -26,10 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from hydrotwin.twin.params import Params
+from hydrotwin.twin.units import M3S_PER_LPM, PA_PER_BAR, RAD_S_PER_RPM, UNITS
 
 DBC = Path(__file__).resolve().parents[1] / "adapters" / "can" / "hydrotwin.dbc"
-BAR, LPM, MM = 1e5, 1e-3 / 60.0, 1e-3
-RPM = 2 * math.pi / 60.0
+# the DBC's edge units in SI (twin.units' factors)
+BAR, LPM, MM, RPM = PA_PER_BAR, M3S_PER_LPM, UNITS["mm"][1], RAD_S_PER_RPM
 
 
 def read_floor(path: Path, limit_s: float | None = None) -> int:
