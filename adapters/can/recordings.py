@@ -2,14 +2,17 @@
 (and, read only, Vector ``.asc.gz`` and PCAN-View ``.trc``: logs of other tools).
 
 Like python-can: one writer and one reader interface, the implementation chosen by the suffix;
-the frames go through python-can's own writers (CanutilsLogWriter, ASCWriter, BLFWriter,
-MF4Writer), and its readers are wrapped so that damage is reported, never raised.
+the frames go through python-can's own writers (CanutilsLogWriter, ASCWriter, MF4Writer) or
+our BLF writer (``vector_blf``: python-can's has no public flush); ``.log``, ``.asc`` and
+``.blf`` are parsed here (``vector_asc``, ``vector_blf``; python-can's readers are the tests'
+reference), ``.mf4`` and ``.trc`` read through python-can's readers; damage is reported, never
+raised.
 
 Writing (:class:`CanRecordingWriter`): a background thread flushes every ``flush_interval_s``
 (0.5 s), so a ``kill -9`` loses at most about the last second for ``.log``, ``.log.gz`` (gzip
 ``Z_SYNC_FLUSH``), ``.asc`` (no ``End TriggerBlock`` then: reported as truncation) and ``.blf``
-(the pending container is compressed and written at each flush; the header's counts stay
-unfinished, which python-can's reader ignores). ``.mf4`` cannot be flushed: asammdf writes the
+(the pending objects are compressed and written as a container at each flush, and the
+file header's object count and sizes rewritten). ``.mf4`` cannot be flushed: asammdf writes the
 file on close, so a ``kill -9`` loses the whole open segment; bound the loss with time rotation
 (``rotate_s=1`` loses at most 1 s, at one file per second). Rotation by size (bytes written, as
 the writer estimates it) and/or time starts segment ``<stem>.001<suffix>``, ``.002``, ...
@@ -25,6 +28,7 @@ import gzip
 import io
 import os
 import re
+import struct
 import threading
 import time
 import zlib
@@ -32,13 +36,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import can
-from can.io.asc import ASC_MESSAGE_REGEX, ASC_TRIGGER_REGEX, ASCReader, ASCWriter
-from can.io.blf import (LOG_CONTAINER, LOG_CONTAINER_STRUCT, NO_COMPRESSION, OBJ_HEADER_BASE_STRUCT,
-                        ZLIB_DEFLATE, BLFReader, BLFWriter)
+from can.io.asc import ASCWriter
 from can.io.canutils import CanutilsLogWriter
 
 from hydrotwin.adapters import recording_base
 from hydrotwin.adapters.address import CAN_FORMATS, file_format
+from hydrotwin.adapters.can import vector_blf
+from hydrotwin.adapters.can.vector_asc import AscLineParser
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.recording_base import Damage
 
@@ -109,7 +113,7 @@ class _Segment:
             self.text = io.TextIOWrapper(self.raw, encoding="ascii", newline="\n")
             self.writer = ASCWriter(self.text, channel=1)
         elif fmt == "blf":
-            self.writer = BLFWriter(self.raw)
+            self.writer = vector_blf.BlfWriter(self.raw)  # ours: it has a public flush
         elif fmt == "mf4":
             try:
                 from can.io.mf4 import MF4Writer
@@ -141,10 +145,7 @@ class _Segment:
             self.text.flush()
             self.gz.flush(zlib.Z_SYNC_FLUSH)
         elif fmt == "blf":
-            w = self.writer
-            while w._buffer_size > 0:  # python-can's container writer (one container per call)
-                w._flush()
-            self.raw.flush()
+            self.writer.flush()  # pending objects as a container, the header rewritten
         # mf4: nothing can be flushed (see module docstring)
 
     def close(self) -> None:
@@ -426,9 +427,8 @@ def asc_event_kind(line: str) -> str | None:
 
 
 class AscFileReader(_FileReader):
-    """Vector ``.asc`` / ``.asc.gz`` through python-can's ASCReader, line by line: a line that
-    is neither a known header/event line nor a valid frame is reported. Vector event lines
-    (chip status, ``Statistic:``, ``J1939TP``, error frames with details, ...) are counted in
+    """Vector ``.asc`` / ``.asc.gz``, line by line (``vector_asc``): a line that is neither a
+    known header/event line nor a valid frame is reported. Vector event lines (chip status, ``Statistic:``, ``J1939TP``, error frames with details, ...) are counted in
     ``events`` by kind; a missing ``End TriggerBlock`` is a note (``notes``), not damage: Vector
     tools cut short and python-can's own test logs leave it out."""
 
@@ -447,10 +447,8 @@ class AscFileReader(_FileReader):
             self._damage(f"{self.path}:0", f"cannot read: {exc.strerror}")
             return
         with text:
-            # relative timestamps off: times are absolute (from the 'Begin Triggerblock' date)
-            rd = ASCReader(io.StringIO(""), relative_timestamp=False)
-            rd.base, rd.timestamps_format, rd.internal_events_logged = "hex", "absolute", True
-            rd.start_time = 0.0
+            # times are absolute (from the 'Begin Triggerblock' date)
+            rd = AscLineParser()
             ended = False
             lineno = 0
             for lineno, raw in enumerate(text, 1):
@@ -460,36 +458,32 @@ class AscFileReader(_FileReader):
                 try:
                     line = raw.decode("ascii").strip()
                 except UnicodeDecodeError:
-                    self._damage(f"{self.path}:{lineno}", "not ASCII text")
-                    continue
+                    if not raw.lstrip()[:18].lower().startswith((b"begin triggerblock", b"date ")):
+                        self._damage(f"{self.path}:{lineno}", "not ASCII text")
+                        continue
+                    # a date of a German Vector install ('Mär'): UTF-8 or Windows' cp1252
+                    try:
+                        line = raw.decode("utf-8").strip()
+                    except UnicodeDecodeError:
+                        line = raw.decode("cp1252", "replace").strip()
                 if not line:
                     continue
-                if line.lower().startswith("end triggerblock"):
-                    ended = True
-                if line.lower().startswith("base "):
-                    parts = line.split()
-                    if len(parts) >= 4:
-                        rd.base, rd.timestamps_format = parts[1], parts[3]
-                    continue
-                if tm := ASC_TRIGGER_REGEX.match(line):
-                    try:
-                        rd.start_time = rd._datetime_to_timestamp(tm.group("datetime_string"))
-                    except (ValueError, IndexError) as exc:
-                        self._damage(f"{self.path}:{lineno}", f"bad date ({exc})")
-                    continue
+                if not line[0].isdigit():  # header lines (frame and event lines start with a time)
+                    low = line[:18].lower()
+                    if low.startswith("end triggerblock"):
+                        ended = True
+                    if low.startswith(("base ", "begin triggerblock", "date ")):
+                        try:
+                            rd.header_line(line)
+                        except ValueError as exc:
+                            what = "date" if low.startswith("begin") else "base"
+                            self._damage(f"{self.path}:{lineno}", f"bad {what} ({exc})")
+                        continue
                 if self._KNOWN.match(line):
                     continue
                 msg = None
                 try:
-                    if ASC_MESSAGE_REGEX.match(line):
-                        ts, channel, rest = line.split(None, 2)
-                        kw = {"timestamp": float(ts) + rd.start_time}
-                        if channel == "CANFD":
-                            kw["is_fd"] = True
-                            msg = rd._process_fd_can_frame(rest, kw)
-                        elif channel.isdigit():
-                            kw["channel"] = int(channel) - 1
-                            msg = rd._process_classic_can_frame(rest, kw)
+                    msg = rd.parse(line)
                 except (ValueError, IndexError, KeyError, TypeError) as exc:
                     self._damage(f"{self.path}:{lineno}", f"bad frame ({exc})")
                     continue
@@ -509,7 +503,7 @@ class AscFileReader(_FileReader):
 
 
 class BlfFileReader(_FileReader):
-    """Vector ``.blf`` through python-can's BLFReader, each container checked: a bad object
+    """Vector ``.blf`` (``vector_blf``), each container checked: a bad object
     signature, a size beyond the end of the file, bad zlib data or an object cut off at the end
     is reported with its byte offset, and reading stops there."""
 
@@ -522,11 +516,12 @@ class BlfFileReader(_FileReader):
         with f:
             size = os.fstat(f.fileno()).st_size
             try:
-                rd = BLFReader(f)
-            except Exception as exc:  # BLFParseError, struct.error on a short header
+                rd = vector_blf.BlfObjectParser(vector_blf.read_file_header(f))
+            except (vector_blf.BlfParseError, struct.error) as exc:  # struct.error: short header
                 self._damage(f"{self.path}@0", f"bad BLF file header ({type(exc).__name__}: {exc})")
                 return
-            base = OBJ_HEADER_BASE_STRUCT
+            base = vector_blf.OBJ_BASE
+            container = vector_blf.CONTAINER
             while True:
                 pos = f.tell()
                 head = f.read(base.size)
@@ -542,22 +537,22 @@ class BlfFileReader(_FileReader):
                 cut = pos + obj_size > size
                 obj = f.read(obj_size - base.size)
                 f.read(obj_size % 4)
-                if obj_type != LOG_CONTAINER:
+                if obj_type != vector_blf.LOG_CONTAINER:
                     if cut:
                         self._damage(f"{self.path}@{pos}", "object cut off by end of file")
                         return
                     continue
-                if len(obj) < LOG_CONTAINER_STRUCT.size:
+                if len(obj) < container.size:
                     self._damage(f"{self.path}@{pos}", "container cut off by end of file")
                     return
-                method, usize = LOG_CONTAINER_STRUCT.unpack_from(obj)
-                payload = obj[LOG_CONTAINER_STRUCT.size:]
+                method, usize = container.unpack_from(obj)
+                payload = obj[container.size:]
                 problem = None
-                if method == ZLIB_DEFLATE:
+                if method == vector_blf.ZLIB_DEFLATE:
                     data, bad, exc = inflate_until_error(zlib.decompressobj(), payload)
                     if bad is not None:
-                        problem = (pos + base.size + LOG_CONTAINER_STRUCT.size + bad, f"bad zlib data ({exc})")
-                elif method == NO_COMPRESSION:
+                        problem = (pos + base.size + container.size + bad, f"bad zlib data ({exc})")
+                elif method == vector_blf.NO_COMPRESSION:
                     data = payload
                 else:
                     self._damage(f"{self.path}@{pos}", f"unknown compression method {method}")
@@ -568,17 +563,18 @@ class BlfFileReader(_FileReader):
                     problem = (pos, f"container holds {len(data)} bytes, header says {usize}")
                 got = []
                 try:
-                    # frames complete up to the damage; python-can keeps a split object in _tail
-                    for m in rd._parse_container(data):
+                    # frames complete up to the damage; an object split over two containers
+                    # waits in rd.tail
+                    for m in rd.parse_container(data):
                         got.append(m)
-                except Exception as exc:  # BLFParseError, struct.error, ValueError
+                except (vector_blf.BlfParseError, struct.error, ValueError, TypeError) as exc:
                     problem = problem or (pos, f"bad object in container ({type(exc).__name__}: {exc})")
                 yield from got
                 if problem is not None:
                     self._damage(f"{self.path}@{problem[0]}", problem[1])
                     return
-            if rd._tail:
-                self._damage(f"{self.path}@{size}", f"last object incomplete ({len(rd._tail)} bytes)")
+            if rd.tail:
+                self._damage(f"{self.path}@{size}", f"last object incomplete ({len(rd.tail)} bytes)")
 
 
 class Mf4FileReader(_FileReader):
