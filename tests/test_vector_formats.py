@@ -253,3 +253,17 @@ def test_blf_parser_keeps_split_object_for_next_container():
     assert list(rd.parse_container(obj[:20])) == [] and rd.tail == obj[:20]
     (m,) = rd.parse_container(obj[20:])
     assert rd.tail == b"" and m.arbitration_id == 0x181 and bytes(m.data) == b"\x01\x02"
+
+
+@pytest.mark.parametrize("ms", [0, 5, 50, 999])
+def test_asc_written_by_us_keeps_the_milliseconds(tmp_path, ms):
+    """The Triggerblock date holds ms in three digits (python-can 4.6.1's writer drops the
+    leading zeros: 5 ms read back as 500 ms)."""
+    p = tmp_path / "ms.asc"
+    t0 = 1_765_000_000 + ms / 1000 + 0.0004
+    with CanRecordingWriter(p) as w:
+        w.write(can.Message(timestamp=t0, arbitration_id=0x181, data=b"\x01", is_extended_id=False))
+    assert f".{ms:03d} " in p.read_text(encoding="ascii").splitlines()[3]
+    (got,) = ours(p)
+    (ref,) = python_can_asc(p)
+    assert abs(got.timestamp - t0) <= 1e-3 and got.timestamp == ref.timestamp

@@ -85,6 +85,13 @@ def require_mf4(path: str | Path, verb: str = "writing") -> None:
         raise UserError(f"{path}: {verb} .mf4 needs asammdf: pip install 'hydrotwin[mf4]'")
 
 
+class _AscWriter(ASCWriter):
+    """python-can's ASCWriter with the dates' milliseconds in three digits: 4.6.1 writes 5 ms
+    as ``.5``, which every reader (python-can's, ours, Vector's) takes for 500 ms."""
+
+    FORMAT_DATE = "%a %b %d %H:%M:%S.{:03d} %Y"
+
+
 class _Segment:
     """One open file with its python-can writer and how to flush it."""
 
@@ -111,7 +118,7 @@ class _Segment:
             self.writer = CanutilsLogWriter(self.text, channel="can0")
         elif fmt == "asc":
             self.text = io.TextIOWrapper(self.raw, encoding="ascii", newline="\n")
-            self.writer = ASCWriter(self.text, channel=1)
+            self.writer = _AscWriter(self.text, channel=1)
         elif fmt == "blf":
             self.writer = vector_blf.BlfWriter(self.raw)  # ours: it has a public flush
         elif fmt == "mf4":
@@ -428,9 +435,10 @@ def asc_event_kind(line: str) -> str | None:
 
 class AscFileReader(_FileReader):
     """Vector ``.asc`` / ``.asc.gz``, line by line (``vector_asc``): a line that is neither a
-    known header/event line nor a valid frame is reported. Vector event lines (chip status, ``Statistic:``, ``J1939TP``, error frames with details, ...) are counted in
-    ``events`` by kind; a missing ``End TriggerBlock`` is a note (``notes``), not damage: Vector
-    tools cut short and python-can's own test logs leave it out."""
+    known header/event line nor a valid frame is reported. Vector event lines (chip status,
+    ``Statistic:``, ``J1939TP``, error frames with details, ...) are counted in ``events`` by
+    kind; a missing ``End TriggerBlock`` is a note (``notes``), not damage: Vector tools cut
+    short and python-can's own test logs leave it out."""
 
     _KNOWN = re.compile(r"^(date |base |internal events|no internal events|Begin Triggerblock|"
                         r"End TriggerBlock|//|\d+\.\d+\s+Start of measurement)", re.IGNORECASE)

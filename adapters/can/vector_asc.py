@@ -94,8 +94,18 @@ class AscLineParser:
             kw["arbitration_id"] = int(text, self.base)
 
     def _data(self, text: str, n: int) -> bytearray:
+        tokens = text.split()[:n]
+        if self.base == 16:
+            # two hex digits a byte, as Vector writes: one fromhex; anything else (one digit,
+            # a sign, ...) byte by byte as int() reads it
+            try:
+                data = bytearray.fromhex(" ".join(tokens))
+                if len(data) == len(tokens):
+                    return data
+            except ValueError:
+                pass
         base = self.base
-        return bytearray([int(b, base) for b in text.split()[:n]])
+        return bytearray([int(b, base) for b in tokens])
 
     def parse(self, line: str) -> can.Message | None:
         """The message of a stripped line, or None if it is no frame line; ValueError,
@@ -116,21 +126,21 @@ class AscLineParser:
         if line[:10].lower() == "errorframe":
             kw["is_error_frame"] = True
             return can.Message(**kw)
-        ids, direction, rest = line.split(None, 2)
-        kw["is_rx"] = direction == "Rx"
-        self._id(ids, kw)
-        if rest[0] in ("r", "R"):
+        parts = line.split(None, 4)  # id, direction, d|r, dlc, data and trailing fields
+        if len(parts) < 3:
+            raise ValueError("expected '<id> Rx|Tx d|r <dlc> <data>'")
+        kw["is_rx"] = parts[1] == "Rx"
+        self._id(parts[0], kw)
+        if parts[2][0] in ("r", "R"):
             kw["is_remote_frame"] = True
-            parts = rest.split()
-            if len(parts) > 1 and parts[1].isdigit():
-                kw["dlc"] = int(parts[1], self.base)
+            if len(parts) > 3 and parts[3].isdigit():
+                kw["dlc"] = int(parts[3], self.base)
             return can.Message(**kw)
-        parts = rest.split(None, 2)
-        if len(parts) < 2:
+        if len(parts) < 4:
             raise ValueError("no DLC")
-        dlc = dlc2len(int(parts[1], self.base))
+        dlc = dlc2len(int(parts[3], self.base))
         kw["dlc"] = dlc
-        kw["data"] = self._data(parts[2], min(8, dlc)) if len(parts) > 2 else bytearray()
+        kw["data"] = self._data(parts[4], min(8, dlc)) if len(parts) > 4 else bytearray()
         return can.Message(**kw)
 
     def _fd(self, line: str, kw: dict) -> can.Message:

@@ -119,8 +119,13 @@ class BlfObjectParser:
             self.tail = data[self._pos:]
 
     def _objects(self, data: bytes) -> Iterator[can.Message]:
+        # globals as locals: this loop runs once per frame
         Message = can.Message
         base_unpack, base_size = OBJ_BASE.unpack_from, OBJ_BASE.size
+        v1_unpack, v1_size = OBJ_V1.unpack_from, OBJ_V1.size
+        msg_unpack = CAN_MSG.unpack_from
+        classic = (CAN_MESSAGE, CAN_MESSAGE2)
+        seconds = _seconds
         start = self.start_timestamp
         end = len(data)
         pos = 0
@@ -141,17 +146,18 @@ class BlfObjectParser:
             p = pos + base_size
             try:
                 if version == 1:
-                    flags, _, _, ticks = OBJ_V1.unpack_from(data, p)
-                    p += OBJ_V1.size
+                    flags, _, _, ticks = v1_unpack(data, p)
+                    p += v1_size
                 elif version == 2:
                     flags, _, _, ticks = OBJ_V2.unpack_from(data, p)
                     p += OBJ_V2.size
                 else:  # unknown header version: skipped (python-can warns and skips)
                     pos = next_pos
                     continue
-                if obj_type in (CAN_MESSAGE, CAN_MESSAGE2):
-                    channel, fl, dlc, can_id, raw = CAN_MSG.unpack_from(data, p)
-                    msg = Message(timestamp=_seconds(ticks, flags) + start,
+                if obj_type in classic:
+                    channel, fl, dlc, can_id, raw = msg_unpack(data, p)
+                    ts = ticks / 1e9 if flags == TIME_ONE_NANS and ticks < _TWO53 else seconds(ticks, flags)
+                    msg = Message(timestamp=ts + start,
                                   arbitration_id=can_id & 0x1FFFFFFF,
                                   is_extended_id=bool(can_id & CAN_MSG_EXT),
                                   is_remote_frame=bool(fl & REMOTE_FLAG), is_rx=not fl & DIR_TX,
