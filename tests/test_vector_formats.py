@@ -267,3 +267,58 @@ def test_asc_written_by_us_keeps_the_milliseconds(tmp_path, ms):
     (got,) = ours(p)
     (ref,) = python_can_asc(p)
     assert abs(got.timestamp - t0) <= 1e-3 and got.timestamp == ref.timestamp
+
+
+def _python_can_line(tmp_path, line: str):
+    """python-can's ASCReader on a file of one frame line: its message, 'error' if it raises,
+    None if it skips the line."""
+    p = tmp_path / "one.asc"
+    p.write_text("base hex  timestamps absolute\ninternal events logged\n" + line + "\n", encoding="ascii")
+    try:
+        got = python_can_asc(p)
+    except (ValueError, IndexError, KeyError, TypeError):
+        return "error"
+    assert len(got) <= 1
+    return got[0] if got else None
+
+
+def test_asc_mutated_lines_like_python_can(tmp_path):
+    """Frame lines with a token dropped, doubled or replaced: where python-can gives a message
+    ours gives the same one, where it raises ours raises (reported as damage), where it skips
+    the line ours gives no message (or reports it: a frame line cut short)."""
+    import random
+
+    from hydrotwin.adapters.can.vector_asc import AscLineParser
+    rng = random.Random(12)
+    pool = ["x", "ZZ", "100", "Rx", "Tx", "r", "R", "d", "1", "0", "f", "9", "ErrorFrame", "CANFD",
+            "-1", "1F", "12", "64", "7FFx", "Name", "=", "1a", "+1", "0x1"]
+    lines = [ln.split(None, 1)[1] for ln in BODY_HEX.splitlines()[1:]]
+    n_msg = n_err = 0
+    for k in range(240):
+        toks = rng.choice(lines).split()
+        i = rng.randrange(len(toks))
+        op = rng.choice(["drop", "double", "replace", "cut"])
+        if op == "drop":
+            del toks[i]
+        elif op == "double":
+            toks.insert(i, toks[i])
+        elif op == "replace":
+            toks[i] = rng.choice(pool)
+        else:
+            toks = toks[:i + 1]
+        line = "0.001000 " + " ".join(toks)
+        ref = _python_can_line(tmp_path, line)
+        try:
+            got = AscLineParser().parse(line)
+        except (ValueError, IndexError, KeyError, TypeError):
+            got = "error"
+        if isinstance(ref, can.Message):
+            n_msg += 1
+            assert isinstance(got, can.Message), line
+            assert_same([got], [ref])
+        elif ref == "error":
+            n_err += 1
+            assert got == "error", line
+        else:  # skipped by python-can: no message here either (a damage line if broken)
+            assert got in (None, "error"), line
+    assert n_msg > 40 and n_err > 20  # both kinds were tried
