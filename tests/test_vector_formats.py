@@ -5,6 +5,7 @@ dialects of Vector tools) and must give the same messages."""
 
 import io
 import shutil
+import zlib
 
 import can
 import pytest
@@ -322,3 +323,52 @@ def test_asc_mutated_lines_like_python_can(tmp_path):
         else:  # skipped by python-can: no message here either (a damage line if broken)
             assert got in (None, "error"), line
     assert n_msg > 40 and n_err > 20  # both kinds were tried
+
+
+def _obj(obj_type: int, payload: bytes, ticks: int, version: int = 1, unit: int = 2) -> bytes:
+    """One BLF object as Vector tools write them (v1 or v2 header, 10 us or 1 ns ticks)."""
+    V = vector_blf
+    head = V.OBJ_V1.pack(unit, 0, 0, ticks) if version == 1 else V.OBJ_V2.pack(unit, 0, 0, ticks)
+    size = V.OBJ_BASE.size + len(head) + len(payload)
+    return (V.OBJ_BASE.pack(b"LOBJ", V.OBJ_BASE.size + len(head), version, size, obj_type) + head
+            + payload + b"\x00" * (-size % 4))
+
+
+def test_blf_objects_of_vector_tools_like_python_can(tmp_path):
+    """v2 object headers, 10 us ticks, CAN_FD_MESSAGE_64 with fewer data bytes than valid
+    (zero-padded) and with an ext data offset, objects python-can does not read (skipped),
+    and objects split over stored and zlib containers."""
+    V = vector_blf
+    fd64 = V.CAN_FD_MSG64.pack(2, 9, 12, 0, 0x80000123, 0, V.FD64_EDL | V.FD64_BRS, 0, 0, 0, 0, 0, 1, 0, 0)
+    objs = [
+        _obj(V.CAN_MESSAGE, V.CAN_MSG.pack(1, 0, 8, 0x181, bytes(range(8))), 100),
+        _obj(V.CAN_MESSAGE2, V.CAN_MSG.pack(2, V.DIR_TX, 3, 0x80001234, b"abc") + bytes(8), 12_345, version=2),
+        _obj(V.CAN_MESSAGE, V.CAN_MSG.pack(1, V.REMOTE_FLAG, 4, 0x7FF, bytes(8)), 777, unit=1),
+        _obj(999, b"not a frame" + bytes(9), 800),
+        _obj(V.CAN_FD_MESSAGE_64, fd64 + bytes(range(12)), 1_000_000_007),
+        _obj(V.CAN_FD_MESSAGE_64, fd64 + bytes(range(5)), 1_000_000_008),  # 12 valid, 5 present
+        _obj(V.CAN_FD_MESSAGE_64, fd64[:-6] + bytes([1, 84]) + bytes(4) + bytes(range(12)) + bytes(16), 1_000_000_009),
+        _obj(V.CAN_FD_MESSAGE, V.CAN_FD_MSG.pack(1, 0, 10, 0x55, 0, 0, V.FD_EDL | V.FD_ESI, 16, bytes(range(16))), 5),
+        _obj(V.CAN_ERROR_EXT, V.CAN_ERROR_EXT_STRUCT.pack(1, 0, 0, 0, 0, 2, 0, 0x100, 0, b"\x01\x02"), 6),
+    ]
+    body = b"".join(objs)
+    cut = [0, 37, 150, 151, len(body) - 30, len(body)]  # containers cut inside objects
+    out = bytearray()
+    for k, (a, b) in enumerate(zip(cut, cut[1:])):
+        chunk = body[a:b]
+        data, method = (zlib.compress(chunk), V.ZLIB_DEFLATE) if k % 2 else (chunk, V.NO_COMPRESSION)
+        size = V.OBJ_BASE.size + V.CONTAINER.size + len(data)
+        out += (V.OBJ_BASE.pack(b"LOBJ", V.OBJ_BASE.size, 1, size, V.LOG_CONTAINER)
+                + V.CONTAINER.pack(method, len(chunk)) + data + b"\x00" * (size % 4))
+    start = (2026, 12, 2, 15, 20, 45, 35, 123)  # SYSTEMTIME (year, month, weekday, day, ...), UTC
+    header = V.FILE_HEADER.pack(b"LOGG", V.FILE_HEADER_SIZE, 5, 0, 0, 0, 2, 6, 8, 1,
+                                V.FILE_HEADER_SIZE + len(out), 0, len(objs), 0, *start, *start)
+    p = tmp_path / "vector.blf"
+    p.write_bytes(header + bytes(V.FILE_HEADER_SIZE - len(header)) + bytes(out))
+    got = ours(p)
+    assert_same(got, python_can_blf(p))
+    assert len(got) == 8 and [bytes(m.data) for m in got[3:6]] == [bytes(range(12)), bytes(range(5)) + bytes(7),
+                                                                   bytes(range(12))]
+    # 10 us ticks against ns ticks (to the resolution of a float64 POSIX time)
+    assert got[2].timestamp - got[0].timestamp == pytest.approx(777e-5 - 100e-9, abs=1e-6)
+    assert got[0].timestamp == pytest.approx(1_797_367_535.123 + 100e-9, abs=1e-6)  # 2026-12-15 20:45:35.123 UTC
