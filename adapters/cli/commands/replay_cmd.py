@@ -147,8 +147,8 @@ def print_result(summary: dict, out=None) -> None:
         warnings = ", ".join(f"{k} {v}" for k, v in a.get("warnings", {}).items()) or "none"
 
         def g(k, fmt):
-            v = a.get(k)
-            return format(v, fmt) if v is not None else "-"
+            v = a.get(k)  # null in the summary: not observable here, so "unknown", never a number
+            return format(v, fmt) if v is not None else format("unknown", fmt.split(".")[0])
         print(f"{name:<14} {g('leak_coeff_40c', '>16.3e')} {ratio:>10} {g('payload_kg', '>10.1f')} "
               f"{g('eta_v', '>6.3f')} {g('eta_m', '>6.3f')} {g('eta_o', '>6.3f')}  {alarms}; {warnings}",
               file=out)
