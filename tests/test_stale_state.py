@@ -124,11 +124,12 @@ def test_twin_state_frames_keep_coming_with_the_stale_bit_and_zenoh_state_says_s
             assert "stale" in body["active"] and body["flags"] & STALE
             assert [a["state"] for a in body["recent_alarms"] if a["kind"] == "stale"] == ["raised"]
 
+            n = len(states)  # before the data: its states may arrive while the frames are read
             push(1000, 6000)  # data again
             back = frames()
             assert back and not any(f.flags & STALE for f in back)
-            n = len(states)
-            assert wait_until(lambda: len(states) > n and "stale" not in states[-1]["active"])
+            assert wait_until(lambda: any("stale" not in st["active"] for st in states[n:]))
+            assert "stale" not in states[-1]["active"]
         finally:
             pipe.finish()
             sub.undeclare()
