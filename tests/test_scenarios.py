@@ -65,7 +65,7 @@ def test_unknown_key_is_one_line_naming_key_and_file(text, key):
     (BASE + "[[fault]]\nkind='payload'\nto=2\n", "to_kg"),
     (BASE + "[[fault]]\nkind='seal_wear'\nto_kg=2\n", "only payload"),
     (BASE + "[[fault]]\nkind='seal_wear'\n", "to: missing"),
-    ("duration_s = 'long'\n[[phase]]\nkind='lift'\nduration_s=1\n", "expected a finite number"),
+    ("duration_s = 'long'\n[[phase]]\nkind='lift'\nduration_s=1\n", "expected a number"),
     ("duration_s = = 3\n", "invalid TOML"),
     ("initial_x_m = 0.9\n" + BASE, "within the stroke"),
 ])

@@ -12,7 +12,6 @@ the non-circuit sections; every command reads the whole file through ``config_fr
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import fields, replace
 from typing import Any
@@ -20,9 +19,8 @@ from typing import Any
 from hydrotwin.twin.blocks import BlockConfig
 from hydrotwin.twin.envelope import EnvelopeConfig
 from hydrotwin.twin.estimator import EstimatorConfig
-from hydrotwin.twin.params import ConfigError, Params, field_for_key, params_from_dict
+from hydrotwin.twin.params import ConfigError, Params, check_number, field_for_key, params_from_dict
 from hydrotwin.twin.actuator import TwinConfig
-from hydrotwin.twin.units import to_si
 from hydrotwin.twin.verdicts import VerdictConfig
 
 # Every section a config file may hold besides the circuit's (the fields of ``Params``), one
@@ -56,14 +54,7 @@ _EDGE_SENSORS = ("p_pump", "p_cyl", "p_tank", "x", "q_pump", "valve_cmd", "t_oil
 
 
 def _convert(raw: Any, unit: str | None, qual: str, where: str, signed: bool) -> float:
-    if isinstance(raw, bool) or not isinstance(raw, (int, float)):
-        raise ConfigError(f"{where}: {qual}: expected a number, got {raw!r}")
-    if not math.isfinite(raw):
-        raise ConfigError(f"{where}: {qual}: value must be finite, got {raw}")
-    v = to_si(float(raw), unit) if unit else float(raw)
-    if not signed and v < 0:
-        raise ConfigError(f"{where}: {qual}: must not be negative, got {raw}")
-    return v
+    return check_number(raw, qual, where, unit, "signed" if signed else "non_negative")
 
 
 def _fill(obj: Any, table: dict[str, Any], where: str, section: str) -> Any:

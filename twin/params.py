@@ -209,6 +209,26 @@ def field_for_key(cls: Any, key: str, where: str, section: str) -> tuple[str, st
     raise ConfigError(f"{where}: {qual}: unknown key (known: {known})")
 
 
+def check_number(raw: Any, qual: str, where: str, unit: str | None = None,
+                 sign: str = "positive", fraction: bool = False) -> float:
+    """The one check of a number a TOML file gives (circuit parameters, the twin's config,
+    scenarios, sensor faults): a real number, finite, converted to SI from ``unit``, with the
+    ``sign`` its field allows (``positive``, ``non_negative`` or ``signed``) and, for a
+    ``fraction``, in (0, 1]. A one-line ConfigError naming the file and the key otherwise."""
+    if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+        raise ConfigError(f"{where}: {qual}: expected a number, got {raw!r}")
+    if not math.isfinite(raw):
+        raise ConfigError(f"{where}: {qual}: value must be finite, got {raw}")
+    value = to_si(float(raw), unit) if unit else float(raw)
+    if sign == "non_negative" and value < 0:
+        raise ConfigError(f"{where}: {qual}: must not be negative, got {raw}")
+    if sign == "positive" and value <= 0:
+        raise ConfigError(f"{where}: {qual}: must be positive, got {raw}")
+    if fraction and not 0 < value <= 1:
+        raise ConfigError(f"{where}: {qual}: must be in (0, 1], got {raw}")
+    return value
+
+
 def _fill(cls: type, table: dict[str, Any], where: str, section: str) -> dict[str, Any]:
     """SI field values of dataclass ``cls`` from a TOML table whose keys carry units."""
     values: dict[str, Any] = {}
@@ -220,18 +240,9 @@ def _fill(cls: type, table: dict[str, Any], where: str, section: str) -> dict[st
                 raise ConfigError(f"{where}: {qual}: must be one of {', '.join(_CHOICES[fname])}")
             values[fname] = raw
             continue
-        if isinstance(raw, bool) or not isinstance(raw, (int, float)):
-            raise ConfigError(f"{where}: {qual}: expected a number, got {raw!r}")
-        if not math.isfinite(raw):
-            raise ConfigError(f"{where}: {qual}: value must be finite, got {raw}")
-        value = to_si(float(raw), unit) if unit else float(raw)
-        if fname in _NON_NEGATIVE and value < 0:
-            raise ConfigError(f"{where}: {qual}: must not be negative, got {raw}")
-        if fname not in _SIGNED and fname not in _NON_NEGATIVE and value <= 0:
-            raise ConfigError(f"{where}: {qual}: must be positive, got {raw}")
-        if fname in _FRACTIONS and not 0 < value <= 1:
-            raise ConfigError(f"{where}: {qual}: must be in (0, 1], got {raw}")
-        values[fname] = value
+        sign = ("non_negative" if fname in _NON_NEGATIVE else "signed" if fname in _SIGNED
+                else "positive")
+        values[fname] = check_number(raw, qual, where, unit, sign, fraction=fname in _FRACTIONS)
     return values
 
 

@@ -40,15 +40,14 @@ the key and the file.
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from hydrotwin.twin.params import ConfigError, Params, params_from_dict
-from hydrotwin.twin.units import dimension, split_unit, to_si
+from hydrotwin.twin.params import ConfigError, Params, check_number, params_from_dict
+from hydrotwin.twin.units import dimension, split_unit
 
 PHASE_KINDS: tuple[str, ...] = ("lift", "hold", "lower", "idle")  # phase_code = index
 FAULT_KINDS: tuple[str, ...] = ("seal_wear", "pump_wear", "cooler", "payload")
@@ -283,13 +282,9 @@ def _value(raw: Any, kind: str, unit: str | None, where: str, qual: str) -> Any:
         if not isinstance(raw, list) or not raw:
             raise _fail(where, f"{qual}: expected a non-empty list of numbers")
         return tuple(_value(r, kind[5:], unit, where, qual) for r in raw)
-    if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
-        raise _fail(where, f"{qual}: expected a finite number, got {raw!r}")
-    if unit is not None:
-        if dimension(unit) != kind:
-            raise _fail(where, f"{qual}: unit '{unit}' is a {dimension(unit)}, expected a {kind}")
-        return to_si(float(raw), unit)
-    return float(raw)
+    if unit is not None and dimension(unit) != kind:
+        raise _fail(where, f"{qual}: unit '{unit}' is a {dimension(unit)}, expected a {kind}")
+    return check_number(raw, qual, where, unit, sign="signed")  # signs are checked per field
 
 
 def parse_scenario(text: str, where: str = "<scenario>", name: str | None = None) -> Scenario:

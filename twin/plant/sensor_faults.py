@@ -36,11 +36,10 @@ Errors are one line naming the scenario file and the key (``hydrotwin.twin.param
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
-from hydrotwin.twin.params import ConfigError
+from hydrotwin.twin.params import ConfigError, check_number
 from hydrotwin.twin.plant.sensors import FRAME_FAULT_KINDS, VALUE_FAULT_KINDS, SensorFault
 from hydrotwin.twin.units import UNITS, split_unit
 
@@ -92,9 +91,7 @@ def _fail(where: str, msg: str) -> ConfigError:
 
 
 def _number(raw: Any, where: str, qual: str) -> float:
-    if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
-        raise _fail(where, f"{qual}: expected a finite number, got {raw!r}")
-    return float(raw)
+    return check_number(raw, qual, where, sign="signed")  # signs are checked per kind
 
 
 def _magnitude_factor(unit: str | None, dim: str) -> float | None:
