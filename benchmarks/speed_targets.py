@@ -30,17 +30,8 @@ import time
 from pathlib import Path
 
 from benchmarks import common as C
-
-
-def replay_cmd(log: Path, out: Path, rrd: bool = True) -> list[str]:
-    cmd = C.HYDROTWIN + ["replay", str(log), "--fast", "--events", str(out / "events.jsonl"),
-                         "--summary", str(out / "summary.json"), "--quiet", "--overwrite"]
-    return cmd + (["--rrd", str(out / "replay.rrd")] if rrd else [])
-
-
-def read_cmd(log: Path) -> list[str]:
-    return [C.PY, "-c", "import can,sys\nn=0\nfor m in can.LogReader(sys.argv[1]): n+=1\nprint(n)",
-            str(log)]
+from benchmarks.replay_throughput import read_floor_cmd as read_cmd
+from benchmarks.replay_throughput import replay_cmd
 
 
 def side_by_side(log: Path, runs: int, out: Path) -> dict:

@@ -341,14 +341,22 @@ def _is_table(v: Any) -> bool:
     return isinstance(v, dict) or (isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v))
 
 
-def _phase(t: Any, i: int, where: str) -> Phase:
-    ctx = f"phase[{i}]."
+def _kinded(t: Any, name: str, i: int, spec: dict[str, str], kinds: tuple[str, ...],
+            where: str) -> tuple[str, dict[str, Any], str]:
+    """One ``[[phase]]`` or ``[[fault]]`` table read against ``spec``: its key prefix, its values
+    and its ``kind`` (which must be one of ``kinds``)."""
+    ctx = f"{name}[{i}]."
     if not isinstance(t, dict):
-        raise _fail(where, f"phase[{i}]: expected a table")
-    v = _read_table(t, _PHASE, where, ctx)
+        raise _fail(where, f"{name}[{i}]: expected a table")
+    v = _read_table(t, spec, where, ctx)
     kind = v.get("kind")
-    if kind not in PHASE_KINDS:
-        raise _fail(where, f"{ctx}kind: must be one of {', '.join(PHASE_KINDS)}, got {kind!r}")
+    if kind not in kinds:
+        raise _fail(where, f"{ctx}kind: must be one of {', '.join(kinds)}, got {kind!r}")
+    return ctx, v, kind
+
+
+def _phase(t: Any, i: int, where: str) -> Phase:
+    ctx, v, kind = _kinded(t, "phase", i, _PHASE, PHASE_KINDS, where)
     if "duration" not in v:
         raise _fail(where, f"{ctx}duration_s: missing")
     if v["duration"] <= 0:
@@ -369,13 +377,7 @@ def _phase(t: Any, i: int, where: str) -> Phase:
 
 
 def _fault(t: Any, i: int, where: str) -> Fault:
-    ctx = f"fault[{i}]."
-    if not isinstance(t, dict):
-        raise _fail(where, f"fault[{i}]: expected a table")
-    v = _read_table(t, _FAULT, where, ctx)
-    kind = v.get("kind")
-    if kind not in FAULT_KINDS:
-        raise _fail(where, f"{ctx}kind: must be one of {', '.join(FAULT_KINDS)}, got {kind!r}")
+    ctx, v, kind = _kinded(t, "fault", i, _FAULT, FAULT_KINDS, where)
     at, ramp = v.get("at", 0.0), v.get("ramp", 0.0)
     if at < 0 or ramp < 0:
         raise _fail(where, f"{ctx}{'at_s' if at < 0 else 'ramp_s'}: must not be negative")
