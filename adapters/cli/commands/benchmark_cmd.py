@@ -1,4 +1,4 @@
-"""``hydrotwin benchmark``: the speed-and-scale benchmarks of ``benchmarks/`` (issue #5).
+"""``hydrotwin benchmark``: the speed-and-scale benchmarks of ``benchmarks/``.
 
 Each prints a table (target, measured, reference, ratio, pass) and writes
 ``benchmarks/results/<name>.json`` (``--quick``: ``<name>.quick.json``, CI-sized runs).
