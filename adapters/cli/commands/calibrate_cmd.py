@@ -10,6 +10,7 @@ the map of Eqs. (7)-(9) to them. The output is the base config with ``[efficienc
 from __future__ import annotations
 
 import math
+import os
 import sys
 import tomllib
 from collections import defaultdict
@@ -103,6 +104,27 @@ def toml_text(doc: dict, comments: list[str]) -> str:
     return "".join(f"# {c}\n" for c in comments) + "\n" + body
 
 
+def _rebase_dbc(doc: dict, config: str | Path, out: str | Path) -> dict:
+    """``doc`` with ``[can] dbc`` (relative to the file ``config``) rewritten to resolve from
+    the file ``out``: relative to ``out``'s directory where the two share a directory below
+    the root (a config moved with its DBC keeps working), else absolute."""
+    can = doc.get("can")
+    if not isinstance(can, dict) or not isinstance(can.get("dbc"), str) or not can["dbc"]:
+        return doc  # no [can] (or a bad one: load_config already said so)
+    dbc = Path(can["dbc"])
+    target = (dbc if dbc.is_absolute() else Path(config).parent / dbc).resolve()
+    out_dir = Path(out).resolve().parent
+    try:
+        common = Path(os.path.commonpath([target, out_dir]))
+    except ValueError:  # another drive (Windows): no relative path exists
+        common = None
+    if common is None or common == Path(common.anchor):
+        new = target.as_posix()
+    else:
+        new = Path(os.path.relpath(target, out_dir)).as_posix()
+    return {**doc, "can": {**can, "dbc": new}}
+
+
 def run(args) -> int:
     if not args.band_k > 0:
         raise UserError(f"--band-k must be positive, got {args.band_k}")
@@ -112,6 +134,7 @@ def run(args) -> int:
     base_doc = {}
     if args.config:
         base_doc = tomllib.loads(read_text(args.config, "config file"))  # parsed once already
+        base_doc = _rebase_dbc(base_doc, args.config, args.out)  # [can] dbc: from --out's place
     keep = parse_cycles(args.cycles)
     vcfg = cfg.verdicts
     if keep is not None and not vcfg.cycle_s > 0:
@@ -167,6 +190,9 @@ def run(args) -> int:
         config_from_toml(text, str(args.out))
     except ConfigError as exc:
         raise UserError(f"calibrated config does not load: {exc}") from None
+    if "can" in doc:  # and its [can] section finds its database from where it is written
+        from hydrotwin.adapters.can.machine import machine_from_toml
+        machine_from_toml(text, str(args.out), Path(args.out).resolve().parent)
     try:
         Path(args.out).write_text(text, encoding="utf-8")
     except OSError as exc:
