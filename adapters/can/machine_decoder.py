@@ -7,7 +7,9 @@ when built; a layout the numpy path does not reproduce is decoded by cantools fr
 
 J1939 (``j1939 = true``): a 29-bit id matches a mapped message by its PGN whatever the priority
 (and, for PDU1, whatever the destination); the source address names the actuator. Otherwise ids
-match exactly and the machine is one actuator (``node1``).
+match exactly and the machine is one actuator (``node1``). Multi-packet groups (TP.CM/TP.DT,
+BAM and RTS/CTS) are reassembled by ``j1939_tp`` and decoded like single frames (failed
+transfers counted ``j1939 tp <reason>``); the transport frames are not other traffic.
 
 No counters: the sample clock is the fastest mapped message of each actuator, its period read
 from the first ``PROBE_S`` of data (each channel's own update period too). Sample k is that
@@ -34,6 +36,7 @@ import numpy as np
 
 from hydrotwin.twin.sample import SENSORS, Sample, SampleColumns
 
+from hydrotwin.adapters.can.j1939_tp import TP_CM, TP_DT, TpReassembler
 from hydrotwin.adapters.can.machine import MachineMap
 
 N_CH = len(SENSORS)
@@ -157,7 +160,8 @@ class _Message:
         page, so each multiplexed signal is checked where it is present."""
         rng = np.random.default_rng(self.frame_id)
         L = self.msg.length
-        rows = [rng.integers(0, 256, WIDTH, dtype=np.uint8) for _ in range(n)]
+        W = max(WIDTH, L)  # a J1939 multi-packet group may be up to 1785 bytes
+        rows = [rng.integers(0, 256, W, dtype=np.uint8) for _ in range(n)]
         pages = {i for c in self.channels if c.mux for i in c.mux[1]}
         for page in sorted(pages):
             for _ in range(16):
@@ -171,7 +175,7 @@ class _Message:
                     b = self.msg.encode(raw, scaling=False, strict=False, padding=True)
                 except Exception:
                     continue
-                row = np.zeros(WIDTH, np.uint8)
+                row = np.zeros(W, np.uint8)
                 row[:len(b)] = np.frombuffer(b, np.uint8)
                 rows.append(row)
         data = np.array(rows)
@@ -324,6 +328,10 @@ class MachineDecoder:
             ci = next(i for i, m in enumerate(self.msgs) if m.name == machine.counter[0])
             sig = self.msgs[ci].msg.get_signal_by_name(machine.counter[1])
             self.counter = (ci, _Field(sig), 1 << int(sig.length))
+        # J1939 multi-packet groups (BAM, RTS/CTS) reassembled, unless the map reads the
+        # transport PGNs themselves
+        self.tp = (TpReassembler() if machine.j1939 and not {TP_CM, TP_DT} & set(self.keys.tolist())
+                   else None)
         self.actuators: dict[int, _Actuator] = {}
         self.rejects: Counter = Counter()
         self.other_ids: Counter = Counter()
@@ -351,12 +359,53 @@ class MachineDecoder:
                 rej[reason] += int(hit.sum())
                 usable &= ~hit
         ext = (fl & FLAG_EXTENDED) != 0
-        if self.machine.j1939:
-            key = np.where(ext, pgn_of(ids), -1)
-            actor = ids & 0xFF
-        else:
-            key = ids
-            actor = np.ones(n, np.int64)
+        key = np.where(ext, pgn_of(ids), -1) if self.machine.j1939 else ids
+        long_msgs = None
+        if self.tp is not None:  # J1939 transport frames: reassembled, not other traffic
+            tp = usable & ((key == TP_CM) | (key == TP_DT))
+            if tp.any():
+                usable &= ~tp
+                long_msgs = self._reassemble(ids[tp], data[tp], dlc[tp], ts[tp], rej)
+        self._ingest(ids, data, dlc, ts, ext, key, usable, rej)
+        if long_msgs is not None:
+            self._ingest(*long_msgs, rej)
+        self.rejects.update(rej)
+        cols, more = self._emit(final=False)
+        rej.update(more)
+        self.rejects.update(more)
+        return cols, rej
+
+    def _reassemble(self, ids, data, dlc, ts, rej: Counter):
+        """TP frames (time order) through the reassembler: the complete transfers as frame
+        arrays for ``_ingest`` (as wide as the longest), or None; failures into ``rej``."""
+        before = Counter(self.tp.failures)
+        done = []
+        for r in np.argsort(ts, kind="stable").tolist():
+            m = self.tp.feed(float(ts[r]), int(ids[r]), data[r, :int(dlc[r])].tobytes())
+            if m is not None:
+                done.append(m)
+        self._tp_failures(before, rej)
+        if not done:
+            return None
+        w = max(WIDTH, max(len(m.data) for m in done))
+        buf = np.zeros((len(done), w), np.uint8)
+        for i, m in enumerate(done):
+            buf[i, :len(m.data)] = np.frombuffer(m.data, np.uint8)
+        n = len(done)
+        ids = np.array([m.frame_id for m in done], np.int64)
+        return (ids, buf, np.array([len(m.data) for m in done], np.int64),
+                np.array([m.t_s for m in done]), np.ones(n, bool), pgn_of(ids), np.ones(n, bool))
+
+    def _tp_failures(self, before: Counter, rej: Counter) -> None:
+        for k, v in self.tp.failures.items():
+            if v > before.get(k, 0):
+                rej[f"j1939 tp {k}"] += v - before.get(k, 0)
+
+    def _ingest(self, ids, data, dlc, ts, ext, key, usable, rej: Counter) -> None:
+        """Match frames to the mapped messages (other traffic counted by id), decode them and
+        buffer each actuator's readings."""
+        n = len(ids)
+        actor = ids & 0xFF if self.machine.j1939 else np.ones(n, np.int64)
         which = np.full(n, -1, np.int64)
         for i, m in enumerate(self.msgs):
             hit = usable & (key == m.key) & (ext == m.extended)
@@ -394,15 +443,16 @@ class MachineDecoder:
                     st.f[col].append(bad[ok])
                 st.t_first = min(st.t_first, float(t.min()))
                 st.t_max = max(st.t_max, float(t.max()))
-        self.rejects.update(rej)
-        cols, more = self._emit(final=False)
-        rej.update(more)
-        self.rejects.update(more)
-        return cols, rej
 
     def finish(self) -> tuple[list[SampleColumns], Counter]:
         """Everything still held (end of a recording or a live run)."""
+        tp_rej: Counter = Counter()
+        if self.tp is not None:
+            before = Counter(self.tp.failures)
+            self.tp.finish()
+            self._tp_failures(before, tp_rej)
         cols, rej = self._emit(final=True)
+        rej.update(tp_rej)
         self.rejects.update(rej)
         return cols, rej
 
