@@ -17,11 +17,11 @@ import numpy as np
 from hydrotwin.twin.blocks import N_CH, Block, BlockBuilder, BlockConfig, silent_block
 from hydrotwin.twin.finite import json_number
 from hydrotwin.twin.envelope import EnvelopeConfig, EnvelopeMonitor, Event
-from hydrotwin.twin.estimator import Baseline, Estimate, Estimator, EstimatorConfig
+from hydrotwin.twin.estimator import IA, Baseline, Estimate, Estimator, EstimatorConfig
 from hydrotwin.twin.params import Params
 from hydrotwin.twin.sample import Sample
 from hydrotwin.twin.verdicts import CycleVerdicts, VerdictConfig
-from hydrotwin.twin.derived import Derived, derive
+from hydrotwin.twin.derived import Derived, derive_at
 
 
 @dataclass(frozen=True)
@@ -45,20 +45,49 @@ class TwinConfig:
     verdicts: VerdictConfig = field(default_factory=VerdictConfig)
 
 
-@dataclass
 class Output:
     """What one block produced for one actuator. A block that received nothing
     (``block.received == 0``) is a tick of a silent input: the last estimate held, the flags
-    with ``stale`` set (``ActuatorTwin.tick``)."""
+    with ``stale`` set (``ActuatorTwin.tick``).
 
-    actuator: str
-    block: Block
-    estimate: Estimate | None
-    events: list[Event]
-    flags: int
-    baseline_leak_40c: float
-    expected_eta_o: float
-    derived: Derived | None = None  # expected readings and loss split (twin/derived.py)
+    ``derived`` (expected readings and loss split, ``twin/derived.py``) is computed when first
+    asked for, from what the twin had after this block (``derive_from``: params and the
+    filter's acceleration), and kept: only the dashboard asks, and for one block in five, so
+    the other blocks do not pay for it. The value is the one ``derive`` gives at the block.
+    """
+
+    __slots__ = ("actuator", "block", "estimate", "events", "flags", "baseline_leak_40c",
+                 "expected_eta_o", "_derived", "_derive_from")
+
+    def __init__(self, actuator: str, block: Block, estimate: Estimate | None, events: list[Event],
+                 flags: int, baseline_leak_40c: float, expected_eta_o: float,
+                 derived: Derived | None = None,
+                 derive_from: tuple[Params, float] | None = None) -> None:
+        self.actuator = actuator
+        self.block = block
+        self.estimate = estimate
+        self.events = events
+        self.flags = flags
+        self.baseline_leak_40c = baseline_leak_40c
+        self.expected_eta_o = expected_eta_o
+        self._derived = derived
+        self._derive_from = derive_from if derived is None and estimate is not None else None
+
+    @property
+    def derived(self) -> Derived | None:
+        src = self._derive_from
+        if src is not None:
+            self._derived = derive_at(self.block, self.estimate, src[0], src[1])
+            self._derive_from = None
+        return self._derived
+
+    @derived.setter
+    def derived(self, value: Derived | None) -> None:
+        self._derived, self._derive_from = value, None
+
+    def __repr__(self) -> str:
+        return (f"Output({self.actuator!r}, t_s={self.block.t_s!r}, flags={self.flags}, "
+                f"events={len(self.events)}, estimate={'yes' if self.estimate else 'none'})")
 
 
 class SeqUnwrapper:
@@ -267,9 +296,11 @@ class ActuatorTwin:
                 events += self.verdicts.update(b)
             self._last_block = b
             self.blocks_done += 1
+            # the derived quantities wait for a sink to ask (Output.derived); the filter's
+            # state changes in place, so its acceleration is kept now
             out.append(Output(self.name, b, est, events, self.monitor.flags,
                               self.baseline.leak_coeff_40c, self.monitor.expected_eta_o,
-                              derive(b, est, self.params, self.estimator.x)))
+                              None, None if est is None else (self.params, float(self.estimator.x[IA]))))
         return out
 
     def summary(self) -> dict:

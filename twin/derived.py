@@ -1,7 +1,8 @@
 """What the twin derives from one block and its estimate: the expected readings and the loss split.
 
-Computed once, where the twin builds its ``Output`` (``hydrotwin.twin.actuator``), so every sink
-shows the same numbers and the same physics as the filter:
+Computed by the twin for its ``Output`` (``hydrotwin.twin.actuator``) when a sink first asks for
+them (only the dashboard does), so every sink shows the same numbers and the same physics as the
+filter:
 
 - expected cap pressure from Eq. (3) solved for dP as the filter's measurement model has it,
   (m (g + a) + B v) / A_p (``hydrotwin.twin.estimator.h_cap_pressure``), sigma from the payload's;
@@ -61,12 +62,19 @@ def derive(block: Block, est: Estimate | None, params: Params,
     """
     if est is None:
         return None
+    return derive_at(block, est, params, float(filter_state[IA]) if filter_state is not None else 0.0)
+
+
+def derive_at(block: Block, est: Estimate | None, params: Params, acc: float) -> Derived | None:
+    """``derive`` with the filter's acceleration ``acc`` (m/s2) given as a number: what the twin
+    keeps with each output to derive it later, when a sink asks (``Output.derived``)."""
+    if est is None:
+        return None
     nan = math.nan
     m = block.mean.tolist()  # Python floats: numpy scalar arithmetic costs ~10x, every block
     cyl, pump, load = params.cylinder, params.pump, params.load
     g, area = load.gravity_m_per_s2, cyl.area_m2
     d_rad = pump.displacement_m3_per_rev / (2.0 * math.pi)
-    acc = float(filter_state[IA]) if filter_state is not None else 0.0
     p_cyl = (est.payload_kg * (g + acc) + cyl.damping_n_s_per_m * est.v_m_per_s) / area
     s_p = abs(g + acc) * est.payload_sigma_kg / area
 

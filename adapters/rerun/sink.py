@@ -39,8 +39,9 @@ stays flat and the viewer shows the segments as one recording). Series are decim
 3-D scene to ``spatial_hz``, the loss bars to ``bars_hz`` (a BarChart row costs ~0.4 ms to
 build: no columnar form for tensors). Events are logged at once.
 
-The expected readings and the loss split are the twin's (``Output.derived``, computed once in
-``hydrotwin.twin.derived`` with the filter's Eq. (3)); the sink only converts units and logs them.
+The expected readings and the loss split are the twin's (``Output.derived``, computed by
+``hydrotwin.twin.derived`` with the filter's Eq. (3) when the sink first asks, i.e. only for the
+rows it keeps); the sink only converts units and logs them.
 """
 
 from __future__ import annotations
