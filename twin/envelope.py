@@ -35,6 +35,9 @@ from hydrotwin.twin.sample import SENSORS
 KINDS = ("leakage", "efficiency", "over_temperature", "over_pressure", "sensor_fault", "stale")
 # TWIN_STATE flag bit of each kind (the DBC documents the same bits)
 FLAG_BITS = {kind: 1 << i for i, kind in enumerate(KINDS)}
+_LEAK, _EFF, _TEMP, _PRES, _SENSOR, _STALE = (FLAG_BITS[k] for k in KINDS)
+_P_PUMP, _T_OIL = SENSORS.index("p_pump_pa"), SENSORS.index("t_oil_c")
+_NO_FAULT = bytes(len(SENSORS))  # a block's ``faulty`` (bool per channel) with none set
 
 
 @dataclass(frozen=True)
@@ -145,6 +148,16 @@ class EnvelopeMonitor:
         self.leak = {"warning": Debounced(c.leak_debounce_s, c.clear_s),
                      "alarm": Debounced(c.leak_debounce_s, c.clear_s)}
         self.sensor = {name: Debounced(0.0, c.sensor_clear_s) for name in SENSORS}
+        # the same objects in the order ``update`` judges them (no dict or tuple built per block)
+        self._temp_checks = ((self.temp["warning"], "warning", c.temp_warn_c),
+                             (self.temp["alarm"], "alarm", c.temp_alarm_c))
+        self._pres_checks = ((self.pres["warning"], "warning", c.pressure_warn_pa),
+                             (self.pres["alarm"], "alarm", c.pressure_alarm_pa))
+        self._leak_checks = ((self.leak["warning"], "warning", c.leak_warn_ratio),
+                             (self.leak["alarm"], "alarm", c.leak_alarm_ratio))
+        self._sensor_checks = tuple((i, name, _label(name), self.sensor[name])
+                                    for i, name in enumerate(SENSORS)
+                                    if _label(name) not in c.absent_sensors)
         self.meter = Debounced(c.meter_debounce_s, c.meter_debounce_s)  # q_pump gain drift
         self.ambiguous = False
         self._eff_other = 0.0  # loaded time of the verdict that keeps the present state
@@ -157,19 +170,23 @@ class EnvelopeMonitor:
 
     @property
     def flags(self) -> int:
+        (lw, _, _), (la, _, _) = self._leak_checks
+        (tw, _, _), (ta, _, _) = self._temp_checks
+        (pw, _, _), (pa, _, _) = self._pres_checks
         bits = 0
-        if any(d.active for d in self.leak.values()):
-            bits |= FLAG_BITS["leakage"]
+        if lw.active or la.active:
+            bits |= _LEAK
         if self.eff.active:
-            bits |= FLAG_BITS["efficiency"]
-        if any(d.active for d in self.temp.values()):
-            bits |= FLAG_BITS["over_temperature"]
-        if any(d.active for d in self.pres.values()):
-            bits |= FLAG_BITS["over_pressure"]
-        if any(d.active for d in self.sensor.values()) or self.meter.active:
-            bits |= FLAG_BITS["sensor_fault"]
+            bits |= _EFF
+        if tw.active or ta.active:
+            bits |= _TEMP
+        if pw.active or pa.active:
+            bits |= _PRES
+        # _sensor_active counts the sensors raised and not cleared (only ``update`` moves them)
+        if self._sensor_active > 0 or self.meter.active:
+            bits |= _SENSOR
         if self.stale_active:
-            bits |= FLAG_BITS["stale"]
+            bits |= _STALE
         return bits
 
     def active(self) -> list[str]:
@@ -202,40 +219,39 @@ class EnvelopeMonitor:
         out: list[Event] = []
 
         # sensor faults: flagged by the sender, stuck or dropped out (a lost frame is not one)
-        check = block.faulty.any() or self._sensor_active > 0
-        for i, name in enumerate(SENSORS if check else ()):
-            if _label(name) in c.absent_sensors:
-                continue
-            bad = bool(block.faulty[i])
-            d = self.sensor[name]
-            before = d.active
-            st = d.update(t, bad, dt)
-            if st:
-                self._sensor_active += 1 if st == "raised" else -1
-                why = fault_cause(block, i)
-                msg = f"{_label(name)} {why}" if st == "raised" else f"{_label(name)} healthy again"
-                out.append(self._event(t, "sensor_fault", st, "warning", 1.0 if not before else 0.0,
-                                       0.0, msg, sensor=_label(name)))
+        faulty = block.faulty
+        if self._sensor_active > 0 or (faulty.tobytes() != _NO_FAULT if faulty.dtype == bool
+                                       else faulty.any()):
+            for i, name, label, d in self._sensor_checks:
+                bad = bool(faulty[i])
+                before = d.active
+                st = d.update(t, bad, dt)
+                if st:
+                    self._sensor_active += 1 if st == "raised" else -1
+                    why = fault_cause(block, i)
+                    msg = f"{label} {why}" if st == "raised" else f"{label} healthy again"
+                    out.append(self._event(t, "sensor_fault", st, "warning",
+                                           1.0 if not before else 0.0, 0.0, msg, sensor=label))
 
-        p = block.mean[SENSORS.index("p_pump_pa")]
-        t_raw = block.mean[SENSORS.index("t_oil_c")]
-        if math.isfinite(t_raw):
-            if not math.isfinite(self._t_smooth):
+        # the two channels as Python floats (the same doubles; numpy scalar arithmetic is slower)
+        mean = block.mean
+        p, t_raw = float(mean[_P_PUMP]), float(mean[_T_OIL])
+        isfinite = math.isfinite
+        if isfinite(t_raw):
+            if not isfinite(self._t_smooth):
                 self._t_smooth = t_raw
             a = min(1.0, dt / c.temp_smoothing_s) if c.temp_smoothing_s > 0 else 1.0
             self._t_smooth += a * (t_raw - self._t_smooth)
-        temp = self._t_smooth if math.isfinite(t_raw) else math.nan
-        if math.isfinite(temp):
-            for sev, lim in (("warning", c.temp_warn_c), ("alarm", c.temp_alarm_c)):
-                d = self.temp[sev]
+        temp = self._t_smooth if isfinite(t_raw) else math.nan
+        if isfinite(temp):
+            for d, sev, lim in self._temp_checks:
                 cond = temp > lim if not d.active else temp > lim - c.temp_hysteresis_c
                 st = d.update(t, cond, dt)
                 if st:
                     out.append(self._event(t, "over_temperature", st, sev, temp, lim,
                                            f"oil {temp:.1f} C {'above' if st == 'raised' else 'back below'} {lim:g} C"))
-        if math.isfinite(p):
-            for sev, lim in (("warning", c.pressure_warn_pa), ("alarm", c.pressure_alarm_pa)):
-                d = self.pres[sev]
+        if isfinite(p):
+            for d, sev, lim in self._pres_checks:
                 cond = p > lim if not d.active else p > lim - c.pressure_hysteresis_pa
                 st = d.update(t, cond, dt)
                 if st:
@@ -246,10 +262,10 @@ class EnvelopeMonitor:
 
         # efficiency departure, only in loaded operation inside the map's range
         verdict: bool | None = None
-        in_range = (math.isfinite(p) and math.isfinite(temp)
+        in_range = (isfinite(p) and isfinite(temp)
                     and c.map_p_range_pa[0] <= p <= c.map_p_range_pa[1]
                     and c.map_t_range_c[0] <= temp <= c.map_t_range_c[1]
-                    and p > c.loaded_min_pa and math.isfinite(est.eta_o))
+                    and p > c.loaded_min_pa and isfinite(est.eta_o))
         # a drifting flow meter (self.meter) does not suspend it: eta_v is measured without it
         sensors_ok = self._sensor_active == 0
         sure = est.eta_o_sigma <= c.eff_tol  # False for NaN: unknown is no verdict
@@ -275,10 +291,9 @@ class EnvelopeMonitor:
         out += self._flow_meter(t, dt, est, baseline_flow_gain)
 
         # leakage against the healthy baseline (referred to 40 C, so warm oil is not a leak)
-        if math.isfinite(baseline_leak_40c) and baseline_leak_40c > 0 and sensors_ok:
+        if isfinite(baseline_leak_40c) and baseline_leak_40c > 0 and sensors_ok:
             ratio = est.leak_coeff_40c / baseline_leak_40c
-            for sev, lim in (("warning", c.leak_warn_ratio), ("alarm", c.leak_alarm_ratio)):
-                d = self.leak[sev]
+            for d, sev, lim in self._leak_checks:
                 cond = ratio > lim if not d.active else ratio > lim * c.leak_clear_fraction
                 st = d.update(t, cond, dt)
                 if st:
