@@ -160,6 +160,9 @@ def config_commands(cfg: Path, rec: Path, d: Path) -> dict[str, list]:
         "demo": ["demo", "--duration", "0.5", "--out", d / "demo", "--config", cfg],
         "calibrate": ["calibrate", rec, "--out", d / "env.toml", "--config", cfg],
         "whatif": ["whatif", rec, "--json", "--config", cfg],
+        "record": ["record", "--from", "can:virtual:readme-rec", "--out", d / "r.log", "--duration", "0.2",
+                   "--config", cfg],
+        "play": ["play", rec, "--to", "can:virtual:readme-play", "--fast", "--config", cfg],
     }
 
 

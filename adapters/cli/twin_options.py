@@ -15,8 +15,47 @@ from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.runtime.sinks import EventsFileSink, RerunDashboardSink
 
 
+CONFIG_HELP = "TOML config: circuit parameters and twin settings"
+
+
+def add_config_argument(p, help: str = CONFIG_HELP) -> None:
+    """``--config FILE``: the one config file every command reads (a ``[can]`` section in it
+    maps a machine's own CAN layout)."""
+    p.add_argument("--config", metavar="FILE", help=help)
+
+
+def add_machine_arguments(p, verb: str) -> None:
+    """``--config`` for the commands that move frames as they are (record, play): the config's
+    ``[can]`` section says which frames are the machine's; ``--only-machine`` keeps just those."""
+    add_config_argument(p, f"TOML config whose [can] section maps the machine's layout: checked "
+                           f"before anything opens; the mapped messages {verb} are reported with "
+                           "their rates at the end")
+    p.add_argument("--only-machine", action="store_true",
+                   help=f"{verb} only the machine's frames (its mapped messages, J1939 transport "
+                        "frames of a mapped PGN), not other traffic (needs --config with [can])")
+
+
+def machine_of(args, kind: str = "can"):
+    """The ``MachineMap`` of ``--config`` (None without a config or without ``[can]``: the
+    built-in contract), after the whole file is checked; ``kind`` is the traffic the command
+    moves (a map is for CAN only)."""
+    path = getattr(args, "config", None)
+    if path is None:
+        machine = None
+    else:
+        from hydrotwin.adapters.can.machine import load_machine
+
+        load_config(path)  # the whole file, as every command checks it
+        machine = load_machine(path)
+    if machine is not None and kind != "can":
+        raise UserError(f"--config {path}: its [can] section maps CAN frames, this is {kind} traffic")
+    if getattr(args, "only_machine", False) and machine is None:
+        raise UserError("--only-machine: needs --config with a [can] section")
+    return machine
+
+
 def add_twin_arguments(p) -> None:
-    p.add_argument("--config", metavar="FILE", help="TOML config: circuit parameters and twin settings")
+    add_config_argument(p)
     p.add_argument("--baseline", metavar="FILE",
                    help="healthy baseline (JSON) from an earlier run's --save-baseline; skips learning")
     p.add_argument("--save-baseline", metavar="FILE", help="write the learned baseline here at the end")

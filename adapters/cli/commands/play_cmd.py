@@ -1,7 +1,11 @@
 """``hydrotwin play``: put a recording back on a bus or Zenoh with its original timing.
 
 CAN recordings (.log .log.gz .asc .blf .mf4) go to ``can:...`` by their frame timestamps (like
-canplayer). Zenoh recordings (.jsonl .jsonl.gz, rotated segments included) go to ``zenoh:...`` by
+canplayer), each frame as recorded. With ``--config`` holding a ``[can]`` section the map is
+checked before the bus opens, the first seconds of the recording are looked at for the machine's
+messages (a warning before playing if none is there), and the end says what was played of each
+mapped message at what rate (``MachineTally``); ``--only-machine`` plays just the machine's
+frames. Zenoh recordings (.jsonl .jsonl.gz, rotated segments included) go to ``zenoh:...`` by
 their receive times ``rt``, payload bytes as recorded. The key each record is put on:
 
 - ``zenoh:a/b/c`` (no wildcard): every record on that key;
@@ -24,6 +28,7 @@ import can
 from hydrotwin.adapters.address import check_key_expr, parse_address
 from hydrotwin.adapters.can.bus import open_bus
 from hydrotwin.adapters.can.recordings import open_reader
+from hydrotwin.adapters.cli.twin_options import add_machine_arguments, machine_of
 from hydrotwin.adapters.runtime import stop_signals as signals
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.runtime.pipeline import Pacer, add_speed_arguments, speed_of
@@ -45,8 +50,12 @@ def add_arguments(p) -> None:
                    "on that key), zenoh:<expression> (recorded keys inside it), zenoh:<template> "
                    "({key}, {machine}, {actuator} of the recorded key)")
     add_speed_arguments(p, "play X times faster than recorded (default 1)", "as fast as the bus takes the frames")
+    add_machine_arguments(p, "played")
     add_wait_arguments(p)
     add_zenoh_arguments(p)
+
+
+PREVIEW_S = 5.0  # of the recording looked at for the machine's messages before playing
 
 
 class _Paced:
@@ -72,13 +81,27 @@ class _Paced:
 
 
 def play(reader, bus: can.BusABC, *, speed: float | None = 1.0, stop: threading.Event | None = None,
-         send_retry_s: float = 1.0) -> dict:
+         send_retry_s: float = 1.0, tally=None, only_machine: bool = False) -> dict:
     """Send the frames of ``reader`` on ``bus``; ``speed`` None = as fast as possible.
-    Error frames are not sent (counted). Returns counts."""
+    Error frames are not sent (counted). ``tally`` (a ``MachineTally``) sees every frame; with
+    ``only_machine`` the frames it does not call the machine's are not sent (counted, and not
+    waited for). Returns counts."""
     stop = stop or threading.Event()
     paced = _Paced(speed, stop)
     sent = 0
-    for msg, _ in paced.each(reader, lambda m: m.timestamp, lambda m: None if m.is_error_frame else bus):
+    other = 0
+
+    def target(m):
+        nonlocal other
+        mine = tally.add(m) if tally is not None else True
+        if m.is_error_frame:
+            return None
+        if only_machine and not mine:
+            other += 1
+            return None
+        return bus
+
+    for msg, _ in paced.each(reader, lambda m: m.timestamp, target):
         deadline = time.monotonic() + send_retry_s
         while True:
             try:
@@ -89,7 +112,21 @@ def play(reader, bus: can.BusABC, *, speed: float | None = 1.0, stop: threading.
                 if time.monotonic() > deadline or stop.is_set():
                     raise UserError(f"cannot send frame {sent + 1}: {exc}") from None
                 time.sleep(0.001)
-    return {"sent": sent, "error_frames_skipped": paced.skipped}
+    return {"sent": sent, "error_frames_skipped": paced.skipped - other, "other_skipped": other}
+
+
+def preview(path: str, machine, seconds: float = PREVIEW_S):
+    """A ``MachineTally`` of the recording's first ``seconds`` (damage is left to the play)."""
+    from hydrotwin.adapters.can.machine_tally import MachineTally
+
+    tally = MachineTally(machine)
+    t0 = None
+    for m in open_reader(path):
+        t0 = m.timestamp if t0 is None else t0
+        if m.timestamp - t0 > seconds:
+            break
+        tally.add(m)
+    return tally
 
 
 class ZenohKeys:
@@ -231,21 +268,37 @@ def run(args) -> int:
     if not Path(src.path).exists():
         raise UserError(f"{args.file}: no such file")
     check_recording(src.path, src.fmt)  # empty or not this format at all: exit 2, not "damaged"
+    machine = machine_of(args, src.carries)  # a bad map: one line, before the bus opens
     if src.carries == "zenoh":
         return _run_zenoh(args, src)
+    tally = None
+    if machine is not None:
+        from hydrotwin.adapters.can.machine_tally import MachineTally
+
+        if preview(src.path, machine).mapped_frames == 0:
+            print(f"play: warning: none of the machine's messages ({', '.join(machine.messages)}) in "
+                  f"the first {PREVIEW_S:g} s of {args.file}"
+                  + ("; nothing of it to play so far" if args.only_machine else ""), file=sys.stderr)
+        tally = MachineTally(machine)
     reader = open_reader(src.path)
     stop = threading.Event()
     put_back = signals.install_stop(stop)
     bus = open_bus(args.to)
     t = time.monotonic()
     try:
-        counts = play(reader, bus, speed=speed_of(args), stop=stop)
+        counts = play(reader, bus, speed=speed_of(args), stop=stop, tally=tally,
+                      only_machine=args.only_machine)
     finally:
         bus.shutdown()
         put_back()
+    notes = [f"{counts['error_frames_skipped']} error frames not sent"] if counts["error_frames_skipped"] else []
+    if counts["other_skipped"]:
+        notes.append(f"{counts['other_skipped']} frames of other traffic not sent")
     print(f"played {counts['sent']} frames from {args.file} to {args.to} in "
-          f"{time.monotonic() - t:.2f} s" + (f" ({counts['error_frames_skipped']} error frames not sent)"
-                                             if counts["error_frames_skipped"] else ""), file=sys.stderr)
+          f"{time.monotonic() - t:.2f} s" + (f" ({'; '.join(notes)})" if notes else ""), file=sys.stderr)
+    if tally is not None:
+        for line in tally.lines(speed_of(args)):
+            print(f"play: machine: {line}", file=sys.stderr)
     if reader.damage:
         raise damage_error(reader.damage)
     return 0
