@@ -23,14 +23,16 @@ import numpy as np
 from hydrotwin.twin.sample import SENSORS, Sample, SampleColumns, columns_from_samples, fault_bits  # noqa: F401 (re-exported)
 
 from hydrotwin.adapters.can.assembler import SampleAssembler
-from hydrotwin.adapters.can.frame_batch import FrameBatchDecoder, BatchSamples
+from hydrotwin.adapters.can.frame_batch import (FLAG_ERROR, FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE,
+                                                 BatchSamples, FrameBatchDecoder)
 from hydrotwin.adapters.can.layout import BASE_IDS, NODE_MAX, NODE_MIN
 
 N_CH = len(SENSORS)
-# frame-level reasons FrameBatchDecoder counts for every node it is asked about: count them once
-_FRAME_LEVEL = ("error_frame", "remote_frame", "fd_frame", "extended_id", "unknown_id")
 _FRAME_FLAGS = (("is_error_frame", "error_frame"), ("is_remote_frame", "remote_frame"),
                 ("is_fd", "fd_frame"), ("is_extended_id", "extended_id"))
+_FLAG_REASONS = ((FLAG_ERROR, "error_frame"), (FLAG_REMOTE, "remote_frame"), (FLAG_FD, "fd_frame"),
+                 (FLAG_EXTENDED, "extended_id"))  # FrameBatchDecoder's order of the frame checks
+_BASE_IDS = np.fromiter(BASE_IDS, np.int64)
 
 
 def columns_from_batch(block: BatchSamples) -> SampleColumns:
@@ -187,25 +189,60 @@ class CanArrayDecoder:
 
     def feed(self, ids, data, dlc, ts, flags=None) -> tuple[list[SampleColumns], Counter]:
         ids = np.asarray(ids, np.int64)
+        n = len(ids)
         base = ids & ~0x7F
         nid = ids & 0x7F
-        ours = np.isin(base, np.fromiter(BASE_IDS, np.int64)) & (nid >= NODE_MIN) & (ids <= 0x7FF)
-        for n in np.unique(nid[ours]).tolist():
-            if n not in self._decoders and (self.nodes is None or n in self.nodes):
-                self._decoders[n] = FrameBatchDecoder(n, self.drive_max_age_s)
+        ours = np.isin(base, _BASE_IDS) & (nid >= NODE_MIN) & (ids <= 0x7FF)
+        for k in np.flatnonzero(np.bincount(nid[ours], minlength=128)).tolist():  # nodes seen
+            if k not in self._decoders and (self.nodes is None or k in self.nodes):
+                self._decoders[k] = FrameBatchDecoder(k, self.drive_max_age_s)
         found = sorted(self._decoders)
         rejects: Counter = Counter()
         cols: list[SampleColumns] = []
-        for i, node in enumerate(found or [NODE_MIN]):
-            dec = self._decoders.get(node) or FrameBatchDecoder(node, self.drive_max_age_s)
-            blk = dec.feed(ids, data, dlc, ts, flags)
+        # the frame checks once for every node, in FrameBatchDecoder's order (error, remote, FD,
+        # extended, then the id); each node's decoder then gets only its own plain frames, in
+        # order: the same samples and rejects as giving every decoder the whole batch
+        fl = None if flags is None else np.asarray(flags, np.uint8)
+        rest = ours
+        if fl is not None and fl.any():
+            left = np.ones(n, bool)
+            for bit, reason in _FLAG_REASONS:
+                hit = left & ((fl & bit) != 0)
+                if (c := int(np.count_nonzero(hit))):
+                    rejects[reason] += c
+                left &= ~hit
+            rest = ours & left
+            if (c := int(np.count_nonzero(left & ~ours))):
+                rejects["unknown_id"] += c
+        elif (c := n - int(np.count_nonzero(ours))):
+            rejects["unknown_id"] += c
+        if found:
+            data = np.asarray(data, np.uint8).reshape(n, 8)
+            dlc = np.asarray(dlc, np.int64)
+            ts = np.asarray(ts, np.float64)
+            if len(found) <= 32:  # a mask per node; a sort pays for more
+                masks = [rest & (nid == k) for k in found]
+                # None: every frame is this node's (one actuator), passed without a copy
+                parts = [None if len(found) == 1 and m.all() else np.flatnonzero(m) for m in masks]
+            else:
+                rows = np.flatnonzero(rest)
+                rows = rows[np.argsort(nid[rows], kind="stable")]  # by node, each in frame order
+                sorted_nid = nid[rows]
+                lo = np.searchsorted(sorted_nid, found, "left").tolist()
+                hi = np.searchsorted(sorted_nid, found, "right").tolist()
+                parts = [rows[a:b] for a, b in zip(lo, hi)]
+            # a frame's 8 data bytes as one uint64: rows are taken 8x faster than (n, 8) rows
+            words = np.ascontiguousarray(data).view(np.uint64).reshape(n)
+        for node, r in zip(found, parts if found else ()):
+            if r is None:
+                blk = self._decoders[node].feed(ids, data, dlc, ts)
+            else:
+                blk = self._decoders[node].feed(ids[r], words[r].view(np.uint8).reshape(len(r), 8),
+                                                dlc[r], ts[r])
             for k, v in blk.rejects.items():
-                if k == "other_node" or (k in _FRAME_LEVEL and i > 0):
-                    continue
-                if not found and k not in _FRAME_LEVEL:  # NODE_MIN only stood in for the frame checks
-                    continue
-                rejects[k] += v
-            if found and len(blk):
+                if k != "other_node":
+                    rejects[k] += v
+            if len(blk):
                 cols.append(columns_from_batch(blk))
         if self.nodes:
             plain = ours if flags is None else ours & (np.asarray(flags) == 0)  # flagged: counted above
