@@ -245,6 +245,9 @@ class EnvelopeMonitor:
         temp = self._t_smooth if isfinite(t_raw) else math.nan
         if isfinite(temp):
             for d, sev, lim in self._temp_checks:
+                if not d.active and not temp > lim:
+                    d._since = math.nan  # what d.update does then (nothing wanted), without the call
+                    continue
                 cond = temp > lim if not d.active else temp > lim - c.temp_hysteresis_c
                 st = d.update(t, cond, dt)
                 if st:
@@ -252,6 +255,9 @@ class EnvelopeMonitor:
                                            f"oil {temp:.1f} C {'above' if st == 'raised' else 'back below'} {lim:g} C"))
         if isfinite(p):
             for d, sev, lim in self._pres_checks:
+                if not d.active and not p > lim:
+                    d._since = math.nan  # as in the temperature check
+                    continue
                 cond = p > lim if not d.active else p > lim - c.pressure_hysteresis_pa
                 st = d.update(t, cond, dt)
                 if st:
@@ -294,6 +300,9 @@ class EnvelopeMonitor:
         if isfinite(baseline_leak_40c) and baseline_leak_40c > 0 and sensors_ok:
             ratio = est.leak_coeff_40c / baseline_leak_40c
             for d, sev, lim in self._leak_checks:
+                if not d.active and not ratio > lim:
+                    d._since = math.nan  # as in the temperature check
+                    continue
                 cond = ratio > lim if not d.active else ratio > lim * c.leak_clear_fraction
                 st = d.update(t, cond, dt)
                 if st:
