@@ -208,19 +208,15 @@ class BlockBuilder:
         calm = reading & ~long if any_long else reading
         new_ch = calm & changed & (prev == prev)
         tot0_ch, tot0_rd = self._tot_changes, self._tot_rows
-        if len(starts) > 1:
-            cum_ch, cum_rd = np.cumsum(new_ch, axis=0), np.cumsum(calm, axis=0)
-            self._tot_changes, self._tot_rows = tot0_ch + cum_ch[-1], tot0_rd + cum_rd[-1]
-        else:
-            cum_ch = cum_rd = None
-            self._tot_changes = tot0_ch + new_ch.sum(axis=0)
-            self._tot_rows = tot0_rd + calm.sum(axis=0)
+        self._tot_changes = tot0_ch + new_ch.sum(axis=0)
+        self._tot_rows = tot0_rd + calm.sum(axis=0)
         stuck = long & reading if any_long else np.zeros(v.shape, dtype=bool)
         if any_long and stuck.any():
             run_rows = np.where(has_change, nread - np.take_along_axis(nread, last_idx, axis=0) + 1,
                                 nread + self._run_rows)
             b_ch, b_rd = tot0_ch[None, :], tot0_rd[None, :]  # counts before each block's first row
-            if cum_ch is not None:
+            if len(starts) > 1:  # running counts, only when a run is long enough to judge
+                cum_ch, cum_rd = np.cumsum(new_ch, axis=0), np.cumsum(calm, axis=0)
                 z = np.zeros((1, N_CH), np.int64)
                 b_ch = b_ch + np.concatenate([z, cum_ch[starts[1:] - 1]])
                 b_rd = b_rd + np.concatenate([z, cum_rd[starts[1:] - 1]])
@@ -278,10 +274,22 @@ class BlockBuilder:
         grid = np.full((nb, n, N_CH), np.nan)
         grid[inv, seq % n] = np.where(bad, np.nan, v)
         med = nanmedian_axis1(grid)
-        mad = nanmedian_axis1(np.abs(grid - med[:, None, :])) * 1.4826
-        scale = np.fmax(mad, np.asarray(self.config.spike_floor))  # no MAD (no data): the floor
-        spike = np.abs(grid - med[:, None, :]) > self.config.spike_sigma * scale[:, None, :]
-        clean = np.where(spike, np.nan, grid)
+        dev = np.abs(grid - med[:, None, :])
+        # the MAD scale is never below the floor, so only a block with a reading beyond
+        # spike_sigma floors of its median can hold a spike: the MAD (a second sort) is taken
+        # for those blocks alone (about 1 in 100), with the same result for every block
+        floor = np.asarray(self.config.spike_floor)
+        sigma = self.config.spike_sigma
+        maybe = np.flatnonzero((dev > sigma * floor).any(axis=(1, 2)))
+        spike = np.zeros(grid.shape, dtype=bool)
+        if len(maybe):
+            d = dev[maybe]
+            mad = nanmedian_axis1(d) * 1.4826
+            scale = np.fmax(mad, floor)  # no MAD (no data): the floor
+            spike[maybe] = d > sigma * scale[:, None, :]
+            clean = np.where(spike, np.nan, grid)
+        else:
+            clean = grid
         cnt = (~np.isnan(clean)).sum(axis=1)
         total = np.where(np.isnan(clean), 0.0, clean).sum(axis=1)  # np.nansum, without its overhead
         mean = np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)
@@ -294,10 +302,12 @@ class BlockBuilder:
         received = np.bincount(inv, minlength=nb)
         last = np.append(np.flatnonzero(new[1:]), len(seq) - 1)
         t_mid = np.bincount(inv, weights=t, minlength=nb) / received
-        return [Block(t_s=float(t[last[i]]), t_mid_s=float(t_mid[i]), first_seq=int(uniq[i] * n), expected=n,
-                      received=int(received[i]), mean=mean[i], count=cnt[i], faulty=any_bad[i],
-                      stuck=stuck[last[i]], spikes=int(nsp[i]), flagged=any_f[i],
-                      stuck_any=any_stuck[i], dropped=any_drop[i]) for i in range(nb)]
+        # per block: Python numbers from one tolist each, array rows by iterating (no indexing)
+        return [Block(t_s=ts, t_mid_s=tm, first_seq=fs, expected=n, received=rc, mean=mn, count=ct,
+                      faulty=fb, stuck=sk, spikes=sp, flagged=ff, stuck_any=sa, dropped=dr)
+                for ts, tm, fs, rc, mn, ct, fb, sk, sp, ff, sa, dr in zip(
+                    t[last].tolist(), t_mid.tolist(), (uniq * n).tolist(), received.tolist(), mean,
+                    cnt, any_bad, stuck[last], nsp.tolist(), any_f, any_stuck, any_drop)]
 
 
 def silent_block(t_s: float) -> Block:
