@@ -331,6 +331,7 @@ class RerunDashboard:
         src = source or self.path or self.url or ""
         self.recording_id = recording_id or str(uuid.uuid5(uuid.NAMESPACE_URL, f"hydrotwin:{src}"))
         self._acts: dict[str, _Actuator] = {}
+        self._blueprint_due = False  # a file's blueprint lags its actuators until the next flush
         self._buf_t0: float | None = None  # data time of the first output since the last flush
         # the timeline is seconds since the first data (a CAN recording's clock is the epoch)
         self.t_origin: float | None = None
@@ -415,6 +416,8 @@ class RerunDashboard:
     def flush(self, rotate: bool = True) -> None:
         """Send the buffered series and 3-D rows as columns (then start the next segment if
         this one holds ``rotate_chunks``)."""
+        if self._blueprint_due:
+            self._send_blueprint()
         for act in list(self._acts.values()):
             self._flush_actuator(act)
         self._buf_t0 = None
@@ -458,8 +461,12 @@ class RerunDashboard:
             act.trail = deque(maxlen=max(2, self.trail_points))
             self._acts[name] = act
             self._log_static(act)
-            if send_blueprint:
-                self._send_blueprint()
+            if send_blueprint and self.path is not None:
+                # a file is read later: one blueprint with every actuator that has come, at the
+                # next flush (a 10-actuator replay sent ten, at ~50 ms each)
+                self._blueprint_due = True
+            elif send_blueprint:
+                self._send_blueprint()  # a viewer shows the new actuator at once
         return act
 
     def _open(self, path: str | None) -> rr.RecordingStream:
@@ -497,6 +504,7 @@ class RerunDashboard:
         self._send_blueprint()
 
     def _send_blueprint(self) -> None:
+        self._blueprint_due = False
         bp = dashboard([(a.name, a.root) for a in self._acts.values()])
         self.rec.send_blueprint(bp, make_active=True, make_default=True)
 
