@@ -184,7 +184,7 @@ def efficiency_mesh(params: Params, grid: tuple[int, int] = MAP_GRID):
 def derived_row(out: Output, params: Params, eff_tol: float = 0.03) -> tuple[list[float], dict]:
     """One buffer row (``SERIES`` order, display units, NaN where unknown) and the 3-D extras."""
     b, e = out.block, out.estimate
-    m = b.mean
+    m = b.mean.tolist()  # Python floats: the same doubles, without numpy's per-scalar cost
     nan = math.nan
     row = [nan] * len(SERIES)
 
@@ -358,7 +358,7 @@ class RerunDashboard:
         if self._closed:
             self.dropped_after_close += 1
             return
-        act = self._actuator(out.actuator)
+        act = self._acts.get(out.actuator) or self._actuator(out.actuator)
         self.outputs += 1
         if out.events:
             self.log_events(out.events)
@@ -368,8 +368,16 @@ class RerunDashboard:
         if self.t_origin is None:
             self.t_origin = float(math.floor(t))
         t_rel = t - self.t_origin
-        keep_series = self.full_rate or self._new_slot(act, "series_slot", t, self.series_hz)
-        keep_spatial = self._new_slot(act, "spatial_slot", t, self.spatial_hz)
+        # _new_slot written out (every output passes here): a new slot of 1/hz of data time
+        keep_series = self.full_rate
+        if not keep_series:
+            slot = math.floor(t * self.series_hz + 1e-9)
+            if slot != act.series_slot:
+                act.series_slot, keep_series = slot, True
+        slot = math.floor(t * self.spatial_hz + 1e-9)
+        keep_spatial = slot != act.spatial_slot
+        if keep_spatial:
+            act.spatial_slot = slot
         if keep_series or keep_spatial:
             row, extra = derived_row(out, act.params, self.eff_tol)
             if keep_series:
