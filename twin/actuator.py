@@ -204,25 +204,29 @@ class ActuatorTwin:
                     faulty: np.ndarray | None = None, clock: str | None = None) -> list[Output]:
         """Consecutive samples: raw ``seq`` (wrapping), sender time, (n, channels) values.
         ``clock`` overrides the configured time base for this source ("seq" or "sender")."""
-        u = self.seq.push_many(np.asarray(seq), np.asarray(t_s, dtype=float), self.rejects)
+        t_all = np.asarray(t_s, dtype=float)
+        u = self.seq.push_many(np.asarray(seq), t_all, self.rejects)
         keep = u >= 0
         if not keep.any():
             return []
-        t_raw = np.asarray(t_s, dtype=float)[keep]
-        t_s = t_raw
+        values = np.asarray(values, dtype=float).reshape(-1, N_CH)
+        if faulty is not None:
+            faulty = np.asarray(faulty, dtype=bool).reshape(-1, N_CH)
+        if not keep.all():  # a repeat or a jump: drop those samples (the common chunk has none)
+            u, t_all, values = u[keep], t_all[keep], values[keep]
+            if faulty is not None:
+                faulty = faulty[keep]
+        t_raw = t_s = t_all
         if (clock or self.config.clock) == "seq":
             if self._t0 is None:
                 # on the microsecond grid recordings store times on (candump writes 6 decimals),
                 # so a live run and the replay of its recording share one time base exactly
-                self._t0, self._u0 = round(float(t_raw[0]), 6), int(u[keep][0])
-            t_s = self._t0 + (u[keep] - self._u0) * self.config.block.sample_period_s
+                self._t0, self._u0 = round(float(t_raw[0]), 6), int(u[0])
+            t_s = self._t0 + (u - self._u0) * self.config.block.sample_period_s
         self._gap_events(t_raw, t_s)
-        values = np.asarray(values, dtype=float).reshape(-1, N_CH)[keep]
-        if faulty is not None:
-            faulty = np.asarray(faulty, dtype=bool).reshape(-1, N_CH)[keep]
-        self.samples += int(keep.sum())
+        self.samples += len(u)
         self.last_t = float(t_s[-1])
-        return self._run(self.blocks.feed(u[keep], t_s, values, faulty))
+        return self._run(self.blocks.feed(u, t_s, values, faulty))
 
     def _gap_events(self, t_raw: np.ndarray, t_twin: np.ndarray) -> None:
         """Silences longer than ``stale_s`` inside the data (a replayed outage) become a stale
@@ -282,25 +286,30 @@ class ActuatorTwin:
 
     def _run(self, blocks: list[Block]) -> list[Output]:
         out = []
+        mon, estimator, base, verdicts = self.monitor, self.estimator, self.baseline, self.verdicts
+        name, params = self.name, self.params
         for b in blocks:
-            resumed, self._pending_events = self._pending_events, []
-            if self.monitor.stale_active:
-                resumed += self.monitor.stale(b.t_s, False)
-            est = self.estimator.step(b)
+            resumed = self._pending_events
+            if resumed:
+                self._pending_events = []
+            else:
+                resumed = []
+            if mon.stale_active:
+                resumed += mon.stale(b.t_s, False)
+            est = estimator.step(b)
             if est is not None:
-                self.baseline.observe(est)
+                base.observe(est)
                 self.last_estimate = est
-            events = resumed + self.monitor.update(b, est, self.baseline.leak_coeff_40c,
-                                                   self.baseline.flow_gain)
-            if self.verdicts is not None:
-                events += self.verdicts.update(b)
+            events = resumed + mon.update(b, est, base.leak_coeff_40c, base.flow_gain)
+            if verdicts is not None:
+                events += verdicts.update(b)
             self._last_block = b
             self.blocks_done += 1
             # the derived quantities wait for a sink to ask (Output.derived); the filter's
             # state changes in place, so its acceleration is kept now
-            out.append(Output(self.name, b, est, events, self.monitor.flags,
-                              self.baseline.leak_coeff_40c, self.monitor.expected_eta_o,
-                              None, None if est is None else (self.params, float(self.estimator.x[IA]))))
+            out.append(Output(name, b, est, events, mon.flags, base.leak_coeff_40c,
+                              mon.expected_eta_o, None,
+                              None if est is None else (params, float(estimator.x[IA]))))
         return out
 
     def summary(self) -> dict:
