@@ -138,6 +138,22 @@ def test_twin_config_follows_the_rates(machine):
     assert twin.config.block.sample_period_s == 1e-3  # the twin's own default is untouched
 
 
+def test_block_length_is_the_configs_at_the_machines_rate(machine):
+    """[blocks] block_samples x sample_period_s is the block's length at any rate: 40 ms at
+    1 kHz is 4 samples at 100 Hz; a period longer than the block is one sample."""
+    from dataclasses import replace
+
+    from hydrotwin.adapters.can.machine_decoder import Rates, twin_config_for
+    from hydrotwin.twin.actuator import TwinConfig
+
+    cfg = TwinConfig()
+    cfg40 = replace(cfg, block=replace(cfg.block, block_samples=40))
+    for P, base, n40 in ((1e-3, 20, 40), (2e-3, 10, 20), (1e-2, 2, 4), (2e-2, 1, 2), (0.1, 1, 1)):
+        r = Rates(P, "EHYD1", {"EHYD1": P}, (P,) * len(SENSORS))
+        assert twin_config_for(cfg, r, machine).block.block_samples == base
+        assert twin_config_for(cfg40, r, machine).block.block_samples == n40
+
+
 def test_no_counter_jitter_lost_frames_and_reordering(machine):
     clean, _, _ = decode_all(machine, frames(machine, 3.0))
     # jitter of +-2 ms on every frame (P/2 = 5 ms): the same sample numbers

@@ -653,19 +653,24 @@ def frame_arrays(msgs) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, 
 
 # --------------------------------------------------------------------------- the twin's side
 
-MIN_BLOCK_SAMPLES = 1  # 20 ms blocks whatever the rate: the hold phases (leakage) need them short
+def block_samples_for(P: float, block_s: float) -> int:
+    """Samples per block at sample period ``P`` for blocks ``block_s`` long (at least one)."""
+    return max(1, int(round(block_s / P)))
 
 
-def twin_config_for(cfg, rates: Rates, machine: MachineMap | None = None,
-                    min_block_samples: int = MIN_BLOCK_SAMPLES):
-    """``cfg`` (a ``TwinConfig``) adapted to an actuator's rates (pure): 20 ms blocks (at least
-    one sample), the sample period from the data, stuck times scaled to each channel's own
-    period (as many readings as the built-in contract's: 30 of a fast channel, 6.5 of a
-    100 Hz one), a stale timeout of at least 5 samples, and the machine's missing sensors
-    marked absent."""
+def twin_config_for(cfg, rates: Rates, machine: MachineMap | None = None):
+    """``cfg`` (a ``TwinConfig``) adapted to an actuator's rates (pure): blocks as long as the
+    config's (``[blocks]`` block_samples x sample_period_s: 20 ms by default; at least one
+    sample), the sample period from the data, stuck times scaled to each channel's own period
+    (as many readings as the built-in contract's: 30 of a fast channel, 6.5 of a 100 Hz one), a
+    stale timeout of at least 5 samples, and the machine's missing sensors marked absent.
+
+    20 ms whatever the rate: the hold phases are short, and longer blocks see less of them
+    (the 20x seal step at 100 Hz is alarmed 2.2 s after it with 20 ms blocks, 7.5 s with 40 ms,
+    17 s with 50 ms, 32 s with 60 ms: benchmarks/machine_accuracy.py's scenario)."""
     P = rates.sample_period_s
     b = cfg.block
-    n = max(min_block_samples, int(round(0.02 / P)))
+    n = block_samples_for(P, b.block_samples * b.sample_period_s)
     builtin = (1e-3,) * 6 + (1e-2,) * 3  # the contract's period of each channel
     stuck = tuple(s if not s else s * max(1.0, (cp if math.isfinite(cp) else P) / bp)
                   for s, cp, bp in zip(b.stuck_s, rates.channel_period_s, builtin))
