@@ -271,8 +271,12 @@ class BlockBuilder:
         dropped = self._dropout_flags(v, f)
         bad = f | stuck
         nb = len(uniq)
-        grid = np.full((nb, n, N_CH), np.nan)
-        grid[inv, seq % n] = np.where(bad, np.nan, v)
+        if len(seq) == nb * n and seq[0] % n == 0 and seq[-1] - seq[0] == len(seq) - 1:
+            # whole blocks, no sample lost (the common chunk): the rows are the grid in order
+            grid = np.where(bad, np.nan, v).reshape(nb, n, N_CH)
+        else:
+            grid = np.full((nb, n, N_CH), np.nan)
+            grid[inv, seq % n] = np.where(bad, np.nan, v)
         med = nanmedian_axis1(grid)
         dev = np.abs(grid - med[:, None, :])
         # the MAD scale is never below the floor, so only a block with a reading beyond
@@ -281,22 +285,27 @@ class BlockBuilder:
         floor = np.asarray(self.config.spike_floor)
         sigma = self.config.spike_sigma
         maybe = np.flatnonzero((dev > sigma * floor).any(axis=(1, 2)))
-        spike = np.zeros(grid.shape, dtype=bool)
         if len(maybe):
+            spike = np.zeros(grid.shape, dtype=bool)
             d = dev[maybe]
             mad = nanmedian_axis1(d) * 1.4826
             scale = np.fmax(mad, floor)  # no MAD (no data): the floor
             spike[maybe] = d > sigma * scale[:, None, :]
             clean = np.where(spike, np.nan, grid)
+            nsp = spike.sum(axis=(1, 2))
         else:
             clean = grid
-        cnt = (~np.isnan(clean)).sum(axis=1)
-        total = np.where(np.isnan(clean), 0.0, clean).sum(axis=1)  # np.nansum, without its overhead
+            nsp = np.zeros(nb, dtype=np.int64)
+        missing = np.isnan(clean)
+        cnt = (~missing).sum(axis=1)
+        total = np.where(missing, 0.0, clean).sum(axis=1)  # np.nansum, without its overhead
         mean = np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)
-        nsp = spike.sum(axis=(1, 2))
         self._spikes_total += int(nsp.sum())
-        # per block: why (three ORs over each block's samples)
-        why = np.logical_or.reduceat(np.concatenate([f, stuck, dropped], axis=1), starts, axis=0)
+        # per block: why (three ORs over each block's samples; none set in the common chunk)
+        if f.any() or stuck.any() or dropped.any():
+            why = np.logical_or.reduceat(np.concatenate([f, stuck, dropped], axis=1), starts, axis=0)
+        else:
+            why = np.zeros((nb, 3 * N_CH), dtype=bool)
         any_f, any_stuck, any_drop = why[:, :N_CH], why[:, N_CH:2 * N_CH], why[:, 2 * N_CH:]
         any_bad = any_f | any_stuck | any_drop
         received = np.bincount(inv, minlength=nb)
