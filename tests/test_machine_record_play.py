@@ -98,7 +98,7 @@ def test_record_config_records_every_frame_as_it_is_and_says_what_came(tmp_path,
     assert "record: machine: EHYD1 from excavator-7/boom: 200 frames, 100 Hz" in err
     assert "record: machine: EHYD2 from excavator-7/boom: 200 frames, 100 Hz" in err
     # four BAM transfers 0.5 s apart: one message each, below the rates the twin is checked at
-    assert "EHYDL from excavator-7/boom: 4 frames (multi-packet), 2 Hz (outside the 10 Hz..1 kHz" in err
+    assert "EHYDL from excavator-7/boom: 4 multi-packet messages, 2 Hz (outside the 10 Hz..1 kHz" in err
     n_other = sum(not _is_machine(m) for m in sent)
     assert f"other traffic: {n_other} frames (4 ids)" in err  # EEC1, DM1's TP.CM and TP.DT, 0x123
 
@@ -145,7 +145,7 @@ def test_play_config_plays_the_frames_as_recorded_and_reports_rates(tmp_path, ca
     strip = lambda m: (m.arbitration_id, m.is_extended_id, bytes(m.data))  # noqa: E731
     assert [strip(m) for m in got] == [strip(m) for m in sent]
     assert "play: machine: EHYD1 from excavator-7/boom: 100 frames, 100 Hz (400 Hz on the bus at --speed 4)" in err
-    assert "EHYDL from excavator-7/boom: 2 frames (multi-packet)" in err
+    assert "EHYDL from excavator-7/boom: 2 multi-packet messages" in err
     assert "warning" not in err
     # --only-machine: the machine's frames only, the twin reads the same samples from them
     rc, mine = _play(tmp_path, rec, cfg, "--only-machine", name="only")

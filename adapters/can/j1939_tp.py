@@ -138,7 +138,7 @@ class TpReassembler:
             return
         ctrl = d[0]
         if ctrl == BAM:
-            self._announce(t, frame_id, sa, GLOBAL if da == GLOBAL else da, d, "bam")
+            self._announce(t, frame_id, sa, da, d, "bam")  # to the global address (0xFF)
         elif ctrl == RTS:
             if da == GLOBAL:
                 self._fail("bad announcement")  # RTS is never global

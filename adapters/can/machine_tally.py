@@ -114,9 +114,10 @@ class MachineTally:
         for (name, src), s in sorted(self.seen.items()):
             r = self.rate_hz(name, src)
             who = name_of(src) if self.j1939 else "the machine"
-            line = f"{name} from {who}: {s.frames} frames"
-            if s.multi_packet:
-                line += " (multi-packet)"
+            single = s.frames - s.multi_packet
+            parts = ([f"{single} frames"] if single else []) + (
+                [f"{s.multi_packet} multi-packet messages"] if s.multi_packet else [])
+            line = f"{name} from {who}: {' and '.join(parts)}"
             if r is not None:
                 line += f", {r:.4g} Hz"
                 if speed and speed != 1.0:
