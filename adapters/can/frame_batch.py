@@ -101,6 +101,13 @@ def _sensors(kind: int, data: np.ndarray, rej: Counter, skip: int = 0) -> tuple[
 
 
 _NO_ROWS = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 8), np.uint8))
+# the contract's base ids by id >> 7 (ids 0..0x7FF): np.isin's sort costs ~0.4 ms a batch
+_IS_BASE = np.zeros(16, bool)
+_IS_BASE[[b >> 7 for b in BASE_IDS if 0 <= b <= 0x7FF]] = True
+# kind of each base id by id >> 7 (-1: not a sensor frame)
+_KIND_OF = np.full(16, -1, np.int64)
+for _k, _name in enumerate(_KIND_NAMES):
+    _KIND_OF[LAYOUT[_name].base_id >> 7] = _k
 
 
 class FrameBatchDecoder:
@@ -151,7 +158,8 @@ class FrameBatchDecoder:
             rest &= ~hit
         base = ids & ~0x7F
         nid = ids & 0x7F
-        contract = np.isin(base, np.fromiter(BASE_IDS, np.int64)) & (nid >= NODE_MIN) & (ids <= 0x7FF)
+        std = (ids >= 0) & (ids <= 0x7FF)
+        contract = std & _IS_BASE[(ids >> 7) & 0xF] & (nid >= NODE_MIN)
         rej["unknown_id"] += int(np.count_nonzero(rest & ~contract))
         rest &= contract
         other = rest & (nid != node)
@@ -168,17 +176,16 @@ class FrameBatchDecoder:
         rest &= ~bt
 
         idx = np.flatnonzero(rest)
-        kind = np.full(len(idx), -1, np.int64)
-        for k, name in enumerate(_KIND_NAMES):
-            kind[base[idx] == LAYOUT[name].base_id] = k
-        t = ts[idx]
+        every = len(idx) == n  # all frames go on (one node's plain frames): no copies
+        kind = _KIND_OF[(ids >> 7) & 0xF] if every else _KIND_OF[(ids[idx] >> 7) & 0xF]
+        t = ts if every else ts[idx]
         if len(t):
             # a frame earlier than one before it takes that one's time (the running maximum)
             cm = np.maximum(np.maximum.accumulate(t), self._t_max)
             rej["time_backwards"] += int(np.count_nonzero(t < np.r_[self._t_max, cm[:-1]]))
             t = cm
             self._t_max = float(cm[-1])
-        d = data[idx]
+        d = data if every else data[idx]
 
         # seq per stream
         keep = np.ones(len(idx), bool)
