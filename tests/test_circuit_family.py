@@ -26,6 +26,7 @@ pytestmark = pytest.mark.slow
 PAPER_BELOW = 3  # the paper's circuit, no unloading, lift ~140 bar with the relief shut
 PAPER_NEAR = 4  # the paper's circuit lifting against an open relief: nothing separates
 UNLOADING_NEAR = 2  # unloading at idle, lift near the relief (our bench's kind)
+PAPER_LATE_LIFT = 6  # the paper's circuit; its seal fails in a hold, 13 s before the next lift
 OPEN_CENTRE_NEAR = 1
 
 ALARMS = ("leakage", "efficiency", "over_temperature", "over_pressure", "sensor_fault", "stale")
@@ -160,3 +161,36 @@ def test_unobservable_eta_v_is_null():
     assert s["eta_m"] is not None and math.isfinite(s["eta_m"])
     assert np.all(np.isnan(g.est["eta_v"][g.t > 55.0]))
     assert np.all(np.isfinite(g.est["eta_v"][(g.t > 5.0) & (g.t < 20.0)]))
+
+
+def test_seal_step_between_lifts_goes_to_the_cylinder_not_the_pump_or_meter():
+    """The seal fails at the end of a hold; the next lift is the first to see it: the piston
+    misses 6 % of the delivery while the meter reads as before. That is the cylinder's leak,
+    not a worn pump plus a drifting meter."""
+    m = draw("seal-step", PAPER_LATE_LIFT, 100.0)
+    g = run_member(m)
+    lift = 73.5  # the first lift after the step at 60 s (the duty cycle is 18.3 s)
+    t = g.first_raise("leakage", "alarm")
+    assert lift <= t <= lift + 3.0, t
+    assert not raised(g, ("efficiency", "sensor_fault"))
+    before = g.est["flow_gain"][np.searchsorted(g.t, 59.0)]
+    # within the lift the filter may lean on the meter's gain for a second; by its end the
+    # lift's verdict has put the flow where it went
+    after = g.est["flow_gain"][g.t > lift + 3.5]
+    assert np.max(np.abs(after / before - 1)) < 0.005
+    cov = coverage(g)
+    assert cov["eta_v"] >= 0.9 and cov["eta_o"] >= 0.9, cov
+    j = np.searchsorted(g.t, 90.0)
+    assert abs(g.est["leak_coeff_40c"][j] / g.truth["leak_coeff_40c_m3_per_s_pa"][j] - 1) < 0.25
+
+
+def test_paper_circuit_meter_reading_low_is_the_meter_not_the_pump():
+    """A meter drifting low between lifts looks like a wearing pump to the meter alone; the
+    next lift's piston says the pump delivers as before."""
+    m = draw("meter-drift", PAPER_LATE_LIFT, 160.0)
+    assert m.meter_step < 0
+    g = run_member(m)
+    assert not raised(g, ("efficiency", "leakage"))
+    meter = [e for e in raised(g, ("sensor_fault",)) if e.sensor == "q_pump"]
+    assert meter and 100.0 <= meter[0].t <= 130.0, meter
+    assert coverage(g)["eta_v"] >= 0.9

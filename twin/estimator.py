@@ -38,8 +38,21 @@ the cylinder's leakage, immune to the flow meter.
 Equation 6 is used while lifting with the relief shut (pump pressure more than
 ``relief_margin_pa`` below cracking, valve open and settled, piston off the stops): then the
 pump's whole delivery reaches the cylinder, so the piston's speed measures the pump's leakage
-independently of the flow meter (NOTES.md). On a circuit whose relief is open while lifting
+independently of the flow meter (NOTES.md), and with it the cylinder's (C_t p_A). On a circuit whose relief is open while lifting
 (our default bench lifts at 179 bar against 180) it is not used: the relief flow is unmeasured.
+
+Which part changed, while lifting: the meter reads the pump's delivery g_q Q_p, the piston reads
+what reaches the cylinder, Q_p - C_t p_A. A worn pump lowers both; a leaking seal only the
+piston; a drifting meter only the meter. Between lifts the meter's gain may follow the meter
+(``flow_gain_track_per_sqrt_s``: a drift is the meter's own, flagged against the baseline);
+during a lift it stays put, so the meter pins the delivery. A linear filter splits a sudden gap
+by prior variances, which favour "pump worse and meter higher" over a small seal leak's log
+coefficient; so two single-cause tests decide instead: when Eq. (6) disagrees for ``gate_reset``
+blocks (``_delivery_reset``) and at the end of each lift (``_end_of_lift``), the cause nearer to
+what the meter saw wins, and a cylinder leak re-initialises C_t from the missing flow. Pumps and
+seals wear but do not heal: ``leak_floor_after_s`` into the run, the leakage coefficients
+learned so far (less 3 sigma) become floors, so a meter reading high is never taken for a pump
+that improved.
 
 What is observable depends on the circuit (``flow_separation`` of each estimate says which
 applies): pump leakage C_p and the flow meter's gain g_q enter the meter's reading as a product,
@@ -202,6 +215,7 @@ class EstimatorConfig:
     min_p_torque_pa: float = 20e5  # below this the torque says little about eta_m
     dpdt_blocks: int = 10  # blocks in the regression for dp_A/dt
     max_log_step: float = 0.7  # largest change of ln C per update
+    leak_floor_after_s: float | None = 30.0  # then C_p, C_t learned become floors (None: off)
     init_sigma_payload_kg: float = 200.0
     # "actuator": pump, valve and cylinder; "pump": a pump circuit without the cylinder (a test
     # rig): the cylinder states are frozen and only the pump's equations (3, 4) are used
@@ -272,6 +286,15 @@ class Estimator:
         self._t_cp_info = -math.inf  # last block the meter or the piston informed C_p
         self._low_run = 0  # consecutive accepted low-pressure meter readings
         self._t_em_info = -math.inf  # last block the torque informed eta_m
+        self._y_meter = math.nan  # this block's meter innovation (z - h), m3/s
+        self._lifting = False  # Eq. (6) applied to the last block (lifting, relief shut)
+        self._at_stop_prev = False
+        self._t_contact = -math.inf  # last block the piston reached or left an end stop
+        self._lift_start = (math.nan, math.nan, math.nan)  # ln C_p, g, var ln C_p at its start
+        self._lift_last = (math.nan, math.nan, math.nan, math.nan)  # Q_th, p_s, p_A, mu ratio
+        self._x_lo = X_LO.copy()  # with the leakage floors once the baseline is learned
+        self._t_first = math.nan
+        self._delivery_run: list[tuple[float, float, float]] = []  # rejected Eq. (6) blocks
         self._F = np.eye(8)
         self._q = np.zeros((8, 8))
         self._q_dt = math.nan
@@ -295,6 +318,8 @@ class Estimator:
                      math.log(pump.leak_coeff_m3_per_s_pa), self.p.efficiency.eta_m0, 1.0]
         self.P = np.diag([1e-6, 1e-2, 1.0, self.cfg.init_sigma_payload_kg**2, 1.5**2, 0.7**2,
                           0.05**2, self.cfg.flow_class**2])
+        if not math.isfinite(self._t_first):
+            self._t_first = b.t_mid_s
         self.started = True
         self.t_last = b.t_mid_s
 
@@ -362,7 +387,7 @@ class Estimator:
         return True
 
     def _clamp(self) -> None:
-        np.maximum(self.x, X_LO, out=self.x)  # NaN stays NaN: _sanitise restarts on it
+        np.maximum(self.x, self._x_lo, out=self.x)  # NaN stays NaN: _sanitise restarts on it
         np.minimum(self.x, X_HI, out=self.x)
 
     def _sanitise(self) -> None:
@@ -423,7 +448,11 @@ class Estimator:
         dt = min(dt, 5.0)
         self.t_last = b.t_mid_s
         self._predict(dt)
-        if self.separation(b.t_s) != "none":
+        # between lifts the meter's gain may follow the meter (a drift is its own, and is
+        # flagged against the baseline); during a lift it stays put, so that the meter pins
+        # the pump's delivery and what the piston misses goes to the pump or the cylinder
+        sep_now = self.separation(b.t_s)
+        if sep_now != "none" and not self._lifting:
             self.P[IG, IG] += c.flow_gain_track_per_sqrt_s**2 * dt
 
         # inputs, held over dropouts
@@ -456,6 +485,9 @@ class Estimator:
             at_top = x_now > stroke - c.stop_margin_m
             at_bottom = x_now < c.stop_margin_m
         at_stop = at_top or at_bottom
+        if at_stop != self._at_stop_prev:
+            self._t_contact = b.t_s  # the piston reached or left a stop: a new regime
+        self._at_stop_prev = at_stop
         near_stop = x_now < c.stop_margin_m or x_now > stroke - c.stop_margin_m
 
         # 0. on an end stop the piston stands still (the stop's compliance is microns)
@@ -486,6 +518,7 @@ class Estimator:
 
         # 3. pump flow: g_q (Q_th - C_p(T) p_s)
         z = m[CH["q_pump_m3_per_s"]]
+        self._y_meter = math.nan
         if math.isfinite(z) and math.isfinite(n_rad) and math.isfinite(p_s):
             h, H = h_pump_flow(self.x, self.d_per_rad, n_rad, p_s, r_mu)
             cp = math.exp(self.x[ICP]) * r_mu
@@ -505,8 +538,10 @@ class Estimator:
             # nothing separates gain and leakage: the meter may not learn its own gain (only
             # its class says it: it is taken as known here, and its class is added to eta_v's
             # sigma in the estimate), so the whole reading goes to the pump's leakage
-            if self.separation(b.t_s) == "none" and not p_s < c.low_p_pa:
+            if sep_now == "none" and not p_s < c.low_p_pa:
                 H[IG] = 0.0
+            # the meter's disagreement before its update: what a delivery reset weighs (below)
+            self._y_meter = z - h
             if not self._update("q_pump", z - h, H, R, opens):
                 rejected.append("q_pump")
             else:
@@ -532,7 +567,10 @@ class Estimator:
         informative = False
         closed = abs(valve) < c.closed_cmd and (b.t_s - self._t_valve_change) > c.settle_s
         window_s = c.dpdt_blocks * b.expected * self.cfg_block_period
-        if (closed and (b.t_s - self._t_valve_change) > c.settle_s + window_s
+        # the dp_A/dt window must not straddle a change: the valve's, or the piston reaching a
+        # stop as it creeps down (its speed drops to zero within a block)
+        since = b.t_s - max(self._t_valve_change, self._t_contact)
+        if (closed and since > c.settle_s + window_s
                 and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5):
             h, H = h_continuity(self.x, self.area, cyl.dead_volume_m3, fl.bulk_modulus_pa, r_mu,
                                 p_a, dpdt)
@@ -547,12 +585,19 @@ class Estimator:
         dps_dt, s_dps, _ = self._dpdt(b.t_s, p_s if not pump_only else math.nan, self._ps_hist)
         delivered = False
         settled = (b.t_s - self._t_valve_change) > c.settle_s + window_s
-        if (not pump_only and settled and valve > c.closed_cmd and not near_stop
-                and math.isfinite(p_s) and math.isfinite(n_rad) and math.isfinite(dpdt)
-                and math.isfinite(dps_dt) and math.isfinite(p_a)
-                and p_s < self.p.relief.crack_pa - c.relief_margin_pa
-                and self.x[IV] > c.min_lift_speed_m_s):
+        was_lifting = self._lifting
+        self._lifting = (not pump_only and settled and valve > c.closed_cmd and not near_stop
+                         and math.isfinite(p_s) and math.isfinite(n_rad) and math.isfinite(dpdt)
+                         and math.isfinite(dps_dt) and math.isfinite(p_a)
+                         and p_s < self.p.relief.crack_pa - c.relief_margin_pa
+                         and self.x[IV] > c.min_lift_speed_m_s)
+        if was_lifting and not self._lifting and self._opened(b.t_s):
+            self._end_of_lift()
+        if self._lifting:
             q_th = self.d_per_rad * n_rad
+            if not was_lifting:
+                self._lift_start = (self.x[ICP], self.x[IG], self.P[ICP, ICP])
+            self._lift_last = (q_th, p_s, p_a, r_mu)
             h, H = h_delivery(self.x, self.area, cyl.dead_volume_m3, self.p.pump.line_volume_m3,
                               fl.bulk_modulus_pa, r_mu, q_th, p_s, p_a, dps_dt, dpdt)
             vol = cyl.dead_volume_m3 + self.area * self.x[IX]
@@ -561,23 +606,105 @@ class Estimator:
                  + (vol / fl.bulk_modulus_pa * s_dpdt) ** 2
                  + (self.p.pump.line_volume_m3 / fl.bulk_modulus_pa * s_dps) ** 2
                  + (cp * c.sigma_p_pa) ** 2 / cnt[CH["p_pump_pa"]])
-            # C_t p_A is a tenth of a percent of the delivery: the holds measure C_t, not this;
-            # C_t is taken as known here, its uncertainty as noise. A persistent disagreement
-            # re-opens the meter's gain too: the pump changed, and the meter must not be what
-            # decides by how much
-            R += H[ICT] ** 2 * self.P[ICT, ICT]
-            H[ICT] = 0.0
-            delivered = self._update("delivery", 0.0 - h, H, R, (ICP, IG))
+            # while the filter converges from its prior (the opening period), C_t is the holds'
+            # alone: a start-up's gap is the pump's prior, not the seal
+            if not self._opened(b.t_s):
+                R += H[ICT] ** 2 * self.P[ICT, ICT]
+                H[ICT] = 0.0
+            # a persistent disagreement means the pump or the cylinder changed: the meter tells
+            # which (_delivery_reset); a pump change re-opens the meter's gain too, so that the
+            # meter is not what decides by how much
+            delivered = self._opened(b.t_s) and self._delivery_reset(h, H, R, p_a * r_mu)
+            if not delivered:
+                delivered = self._update("delivery", 0.0 - h, H, R, (ICP, IG))
             if delivered:
                 self._t_piston = self._t_cp_info = b.t_s
             else:
                 rejected.append("delivery")
 
+        self._learn_floors(b.t_s)
         self._sanitise()
         if not self.started:
             return None
         return self._estimate(b, t_oil, r_mu, p_s, n_rad, valve, informative, tuple(rejected),
                               delivered)
+
+    def _opened(self, t: float) -> bool:
+        """Past the opening period (``leak_floor_after_s``): the filter has left its prior."""
+        c = self.cfg
+        return c.leak_floor_after_s is not None and t - self._t_first >= c.leak_floor_after_s
+
+    def _end_of_lift(self) -> None:
+        """A lift's verdict on what it changed: if the filter moved C_p and the meter's gain
+        together, so that the meter's predicted reading stayed where it was, the meter did not
+        see the flow the piston missed: the pump did not lose it, the cylinder did. Then C_p and
+        the gain go back to what they were at the lift's start and the flow goes to C_t (with a
+        re-opened variance the holds narrow). A pump that wore shows on the meter too and is
+        left as it is. (The EKF alone splits such a gap by prior variances, which favour the
+        pump and the gain together over a small seal leak's log coefficient.)"""
+        lcp0, g0, var0 = self._lift_start
+        q_th, p_s, p_a, r_mu = self._lift_last
+        if not (math.isfinite(lcp0) and math.isfinite(q_th) and q_th > 0 and p_a > 0):
+            return
+        cp0, cp1 = math.exp(lcp0) * r_mu, math.exp(self.x[ICP]) * r_mu
+        g1 = self.x[IG]
+        lost = (cp1 - cp0) * p_s  # pump flow the lift put down to leakage, m3/s
+        if not lost > 3.0 * cp0 * p_s * math.sqrt(var0):
+            return
+        seen = g1 * (q_th - cp1 * p_s) - g0 * (q_th - cp0 * p_s)  # the meter's predicted change
+        if not abs(seen) < abs(seen + g0 * lost):  # nearer "unchanged" than "short by g x lost"
+            return
+        ct_new = math.exp(self.x[ICT]) + lost / (p_a * r_mu)
+        self.x[ICP], self.x[IG] = lcp0, g0
+        self.x[ICT] = min(math.log(ct_new), X_HI[ICT])
+        self.P[ICT, :] = 0.0
+        self.P[:, ICT] = 0.0
+        self.P[ICT, ICT] = RESET_VAR[ICT]
+
+    def _learn_floors(self, t: float) -> None:
+        """Once, ``leak_floor_after_s`` into the run: the leakage coefficients learned by then,
+        less 3 sigma, become floors. Pumps and seals wear; they do not heal: a reading that
+        says the pump now leaks less than it did is the flow meter's, not the pump's (without
+        this, a meter reading high is first taken for a pump that improved, and the piston,
+        now slower than that pump would push it, for a leaking seal)."""
+        c = self.cfg
+        if c.circuit != "actuator" or self._x_lo[ICP] > X_LO[ICP] or not self._opened(t):
+            return
+        for i in (ICP, ICT):
+            self._x_lo[i] = max(X_LO[i], self.x[i] - 3.0 * math.sqrt(self.P[i, i]))
+
+    def _delivery_reset(self, h: float, H: np.ndarray, R: float, pa_mu: float) -> bool:
+        """Eq. (6) disagreeing for ``gate_reset`` blocks in a row: did the pump or the cylinder
+        change? Both slow the piston by the same flow; only a pump change slows the meter too
+        (its reading falls by g times the lost flow). The hypothesis nearer to what the meter saw
+        over the run wins. A cylinder change re-initialises C_t from the mean gap (C_p as known)
+        with a wide variance the holds and later lifts narrow; a pump change, or no meter to ask,
+        is left to the ordinary reset of ``_update`` (C_p and the gain re-opened). Returns True
+        if C_t was re-initialised."""
+        run = self._delivery_run
+        S = float(H @ self.P @ H) + R
+        if not h * h / S > self.cfg.gate:
+            run.clear()
+            return False
+        run.append((h / pa_mu if pa_mu > 0 else math.nan, h, self._y_meter))
+        if len(run) < self.cfg.gate_reset:
+            return False
+        seen = [(d, hh, ym) for d, hh, ym in run if math.isfinite(ym) and math.isfinite(d)]
+        run.clear()
+        if 2 * len(seen) < self.cfg.gate_reset:
+            return False  # the meter was silent: nothing tells the two apart
+        g = self.x[IG]
+        r_cyl = abs(sum(ym for _, _, ym in seen))  # meter unchanged
+        r_pump = abs(sum(ym + g * hh for _, hh, ym in seen))  # meter short by g x the loss
+        ct_new = math.exp(self.x[ICT]) + sum(d for d, _, _ in seen) / len(seen)
+        if not (r_cyl < r_pump and ct_new > math.exp(X_LO[ICT])):
+            return False
+        self._reject_run["delivery"] = 0
+        self.x[ICT] = min(math.log(ct_new), X_HI[ICT])
+        self.P[ICT, :] = 0.0
+        self.P[:, ICT] = 0.0
+        self.P[ICT, ICT] = RESET_VAR[ICT]
+        return True
 
     def separation(self, t: float) -> str:
         """What has told the meter's gain from the pump's leakage within ``separation_memory_s``."""
