@@ -274,7 +274,13 @@ class EnvelopeMonitor:
                     and p > c.loaded_min_pa and isfinite(est.eta_o))
         # a drifting flow meter (self.meter) does not suspend it: eta_v is measured without it
         sensors_ok = self._sensor_active == 0
-        sure = est.eta_o_sigma <= c.eff_tol  # False for NaN: unknown is no verdict
+        # False for NaN: unknown is no verdict. Where the circuit cannot tell pump from meter,
+        # the apparent departure is judged (the message names both causes) without the part
+        # of the sigma that is which-cause
+        s_eo = est.eta_o_sigma
+        if est.eta_v_cause_sigma > 0:
+            s_eo = math.sqrt(max(s_eo * s_eo - (est.eta_m * est.eta_v_cause_sigma) ** 2, 0.0))
+        sure = s_eo <= c.eff_tol
         if in_range and sensors_ok and sure:
             exp = self.expected(p, temp)
             self.expected_eta_o = exp

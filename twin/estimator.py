@@ -262,6 +262,9 @@ class Estimate:
     flow_separation: str = "none"
     delivery_informative: bool = False  # Eq. (6) was applied this block
     t_separated_s: float = -math.inf  # last block the piston or a low-pressure reading pinned C_p
+    # the part of eta_v_sigma that is "pump or meter" (a move since the opening period on a
+    # circuit that cannot tell them apart); the monitor judges the apparent departure without it
+    eta_v_cause_sigma: float = 0.0
 
 
 class Estimator:
@@ -293,6 +296,7 @@ class Estimator:
         self._lift_start = (math.nan, math.nan, math.nan)  # ln C_p, g, var ln C_p at its start
         self._lift_last = (math.nan, math.nan, math.nan, math.nan)  # Q_th, p_s, p_A, mu ratio
         self._x_lo = X_LO.copy()  # with the leakage floors once the baseline is learned
+        self._lcp_open = math.nan  # ln C_p40 at the end of the opening period
         self._t_first = math.nan
         self._delivery_run: list[tuple[float, float, float]] = []  # rejected Eq. (6) blocks
         self._F = np.eye(8)
@@ -672,6 +676,7 @@ class Estimator:
             return
         for i in (ICP, ICT):
             self._x_lo[i] = max(X_LO[i], self.x[i] - 3.0 * math.sqrt(self.P[i, i]))
+        self._lcp_open = float(self.x[ICP])
 
     def _delivery_reset(self, h: float, H: np.ndarray, R: float, pa_mu: float) -> bool:
         """Eq. (6) disagreeing for ``gate_reset`` blocks in a row: did the pump or the cylinder
@@ -731,14 +736,20 @@ class Estimator:
             amb = eta_v * math.sqrt(d[IG]) if sep == "none" else 0.0
             s_ev = math.sqrt((leak_frac * math.sqrt(d[ICP])) ** 2 + floor**2 + c.class_eta_v**2
                              + amb**2)
+            # nothing separates, and the pump's leakage moved since the opening period: the
+            # meter's gain may as well have (beyond its class: a fault), so the whole move is
+            # also eta_v's uncertainty (the value is the pump's reading of it)
+            cause = (abs(cp40 - math.exp(self._lcp_open)) * r_mu * p_use / q_th
+                     if sep == "none" and math.isfinite(self._lcp_open) else 0.0)
         else:
-            eta_v, s_ev = math.nan, math.nan
+            eta_v, s_ev, cause = math.nan, math.nan, 0.0
         em = x[IEM]
         # a torque gauge's class error and the pump-pressure gauge's scale eta_m alike
         p_rel = c.class_p_pa / p_s if math.isfinite(p_s) and p_s > c.min_p_torque_pa else 0.0
         s_em = math.sqrt(d[IEM] + (em * c.class_tq_rel) ** 2 + (em * p_rel) ** 2)
         if not s_ev <= c.unknown_sigma or b.t_s - self._t_cp_info > c.unknown_after_s:
             eta_v = math.nan  # nothing has measured the pump's leakage for long: unknown
+        s_ev = math.hypot(s_ev, cause)  # measured, but by a reading of two causes
         if not s_em <= c.unknown_sigma or b.t_s - self._t_em_info > c.unknown_after_s:
             em = math.nan
         eta_o = eta_v * em
@@ -757,7 +768,7 @@ class Estimator:
             loaded=bool(math.isfinite(p_s) and p_s > 100e5), informative_hold=informative,
             rejected=rejected, flow_gain_sigma=math.sqrt(d[IG]),
             leak_coeff_40c_sigma=ct40 * s_lnct, flow_separation=sep,
-            delivery_informative=delivered,
+            delivery_informative=delivered, eta_v_cause_sigma=cause,
             t_separated_s=max(self._t_piston, self._t_low_p))
 
 
