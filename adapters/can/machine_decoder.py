@@ -666,8 +666,8 @@ def twin_config_for(cfg, rates: Rates, machine: MachineMap | None = None):
     stale timeout of at least 5 samples, and the machine's missing sensors marked absent.
 
     20 ms whatever the rate: the hold phases are short, and longer blocks see less of them
-    (the 20x seal step at 100 Hz is alarmed 2.2 s after it with 20 ms blocks, 7.5 s with 40 ms,
-    17 s with 50 ms, 32 s with 60 ms: benchmarks/machine_accuracy.py's scenario)."""
+    (the 20x seal step at 100 Hz is alarmed 2.3 s after it with 20 ms blocks, 7.6 s with 40 ms,
+    17.7 s with 50 ms, 32 s with 60 ms: benchmarks/machine_accuracy.py's scenario, seed 1)."""
     P = rates.sample_period_s
     b = cfg.block
     n = block_samples_for(P, b.block_samples * b.sample_period_s)
