@@ -1,4 +1,4 @@
-"""Benchmark (issue 15): replay cost against python-can's read of the same file, per actuator.
+"""Benchmark: replay cost against python-can's read of the same file, per actuator.
 
     python -m benchmarks.speed_targets [--quick] [--runs N] [--minutes M]
 
@@ -157,7 +157,7 @@ def main(argv=None) -> dict:
            "replay_cmd": " ".join(replay_cmd(one_log, Path("OUT"))),
            "read_cmd": " ".join(read_cmd(one_log)), "zenoh_decode": zd, "figures": figs}
     return C.publish("speed_targets",
-                     "Issue 15 speed targets (replay against python-can's LogReader read)", doc, quick)
+                     "Speed targets (replay against python-can's LogReader read)", doc, quick)
 
 
 if __name__ == "__main__":
