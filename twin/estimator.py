@@ -782,6 +782,7 @@ class Baseline:
     learn_s: float = 30.0
     t_start: float = math.nan
     fixed: bool = False
+    source: str = "holds"  # "holds": learned from them; "filter": too few in the opening period
 
     @property
     def ready(self) -> bool:
@@ -800,6 +801,13 @@ class Baseline:
             # the later half: the filter has converged from its prior by then
             tail = self.samples[len(self.samples) // 2:]
             self.leak_coeff_40c = math.exp(float(np.median(tail)))
+        elif est.t_s - self.t_start >= self.learn_s:
+            # too few informative holds in the opening period (holds too short to settle): the
+            # baseline is the filter's C_t now, the configured value with what the holds said.
+            # Waiting for more would learn the baseline from whatever the machine is by then,
+            # a failed seal included
+            self.leak_coeff_40c = est.leak_coeff_40c
+            self.source = "filter"
 
     def as_dict(self) -> dict:
         return {"leak_coeff_40c_m3_per_s_pa": self.leak_coeff_40c}
