@@ -83,7 +83,8 @@ null in a summary), e.g. eta_v while neither the meter nor the piston has said a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -103,11 +104,19 @@ X_HI = np.array([np.inf, np.inf, np.inf, 1e6, math.log(1e-9), math.log(1e-9), 1.
 # variance a state is re-opened to when its measurement disagrees persistently
 RESET_VAR = {IX: 1e-4, IV: 0.1, IA: 10.0, IM: 300.0**2, ICT: 1.0**2, ICP: 1.0**2,
              IEM: 0.05**2, IG: 0.02**2}
+# the block arrays' channels (SENSORS order), looked up once
+C_X, C_PCYL, C_PPUMP = CH["x_m"], CH["p_cyl_pa"], CH["p_pump_pa"]
+C_Q, C_TQ, C_TOIL = CH["q_pump_m3_per_s"], CH["tq_shaft_nm"], CH["t_oil_c"]
+C_N, C_VALVE = CH["n_shaft_rad_per_s"], CH["valve_cmd"]
+PLAUSIBLE = tuple(zip(PLAUSIBLE_LO.tolist(), PLAUSIBLE_HI.tolist()))  # (lo, hi) per channel
+_sum = np.add.reduce  # what ndarray.sum calls, without its Python wrapper
 
 
 # -- measurement models: each returns h(x) and its Jacobian row dh/dx --------------------------
+# (x: the state, any sequence of floats; the filter passes a list: Python floats are cheaper
+# than numpy's scalars)
 
-def h_cap_pressure(x: np.ndarray, area: float, g: float, damping: float) -> tuple[float, np.ndarray]:
+def h_cap_pressure(x: Sequence[float], area: float, g: float, damping: float) -> tuple[float, np.ndarray]:
     """Eq. (3) solved for the cap pressure: (m (g + a) + B v) / A_p."""
     H = np.zeros(8)
     H[IV] = damping / area
@@ -116,7 +125,7 @@ def h_cap_pressure(x: np.ndarray, area: float, g: float, damping: float) -> tupl
     return (x[IM] * (g + x[IA]) + damping * x[IV]) / area, H
 
 
-def h_pump_flow(x: np.ndarray, d_per_rad: float, n_rad: float, p_s: float,
+def h_pump_flow(x: Sequence[float], d_per_rad: float, n_rad: float, p_s: float,
                 r_mu: float) -> tuple[float, np.ndarray]:
     """The flow meter: g_q (D n - C_p(T) p_s), C_p(T) = exp(ln C_p40) mu(40)/mu(T) (Eq. 7)."""
     cp = math.exp(x[ICP]) * r_mu
@@ -127,7 +136,7 @@ def h_pump_flow(x: np.ndarray, d_per_rad: float, n_rad: float, p_s: float,
     return x[IG] * q_p, H
 
 
-def h_torque(x: np.ndarray, d_per_rad: float, p_s: float) -> tuple[float, np.ndarray]:
+def h_torque(x: Sequence[float], d_per_rad: float, p_s: float) -> tuple[float, np.ndarray]:
     """Shaft torque of Eq. (5): P_in = P_h/(eta_v eta_m) with P_h = Q_p p_s, so T = D p_s / (2 pi eta_m)."""
     em = x[IEM]
     H = np.zeros(8)
@@ -135,7 +144,7 @@ def h_torque(x: np.ndarray, d_per_rad: float, p_s: float) -> tuple[float, np.nda
     return d_per_rad * p_s / em, H
 
 
-def h_continuity(x: np.ndarray, area: float, dead_volume: float, beta: float, r_mu: float,
+def h_continuity(x: Sequence[float], area: float, dead_volume: float, beta: float, r_mu: float,
                  p_a: float, dpdt: float) -> tuple[float, np.ndarray]:
     """Eqs. (1)+(2) with the valve closed (Q_A = 0): 0 = -A_p v - C_t(T) p_A - V(x)/beta dp_A/dt."""
     ct = math.exp(x[ICT]) * r_mu
@@ -147,7 +156,7 @@ def h_continuity(x: np.ndarray, area: float, dead_volume: float, beta: float, r_
     return -area * x[IV] - ct * p_a - vol / beta * dpdt, H
 
 
-def h_delivery(x: np.ndarray, area: float, dead_volume: float, line_volume: float, beta: float,
+def h_delivery(x: Sequence[float], area: float, dead_volume: float, line_volume: float, beta: float,
                r_mu: float, q_th: float, p_s: float, p_a: float, dps_dt: float,
                dpa_dt: float) -> tuple[float, np.ndarray]:
     """Eqs. (1)+(2) on the pump line while lifting with the relief shut: everything the pump
@@ -267,6 +276,21 @@ class Estimate:
     eta_v_cause_sigma: float = 0.0
 
 
+_ESTIMATE_FIELDS = tuple(f.name for f in fields(Estimate))
+
+
+def _new_estimate(**values) -> Estimate:
+    """``Estimate(**values)`` given every field, named in declaration order: a frozen
+    dataclass's ``__init__`` sets each of the 30 through ``object.__setattr__`` (about 5 us a
+    block); this fills the instance's dict at once. Equal, field by field and in order, to the
+    constructed one (tests/test_estimator_parity.py)."""
+    if len(values) != len(_ESTIMATE_FIELDS):
+        raise TypeError(f"Estimate takes {len(_ESTIMATE_FIELDS)} fields, got {len(values)}")
+    e = object.__new__(Estimate)
+    e.__dict__.update(values)  # the caller names them in declaration order (test)
+    return e
+
+
 class Estimator:
     """One actuator's filter. ``step(block)`` returns an ``Estimate`` (or None before the first
     block with a position reading)."""
@@ -282,8 +306,9 @@ class Estimator:
         self.rejects = dict.fromkeys(MEAS, 0)
         self._valve_prev = 0.0
         self._t_valve_change = -math.inf
-        self._p_hist: list[tuple[float, float]] = []
-        self._ps_hist: list[tuple[float, float]] = []
+        # the last blocks' (times, pressures) for dp/dt: cap and pump line
+        self._p_hist: tuple[list[float], list[float]] = ([], [])
+        self._ps_hist: tuple[list[float], list[float]] = ([], [])
         self._t_piston = -math.inf  # last block Eq. (6) was applied
         self._t_low_p = -math.inf  # last block the meter was read at low pump pressure
         self._t_cp_info = -math.inf  # last block the meter or the piston informed C_p
@@ -300,9 +325,13 @@ class Estimator:
         self._t_first = math.nan
         self._delivery_run: list[tuple[float, float, float]] = []  # rejected Eq. (6) blocks
         self._F = np.eye(8)
+        self._FT = self._F.T
         self._q = np.zeros((8, 8))
         self._q_dt = math.nan
         self._last_good = np.full(len(CH), np.nan)
+        self._dpdt_ts: list[float] | None = None  # the last _dpdt window's times ...
+        self._dpdt_dev: tuple[list[float], float] = ([], 0.0)  # ... their deviations and sxx
+        self._sigma_block = self.cfg.sigma_p_pa / math.sqrt(20.0)  # a block mean's noise
         cyl, pump = params.cylinder, params.pump
         self.area = cyl.area_m2
         self.cfg_block_period = 1e-3  # s per sample slot (blocks carry their sample count)
@@ -330,17 +359,18 @@ class Estimator:
     def _predict(self, dt: float) -> None:
         c = self.cfg
         # blocks come at a fixed period: F and Q are cached. Within 1 us of it (the recordings'
-        # time grid; block times near 1.8e9 s carry ~0.2 us of float rounding) is the same period
+        # time grid; block times near 1.8e9 s carry ~0.2 us of float rounding) is the same period.
+        # (ndarray.dot: the same product as @, with less call overhead on 8x8)
         if abs(dt - self._q_dt) < 1e-6:
             F = self._F
-            self.x = F @ self.x
-            self.P = F @ self.P @ F.T + self._q
+            self.x = F.dot(self.x)
+            self.P = F.dot(self.P).dot(self._FT) + self._q
             return
         F = np.eye(8)
         F[IX, IV] = dt
         F[IX, IA] = 0.5 * dt * dt
         F[IV, IA] = dt
-        self.x = F @ self.x
+        self.x = F.dot(self.x)
         q = np.zeros((8, 8))
         j = c.jerk_psd
         if c.circuit == "actuator":
@@ -354,40 +384,53 @@ class Estimator:
         q[ICP, ICP] = c.q_ln_cp * dt
         q[IEM, IEM] = c.q_eta_m * dt
         q[IG, IG] = c.q_gain * dt
-        self._F, self._q, self._q_dt = F, q, dt
-        self.P = F @ self.P @ F.T + q
+        self._F, self._FT, self._q, self._q_dt = F, F.T, q, dt
+        self.P = F.dot(self.P).dot(F.T) + q
 
-    def _update(self, name: str, y: float, H: np.ndarray, R: float, informs: tuple[int, ...],
-                gate: float | None = None) -> bool:
-        """Scalar update with innovation ``y`` (z - h(x)); returns True if applied."""
+    def _update(self, name: str, y: float, H: np.ndarray | int, R: float,
+                informs: tuple[int, ...], gate: float | None = None) -> bool:
+        """Scalar update with innovation ``y`` (z - h(x)); returns True if applied. ``H``: the
+        Jacobian row dh/dx, or the index j of the one state a reading measures directly
+        (H = e_j: then PH' is P's column j and HPH' its element jj, the same numbers without
+        the products by zero)."""
         if not (math.isfinite(y) and math.isfinite(R)):
             return False
-        PHt = self.P @ H
-        S = float(H @ PHt) + R
+        P = self.P
+        unit = isinstance(H, int)
+        if unit:
+            PHt = P[:, H]  # a view: read before P changes below
+            S = P.item(H, H) + R
+        else:
+            PHt = P.dot(H)
+            S = float(H.dot(PHt)) + R
         if not S > 0:
             return False
-        if y * y / S > (self.cfg.gate if gate is None else gate):
+        cfg = self.cfg
+        if y * y / S > (cfg.gate if gate is None else gate):
             self._reject_run[name] += 1
             self.rejects[name] += 1
-            if self._reject_run[name] < self.cfg.gate_reset:
+            if self._reject_run[name] < cfg.gate_reset:
                 return False
             # persistent disagreement: the plant changed; re-open the states this informs
             for i in informs:
-                self.P[i, i] = max(self.P[i, i], RESET_VAR[i])
-            PHt = self.P @ H
-            S = float(H @ PHt) + R
+                P[i, i] = max(P[i, i], RESET_VAR[i])
+            if unit:
+                PHt, S = P[:, H], P.item(H, H) + R
+            else:
+                PHt = P.dot(H)
+                S = float(H.dot(PHt)) + R
         self._reject_run[name] = 0
         dx = PHt * (y / S)  # K y with the gain K = P H' / S
         # a linearised step in a log state beyond one e-fold overshoots: take it in stages
         big = max(abs(dx[ICT]), abs(dx[ICP]))
-        if big > self.cfg.max_log_step:
-            dx *= self.cfg.max_log_step / big
+        if big > cfg.max_log_step:
+            dx *= cfg.max_log_step / big
         self.x += dx
         # Joseph form (I - K H) P (I - K H)' + K R K' with the optimal gain, written out for a
         # scalar update: P - K (PH')' - (PH') K' + S K K' = P - (PH')(PH')' / S. As u u' with
         # u = PH' / sqrt(S) it is symmetric to the last bit (one product, no np.outer)
         u = PHt / math.sqrt(S)
-        self.P -= u[:, None] * u[None, :]
+        P -= u[:, None] * u
         return True
 
     def _clamp(self) -> None:
@@ -398,52 +441,66 @@ class Estimator:
         self._clamp()
         # P stays symmetric by construction (F P F' + Q and u u' updates): no re-symmetrising.
         # A sum is finite only if every term is (inf - inf is nan): one check for the lot
-        if not (math.isfinite(float(self.x.sum())) and math.isfinite(float(self.P.sum()))):
+        # (np.add.reduce is what ndarray.sum calls, without its Python wrapper)
+        if not (math.isfinite(_sum(self.x)) and math.isfinite(_sum(self.P, None))):
             self.started = False  # re-initialise on the next block with a position
             return
-        d = self.P.diagonal()
-        if d.min() <= 0:
+        if min(self.P.diagonal().tolist()) <= 0:  # finite here: min of Python floats is exact
+            d = self.P.diagonal()
             self.P = self.P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
 
-    def _dpdt(self, t: float, p: float, h: list | None = None) -> tuple[float, float, float]:
+    def _dpdt(self, t: float, p: float, h: tuple[list[float], list[float]] | None = None
+              ) -> tuple[float, float, float]:
         """Slope of the last blocks' cap pressure (least squares), its 1-sigma noise, and the
         mean pressure of the window: the slope belongs to the window's centre, and so does the
-        mean, which keeps a fast exponential decay (a big leak against a stop) unbiased."""
-        h = self._p_hist if h is None else h
+        mean, which keeps a fast exponential decay (a big leak against a stop) unbiased.
+        ``h``: the window's times and pressures (default: the cap pressure's)."""
+        ts, ps = self._p_hist if h is None else h
         if math.isfinite(p):
-            h.append((t, p))
+            ts.append(t)
+            ps.append(p)
         n = self.cfg.dpdt_blocks
-        if len(h) > n:
-            del h[0]
-        if len(h) < n:
+        if len(ts) > n:
+            del ts[0], ps[0]
+        if len(ts) < n:
             return math.nan, math.nan, math.nan
-        st = sp = 0.0
-        for a, b in h:
-            st += a
-            sp += b
-        t_mean, p_mean = st / n, sp / n
-        sxx = sxy = 0.0
-        for a, b in h:
-            sxx += (a - t_mean) ** 2
-            sxy += (a - t_mean) * (b - p_mean)
+        # slope = sum (t - t_mean)(p - p_mean) / sxx, sxx = sum (t - t_mean)^2. The times' part
+        # is the same for the cap and the pump-line windows when both got every block's
+        # reading: computed once for both
+        if ts == self._dpdt_ts:
+            dev, sxx = self._dpdt_dev
+        else:
+            st = 0.0
+            for a in ts:
+                st += a
+            t_mean = st / n
+            dev = [a - t_mean for a in ts]
+            sxx = 0.0
+            for d in dev:
+                sxx += d * d
+            self._dpdt_ts, self._dpdt_dev = ts.copy(), (dev, sxx)
         if sxx <= 0:
             return math.nan, math.nan, math.nan
+        sp = 0.0
+        for b in ps:
+            sp += b
+        p_mean = sp / n
+        sxy = 0.0
+        for d, b in zip(dev, ps):
+            sxy += d * (b - p_mean)
         slope = sxy / sxx
-        sigma_block = self.cfg.sigma_p_pa / math.sqrt(20.0)
-        return slope, sigma_block / math.sqrt(sxx), p_mean
+        return slope, self._sigma_block / math.sqrt(sxx), p_mean
 
     # -- the step --------------------------------------------------------------------------
     def step(self, b: Block) -> Estimate | None:
         c, cyl, fl = self.cfg, self.p.cylinder, self.p.fluid
-        m = b.mean
-        bad = (m < PLAUSIBLE_LO) | (m > PLAUSIBLE_HI)  # False for NaN, no warning
-        if bad.any():
-            m = np.where(bad, np.nan, m)
-        m = m.tolist()  # scalars from here on: Python floats are cheaper than numpy's
+        # scalars from here on: Python floats are cheaper than numpy's. A reading outside
+        # PLAUSIBLE_LO..HI is missing (NaN compares False: it stays NaN)
+        m = [math.nan if v < lo or v > hi else v for v, (lo, hi) in zip(b.mean.tolist(), PLAUSIBLE)]
         cnt = np.maximum(b.count, 1).tolist()
         pump_only = c.circuit == "pump"
         if not self.started:
-            if not pump_only and not math.isfinite(m[CH["x_m"]]):
+            if not pump_only and not math.isfinite(m[C_X]):
                 return None
             self._init(b)
         dt = b.t_mid_s - self.t_last
@@ -460,13 +517,14 @@ class Estimator:
             self.P[IG, IG] += c.flow_gain_track_per_sqrt_s**2 * dt
 
         # inputs, held over dropouts
-        for name in ("t_oil_c", "n_shaft_rad_per_s", "p_pump_pa", "valve_cmd"):
-            if math.isfinite(m[CH[name]]):
-                self._last_good[CH[name]] = m[CH[name]]
-        t_oil = self._last_good[CH["t_oil_c"]]
-        n_rad = self._last_good[CH["n_shaft_rad_per_s"]]
-        p_s = m[CH["p_pump_pa"]]
-        valve = self._last_good[CH["valve_cmd"]]
+        last_good = self._last_good
+        for i in (C_TOIL, C_N, C_PPUMP, C_VALVE):
+            if math.isfinite(m[i]):
+                last_good[i] = m[i]
+        t_oil = last_good[C_TOIL]
+        n_rad = last_good[C_N]
+        p_s = m[C_PPUMP]
+        valve = last_good[C_VALVE]
         valve = 0.0 if not math.isfinite(valve) else valve
         if abs(valve - self._valve_prev) > c.closed_cmd:
             self._t_valve_change = b.t_s
@@ -475,11 +533,11 @@ class Estimator:
         rejected: list[str] = []
         x = self.x
         stroke = cyl.stroke_m
-        z = m[CH["x_m"]] if not pump_only else math.nan
+        z = m[C_X] if not pump_only else math.nan
         x_now = z if math.isfinite(z) else x[IX]
         # pinned on an end stop: near it, with the cap force pressing it there (so a piston
         # that starts to creep off the top stop as its trapped pressure decays is not pinned)
-        p_cap = m[CH["p_cyl_pa"]]
+        p_cap = m[C_PCYL]
         weight = x[IM] * self.p.load.gravity_m_per_s2
         if math.isfinite(p_cap):
             up = p_cap * self.area
@@ -496,39 +554,35 @@ class Estimator:
 
         # 0. on an end stop the piston stands still (the stop's compliance is microns)
         if at_stop and not pump_only:
-            H = np.zeros(8)
-            H[IV] = 1.0
-            self._update("stop", 0.0 - self.x[IV], H, c.sigma_v_stop_m_s**2, (), math.inf)
-            H = np.zeros(8)
-            H[IA] = 1.0
-            self._update("stop", 0.0 - self.x[IA], H, 1e-2, (), math.inf)
+            self._update("stop", 0.0 - self.x[IV], IV, c.sigma_v_stop_m_s**2, (), math.inf)
+            self._update("stop", 0.0 - self.x[IA], IA, 1e-2, (), math.inf)
 
         # 1. position
         if math.isfinite(z):
-            H = np.zeros(8)
-            H[IX] = 1.0
-            if not self._update("x", z - self.x[IX], H, c.sigma_x_m**2 / cnt[CH["x_m"]],
+            if not self._update("x", z - self.x[IX], IX, c.sigma_x_m**2 / cnt[C_X],
                                 (IX, IV, IA), c.gate_x):
                 rejected.append("x")
 
         # 2. cap pressure through Eq. (3)
-        z = m[CH["p_cyl_pa"]] if not pump_only else math.nan
+        z = m[C_PCYL] if not pump_only else math.nan
         if math.isfinite(z) and not near_stop:
-            h, H = h_cap_pressure(self.x, self.area, self.p.load.gravity_m_per_s2,
+            xs = self.x.tolist()  # the state after the updates so far, as Python floats
+            h, H = h_cap_pressure(xs, self.area, self.p.load.gravity_m_per_s2,
                                   cyl.damping_n_s_per_m)
-            R = c.sigma_p_pa**2 / cnt[CH["p_cyl_pa"]] + c.sigma_p_model_pa**2
+            R = c.sigma_p_pa**2 / cnt[C_PCYL] + c.sigma_p_model_pa**2
             if not self._update("p_cyl", z - h, H, R, (IM,)):
                 rejected.append("p_cyl")
 
         # 3. pump flow: g_q (Q_th - C_p(T) p_s)
-        z = m[CH["q_pump_m3_per_s"]]
+        z = m[C_Q]
         self._y_meter = math.nan
         if math.isfinite(z) and math.isfinite(n_rad) and math.isfinite(p_s):
-            h, H = h_pump_flow(self.x, self.d_per_rad, n_rad, p_s, r_mu)
-            cp = math.exp(self.x[ICP]) * r_mu
-            R = ((c.sigma_q_rel * abs(z)) ** 2 / cnt[CH["q_pump_m3_per_s"]]
-                 + (self.x[IG] * cp * c.sigma_p_pa) ** 2 / cnt[CH["p_pump_pa"]]
-                 + (self.x[IG] * self.d_per_rad * c.sigma_n_rad_s) ** 2)
+            xs = self.x.tolist()
+            h, H = h_pump_flow(xs, self.d_per_rad, n_rad, p_s, r_mu)
+            cp = math.exp(xs[ICP]) * r_mu
+            R = ((c.sigma_q_rel * abs(z)) ** 2 / cnt[C_Q]
+                 + (xs[IG] * cp * c.sigma_p_pa) ** 2 / cnt[C_PPUMP]
+                 + (xs[IG] * self.d_per_rad * c.sigma_n_rad_s) ** 2)
             # a persistent disagreement re-opens what the other evidence does not pin: the gain
             # at low pressure or while the piston pins C_p; C_p while only a recent
             # low-pressure reading pins the gain; both when nothing does
@@ -555,18 +609,19 @@ class Estimator:
                     self._t_low_p = b.t_s
 
         # 4. shaft torque: D p_s / (2 pi eta_m)
-        z = m[CH["tq_shaft_nm"]]
+        z = m[C_TQ]
         if math.isfinite(z) and math.isfinite(p_s) and p_s > c.min_p_torque_pa:
-            h, H = h_torque(self.x, self.d_per_rad, p_s)
-            R = (c.sigma_tq_nm**2 / cnt[CH["tq_shaft_nm"]]
-                 + (self.d_per_rad * c.sigma_p_pa / self.x[IEM]) ** 2 / cnt[CH["p_pump_pa"]])
+            xs = self.x.tolist()
+            h, H = h_torque(xs, self.d_per_rad, p_s)
+            R = (c.sigma_tq_nm**2 / cnt[C_TQ]
+                 + (self.d_per_rad * c.sigma_p_pa / xs[IEM]) ** 2 / cnt[C_PPUMP])
             if not self._update("tq_shaft", z - h, H, R, (IEM,)):
                 rejected.append("tq_shaft")
             else:
                 self._t_em_info = b.t_s
 
         # 5. continuity while the valve is closed: Eqs. (1)+(2) with Q_A = 0
-        p_now = m[CH["p_cyl_pa"]] if not pump_only else math.nan
+        p_now = m[C_PCYL] if not pump_only else math.nan
         dpdt, s_dpdt, p_a = self._dpdt(b.t_s, p_now)
         informative = False
         closed = abs(valve) < c.closed_cmd and (b.t_s - self._t_valve_change) > c.settle_s
@@ -576,11 +631,12 @@ class Estimator:
         since = b.t_s - max(self._t_valve_change, self._t_contact)
         if (closed and since > c.settle_s + window_s
                 and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5):
-            h, H = h_continuity(self.x, self.area, cyl.dead_volume_m3, fl.bulk_modulus_pa, r_mu,
+            xs = self.x.tolist()
+            h, H = h_continuity(xs, self.area, cyl.dead_volume_m3, fl.bulk_modulus_pa, r_mu,
                                 p_a, dpdt)
-            ct = math.exp(self.x[ICT]) * r_mu
-            comp = (cyl.dead_volume_m3 + self.area * self.x[IX]) / fl.bulk_modulus_pa
-            R = (comp * s_dpdt) ** 2 + c.sigma_cont_m3_s**2 + (ct * c.sigma_p_pa) ** 2 / cnt[CH["p_cyl_pa"]]
+            ct = math.exp(xs[ICT]) * r_mu
+            comp = (cyl.dead_volume_m3 + self.area * xs[IX]) / fl.bulk_modulus_pa
+            R = (comp * s_dpdt) ** 2 + c.sigma_cont_m3_s**2 + (ct * c.sigma_p_pa) ** 2 / cnt[C_PCYL]
             informative = self._update("continuity", 0.0 - h, H, R, (ICT,), c.gate_continuity)
             if not informative:
                 rejected.append("continuity")
@@ -602,14 +658,15 @@ class Estimator:
             if not was_lifting:
                 self._lift_start = (self.x[ICP], self.x[IG], self.P[ICP, ICP])
             self._lift_last = (q_th, p_s, p_a, r_mu)
-            h, H = h_delivery(self.x, self.area, cyl.dead_volume_m3, self.p.pump.line_volume_m3,
+            xs = self.x.tolist()
+            h, H = h_delivery(xs, self.area, cyl.dead_volume_m3, self.p.pump.line_volume_m3,
                               fl.bulk_modulus_pa, r_mu, q_th, p_s, p_a, dps_dt, dpdt)
-            vol = cyl.dead_volume_m3 + self.area * self.x[IX]
-            cp = math.exp(self.x[ICP]) * r_mu
+            vol = cyl.dead_volume_m3 + self.area * xs[IX]
+            cp = math.exp(xs[ICP]) * r_mu
             R = ((c.sigma_delivery_rel * q_th) ** 2 + (self.d_per_rad * c.sigma_n_rad_s) ** 2
                  + (vol / fl.bulk_modulus_pa * s_dpdt) ** 2
                  + (self.p.pump.line_volume_m3 / fl.bulk_modulus_pa * s_dps) ** 2
-                 + (cp * c.sigma_p_pa) ** 2 / cnt[CH["p_pump_pa"]])
+                 + (cp * c.sigma_p_pa) ** 2 / cnt[C_PPUMP])
             # while the filter converges from its prior (the opening period), C_t is the holds'
             # alone: a start-up's gap is the pump's prior, not the seal
             if not self._opened(b.t_s):
@@ -687,7 +744,7 @@ class Estimator:
         is left to the ordinary reset of ``_update`` (C_p and the gain re-opened). Returns True
         if C_t was re-initialised."""
         run = self._delivery_run
-        S = float(H @ self.P @ H) + R
+        S = float(H.dot(self.P.dot(H))) + R
         if not h * h / S > self.cfg.gate:
             run.clear()
             return False
@@ -758,18 +815,18 @@ class Estimator:
         # payload: the cap-pressure gauge's class error is a force error A_p dp
         s_m = math.hypot(math.sqrt(d[IM]), self.area * c.class_p_pa / self.p.load.gravity_m_per_s2)
         s_lnct = math.hypot(math.sqrt(d[ICT]), c.class_ln_ct)
-        return Estimate(
-            t_s=b.t_mid_s, x_m=float(x[IX]), x_sigma_m=math.sqrt(d[IX]), v_m_per_s=float(x[IV]), payload_kg=float(x[IM]),
+        return _new_estimate(
+            t_s=b.t_mid_s, x_m=float(x[IX]), v_m_per_s=float(x[IV]), payload_kg=float(x[IM]),
             payload_sigma_kg=s_m, leak_coeff=ct40 * r_mu, leak_coeff_40c=ct40,
             leak_log_sigma=s_lnct, pump_leak_coeff_40c=cp40, eta_v=eta_v,
             eta_v_sigma=s_ev, eta_m=float(em), eta_m_sigma=s_em, eta_o=eta_o, eta_o_sigma=s_eo,
-            flow_gain=float(x[IG]), p_pump_pa=float(p_s), p_cyl_pa=float(b.mean[CH["p_cyl_pa"]]),
+            flow_gain=float(x[IG]), p_pump_pa=float(p_s), p_cyl_pa=float(b.mean[C_PCYL]),
             t_oil_c=float(t_oil), valve_cmd=float(valve),
             loaded=bool(math.isfinite(p_s) and p_s > 100e5), informative_hold=informative,
-            rejected=rejected, flow_gain_sigma=math.sqrt(d[IG]),
+            rejected=rejected, x_sigma_m=math.sqrt(d[IX]), flow_gain_sigma=math.sqrt(d[IG]),
             leak_coeff_40c_sigma=ct40 * s_lnct, flow_separation=sep,
-            delivery_informative=delivered, eta_v_cause_sigma=cause,
-            t_separated_s=max(self._t_piston, self._t_low_p))
+            delivery_informative=delivered, t_separated_s=max(self._t_piston, self._t_low_p),
+            eta_v_cause_sigma=cause)
 
 
 @dataclass

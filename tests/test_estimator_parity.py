@@ -1,0 +1,174 @@
+"""The filter's fast arithmetic against a straightforward reference of the same math.
+
+``Estimator`` computes its covariance algebra with ``ndarray.dot``, shares the time part of the
+two dp/dt regressions, passes the state to the measurement models as Python floats and builds
+its ``Estimate`` without the frozen dataclass's ``__init__``. ``Reference`` below overrides the
+hot helpers with the plain textbook forms (``F @ P @ F.T + Q``; ``P @ H``, ``H P H' + R`` and
+``P - (PH')(PH')'/S`` per scalar update; each regression's sums over its own window of (t, p)
+pairs). Every estimate of real blocks (a seal stepping on a circuit whose relief is shut while
+lifting: Eq. 6, its resets and the lift-end test; a recording with sensor faults: rejections,
+dropouts) must agree within 1e-9 relative (summation order only), with the same rejections.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hydrotwin.adapters.rig.evaluation import FrameArrays
+from hydrotwin.adapters.rig.runner import Bench
+from hydrotwin.adapters.runtime.decode import can_array_columns
+from hydrotwin.adapters.runtime.replay_source import ReplaySource
+from hydrotwin.twin import estimator as E
+from hydrotwin.twin.actuator import Twin, TwinConfig
+from hydrotwin.twin.params import Params
+from hydrotwin.twin.plant.family import draw
+
+REC = Path(__file__).resolve().parents[1] / "recordings"
+
+
+class Reference(E.Estimator):
+    """The same filter with its helpers written the plain way."""
+
+    def __init__(self, *a, **kw) -> None:
+        super().__init__(*a, **kw)
+        self._windows: dict[int, list[tuple[float, float]]] = {}
+
+    def _predict(self, dt: float) -> None:
+        x0, P0 = self.x.copy(), self.P.copy()
+        super()._predict(dt)  # builds F and Q for this dt; then x = F x, P = F P F' + Q
+        self.x = self._F @ x0
+        self.P = self._F @ P0 @ self._F.T + self._q
+
+    def _update(self, name, y, H, R, informs, gate=None) -> bool:
+        if not (math.isfinite(y) and math.isfinite(R)):
+            return False
+        H = np.eye(8)[H] if isinstance(H, int) else np.array(H, dtype=float)  # a dense row
+        PHt = self.P @ H
+        S = float(H @ PHt) + R
+        if not S > 0:
+            return False
+        if y * y / S > (self.cfg.gate if gate is None else gate):
+            self._reject_run[name] += 1
+            self.rejects[name] += 1
+            if self._reject_run[name] < self.cfg.gate_reset:
+                return False
+            for i in informs:
+                self.P[i, i] = max(self.P[i, i], E.RESET_VAR[i])
+            PHt = self.P @ H
+            S = float(H @ PHt) + R
+        self._reject_run[name] = 0
+        dx = PHt * (y / S)
+        big = max(abs(dx[E.ICT]), abs(dx[E.ICP]))
+        if big > self.cfg.max_log_step:
+            dx *= self.cfg.max_log_step / big
+        self.x += dx
+        u = PHt / math.sqrt(S)
+        self.P -= np.outer(u, u)
+        return True
+
+    def _sanitise(self) -> None:
+        self._clamp()
+        if not (np.isfinite(self.x).all() and np.isfinite(self.P).all()):
+            self.started = False
+            return
+        d = self.P.diagonal()
+        if d.min() <= 0:
+            self.P = self.P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
+
+    def _dpdt(self, t, p, h=None):
+        win = self._windows.setdefault(id(self._p_hist if h is None else h), [])
+        if math.isfinite(p):
+            win.append((t, p))
+        n = self.cfg.dpdt_blocks
+        if len(win) > n:
+            del win[0]
+        if len(win) < n:
+            return math.nan, math.nan, math.nan
+        t_mean = sum(a for a, _ in win) / n
+        p_mean = sum(b for _, b in win) / n
+        sxx = sum((a - t_mean) ** 2 for a, _ in win)
+        sxy = sum((a - t_mean) * (b - p_mean) for a, b in win)
+        if sxx <= 0:
+            return math.nan, math.nan, math.nan
+        return sxy / sxx, self.cfg.sigma_p_pa / math.sqrt(20.0) / math.sqrt(sxx), p_mean
+
+
+def _family_blocks(kind: str, seed: int, duration_s: float):
+    m = draw(kind, seed, duration_s)
+    bench = Bench(None, m.scenario, seed=m.seed, specs=m.specs)
+    twin = Twin(bench.plant.params, TwinConfig())
+    enc, blocks = FrameArrays(node=1), []
+    for chunk in bench.chunks(duration_s, 10.0):
+        cols, _ = can_array_columns(*enc.encode(chunk), [1])
+        for c in cols:
+            blocks += [o.block for o in twin.feed_arrays("node1", c.seq, c.t_s, c.values,
+                                                          c.faulty, c.clock)]
+    return bench.plant.params, twin.actuators["node1"].config.estimator, blocks
+
+
+def _recording_blocks(name: str):
+    twin = Twin(Params())
+    blocks = []
+    for _, c in ReplaySource(REC / name):
+        blocks += [o.block for o in twin.feed_arrays(c.actuator, c.seq, c.t_s, c.values,
+                                                     c.faulty, c.clock)]
+    return twin.params, twin.actuators["node1"].config.estimator, blocks
+
+
+def _close(a, b) -> bool:
+    if isinstance(a, float) or isinstance(b, float):
+        a, b = float(a), float(b)
+        if math.isnan(a) or math.isnan(b):
+            return math.isnan(a) and math.isnan(b)
+        return a == b or abs(a - b) <= 1e-9 * max(abs(a), abs(b))
+    return a == b
+
+
+@pytest.mark.parametrize("source", ["family:seal-step:6", "sensor-faults.log.gz"])
+def test_estimator_equals_plain_reference(source):
+    if source.startswith("family:"):
+        _, kind, seed = source.split(":")
+        params, cfg, blocks = _family_blocks(kind, int(seed), 80.0)
+    else:
+        params, cfg, blocks = _recording_blocks(source)
+    fast, ref = E.Estimator(params, cfg), Reference(params, cfg)
+    names = [f.name for f in dataclasses.fields(E.Estimate)]
+    n = delivered = held = 0
+    for b in blocks:
+        e, r = fast.step(b), ref.step(b)
+        assert (e is None) == (r is None)
+        if e is None:
+            continue
+        bad = [k for k in names if not _close(getattr(e, k), getattr(r, k))]
+        assert not bad, (b.t_s, {k: (getattr(e, k), getattr(r, k)) for k in bad})
+        n += 1
+        delivered += e.delivery_informative
+        held += e.informative_hold
+    assert fast.rejects == ref.rejects
+    np.testing.assert_allclose(fast.x, ref.x, rtol=1e-9)
+    np.testing.assert_allclose(fast.P, ref.P, rtol=1e-9, atol=1e-300)
+    assert n > 3000 and held > 100  # the holds' continuity was exercised ...
+    if source.startswith("family:"):
+        assert delivered > 100 and sum(ref.rejects.values()) > 0  # ... and Eq. (6)
+
+
+def test_estimate_is_the_dataclass_it_stands_for():
+    """``_new_estimate`` gives what ``Estimate(**fields)`` gives: equal, same hash and repr,
+    the fields in declaration order, still frozen."""
+    params, cfg, blocks = _recording_blocks("seal-failure.log.gz")
+    est = E.Estimator(params, cfg)
+    last = None
+    for b in blocks[:600]:
+        last = est.step(b) or last
+    made = E.Estimate(**vars(last))
+    assert list(vars(last)) == [f.name for f in dataclasses.fields(E.Estimate)]
+    assert last == made and hash(last) == hash(made) and repr(last) == repr(made)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        last.x_m = 0.0
+    with pytest.raises(TypeError):
+        E._new_estimate(t_s=0.0)
