@@ -840,6 +840,7 @@ class Baseline:
     t_start: float = math.nan
     fixed: bool = False
     source: str = "holds"  # "holds": learned from them; "filter": too few in the opening period
+    holds: int = 0  # blocks the continuity equation was applied in
 
     @property
     def ready(self) -> bool:
@@ -852,17 +853,18 @@ class Baseline:
             self.flow_gain = est.flow_gain  # also with a leakage baseline from a file
         if self.fixed or self.ready:
             return
+        self.holds += est.informative_hold
         if est.informative_hold and est.leak_log_sigma < 0.5:
             self.samples.append(math.log(est.leak_coeff_40c))
         if est.t_s - self.t_start >= self.learn_s and len(self.samples) >= 10:
             # the later half: the filter has converged from its prior by then
             tail = self.samples[len(self.samples) // 2:]
             self.leak_coeff_40c = math.exp(float(np.median(tail)))
-        elif est.t_s - self.t_start >= self.learn_s:
+        elif est.t_s - self.t_start >= self.learn_s and self.holds > 0:
             # too few informative holds in the opening period (holds too short to settle): the
             # baseline is the filter's C_t now, the configured value with what the holds said.
             # Waiting for more would learn the baseline from whatever the machine is by then,
-            # a failed seal included
+            # a failed seal included (a circuit without a cylinder has no holds: none then)
             self.leak_coeff_40c = est.leak_coeff_40c
             self.source = "filter"
 
