@@ -49,6 +49,16 @@ def _run(profile, kind: str):
     return out, flags
 
 
+def _assert_raised_cleared(ev, flags, kind, raised_block, cleared_block):
+    """One warning raised on block ``raised_block`` and cleared on ``cleared_block`` (1-based),
+    its flag bit set on exactly the blocks in between."""
+    assert ev == [("raised", "warning", pytest.approx(raised_block * DT)),
+                  ("cleared", "warning", pytest.approx(cleared_block * DT))]
+    bit = FLAG_BITS[kind]
+    assert [bool(f & bit) for f in flags] == [raised_block - 1 <= i < cleared_block - 1
+                                              for i in range(len(flags))]
+
+
 def test_pressure_debounce_hysteresis_clear():
     c = EnvelopeConfig()
     assert (c.pressure_warn_pa, c.pressure_hysteresis_pa, c.pressure_debounce_s, c.clear_s) == (
@@ -60,10 +70,7 @@ def test_pressure_debounce_hysteresis_clear():
                       (3.0, 197e5, 1e-12),   # 156-305: under 200 but above 195: stays raised
                       (3.0, 190e5, 1e-12)],  # 306-455: cleared on the 100th, block 405
                      "over_pressure")
-    assert ev == [("raised", "warning", pytest.approx(115 * DT)),
-                  ("cleared", "warning", pytest.approx(405 * DT))]
-    bit = FLAG_BITS["over_pressure"]
-    assert [bool(f & bit) for f in flags] == [114 <= i < 404 for i in range(len(flags))]
+    _assert_raised_cleared(ev, flags, "over_pressure", 115, 405)
 
 
 def test_leakage_multiple_debounce_and_clear_fraction():
@@ -74,7 +81,4 @@ def test_leakage_multiple_debounce_and_clear_fraction():
                       (3.0, 180e5, 4.5e-12),  # 151-300: 4.5x > 0.8 * 5: stays raised
                       (3.0, 180e5, 3.5e-12)],  # 301-450: cleared on the 100th, block 400
                      "leakage")
-    assert ev == [("raised", "warning", pytest.approx(75 * DT)),
-                  ("cleared", "warning", pytest.approx(400 * DT))]
-    bit = FLAG_BITS["leakage"]
-    assert [bool(f & bit) for f in flags] == [74 <= i < 399 for i in range(len(flags))]
+    _assert_raised_cleared(ev, flags, "leakage", 75, 400)

@@ -174,6 +174,13 @@ def h_delivery(x: Sequence[float], area: float, dead_volume: float, line_volume:
             - vol / beta * dpa_dt), H
 
 
+def _meter_says_cylinder(meter_change: float, g_lost: float) -> bool:
+    """The piston missed a flow whose meter-side image is ``g_lost`` (g times the lost flow);
+    the meter changed by ``meter_change``. A pump that lost it is read short by ``g_lost``, a
+    cylinder that lost it leaves the meter unchanged: True if the meter is nearer the latter."""
+    return abs(meter_change) < abs(meter_change + g_lost)
+
+
 @dataclass(frozen=True)
 class EstimatorConfig:
     """Noise levels (1 sigma, SI) of the sensors and process; defaults match a 1 %-class bench."""
@@ -713,10 +720,14 @@ class Estimator:
         if not lost > 3.0 * cp0 * p_s * math.sqrt(var0):
             return
         seen = g1 * (q_th - cp1 * p_s) - g0 * (q_th - cp0 * p_s)  # the meter's predicted change
-        if not abs(seen) < abs(seen + g0 * lost):  # nearer "unchanged" than "short by g x lost"
+        if not _meter_says_cylinder(seen, g0 * lost):
             return
-        ct_new = math.exp(self.x[ICT]) + lost / (p_a * r_mu)
         self.x[ICP], self.x[IG] = lcp0, g0
+        self._reinit_ct(math.exp(self.x[ICT]) + lost / (p_a * r_mu))
+
+    def _reinit_ct(self, ct_new: float) -> None:
+        """The cylinder changed: ln C_t40 from the flow it now loses, uncorrelated, with the
+        re-opened variance ``RESET_VAR`` the holds narrow."""
         self.x[ICT] = min(math.log(ct_new), X_HI[ICT])
         self.P[ICT, :] = 0.0
         self.P[:, ICT] = 0.0
@@ -729,7 +740,7 @@ class Estimator:
         this, a meter reading high is first taken for a pump that improved, and the piston,
         now slower than that pump would push it, for a leaking seal)."""
         c = self.cfg
-        if c.circuit != "actuator" or self._x_lo[ICP] > X_LO[ICP] or not self._opened(t):
+        if c.circuit != "actuator" or math.isfinite(self._lcp_open) or not self._opened(t):
             return
         for i in (ICP, ICT):
             self._x_lo[i] = max(X_LO[i], self.x[i] - 3.0 * math.sqrt(self.P[i, i]))
@@ -755,17 +766,13 @@ class Estimator:
         run.clear()
         if 2 * len(seen) < self.cfg.gate_reset:
             return False  # the meter was silent: nothing tells the two apart
-        g = self.x[IG]
-        r_cyl = abs(sum(ym for _, _, ym in seen))  # meter unchanged
-        r_pump = abs(sum(ym + g * hh for _, hh, ym in seen))  # meter short by g x the loss
+        meter = sum(ym for _, _, ym in seen)
+        g_lost = self.x[IG] * sum(hh for _, hh, _ in seen)
         ct_new = math.exp(self.x[ICT]) + sum(d for d, _, _ in seen) / len(seen)
-        if not (r_cyl < r_pump and ct_new > math.exp(X_LO[ICT])):
+        if not (_meter_says_cylinder(meter, g_lost) and ct_new > math.exp(X_LO[ICT])):
             return False
         self._reject_run["delivery"] = 0
-        self.x[ICT] = min(math.log(ct_new), X_HI[ICT])
-        self.P[ICT, :] = 0.0
-        self.P[:, ICT] = 0.0
-        self.P[ICT, ICT] = RESET_VAR[ICT]
+        self._reinit_ct(ct_new)
         return True
 
     def separation(self, t: float) -> str:
