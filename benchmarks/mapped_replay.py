@@ -7,8 +7,10 @@ built-in 1 kHz contract (``hydrotwin bench``), and the example J1939 machine
 (configs/example-j1939.toml: 100 Hz and 10 Hz messages, +-0.5 ms jitter, engine traffic beside
 it). Each is replayed as ``hydrotwin replay --fast`` does (ReplaySource -> Pipeline -> twin,
 events and summary), median of ``--repeat`` runs of each, interleaved. Target: mapped <= 1.5x.
-``--block-ms MS``: the machine's config with ``[blocks] block_samples = MS`` (MS ms blocks at
-its rate; the built-in contract keeps its 20 ms), what longer blocks buy.
+By default the machine's blocks hold at least ``min_block_samples`` (10) samples of its rate:
+100 ms at 100 Hz. ``--block-ms MS``: exactly MS ms blocks at its rate instead
+(``[blocks] block_samples = MS``, ``min_block_samples = 1``; the built-in contract keeps its
+20 ms).
 """
 
 from __future__ import annotations
@@ -93,7 +95,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=126_000)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--block-ms", type=int, metavar="MS", help="the machine's blocks (default: the config's 20 ms)")
+    ap.add_argument("--block-ms", type=int, metavar="MS", help="the machine's blocks, exactly (default: the twin's: 20 ms and at least 10 samples, 100 ms at 100 Hz)")
     ap.add_argument("--json", metavar="FILE")
     a = ap.parse_args()
     from hydrotwin.adapters.can.machine import load_machine
@@ -105,7 +107,7 @@ def main() -> int:
             text = Path(cfg).read_text().replace('dbc = "example-j1939.dbc"',
                                                  f'dbc = "{(ROOT / "configs" / "example-j1939.dbc").as_posix()}"')
             cfg = str(Path(d) / "blocks.toml")
-            Path(cfg).write_text(text + f"\n[blocks]\nblock_samples = {a.block_ms}\n")
+            Path(cfg).write_text(text + f"\n[blocks]\nblock_samples = {a.block_ms}\nmin_block_samples = 1\n")
         pb, pm = Path(d) / "builtin.log", Path(d) / "machine.log"
         nb, nm = write_builtin(pb, a.frames), write_machine(pm, a.frames, machine)
         tb, tm, db, dm = [], [], [], []
@@ -133,7 +135,7 @@ def main() -> int:
         Path(a.json).write_text(json.dumps({
             "command": "python benchmarks/mapped_replay.py" + (f" --frames {a.frames}" if a.frames != 126_000 else "")
                        + (f" --block-ms {a.block_ms}" if a.block_ms else ""),
-            "block_ms": a.block_ms or 20,
+            "block_ms": a.block_ms or "default (10 samples: 100 ms at 100 Hz)",
             "frames": {"builtin": nb, "mapped": nm}, "builtin_s": tb, "mapped_s": tm,
             "decode_builtin_s": db, "decode_mapped_s": dm, "decode_ratio": d_m / d_b,
             "samples": {"builtin": sb["samples"], "mapped": sm["samples"]},

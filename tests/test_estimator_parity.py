@@ -55,7 +55,7 @@ class Reference(E.Estimator):
         if y * y / S > (self.cfg.gate if gate is None else gate):
             self._reject_run[name] += 1
             self.rejects[name] += 1
-            if self._reject_run[name] < self.cfg.gate_reset:
+            if self._reject_run[name] < self.gate_reset:
                 return False
             for i in informs:
                 self.P[i, i] = max(self.P[i, i], E.RESET_VAR[i])
@@ -84,7 +84,7 @@ class Reference(E.Estimator):
         win = self._windows.setdefault(id(self._p_hist if h is None else h), [])
         if math.isfinite(p):
             win.append((t, p))
-        n = self.cfg.dpdt_blocks
+        n = self.dpdt_n
         if len(win) > n:
             del win[0]
         if len(win) < n:
@@ -95,7 +95,7 @@ class Reference(E.Estimator):
         sxy = sum((a - t_mean) * (b - p_mean) for a, b in win)
         if sxx <= 0:
             return math.nan, math.nan, math.nan
-        return sxy / sxx, self.cfg.sigma_p_pa / math.sqrt(20.0) / math.sqrt(sxx), p_mean
+        return sxy / sxx, self._sigma_block / math.sqrt(sxx), p_mean
 
 
 def _family_blocks(kind: str, seed: int, duration_s: float):

@@ -131,7 +131,8 @@ def test_twin_config_follows_the_rates(machine):
     dec = MachineDecoder(machine, attach(twin, machine))
     dec.feed_arrays(*frame_arrays(frames(machine, 3.0)))
     cfg = twin.actuators["excavator-7/boom"].config
-    assert cfg.block.sample_period_s == 0.01 and cfg.block.block_samples == 2
+    # 100 Hz: a block grows from 20 ms to min_block_samples (10) samples, 100 ms
+    assert cfg.block.sample_period_s == 0.01 and cfg.block.block_samples == 10
     # stuck after as many readings as the 1 kHz contract: 30 fast, 6.5 slow
     assert cfg.block.stuck_s[COL["p_pump_pa"]] == pytest.approx(0.3)
     assert cfg.block.stuck_s[COL["t_oil_c"]] == pytest.approx(0.65)
@@ -139,8 +140,10 @@ def test_twin_config_follows_the_rates(machine):
 
 
 def test_block_length_is_the_configs_at_the_machines_rate(machine):
-    """[blocks] block_samples x sample_period_s is the block's length at any rate: 40 ms at
-    1 kHz is 4 samples at 100 Hz; a period longer than the block is one sample."""
+    """[blocks] block_samples x sample_period_s is the block's length at any rate, and a block
+    holds at least min_block_samples samples: 40 ms at 1 kHz is 40 samples, at 100 Hz 10
+    (the minimum); with min_block_samples = 1 it is 4 at 100 Hz, and a period longer than the
+    block is one sample."""
     from dataclasses import replace
 
     from hydrotwin.adapters.can.machine_decoder import Rates, twin_config_for
@@ -148,10 +151,15 @@ def test_block_length_is_the_configs_at_the_machines_rate(machine):
 
     cfg = TwinConfig()
     cfg40 = replace(cfg, block=replace(cfg.block, block_samples=40))
-    for P, base, n40 in ((1e-3, 20, 40), (2e-3, 10, 20), (1e-2, 2, 4), (2e-2, 1, 2), (0.1, 1, 1)):
+    exact = replace(cfg, block=replace(cfg.block, min_block_samples=1))
+    exact40 = replace(cfg40, block=replace(cfg40.block, min_block_samples=1))
+    for P, base, n40, b1, b40 in ((1e-3, 20, 40, 20, 40), (2e-3, 10, 20, 10, 20),
+                                  (1e-2, 10, 10, 2, 4), (2e-2, 10, 10, 1, 2), (0.1, 10, 10, 1, 1)):
         r = Rates(P, "EHYD1", {"EHYD1": P}, (P,) * len(SENSORS))
         assert twin_config_for(cfg, r, machine).block.block_samples == base
         assert twin_config_for(cfg40, r, machine).block.block_samples == n40
+        assert twin_config_for(exact, r, machine).block.block_samples == b1
+        assert twin_config_for(exact40, r, machine).block.block_samples == b40
 
 
 def test_no_counter_jitter_lost_frames_and_reordering(machine):

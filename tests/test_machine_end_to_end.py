@@ -44,6 +44,36 @@ def test_seal_step_alarmed_within_15_s_never_before(machine):
     assert set(g.rejects) == {"other traffic"}
 
 
+@pytest.mark.parametrize("block_ms", [20, 50, 100])
+def test_seal_step_alarmed_whatever_the_block_length(machine, block_ms):
+    """The estimator's windows are durations and its kinematics tight while the valve is held,
+    so a hold teaches C_t as well in 2-sample blocks as in 10-sample ones (with windows counted
+    in blocks and one kinematic model for all phases, 50 ms blocks alarmed 17.7 s after the step,
+    100 ms never in 16 s)."""
+    from dataclasses import replace
+
+    from hydrotwin.twin.actuator import TwinConfig
+
+    cfg = TwinConfig()
+    cfg = replace(cfg, block=replace(cfg.block, block_samples=block_ms, min_block_samples=1))
+    g = run_graded_machine(load_builtin("seal-failure"), machine, seed=1, duration_s=76.0, config=cfg)
+    assert g.period_s == 0.01
+    raised = [e for e in g.events if e.state == "raised"]
+    alarm = [e.t for e in raised if e.kind == "leakage" and e.severity == "alarm"]
+    assert all(e.t >= 60.0 for e in raised) and alarm and alarm[0] - 60.0 <= 15.0, (block_ms, raised)
+
+
+def test_estimator_windows_are_durations():
+    """dp/dt window 0.2 s, reset after 0.3 s of rejections, a low-pressure run of 0.5 s: in
+    blocks at each rate (at least min_window_blocks)."""
+    from hydrotwin.twin.estimator import Estimator
+    from hydrotwin.twin.params import Params
+
+    for period, n, expect in ((1e-3, 20, (10, 15, 25)), (1e-2, 5, (4, 6, 10)), (1e-2, 10, (4, 4, 5))):
+        e = Estimator(Params(), None, period, n)
+        assert (e.dpdt_n, e.gate_reset, e.low_p_n) == expect
+
+
 def test_efficiencies_and_payload_at_machine_rates_match_the_1khz_contract(machine):
     gm = run_graded_machine(load_builtin("nominal"), machine, seed=1, duration_s=100.0)
     gc = run_graded(load_builtin("nominal"), seed=1, duration_s=100.0)

@@ -178,7 +178,8 @@ class ActuatorTwin:
         self.params = params
         self.config = config
         self.blocks = BlockBuilder(config.block)
-        self.estimator = Estimator(params, config.estimator)
+        self.estimator = Estimator(params, config.estimator, config.block.sample_period_s,
+                                   config.block.block_samples)
         fixed = config.baseline_leak_40c is not None
         self.baseline = Baseline(leak_coeff_40c=config.baseline_leak_40c if fixed else math.nan,
                                  learn_s=config.baseline_learn_s, fixed=fixed)

@@ -47,8 +47,8 @@ piston; a drifting meter only the meter. Between lifts the meter's gain may foll
 (``flow_gain_track_per_sqrt_s``: a drift is the meter's own, flagged against the baseline);
 during a lift it stays put, so the meter pins the delivery. A linear filter splits a sudden gap
 by prior variances, which favour "pump worse and meter higher" over a small seal leak's log
-coefficient; so two single-cause tests decide instead: when Eq. (6) disagrees for ``gate_reset``
-blocks (``_delivery_reset``) and at the end of each lift (``_end_of_lift``), the cause nearer to
+coefficient; so two single-cause tests decide instead: when Eq. (6) disagrees for ``gate_reset_s``
+(``_delivery_reset``) and at the end of each lift (``_end_of_lift``), the cause nearer to
 what the meter saw wins, and a cylinder leak re-initialises C_t from the missing flow. Pumps and
 seals wear but do not heal: ``leak_floor_after_s`` into the run, the leakage coefficients
 learned so far (less 3 sigma) become floors, so a meter reading high is never taken for a pump
@@ -67,8 +67,8 @@ the pump's own flow and torque rather than taken from the Eqs. (8)-(9) map, whic
 envelope monitor compares them against.
 
 Robustness: Joseph-form updates keep P symmetric positive definite; an innovation whose
-normalised square exceeds ``gate`` is rejected (spikes), unless ``gate_reset`` consecutive ones
-are, which means the plant changed (a seal failed): then the states it informs get their
+normalised square exceeds ``gate`` is rejected (spikes), unless consecutive ones are for
+``gate_reset_s``, which means the plant changed (a seal failed): then the states it informs get their
 variance re-inflated and the measurement is taken. Dropped or faulty channels skip their
 update (predict-only); values are clamped to physical ranges; never NaN in the state. A reading
 that disagrees persistently re-opens the states it informs; the flow meter's re-opens only its
@@ -174,6 +174,11 @@ def h_delivery(x: Sequence[float], area: float, dead_volume: float, line_volume:
             - vol / beta * dpa_dt), H
 
 
+def _blocks_in(duration_s: float, block_s: float, least: int) -> int:
+    """A window of ``duration_s`` in blocks of ``block_s`` (rounded; at least ``least``)."""
+    return max(least, int(round(duration_s / block_s)))
+
+
 def _meter_says_cylinder(meter_change: float, g_lost: float) -> bool:
     """The piston missed a flow whose meter-side image is ``g_lost`` (g times the lost flow);
     the meter changed by ``meter_change``. A pump that lost it is read short by ``g_lost``, a
@@ -193,6 +198,10 @@ class EstimatorConfig:
     sigma_p_model_pa: float = 0.2e5  # seal friction and the like, not in Eq. (3)
     sigma_cont_m3_s: float = 2e-8  # continuity model error while the valve is closed
     jerk_psd: float = 500.0  # (m/s^3)^2 / Hz
+    # ... while the valve is closed and settled: the piston creeps at C_t p_A / A_p or rests,
+    # its speed changes only as slowly as the trapped pressure (the holds are what measure
+    # C_t: a loose kinematic model there lets the continuity equation move v instead of C_t)
+    jerk_psd_hold: float = 5.0
     q_payload: float = 10.0**2  # kg^2/s
     q_ln_ct: float = 0.1**2  # 1/s: a 10 s gap between holds re-opens it by about 30 %
     q_ln_cp: float = 0.01**2
@@ -209,7 +218,7 @@ class EstimatorConfig:
     relief_margin_pa: float = 5e5  # the relief counts as shut this far below cracking
     min_lift_speed_m_s: float = 0.02  # Eq. (6) only while the piston really moves
     low_p_pa: float = 20e5  # meter readings below this pump pressure see the gain alone
-    low_p_blocks: int = 25  # ... in a run of this many blocks (a start-up transient is not one)
+    low_p_s: float = 0.5  # ... in a run this long (a start-up transient is not one)
     separation_memory_s: float = 60.0  # a separating phase this recent still pins C_p
     # systematic (class) errors, 1 sigma, added to the reported sigmas
     class_p_pa: float = 0.3e5
@@ -222,14 +231,16 @@ class EstimatorConfig:
     gate: float = 25.0  # NIS threshold (5 sigma)
     gate_x: float = 400.0  # position: block means are robust already; transients are large
     gate_continuity: float = 100.0  # spikes are gone from block means; a leak's change is not one
-    gate_reset: int = 15  # consecutive rejections that mean the plant changed
+    gate_reset_s: float = 0.3  # consecutive rejections this long mean the plant changed
     settle_s: float = 0.3  # after a valve change, before continuity is trusted
     closed_cmd: float = 0.005  # |valve command| below this is closed
     stop_margin_m: float = 1.5e-3
     sigma_v_stop_m_s: float = 0.02e-3
     stop_force_margin: float = 0.15  # the cap force must exceed (or fall short of) the weight by this
     min_p_torque_pa: float = 20e5  # below this the torque says little about eta_m
-    dpdt_blocks: int = 10  # blocks in the regression for dp_A/dt
+    dpdt_window_s: float = 0.2  # the regression window for dp_A/dt
+    # at low rates (long blocks) the windows above still span this many blocks at least
+    min_window_blocks: int = 4
     max_log_step: float = 0.7  # largest change of ln C per update
     leak_floor_after_s: float | None = 30.0  # then C_p, C_t learned become floors (None: off)
     init_sigma_payload_kg: float = 200.0
@@ -302,9 +313,17 @@ class Estimator:
     """One actuator's filter. ``step(block)`` returns an ``Estimate`` (or None before the first
     block with a position reading)."""
 
-    def __init__(self, params: Params, config: EstimatorConfig | None = None) -> None:
+    def __init__(self, params: Params, config: EstimatorConfig | None = None,
+                 sample_period_s: float = 1e-3, block_samples: int = 20) -> None:
         self.p = params
         self.cfg = config or EstimatorConfig()
+        c = self.cfg
+        # the windows are durations: in blocks at this rate (20 ms blocks: 10, 15, 25 blocks)
+        block_s = sample_period_s * block_samples
+        self.sample_period_s = sample_period_s
+        self.dpdt_n = _blocks_in(c.dpdt_window_s, block_s, c.min_window_blocks)
+        self.gate_reset = _blocks_in(c.gate_reset_s, block_s, c.min_window_blocks)
+        self.low_p_n = _blocks_in(c.low_p_s, block_s, c.min_window_blocks)
         self.x = np.zeros(8)
         self.P = np.eye(8)
         self.started = False
@@ -335,13 +354,15 @@ class Estimator:
         self._FT = self._F.T
         self._q = np.zeros((8, 8))
         self._q_dt = math.nan
+        # (dt, F, F', Q) of the last predict in each regime (moving, held)
+        self._pred = {False: (math.nan, self._F, self._FT, self._q),
+                      True: (math.nan, self._F, self._FT, self._q)}
         self._last_good = np.full(len(CH), np.nan)
         self._dpdt_ts: list[float] | None = None  # the last _dpdt window's times ...
         self._dpdt_dev: tuple[list[float], float] = ([], 0.0)  # ... their deviations and sxx
-        self._sigma_block = self.cfg.sigma_p_pa / math.sqrt(20.0)  # a block mean's noise
+        self._sigma_block = self.cfg.sigma_p_pa / math.sqrt(block_samples)  # a block mean's noise
         cyl, pump = params.cylinder, params.pump
         self.area = cyl.area_m2
-        self.cfg_block_period = 1e-3  # s per sample slot (blocks carry their sample count)
         self.d_per_rad = pump.displacement_m3_per_rev / (2.0 * math.pi)
 
     # -- helpers -------------------------------------------------------------------------
@@ -363,36 +384,40 @@ class Estimator:
         self.started = True
         self.t_last = b.t_mid_s
 
-    def _predict(self, dt: float) -> None:
+    def _predict(self, dt: float, held: bool = False) -> None:
+        """x = F x, P = F P F' + Q over ``dt``. ``held``: the valve has been closed and settled,
+        the piston hangs on its trapped oil (or rests on a stop), so its acceleration barely
+        changes: the white-jerk intensity is ``jerk_psd_hold`` instead of ``jerk_psd``."""
         c = self.cfg
-        # blocks come at a fixed period: F and Q are cached. Within 1 us of it (the recordings'
-        # time grid; block times near 1.8e9 s carry ~0.2 us of float rounding) is the same period.
-        # (ndarray.dot: the same product as @, with less call overhead on 8x8)
-        if abs(dt - self._q_dt) < 1e-6:
-            F = self._F
-            self.x = F.dot(self.x)
-            self.P = F.dot(self.P).dot(self._FT) + self._q
-            return
-        F = np.eye(8)
-        F[IX, IV] = dt
-        F[IX, IA] = 0.5 * dt * dt
-        F[IV, IA] = dt
+        # blocks come at a fixed period: F and Q are cached per regime. Within 1 us of it (the
+        # recordings' time grid; block times near 1.8e9 s carry ~0.2 us of float rounding) is
+        # the same period. (ndarray.dot: the same product as @, with less call overhead on 8x8)
+        cached = self._pred[held]
+        if abs(dt - cached[0]) < 1e-6:
+            _, F, FT, q = cached
+        else:
+            F = np.eye(8)
+            F[IX, IV] = dt
+            F[IX, IA] = 0.5 * dt * dt
+            F[IV, IA] = dt
+            q = np.zeros((8, 8))
+            j = c.jerk_psd_hold if held else c.jerk_psd
+            if c.circuit == "actuator":
+                # = filterpy.common.Q_continuous_white_noise(3, dt, j) (tests/test_estimator_q.py),
+                # written out: importing filterpy.common costs seconds (filterpy.kalman, scipy)
+                q[:3, :3] = j * np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6],
+                                          [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+                                          [dt**3 / 6, dt**2 / 2, dt]])
+                q[IM, IM] = c.q_payload * dt
+                q[ICT, ICT] = c.q_ln_ct * dt
+            q[ICP, ICP] = c.q_ln_cp * dt
+            q[IEM, IEM] = c.q_eta_m * dt
+            q[IG, IG] = c.q_gain * dt
+            FT = F.T
+            self._pred[held] = (dt, F, FT, q)
+        self._F, self._FT, self._q, self._q_dt = F, FT, q, dt
         self.x = F.dot(self.x)
-        q = np.zeros((8, 8))
-        j = c.jerk_psd
-        if c.circuit == "actuator":
-            # = filterpy.common.Q_continuous_white_noise(3, dt, j) (tests/test_estimator_q.py),
-            # written out: importing filterpy.common costs seconds (filterpy.kalman, scipy)
-            q[:3, :3] = j * np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6],
-                                      [dt**4 / 8, dt**3 / 3, dt**2 / 2],
-                                      [dt**3 / 6, dt**2 / 2, dt]])
-            q[IM, IM] = c.q_payload * dt
-            q[ICT, ICT] = c.q_ln_ct * dt
-        q[ICP, ICP] = c.q_ln_cp * dt
-        q[IEM, IEM] = c.q_eta_m * dt
-        q[IG, IG] = c.q_gain * dt
-        self._F, self._FT, self._q, self._q_dt = F, F.T, q, dt
-        self.P = F.dot(self.P).dot(F.T) + q
+        self.P = F.dot(self.P).dot(FT) + q
 
     def _update(self, name: str, y: float, H: np.ndarray | int, R: float,
                 informs: tuple[int, ...], gate: float | None = None) -> bool:
@@ -416,7 +441,7 @@ class Estimator:
         if y * y / S > (cfg.gate if gate is None else gate):
             self._reject_run[name] += 1
             self.rejects[name] += 1
-            if self._reject_run[name] < cfg.gate_reset:
+            if self._reject_run[name] < self.gate_reset:
                 return False
             # persistent disagreement: the plant changed; re-open the states this informs
             for i in informs:
@@ -466,7 +491,7 @@ class Estimator:
         if math.isfinite(p):
             ts.append(t)
             ps.append(p)
-        n = self.cfg.dpdt_blocks
+        n = self.dpdt_n
         if len(ts) > n:
             del ts[0], ps[0]
         if len(ts) < n:
@@ -512,17 +537,9 @@ class Estimator:
             self._init(b)
         dt = b.t_mid_s - self.t_last
         if not math.isfinite(dt) or dt <= 0:
-            dt = 1e-3 * b.expected
+            dt = self.sample_period_s * b.expected
         dt = min(dt, 5.0)
         self.t_last = b.t_mid_s
-        self._predict(dt)
-        # between lifts the meter's gain may follow the meter (a drift is its own, and is
-        # flagged against the baseline); during a lift it stays put, so that the meter pins
-        # the pump's delivery and what the piston misses goes to the pump or the cylinder
-        sep_now = self.separation(b.t_s)
-        if sep_now != "none" and not self._lifting:
-            self.P[IG, IG] += c.flow_gain_track_per_sqrt_s**2 * dt
-
         # inputs, held over dropouts
         last_good = self._last_good
         for i in (C_TOIL, C_N, C_PPUMP, C_VALVE):
@@ -533,6 +550,16 @@ class Estimator:
         p_s = m[C_PPUMP]
         valve = last_good[C_VALVE]
         valve = 0.0 if not math.isfinite(valve) else valve
+        held = (abs(valve) < c.closed_cmd and abs(valve - self._valve_prev) <= c.closed_cmd
+                and b.t_s - self._t_valve_change > c.settle_s)
+        self._predict(dt, held)
+        # between lifts the meter's gain may follow the meter (a drift is its own, and is
+        # flagged against the baseline); during a lift it stays put, so that the meter pins
+        # the pump's delivery and what the piston misses goes to the pump or the cylinder
+        sep_now = self.separation(b.t_s)
+        if sep_now != "none" and not self._lifting:
+            self.P[IG, IG] += c.flow_gain_track_per_sqrt_s**2 * dt
+
         if abs(valve - self._valve_prev) > c.closed_cmd:
             self._t_valve_change = b.t_s
         self._valve_prev = valve
@@ -612,7 +639,7 @@ class Estimator:
             else:
                 self._t_cp_info = b.t_s
                 self._low_run = self._low_run + 1 if p_s < c.low_p_pa else 0
-                if self._low_run >= c.low_p_blocks:
+                if self._low_run >= self.low_p_n:
                     self._t_low_p = b.t_s
 
         # 4. shaft torque: D p_s / (2 pi eta_m)
@@ -632,7 +659,7 @@ class Estimator:
         dpdt, s_dpdt, p_a = self._dpdt(b.t_s, p_now)
         informative = False
         closed = abs(valve) < c.closed_cmd and (b.t_s - self._t_valve_change) > c.settle_s
-        window_s = c.dpdt_blocks * b.expected * self.cfg_block_period
+        window_s = self.dpdt_n * b.expected * self.sample_period_s
         # the dp_A/dt window must not straddle a change: the valve's, or the piston reaching a
         # stop as it creeps down (its speed drops to zero within a block)
         since = b.t_s - max(self._t_valve_change, self._t_contact)
@@ -747,7 +774,7 @@ class Estimator:
         self._lcp_open = float(self.x[ICP])
 
     def _delivery_reset(self, h: float, H: np.ndarray, R: float, pa_mu: float) -> bool:
-        """Eq. (6) disagreeing for ``gate_reset`` blocks in a row: did the pump or the cylinder
+        """Eq. (6) disagreeing for ``gate_reset_s`` (in blocks) in a row: did the pump or the cylinder
         change? Both slow the piston by the same flow; only a pump change slows the meter too
         (its reading falls by g times the lost flow). The hypothesis nearer to what the meter saw
         over the run wins. A cylinder change re-initialises C_t from the mean gap (C_p as known)
@@ -760,11 +787,11 @@ class Estimator:
             run.clear()
             return False
         run.append((h / pa_mu if pa_mu > 0 else math.nan, h, self._y_meter))
-        if len(run) < self.cfg.gate_reset:
+        if len(run) < self.gate_reset:
             return False
         seen = [(d, hh, ym) for d, hh, ym in run if math.isfinite(ym) and math.isfinite(d)]
         run.clear()
-        if 2 * len(seen) < self.cfg.gate_reset:
+        if 2 * len(seen) < self.gate_reset:
             return False  # the meter was silent: nothing tells the two apart
         meter = sum(ym for _, _, ym in seen)
         g_lost = self.x[IG] * sum(hh for _, hh, _ in seen)

@@ -660,17 +660,20 @@ def block_samples_for(P: float, block_s: float) -> int:
 
 def twin_config_for(cfg, rates: Rates, machine: MachineMap | None = None):
     """``cfg`` (a ``TwinConfig``) adapted to an actuator's rates (pure): blocks as long as the
-    config's (``[blocks]`` block_samples x sample_period_s: 20 ms by default; at least one
-    sample), the sample period from the data, stuck times scaled to each channel's own period
-    (as many readings as the built-in contract's: 30 of a fast channel, 6.5 of a 100 Hz one), a
-    stale timeout of at least 5 samples, and the machine's missing sensors marked absent.
+    config's (``[blocks]`` block_samples x sample_period_s: 20 ms by default) and holding at least
+    ``min_block_samples`` samples (10: 100 ms blocks at 100 Hz, 1 s at 10 Hz), the sample period
+    from the data, stuck times scaled to each channel's own period (as many readings as the
+    built-in contract's: 30 of a fast channel, 6.5 of a 100 Hz one), a stale timeout of at least
+    5 samples, and the machine's missing sensors marked absent.
 
-    20 ms whatever the rate: the hold phases are short, and longer blocks see less of them
-    (the 20x seal step at 100 Hz is alarmed 2.3 s after it with 20 ms blocks, 7.6 s with 40 ms,
-    17.7 s with 50 ms, 32 s with 60 ms: benchmarks/machine_accuracy.py's scenario, seed 1)."""
+    The estimator's windows are durations (``EstimatorConfig.dpdt_window_s``, ``gate_reset_s``)
+    and its kinematic model is tight while the valve is held, so longer blocks at a low rate see
+    the holds as well as 20 ms ones: the 20x seal step at 100 Hz is alarmed 2.3 s after it with
+    20 ms or 50 ms blocks and 7.6 s with 100 ms (benchmarks/machine_accuracy.py --block-ms,
+    seed 1), at a fifth of the filter's cost per second of data."""
     P = rates.sample_period_s
     b = cfg.block
-    n = block_samples_for(P, b.block_samples * b.sample_period_s)
+    n = max(block_samples_for(P, b.block_samples * b.sample_period_s), b.min_block_samples)
     builtin = (1e-3,) * 6 + (1e-2,) * 3  # the contract's period of each channel
     stuck = tuple(s if not s else s * max(1.0, (cp if math.isfinite(cp) else P) / bp)
                   for s, cp, bp in zip(b.stuck_s, rates.channel_period_s, builtin))
