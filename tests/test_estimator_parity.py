@@ -38,9 +38,9 @@ class Reference(E.Estimator):
         super().__init__(*a, **kw)
         self._windows: dict[int, list[tuple[float, float]]] = {}
 
-    def _predict(self, dt: float) -> None:
+    def _predict(self, dt: float, held: bool = False) -> None:
         x0, P0 = self.x.copy(), self.P.copy()
-        super()._predict(dt)  # builds F and Q for this dt; then x = F x, P = F P F' + Q
+        super()._predict(dt, held)  # builds F and Q for this dt and regime; then x = F x, P = F P F' + Q
         self.x = self._F @ x0
         self.P = self._F @ P0 @ self._F.T + self._q
 

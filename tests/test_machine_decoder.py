@@ -141,9 +141,9 @@ def test_twin_config_follows_the_rates(machine):
 
 def test_block_length_is_the_configs_at_the_machines_rate(machine):
     """[blocks] block_samples x sample_period_s is the block's length at any rate, and a block
-    holds at least min_block_samples samples: 40 ms at 1 kHz is 40 samples, at 100 Hz 10
-    (the minimum); with min_block_samples = 1 it is 4 at 100 Hz, and a period longer than the
-    block is one sample."""
+    grows to min_block_samples samples up to grow_max_s (100 ms): 40 ms at 1 kHz is 40 samples,
+    at 100 Hz 10, at 50 Hz 5, at 10 Hz one; with min_block_samples = 1 it is 4 at 100 Hz, and a
+    period longer than the block is one sample."""
     from dataclasses import replace
 
     from hydrotwin.adapters.can.machine_decoder import Rates, twin_config_for
@@ -154,7 +154,7 @@ def test_block_length_is_the_configs_at_the_machines_rate(machine):
     exact = replace(cfg, block=replace(cfg.block, min_block_samples=1))
     exact40 = replace(cfg40, block=replace(cfg40.block, min_block_samples=1))
     for P, base, n40, b1, b40 in ((1e-3, 20, 40, 20, 40), (2e-3, 10, 20, 10, 20),
-                                  (1e-2, 10, 10, 2, 4), (2e-2, 10, 10, 1, 2), (0.1, 10, 10, 1, 1)):
+                                  (1e-2, 10, 10, 2, 4), (2e-2, 5, 5, 1, 2), (0.1, 1, 1, 1, 1)):
         r = Rates(P, "EHYD1", {"EHYD1": P}, (P,) * len(SENSORS))
         assert twin_config_for(cfg, r, machine).block.block_samples == base
         assert twin_config_for(cfg40, r, machine).block.block_samples == n40

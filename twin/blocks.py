@@ -57,10 +57,12 @@ def nanmedian_axis1(a: np.ndarray) -> np.ndarray:
 class BlockConfig:
     block_samples: int = 20  # 20 ms at 1 kHz: the estimator runs at 50 Hz
     sample_period_s: float = 1e-3
-    # at a machine's own, lower rate a block grows to hold at least this many samples (100 ms
-    # at 100 Hz): a block mean of two readings is mostly noise, and each block costs the filter
-    # the same whatever it holds (1 kHz: 20 ms blocks hold 20, unchanged)
+    # at a machine's own, lower rate a block grows to hold this many samples, but to no more
+    # than grow_max_s (100 Hz: 100 ms; 10 Hz: one sample, 100 ms): a block mean of two
+    # readings is mostly noise, and each block costs the filter the same whatever it holds
+    # (1 kHz: 20 ms blocks hold 20, unchanged)
     min_block_samples: int = 10
+    grow_max_s: float = 0.1
     spike_sigma: float = 6.0
     # a reading unchanged for longer than this is stuck; 0 disables the check for a channel
     # (fast channels: 30 readings; drive channels at 100 Hz: 7 readings, so a 7 % chance of a

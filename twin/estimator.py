@@ -33,7 +33,11 @@ at a time so each has its own innovation gate:
 
 Equation 5 is used only while the valve is closed (Q_A = 0: the piston hangs on its trapped oil,
 creeps at C_t p_A / A_p, or decays in pressure against a stop): the trapped-oil holds measure
-the cylinder's leakage, immune to the flow meter.
+the cylinder's leakage, immune to the flow meter. In such a hold, off the stops, the piston's
+kinematics are tight (``jerk_psd_hold``: it creeps at C_t p_A / A_p, whose change is as slow as
+the trapped pressure's): with the lifting phases' loose white-jerk model the continuity
+equation moved the speed instead of C_t, and a hold taught C_t the less the longer the blocks
+(a 20x seal step at 100 Hz in 100 ms blocks was not alarmed at all).
 
 Equation 6 is used while lifting with the relief shut (pump pressure more than
 ``relief_margin_pa`` below cracking, valve open and settled, piston off the stops): then the
@@ -198,10 +202,11 @@ class EstimatorConfig:
     sigma_p_model_pa: float = 0.2e5  # seal friction and the like, not in Eq. (3)
     sigma_cont_m3_s: float = 2e-8  # continuity model error while the valve is closed
     jerk_psd: float = 500.0  # (m/s^3)^2 / Hz
-    # ... while the valve is closed and settled: the piston creeps at C_t p_A / A_p or rests,
-    # its speed changes only as slowly as the trapped pressure (the holds are what measure
+    # ... while the valve is closed and settled, off the stops: the piston creeps at
+    # C_t p_A / A_p, its speed changes only as slowly as the trapped pressure (the holds are what measure
     # C_t: a loose kinematic model there lets the continuity equation move v instead of C_t)
     jerk_psd_hold: float = 5.0
+    hold_margin_m: float = 5e-3  # ... and the piston this far from either stop
     q_payload: float = 10.0**2  # kg^2/s
     q_ln_ct: float = 0.1**2  # 1/s: a 10 s gap between holds re-opens it by about 30 %
     q_ln_cp: float = 0.01**2
@@ -386,8 +391,8 @@ class Estimator:
 
     def _predict(self, dt: float, held: bool = False) -> None:
         """x = F x, P = F P F' + Q over ``dt``. ``held``: the valve has been closed and settled,
-        the piston hangs on its trapped oil (or rests on a stop), so its acceleration barely
-        changes: the white-jerk intensity is ``jerk_psd_hold`` instead of ``jerk_psd``."""
+        the piston hangs on its trapped oil off the stops, so its acceleration barely changes:
+        the white-jerk intensity is ``jerk_psd_hold`` instead of ``jerk_psd``."""
         c = self.cfg
         # blocks come at a fixed period: F and Q are cached per regime. Within 1 us of it (the
         # recordings' time grid; block times near 1.8e9 s carry ~0.2 us of float rounding) is
@@ -550,8 +555,12 @@ class Estimator:
         p_s = m[C_PPUMP]
         valve = last_good[C_VALVE]
         valve = 0.0 if not math.isfinite(valve) else valve
+        # held: the valve closed and settled, the piston hanging on its trapped oil away from
+        # the stops (near one it may meet it, and its speed then drops to zero within a block)
+        x_seen = m[C_X] if math.isfinite(m[C_X]) else self.x[IX]
         held = (abs(valve) < c.closed_cmd and abs(valve - self._valve_prev) <= c.closed_cmd
-                and b.t_s - self._t_valve_change > c.settle_s)
+                and b.t_s - self._t_valve_change > c.settle_s and not pump_only
+                and c.hold_margin_m < x_seen < cyl.stroke_m - c.hold_margin_m)
         self._predict(dt, held)
         # between lifts the meter's gain may follow the meter (a drift is its own, and is
         # flagged against the baseline); during a lift it stays put, so that the meter pins

@@ -661,7 +661,8 @@ def block_samples_for(P: float, block_s: float) -> int:
 def twin_config_for(cfg, rates: Rates, machine: MachineMap | None = None):
     """``cfg`` (a ``TwinConfig``) adapted to an actuator's rates (pure): blocks as long as the
     config's (``[blocks]`` block_samples x sample_period_s: 20 ms by default) and holding at least
-    ``min_block_samples`` samples (10: 100 ms blocks at 100 Hz, 1 s at 10 Hz), the sample period
+    ``min_block_samples`` samples, up to ``grow_max_s`` (10 samples, 100 ms: 100 ms blocks at
+    100 Hz, one-sample blocks at 10 Hz), the sample period
     from the data, stuck times scaled to each channel's own period (as many readings as the
     built-in contract's: 30 of a fast channel, 6.5 of a 100 Hz one), a stale timeout of at least
     5 samples, and the machine's missing sensors marked absent.
@@ -673,7 +674,8 @@ def twin_config_for(cfg, rates: Rates, machine: MachineMap | None = None):
     seed 1), at a fifth of the filter's cost per second of data."""
     P = rates.sample_period_s
     b = cfg.block
-    n = max(block_samples_for(P, b.block_samples * b.sample_period_s), b.min_block_samples)
+    n = max(block_samples_for(P, b.block_samples * b.sample_period_s),
+            min(b.min_block_samples, block_samples_for(P, b.grow_max_s)))
     builtin = (1e-3,) * 6 + (1e-2,) * 3  # the contract's period of each channel
     stuck = tuple(s if not s else s * max(1.0, (cp if math.isfinite(cp) else P) / bp)
                   for s, cp, bp in zip(b.stuck_s, rates.channel_period_s, builtin))
