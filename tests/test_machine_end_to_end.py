@@ -1,7 +1,7 @@
 """A machine's own layout through every command: bench --config writes it, serve reads it from a
 real python-can virtual bus and answers in TWINST, replay and calibrate take the mapping; and the
-accuracy at the machine's rates (100 Hz and 10 Hz, no counters, engine traffic) against the 1 kHz
-contract on the same plant (the 10-minute rows: benchmarks/machine_accuracy.py)."""
+accuracy at the machine's rates (100 Hz and 10 Hz, no counters, engine traffic; and every channel
+at 20 or 10 Hz) against the 1 kHz contract on the same plant (the 10-minute rows: benchmarks/machine_accuracy.py)."""
 
 from __future__ import annotations
 
@@ -61,6 +61,41 @@ def test_seal_step_alarmed_whatever_the_block_length(machine, block_ms):
     raised = [e for e in g.events if e.state == "raised"]
     alarm = [e.t for e in raised if e.kind == "leakage" and e.severity == "alarm"]
     assert all(e.t >= 60.0 for e in raised) and alarm and alarm[0] - 60.0 <= 15.0, (block_ms, raised)
+
+
+def _machine_at(tmp_path, cycle_ms: int):
+    """The example machine with its fast messages (EHYD1: pressures; EHYD2: position, flow, valve)
+    at ``cycle_ms`` instead of 10 ms: the DBC's cycle times are what the encoder sends at."""
+    import re
+
+    dbc = (ROOT / "configs" / "example-j1939.dbc").read_text()
+    fast = re.findall(r'BA_ "GenMsgCycleTime" BO_ (\d+) 10;', dbc)
+    assert len(fast) == 2
+    for frame_id in fast:
+        dbc = dbc.replace(f'BA_ "GenMsgCycleTime" BO_ {frame_id} 10;',
+                          f'BA_ "GenMsgCycleTime" BO_ {frame_id} {cycle_ms};')
+    (tmp_path / "example-j1939.dbc").write_text(dbc)
+    (tmp_path / "machine.toml").write_text(EXAMPLE.read_text())
+    return load_machine(tmp_path / "machine.toml")
+
+
+@pytest.mark.parametrize("cycle_ms", [50, 100])
+def test_the_twin_at_20_and_10_hz(tmp_path, cycle_ms):
+    """Every channel at 20 Hz or 10 Hz (the slow ones stay at 10 Hz): blocks grow to 100 ms
+    (5 samples, 1 sample), and the seal step is still alarmed within 15 s and never before, a
+    healthy 100 s raises nothing, and the efficiencies stay within 0.5 point of the 1 kHz
+    contract's on the same plant (measured: alarm 7.5 s after; errors 0.1 point)."""
+    machine = _machine_at(tmp_path, cycle_ms)
+    g = run_graded_machine(load_builtin("seal-failure"), machine, seed=1, duration_s=76.0)
+    assert g.period_s == pytest.approx(cycle_ms * 1e-3)
+    raised = [e for e in g.events if e.state == "raised"]
+    alarm = [e.t for e in raised if e.kind == "leakage" and e.severity == "alarm"]
+    assert all(e.t >= 60.0 for e in raised) and alarm and alarm[0] - 60.0 <= 15.0, raised
+    gm = run_graded_machine(load_builtin("nominal"), machine, seed=1, duration_s=100.0)
+    gc = run_graded(load_builtin("nominal"), seed=1, duration_s=100.0)
+    em, ec = efficiency_errors(gm), efficiency_errors(gc)
+    assert all(abs(em[k] - ec[k]) <= 0.005 for k in ("eta_v", "eta_m", "eta_o")), (em, ec)
+    assert payload_error(gm) <= 0.05 and not gm.events
 
 
 def test_estimator_windows_are_durations():
