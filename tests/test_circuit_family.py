@@ -164,14 +164,16 @@ def test_unobservable_eta_v_is_null():
 
 
 def test_seal_step_between_lifts_goes_to_the_cylinder_not_the_pump_or_meter():
-    """The seal fails at the end of a hold; the next lift is the first to see it: the piston
-    misses 6 % of the delivery while the meter reads as before. That is the cylinder's leak,
-    not a worn pump plus a drifting meter."""
+    """The seal fails as a hold ends; the lowering that follows is the first to see it (the
+    piston comes down faster than the valve's orifice passes: ``Estimator._lowering``), then
+    the next lift: the piston misses 6 % of the delivery while the meter reads as before. That
+    is the cylinder's leak, not a worn pump plus a drifting meter. (Without the lowering the
+    alarm waited for that lift, 13.5 s after the step.)"""
     m = draw("seal-step", PAPER_LATE_LIFT, 100.0)
     g = run_member(m)
     lift = 73.5  # the first lift after the step at 60 s (the duty cycle is 18.3 s)
     t = g.first_raise("leakage", "alarm")
-    assert lift <= t <= lift + 3.0, t
+    assert 60.0 <= t <= 64.0, t  # the lowering from 60.3 s to the bottom stop
     assert not raised(g, ("efficiency", "sensor_fault"))
     before = g.est["flow_gain"][np.searchsorted(g.t, 59.0)]
     # within the lift the filter may lean on the meter's gain for a second; by its end the
@@ -180,6 +182,24 @@ def test_seal_step_between_lifts_goes_to_the_cylinder_not_the_pump_or_meter():
     assert np.max(np.abs(after / before - 1)) < 0.005
     cov = coverage(g)
     assert cov["eta_v"] >= 0.9 and cov["eta_o"] >= 0.9, cov
+    j = np.searchsorted(g.t, 90.0)
+    assert abs(g.est["leak_coeff_40c"][j] / g.truth["leak_coeff_40c_m3_per_s_pa"][j] - 1) < 0.25
+
+
+def test_seal_step_in_a_lowering_against_an_open_relief():
+    """A circuit lifting against an open relief, whose lowering ends on the bottom stop: one
+    informative hold per 17 s cycle, and no lift that sees the cylinder. The seal fails while
+    the piston comes down; the lowering itself says so (the alarm waited 14 s for the next hold
+    before the lowering was a witness), and nothing is blamed on the pump or the meter."""
+    m = draw("seal-step", UNLOADING_NEAR, 100.0)
+    assert m.lift_near_relief
+    g = run_member(m)
+    t = g.first_raise("leakage", "alarm")
+    assert 60.0 <= t <= 63.0, t
+    assert not raised(g, ("efficiency", "sensor_fault"))
+    assert all(e.t >= 60.0 for e in g.raised("leakage"))
+    cov = coverage(g)
+    assert cov["leak_40c"] >= 0.9 and cov["eta_v"] >= 0.9, cov
     j = np.searchsorted(g.t, 90.0)
     assert abs(g.est["leak_coeff_40c"][j] / g.truth["leak_coeff_40c_m3_per_s_pa"][j] - 1) < 0.25
 

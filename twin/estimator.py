@@ -45,6 +45,15 @@ pump's whole delivery reaches the cylinder, so the piston's speed measures the p
 independently of the flow meter (NOTES.md), and with it the cylinder's (C_t p_A). On a circuit whose relief is open while lifting
 (our default bench lifts at 179 bar against 180) it is not used: the relief flow is unmeasured.
 
+The lowering (valve open to tank, settled, off the stops) is a witness of the cylinder too: the
+cap's oil leaves through the valve's orifice, Q = K(u) sqrt(p_A - p_T), and a leaking seal lets
+more out, so the piston comes down faster than the orifice passes. Its conductance K per valve
+command is learned in the opening period; afterwards a lowering that passes clearly more (beyond
+K's scatter and twice the leak flow already known) for ``gate_reset_s`` re-initialises C_t from
+the excess (``_lowering``; a single-cause test like those below, not an EKF update: K is not a
+state). On a circuit that lifts against an open relief and ends its lowering on the bottom stop
+this is what sees a seal that fails while the piston comes down, a cycle before the next hold.
+
 Which part changed, while lifting: the meter reads the pump's delivery g_q Q_p, the piston reads
 what reaches the cylinder, Q_p - C_t p_A. A worn pump lowers both; a leaking seal only the
 piston; a drifting meter only the meter. Between lifts the meter's gain may follow the meter
@@ -112,6 +121,7 @@ RESET_VAR = {IX: 1e-4, IV: 0.1, IA: 10.0, IM: 300.0**2, ICT: 1.0**2, ICP: 1.0**2
 C_X, C_PCYL, C_PPUMP = CH["x_m"], CH["p_cyl_pa"], CH["p_pump_pa"]
 C_Q, C_TQ, C_TOIL = CH["q_pump_m3_per_s"], CH["tq_shaft_nm"], CH["t_oil_c"]
 C_N, C_VALVE = CH["n_shaft_rad_per_s"], CH["valve_cmd"]
+C_PTANK = CH["p_tank_pa"]
 PLAUSIBLE = tuple(zip(PLAUSIBLE_LO.tolist(), PLAUSIBLE_HI.tolist()))  # (lo, hi) per channel
 _sum = np.add.reduce  # what ndarray.sum calls, without its Python wrapper
 
@@ -247,6 +257,17 @@ class EstimatorConfig:
     # at low rates (long blocks) the windows above still span this many blocks at least
     min_window_blocks: int = 4
     max_log_step: float = 0.7  # largest change of ln C per update
+    # the lowering as a witness of the cylinder (_lowering): the valve's conductance per command
+    # (commands in steps of lowering_cmd_step), learned in the opening period from at least
+    # lowering_min_blocks blocks; an excess counts past lowering_sigmas of its scatter (at least
+    # lowering_rel_floor of it) and past lowering_leak_factor times the leak flow already known
+    lowering_witness: bool = True
+    lowering_cmd_step: float = 0.05
+    lowering_min_blocks: int = 20
+    lowering_sigmas: float = 4.0
+    lowering_rel_floor: float = 0.01
+    lowering_leak_factor: float = 2.0
+    lowering_min_dp_pa: float = 10e5
     leak_floor_after_s: float | None = 30.0  # then C_p, C_t learned become floors (None: off)
     init_sigma_payload_kg: float = 200.0
     # "actuator": pump, valve and cylinder; "pump": a pump circuit without the cylinder (a test
@@ -355,6 +376,10 @@ class Estimator:
         self._lcp_open = math.nan  # ln C_p40 at the end of the opening period
         self._t_first = math.nan
         self._delivery_run: list[tuple[float, float, float]] = []  # rejected Eq. (6) blocks
+        self._lower_k: dict[float, list[float]] = {}  # the valve's conductance per command, learning
+        self._lower_ref: dict[float, tuple[float, float]] = {}  # ... learned: (median, scatter)
+        self._lower_run: list[float] = []  # consecutive lowering blocks' excess C_t, m3/(s Pa)
+        self._x_run = 0  # consecutive blocks whose position reading was taken
         self._F = np.eye(8)
         self._FT = self._F.T
         self._q = np.zeros((8, 8))
@@ -601,10 +626,13 @@ class Estimator:
             self._update("stop", 0.0 - self.x[IA], IA, 1e-2, (), math.inf)
 
         # 1. position
-        if math.isfinite(z):
+        x_ok = math.isfinite(z)
+        if x_ok:
             if not self._update("x", z - self.x[IX], IX, c.sigma_x_m**2 / cnt[C_X],
                                 (IX, IV, IA), c.gate_x):
                 rejected.append("x")
+                x_ok = False
+        self._x_run = self._x_run + 1 if x_ok else 0  # blocks in a row with the position taken
 
         # 2. cap pressure through Eq. (3)
         z = m[C_PCYL] if not pump_only else math.nan
@@ -726,12 +754,65 @@ class Estimator:
             else:
                 rejected.append("delivery")
 
+        # 7. lowering: the cap's oil leaves through the valve's orifice; a leaking seal lets
+        # more out, so the piston comes down faster than the orifice passes
+        # (its speed from positions: every block of the dp/dt window had one, and the pressure)
+        if (c.lowering_witness and not pump_only and settled and valve < -c.closed_cmd
+                and not near_stop and math.isfinite(p_a) and math.isfinite(dpdt)
+                and self._x_run >= self.dpdt_n and math.isfinite(p_now)):
+            self._lowering(b.t_s, valve, p_a, m[C_PTANK], dpdt, r_mu)
+        else:
+            self._lower_run.clear()
+
         self._learn_floors(b.t_s)
         self._sanitise()
         if not self.started:
             return None
         return self._estimate(b, t_oil, r_mu, p_s, n_rad, valve, informative, tuple(rejected),
                               delivered)
+
+    def _lowering(self, t: float, valve: float, p_a: float, p_t: float, dpdt: float,
+                  r_mu: float) -> None:
+        """The lowering as a witness of the cylinder (Eqs. 1+2 with the valve's orifice): the
+        flow through the valve, -A_p v - C_t(T) p_A - V(x)/beta dp_A/dt, over sqrt(p_A - p_T)
+        is the valve's conductance K at that command. The opening period learns K per command
+        (median and MAD of its blocks); afterwards a lowering that passes more than K says, for
+        ``gate_reset_s`` in a row, by more than ``lowering_sigmas`` of K's scatter and more than
+        ``lowering_leak_factor`` times the leak flow C_t already explains, re-initialises C_t
+        from the excess (its sigma re-opened: the next hold measures it). Only more flow counts
+        (seals do not heal; a valve passing less is the valve's). Departure from the paper: the
+        paper does not use the lowering; the orifice law is the plant's usual turbulent one."""
+        c, cyl = self.cfg, self.p.cylinder
+        dp = p_a - (p_t if math.isfinite(p_t) else 0.0)
+        v = float(self.x[IV])
+        if not (dp > c.lowering_min_dp_pa and v < -c.min_lift_speed_m_s):
+            self._lower_run.clear()
+            return
+        ct = math.exp(self.x[ICT]) * r_mu
+        vol = cyl.dead_volume_m3 + self.area * float(self.x[IX])
+        root = math.sqrt(dp)
+        k = (-self.area * v - ct * p_a - vol / self.p.fluid.bulk_modulus_pa * dpdt) / root
+        u = round(valve / c.lowering_cmd_step) * c.lowering_cmd_step
+        learned = self._lower_k.setdefault(u, [])
+        if not self._opened(t):
+            learned.append(k)
+            return
+        ref = self._lower_ref.get(u)
+        if ref is None:
+            if len(learned) < c.lowering_min_blocks:
+                return
+            med = float(np.median(learned))
+            mad = float(np.median(np.abs(np.asarray(learned) - med)))
+            ref = self._lower_ref[u] = (med, max(1.4826 * mad, c.lowering_rel_floor * abs(med)))
+        k0, s_k = ref
+        excess = (k - k0) * root  # m3/s the valve's law and the C_t known do not explain
+        if excess > max(c.lowering_sigmas * s_k * root, c.lowering_leak_factor * ct * p_a):
+            self._lower_run.append(excess / (p_a * r_mu))
+            if len(self._lower_run) >= self.gate_reset:
+                self._reinit_ct(math.exp(self.x[ICT]) + sum(self._lower_run) / len(self._lower_run))
+                self._lower_run.clear()
+        else:
+            self._lower_run.clear()
 
     def _opened(self, t: float) -> bool:
         """Past the opening period (``leak_floor_after_s``): the filter has left its prior."""
