@@ -204,6 +204,15 @@ def test_seal_step_in_a_lowering_against_an_open_relief():
     assert abs(g.est["leak_coeff_40c"][j] / g.truth["leak_coeff_40c_m3_per_s_pa"][j] - 1) < 0.25
 
 
+def test_lowering_without_positions_is_no_witness():
+    """Plant 4's position is flagged by the sender while the piston comes down (108 s): the
+    filter's speed is then a prediction, so the lowering says nothing of the cylinder (taken as
+    a witness it raised a 9.7x leakage warning on a healthy seal)."""
+    g = run_member(draw("sensor-faults", 4))
+    assert not raised(g, ("leakage", "efficiency")), [e.message for e in raised(g)]
+    assert coverage(g)["leak_40c"] >= 0.9
+
+
 def test_paper_circuit_meter_reading_low_is_the_meter_not_the_pump():
     """A meter drifting low between lifts looks like a wearing pump to the meter alone; the
     next lift's piston says the pump delivers as before."""
