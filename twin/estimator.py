@@ -380,13 +380,10 @@ class Estimator:
         self._lower_ref: dict[float, tuple[float, float]] = {}  # ... learned: (median, scatter)
         self._lower_run: list[float] = []  # consecutive lowering blocks' excess C_t, m3/(s Pa)
         self._x_run = 0  # consecutive blocks whose position reading was taken
-        self._F = np.eye(8)
-        self._FT = self._F.T
+        self._F = np.eye(8)  # F and Q of the last predict
         self._q = np.zeros((8, 8))
-        self._q_dt = math.nan
         # (dt, F, F', Q) of the last predict in each regime (moving, held)
-        self._pred = {False: (math.nan, self._F, self._FT, self._q),
-                      True: (math.nan, self._F, self._FT, self._q)}
+        self._pred = dict.fromkeys((False, True), (math.nan, None, None, None))
         self._last_good = np.full(len(CH), np.nan)
         self._dpdt_ts: list[float] | None = None  # the last _dpdt window's times ...
         self._dpdt_dev: tuple[list[float], float] = ([], 0.0)  # ... their deviations and sxx
@@ -445,7 +442,7 @@ class Estimator:
             q[IG, IG] = c.q_gain * dt
             FT = F.T
             self._pred[held] = (dt, F, FT, q)
-        self._F, self._FT, self._q, self._q_dt = F, FT, q, dt
+        self._F, self._q = F, q
         self.x = F.dot(self.x)
         self.P = F.dot(self.P).dot(FT) + q
 
@@ -580,11 +577,14 @@ class Estimator:
         p_s = m[C_PPUMP]
         valve = last_good[C_VALVE]
         valve = 0.0 if not math.isfinite(valve) else valve
+        if abs(valve - self._valve_prev) > c.closed_cmd:
+            self._t_valve_change = b.t_s
+        self._valve_prev = valve
+        closed = abs(valve) < c.closed_cmd and (b.t_s - self._t_valve_change) > c.settle_s
         # held: the valve closed and settled, the piston hanging on its trapped oil away from
         # the stops (near one it may meet it, and its speed then drops to zero within a block)
         x_seen = m[C_X] if math.isfinite(m[C_X]) else self.x[IX]
-        held = (abs(valve) < c.closed_cmd and abs(valve - self._valve_prev) <= c.closed_cmd
-                and b.t_s - self._t_valve_change > c.settle_s and not pump_only
+        held = (closed and not pump_only
                 and c.hold_margin_m < x_seen < cyl.stroke_m - c.hold_margin_m)
         self._predict(dt, held)
         # between lifts the meter's gain may follow the meter (a drift is its own, and is
@@ -594,9 +594,6 @@ class Estimator:
         if sep_now != "none" and not self._lifting:
             self.P[IG, IG] += c.flow_gain_track_per_sqrt_s**2 * dt
 
-        if abs(valve - self._valve_prev) > c.closed_cmd:
-            self._t_valve_change = b.t_s
-        self._valve_prev = valve
         r_mu = self._mu_ratio(t_oil) if math.isfinite(t_oil) else 1.0
         rejected: list[str] = []
         x = self.x
@@ -695,7 +692,6 @@ class Estimator:
         p_now = m[C_PCYL] if not pump_only else math.nan
         dpdt, s_dpdt, p_a = self._dpdt(b.t_s, p_now)
         informative = False
-        closed = abs(valve) < c.closed_cmd and (b.t_s - self._t_valve_change) > c.settle_s
         window_s = self.dpdt_n * b.expected * self.sample_period_s
         # the dp_A/dt window must not straddle a change: the valve's, or the piston reaching a
         # stop as it creeps down (its speed drops to zero within a block)
