@@ -34,12 +34,20 @@ def machine():
     return load_machine(EXAMPLE)
 
 
-def test_seal_step_alarmed_within_15_s_never_before(machine):
-    g = run_graded_machine(load_builtin("seal-failure"), machine, seed=1, duration_s=76.0)
+def _seal_step_alarmed_within_15_s_never_before(machine, config=None):
+    """The 20x seal step at 60 s through ``machine``: a leakage alarm within 15 s, no event
+    before the step. Returns the graded run."""
+    g = run_graded_machine(load_builtin("seal-failure"), machine, seed=1, duration_s=76.0,
+                           config=config)
     raised = [e for e in g.events if e.state == "raised"]
-    assert raised and all(e.t >= 60.0 for e in raised)
+    assert raised and all(e.t >= 60.0 for e in raised), raised
     alarm = [e.t for e in raised if e.kind == "leakage" and e.severity == "alarm"]
-    assert alarm and alarm[0] - 60.0 <= 15.0
+    assert alarm and alarm[0] - 60.0 <= 15.0, raised
+    return g
+
+
+def test_seal_step_alarmed_within_15_s_never_before(machine):
+    g = _seal_step_alarmed_within_15_s_never_before(machine)
     assert g.period_s == 0.01 and g.other_ids  # 100 Hz read from the data; engine traffic counted
     assert set(g.rejects) == {"other traffic"}
 
@@ -56,11 +64,8 @@ def test_seal_step_alarmed_whatever_the_block_length(machine, block_ms):
 
     cfg = TwinConfig()
     cfg = replace(cfg, block=replace(cfg.block, block_samples=block_ms, min_block_samples=1))
-    g = run_graded_machine(load_builtin("seal-failure"), machine, seed=1, duration_s=76.0, config=cfg)
+    g = _seal_step_alarmed_within_15_s_never_before(machine, cfg)
     assert g.period_s == 0.01
-    raised = [e for e in g.events if e.state == "raised"]
-    alarm = [e.t for e in raised if e.kind == "leakage" and e.severity == "alarm"]
-    assert all(e.t >= 60.0 for e in raised) and alarm and alarm[0] - 60.0 <= 15.0, (block_ms, raised)
 
 
 def _machine_at(tmp_path, cycle_ms: int):
@@ -86,11 +91,8 @@ def test_the_twin_at_20_and_10_hz(tmp_path, cycle_ms):
     healthy 100 s raises nothing, and the efficiencies stay within 0.5 point of the 1 kHz
     contract's on the same plant (measured: alarm 7.5 s after; errors 0.1 point)."""
     machine = _machine_at(tmp_path, cycle_ms)
-    g = run_graded_machine(load_builtin("seal-failure"), machine, seed=1, duration_s=76.0)
+    g = _seal_step_alarmed_within_15_s_never_before(machine)
     assert g.period_s == pytest.approx(cycle_ms * 1e-3)
-    raised = [e for e in g.events if e.state == "raised"]
-    alarm = [e.t for e in raised if e.kind == "leakage" and e.severity == "alarm"]
-    assert all(e.t >= 60.0 for e in raised) and alarm and alarm[0] - 60.0 <= 15.0, raised
     gm = run_graded_machine(load_builtin("nominal"), machine, seed=1, duration_s=100.0)
     gc = run_graded(load_builtin("nominal"), seed=1, duration_s=100.0)
     em, ec = efficiency_errors(gm), efficiency_errors(gc)
