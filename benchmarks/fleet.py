@@ -33,13 +33,13 @@ from benchmarks import common as C
 ROUTER = [C.PY, str(C.ROOT / "benchmarks" / "zenoh_router.py")]
 
 
-def template(duration_s: float) -> Path:
-    """A bench recording of one actuator, 20 samples per message (cached)."""
-    p = C.cache_dir() / f"fleet_template_{duration_s:g}s.jsonl"
+def template(duration_s: float, layout: str = "rows") -> Path:
+    """A bench recording of one actuator, 20 samples per message in ``layout`` (cached)."""
+    p = C.cache_dir() / f"fleet_template_{duration_s:g}s{'' if layout == 'rows' else '_' + layout}.jsonl"
     if not p.exists():
-        C.run(C.HYDROTWIN + ["bench", "--fast", "--to", str(p), "--batch", "20", "--duration",
-                             f"{duration_s:g}", "--actuator", "site-a/template", "--overwrite",
-                             "--start-time", str(C.START_TIME)])
+        C.run(C.HYDROTWIN + ["bench", "--fast", "--to", str(p), "--batch", "20", "--batch-layout",
+                             layout, "--duration", f"{duration_s:g}", "--actuator", "site-a/template",
+                             "--overwrite", "--start-time", str(C.START_TIME)])
     return p
 
 
@@ -150,9 +150,10 @@ def worker_cmd(ep: str, site: str, summary: Path, core: int | None) -> list[str]
     return cmd
 
 
-def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = True) -> dict:
+def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = True,
+              layout: str = "columns") -> dict:
     """Router, one worker per site, one publisher for all keys; returns per-worker figures."""
-    tpl = template(max(duration_s, 10.0))
+    tpl = template(max(duration_s, 10.0), layout)
     router, ep = start_router()
     watch = None
     workers = []
@@ -216,7 +217,7 @@ def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = 
     samples = sum(p["samples"] or 0 for p in per_site.values())
     estimated = sorted(a for s in summaries.values() for a in s.get("actuators", {}))
     return {
-        "sites": sites, "actuators_per_site": n_per_site, "duration_s": duration_s,
+        "sites": sites, "actuators_per_site": n_per_site, "duration_s": duration_s, "layout": layout,
         "published": pubd, "sent": sent, "received": received,
         "samples": samples, "samples_expected": sent * 20,
         "dropped": sent - received,
@@ -239,6 +240,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--actuators", type=int)
     ap.add_argument("--duration", type=float)
     ap.add_argument("--runs", type=int)
+    ap.add_argument("--layout", choices=("rows", "columns"), default="columns",
+                    help="the telemetry batches: arrays of objects or objects of arrays (default)")
     ap.add_argument("--result", default="fleet", metavar="NAME",
                     help="write benchmarks/results/NAME.json (default fleet)")
     a = ap.parse_args(argv)
@@ -246,8 +249,8 @@ def main(argv=None) -> dict:
     n = a.actuators or (4 if quick else 20)
     dur = a.duration or (8.0 if quick else 60.0)
     runs = a.runs or (1 if quick else 3)
-    one = [fleet_run(["site-a"], n, dur) for _ in range(runs)]
-    two = [fleet_run(["site-a", "site-b"], n, dur) for _ in range(runs)]
+    one = [fleet_run(["site-a"], n, dur, layout=a.layout) for _ in range(runs)]
+    two = [fleet_run(["site-a", "site-b"], n, dur, layout=a.layout) for _ in range(runs)]
     thr1 = C.median(r["throughput_act_s_per_s"] for r in one)
     thr2 = C.median(r["throughput_act_s_per_s"] for r in two)
     ok1 = all(r["dropped"] == 0 and r["queue_full"] == 0 and r["kept_up"] and r["estimated_once"]
@@ -265,7 +268,9 @@ def main(argv=None) -> dict:
         C.figure("2 workers / 1 worker: throughput", ">= 1.8x", thr2, "act-s/s", thr2 / thr1 >= 1.8,
                  reference=thr1, ratio=thr2 / thr1),
     ]
-    doc = {"command": "python -m benchmarks.fleet" + (" --quick" if quick else ""), "runs": runs,
+    doc = {"command": "python -m benchmarks.fleet" + (" --quick" if quick else "")
+           + (f" --actuators {n}" if a.actuators else "") + (f" --duration {dur:g}" if a.duration else "")
+           + f" --layout {a.layout}", "runs": runs, "layout": a.layout,
            "one_worker": one, "two_workers": two, "figures": figs}
     C.write_result(a.result, doc, quick)
     C.print_table(f"Fleet over Zenoh ({dur:g} s, medians of {runs})", figs)

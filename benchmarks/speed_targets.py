@@ -64,20 +64,24 @@ def zenoh_decode(n_msgs: int = 2000) -> dict:
     from hydrotwin.adapters.zenoh.telemetry import TelemetryDecoder
 
     payloads = load_payloads(template(10.0))[:n_msgs]
+    columns = load_payloads(template(10.0, "columns"))[:n_msgs]
     key = "hydraulics/site-a/template/telemetry"
     dec = TelemetryDecoder()
 
-    def per_msg(fn) -> float:
+    def per_msg(fn, msgs=payloads) -> float:
         best = math.inf
         for _ in range(3):
             t0 = time.perf_counter()
-            for p in payloads:
+            for p in msgs:
                 fn(p)
-            best = min(best, (time.perf_counter() - t0) / len(payloads))
+            best = min(best, (time.perf_counter() - t0) / len(msgs))
         return best * 1e6
 
     out = {"samples_per_message": len(json.loads(payloads[0])),
            "decode_columns_us": per_msg(lambda p: dec.decode_columns(key, p)),
+           "decode_column_batch_us": per_msg(lambda p: dec.decode_columns(key, p), columns),
+           "bytes_per_message": {"rows": sum(map(len, payloads)) / len(payloads),
+                                 "columns": sum(map(len, columns)) / len(columns)},
            "json_loads_us": per_msg(lambda p: json.loads(p.decode()))}
     try:
         import orjson
@@ -137,8 +141,11 @@ def main(argv=None) -> dict:
         C.figure(f"T5 CPU exponent in length (1 and {minutes:g} min)", "0.9-1.1", k, "", 
                  0.9 <= k <= 1.1 if math.isfinite(k) else None, start_cpu_s=start,
                  short_cpu_s=short, long_cpu_s=long_),
-        C.figure("Zenoh decode_columns per 20-sample message", "-", zd["decode_columns_us"], "us",
-                 None),
+        C.figure("Zenoh decode per 20-sample message: array of objects", "-", zd["decode_columns_us"],
+                 "us", None),
+        C.figure("... the same samples as one object of arrays", "-", zd["decode_column_batch_us"],
+                 "us", None, reference=zd["decode_columns_us"],
+                 ratio=zd["decode_column_batch_us"] / zd["decode_columns_us"]),
         C.figure("... its JSON parse: stdlib json.loads", "-", zd["json_loads_us"], "us", None),
     ]
     if "orjson_loads_us" in zd:

@@ -76,3 +76,38 @@ def test_orjson_fast_path_equals_the_standard_parser(seed):
     assert dict(da.flagged) == dict(db.flagged)
     assert dict(da.rejected) == dict(db.rejected) and da.last_reject == db.last_reject
     assert da.accepted > 0 and sum(db.rejected.values()) > 0  # both sides of the path were taken
+
+
+def row_and_column_messages(seed: int, n: int = 300) -> list[tuple[bytes, bytes]]:
+    """The same random batches as an array of objects and as one object of arrays (a key left
+    out of an object is null in its column: both mean that sensor's dropout)."""
+    rng = random.Random(seed)
+    out = []
+    for i in range(n):
+        rows = []
+        for j in range(rng.randint(1, 25)):
+            row = {"seq": i * 25 + j, "t": 1.8e9 + rng.random() * 1e4, "fault": rng.choice([0, 0, 0, 1, 4, None])}
+            for w in WIRE:
+                row[w] = rng.choice([None, rng.uniform(-1e3, 1e3), rng.uniform(0, 300),
+                                     float(f"{rng.uniform(0, 500):.17g}"), 5e-324, 1e19, rng.randint(0, 400)])
+            rows.append(row)
+        if rng.random() < 0.1:
+            rows[rng.randrange(len(rows))]["seq"] = -1  # one bad sample: dropped alone
+        cols = {k: [r[k] for r in rows] for k in rows[0]}
+        out.append((json.dumps(rows).encode(), json.dumps(cols).encode()))
+    return out
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+@pytest.mark.parametrize("parser", ["orjson", "json"])
+def test_column_batches_equal_arrays_of_objects(seed, parser):
+    pairs = row_and_column_messages(seed)
+    a, da = decode_all([r for r, _ in pairs], orjson if parser == "orjson" else None)
+    b, db = decode_all([c for _, c in pairs], orjson if parser == "orjson" else None)
+    for x, y in zip(a, b):
+        assert (x is None) == (y is None)
+        if x is not None:
+            for f in ("seq", "t_s", "values", "faulty"):
+                assert np.array_equal(getattr(x, f), getattr(y, f), equal_nan=True), f
+    assert (da.messages, da.accepted, da.flagged, da.rejected) == (db.messages, db.accepted, db.flagged, db.rejected)
+    assert da.flagged["out_of_range"] > 0 and da.rejected["bad_seq"] > 0

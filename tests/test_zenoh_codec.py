@@ -1,14 +1,16 @@
 """Telemetry JSON contract: decoding into SI Samples, every reject reason, encoder round trip."""
 
+import dataclasses
 import json
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hydrotwin.adapters.zenoh.telemetry import (
-    FIELDS, MAX_PAYLOAD_BYTES, REJECT_REASONS, T_RESOLUTION_S, TelemetryDecoder, encode_samples,
+    FIELDS, KNOWN_KEYS, MAX_PAYLOAD_BYTES, REJECT_REASONS, SENSOR_RANGES, T_RESOLUTION_S, TelemetryDecoder, encode_samples,
     sample_to_obj, telemetry_key,
 )
 from hydrotwin.twin.sample import SENSOR_BITS, Sample
@@ -118,6 +120,14 @@ REJECTS = [
     (b'{"seq":18446744073709551616,"t":1}', "bad_seq"),
     (b'{"seq":1,"t":1e13}', "bad_t"),
     (b'{"seq":1,"t":1,"fault":1024}', "bad_fault"),
+    # column batches: arrays of different lengths, a column that is not an array, none long
+    (b'{"seq":[1,2],"t":[1.0]}', "column_length"),
+    (b'{"seq":[1,2],"t":[1.0,1.1],"x_mm":[3]}', "column_length"),
+    (b'{"seq":1,"t":[1.0]}', "wrong_type"),
+    (b'{"seq":[],"t":[]}', "empty_batch"),
+    (b'{"seq":[1],"t":[1.0],"p_pump_bar":["150"]}', "wrong_type"),
+    (b'{"seq":[-1],"t":[1.0]}', "bad_seq"),
+    (b'{"seq":[1],"t":[null]}', "missing_t"),
 ]
 
 
@@ -183,6 +193,10 @@ def test_random_json_never_crashes(obj):
     d = TelemetryDecoder()
     out = d.decode(KEY, json.dumps(obj).encode())  # NaN/inf floats come out as NaN literals: rejected
     items = obj if isinstance(obj, list) else [obj]
+    if isinstance(obj, dict) and isinstance(obj.get("t"), list):  # a column batch: its rows
+        arrays = {k: v for k, v in obj.items() if k in KNOWN_KEYS}
+        if all(isinstance(v, list) for v in arrays.values()) and len({len(v) for v in arrays.values()}) == 1:
+            items = [{k: v[i] for k, v in arrays.items()} for i in range(len(obj["t"]))]
     # each object is accepted or rejected once, or the message is rejected once as a whole
     assert d.accepted == len(out)
     assert len(out) + d.rejected_total == len(items) or (out == [] and d.rejected_total == 1)
@@ -301,3 +315,52 @@ _objects = st.fixed_dictionaries(
 @given(st.one_of(_objects, st.lists(_objects, min_size=1, max_size=8)))
 def test_decode_columns_is_decode_on_random_messages(obj):
     _assert_same(json.dumps(obj).encode())
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(_sample_strategy(), min_size=1, max_size=30))
+def test_column_batch_decodes_to_the_array_of_objects(samples):
+    """The two batch layouts carry the same samples: equal values to the last bit, the same
+    fault bits, by the per-object decode and by the whole-message fast path alike."""
+    samples = [dataclasses.replace(s, fault=(i * 37) % 512) for i, s in enumerate(samples)]
+    rows, cols = encode_samples(samples), encode_samples(samples, "columns")
+    obj = json.loads(cols)
+    assert isinstance(obj, dict) and all(len(v) == len(samples) for v in obj.values())
+    assert len(cols) < len(rows) or len(samples) < 3
+    da, db = TelemetryDecoder(), TelemetryDecoder()
+    a, b = da.decode(KEY, rows), db.decode(KEY, cols)
+    assert [repr(s) for s in a] == [repr(s) for s in b] and len(a) == len(samples)  # repr: exact
+    ca, cb = da.decode_columns(KEY, rows), db.decode_columns(KEY, cols)
+    for f in ("seq", "t_s", "values", "faulty"):
+        assert np.array_equal(getattr(ca, f), getattr(cb, f), equal_nan=True), f
+    assert (da.accepted, da.flagged, da.rejected) == (db.accepted, db.flagged, db.rejected)
+
+
+def test_column_batch_judged_sample_by_sample():
+    """One bad element drops its own sample (named by its index), a left-out sensor is every
+    sample's dropout, an unknown key is flagged once per sample as in an array of objects."""
+    msg = {"seq": [1, 2, -3, 4], "t": [1.0, 1.001, 1.002, None], "x_mm": [10.0, None, 30.0, 40.0],
+           "p_cyl_bar": [1.0, 2.0, 3.0, 2000.0], "zz": 5}
+    d = TelemetryDecoder()
+    out = d.decode(KEY, json.dumps(msg).encode())
+    assert [s.seq for s in out] == [1, 2]
+    assert d.rejected == {"bad_seq": 1, "missing_t": 1} and d.last_reject.endswith("[3]: missing_t")
+    assert d.flagged == {"unknown_key": 2}  # once per sample taken, as for an object
+    assert out[0].x_m == 0.01 and math.isnan(out[1].x_m) and out[1].fault & SENSOR_BITS["x_m"]
+    assert all(math.isnan(s.p_pump_pa) and s.fault & SENSOR_BITS["p_pump_pa"] for s in out)
+    d2 = TelemetryDecoder()
+    cols = d2.decode_columns(KEY, json.dumps(msg).encode())
+    assert cols.seq.tolist() == [1, 2] and d2.rejected == d.rejected and d2.flagged == d.flagged
+    # a sensor out of its range is a dropout and flagged, on the fast path too
+    msg = {"seq": [1, 2], "t": [1.0, 1.001], "p_cyl_bar": [2000.0, 3.0]}
+    d3 = TelemetryDecoder()
+    cols = d3.decode_columns(KEY, json.dumps(msg).encode())
+    assert d3.flagged == {"out_of_range": 1} and math.isnan(cols.values[0, 1])
+    assert cols.values[1, 1] == 3.0 * 1e5 and cols.faulty[0, 1] and not cols.faulty[1, 1]
+
+
+def test_a_decoders_own_ranges_hold_on_the_fast_path():
+    msg = json.dumps([{"seq": 1, "t": 1.0, "p_cyl_bar": 300.0}, {"seq": 2, "t": 1.0, "p_cyl_bar": 3.0}])
+    d = TelemetryDecoder(ranges={**SENSOR_RANGES, "p_cyl_bar": (0.0, 250.0)})
+    cols = d.decode_columns(KEY, msg.encode())
+    assert d.flagged == {"out_of_range": 1} and math.isnan(cols.values[0, 1]) and cols.values[1, 1] == 3e5

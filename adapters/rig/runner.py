@@ -51,7 +51,7 @@ from hydrotwin.twin.plant.sensors import SLOW, SensorFault, SensorModel, SensorS
 from hydrotwin.adapters.can.codec import PACKERS, _check_node
 from hydrotwin.adapters.runtime.pipeline import Pacer
 from hydrotwin.adapters.can.layout import DRIVE, LAYOUT, MOTION, PRESSURE, SENSOR_SIGNALS
-from hydrotwin.adapters.zenoh.telemetry import T_RESOLUTION_S, sample_texts
+from hydrotwin.adapters.zenoh.telemetry import BATCH_LAYOUTS, T_RESOLUTION_S, columns_text, sample_texts
 
 DRIVE_EVERY = 10  # HYD_DRIVE every 10th sample: 100 Hz
 DRIVE_MAX_AGE_S = 0.05  # Zenoh: drive fields null after this long without a reading
@@ -279,18 +279,23 @@ _BITS = np.array([SENSOR_BITS[n] for n in SENSORS], dtype=np.int64)
 
 class ZenohEncoder:
     """Chunks -> telemetry JSON messages ``(rt, key, payload)`` of ``batch`` samples each
-    (batch 1: one JSON object per sample; else a JSON array; a batch may span chunks)."""
+    (batch 1: one JSON object per sample; else a JSON array of objects, or with ``layout``
+    "columns" one object of arrays; a batch may span chunks)."""
 
-    def __init__(self, key: str, batch: int = 1, start_time: float = 0.0) -> None:
+    def __init__(self, key: str, batch: int = 1, start_time: float = 0.0,
+                 layout: str = "rows") -> None:
         if batch < 1:
             raise ValueError("batch must be >= 1")
+        if layout not in BATCH_LAYOUTS:
+            raise ValueError(f"layout must be one of {BATCH_LAYOUTS}")
         self.key = key
         self.batch = int(batch)
+        self.columns = layout == "columns" and self.batch > 1
         self.start_time = float(start_time)
         self.frames = 0  # messages made
         self.lost = 0  # samples (or drive readings) dropped by lost_frames
         self.wrong_length = 0  # malformed messages
-        self._pending: list[str] = []
+        self._pending: list = []  # texts, or (seq, t, values, fault) rows of a column batch
         self._pending_bad = False
         self._pending_rt = 0.0
         self._drive = (np.full(len(SLOW), np.nan), np.zeros(len(SLOW), dtype=bool), -math.inf)
@@ -316,7 +321,11 @@ class ZenohEncoder:
         return vals, bad
 
     def _emit(self, out: list, rows: list[int], row: int) -> None:
-        body = self._pending[0] if self.batch == 1 else "[" + ",".join(self._pending) + "]"
+        if self.columns:
+            seq, t, values, fault = zip(*self._pending)
+            body = columns_text(seq, t, np.array(values), fault)
+        else:
+            body = self._pending[0] if self.batch == 1 else "[" + ",".join(self._pending) + "]"
         payload = body.encode("ascii")
         if self._pending_bad:
             payload = payload[: len(payload) // 2]
@@ -340,7 +349,10 @@ class ZenohEncoder:
         rt = np.round(self.start_time + chunk.t_s, _T_DEC)
         ts = rt.tolist()
         fault = (faulty.astype(np.int64) * _BITS).sum(axis=1)
-        texts = sample_texts(chunk.seq, rt, values, fault)
+        if self.columns:
+            texts = list(zip(chunk.seq.tolist(), ts, values, fault.tolist()))
+        else:
+            texts = sample_texts(chunk.seq, rt, values, fault)
         gone_l = gone.tolist()
         out: list = []
         rows: list[int] = []

@@ -7,6 +7,12 @@ or a JSON array of such objects (a batch, for fleets)::
      "x_mm": 212.5, "q_pump_lpm": 45.1, "valve_pct": 100.0, "t_oil_c": 40.2,
      "n_rpm": 1500.0, "tq_nm": 87.3}
 
+or, for fleets, a batch as columns: one JSON object whose fields are arrays of equal length,
+element i of each array being sample i (half the bytes of an array of objects, and about a
+fifth of its decode cost; ``benchmarks.speed_targets``)::
+
+    {"seq": [17, 18], "t": [12.345, 12.346], "p_pump_bar": [151.2, null], ...}
+
 ``seq`` (integer, 0 <= seq < 2**64) and ``t`` (sender time, s) are required. A sensor field that
 is missing or null is a dropout of that sensor (NaN in the Sample). A sensor value outside
 ``SENSOR_RANGES`` is a dropout AND sets that sensor's bit in ``Sample.fault``. An optional
@@ -15,7 +21,9 @@ integer ``fault`` carries the sender's own fault bits (``hydrotwin.twin.sample.S
 The decoder never raises on bad input. It counts in ``rejected`` (a Counter) every message or
 sample it drops, by reason (``REJECT_REASONS``), and in ``flagged`` what it accepted but noted:
 ``unknown_key`` (an unknown field is IGNORED, the sample kept, so senders may add fields) and
-``out_of_range`` (per sensor value turned into a dropout). Message-level reasons (size, UTF-8,
+``out_of_range`` (per sensor value turned into a dropout). A column batch is judged sample by sample
+like an array of objects (a null element is that sample's dropout; a sensor's array left out is
+a dropout of every sample); only arrays of different lengths reject the whole message. Message-level reasons (size, UTF-8,
 JSON syntax, NaN, huge numbers, nesting, top-level shape) count once per message; sample-level
 reasons count once per object, so one bad object in a batch does not drop the others.
 """
@@ -47,6 +55,7 @@ ALARM_KEY_TEMPLATE = "hydraulics/{machine}/{actuator}/twin/alarm"
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024  # a batch of ~15 000 samples; bigger is rejected unparsed
 MAX_BATCH = 20_000
 SINK_BATCH = 10_000  # samples per published array (~2 MB, under MAX_PAYLOAD_BYTES)
+BATCH_LAYOUTS = ("rows", "columns")  # a batch as an array of objects, or as one object of arrays
 MAX_INT_DIGITS = 20  # longer integer literals are "huge_number" (Python refuses > 4300 anyway)
 
 
@@ -91,6 +100,7 @@ REJECT_REASONS = (
     "not_object",       # top level (or a batch element) is not a JSON object
     "empty_batch",      # an empty array
     "batch_too_long",   # an array with more than max_batch elements
+    "column_length",    # a column batch whose arrays differ in length
     "missing_seq",      # no "seq" (or null)
     "missing_t",        # no "t" (or null)
     "wrong_type",       # a field of the wrong JSON type (e.g. a string, a bool, a float seq)
@@ -148,9 +158,6 @@ _DECODER = json.JSONDecoder(parse_float=_float, parse_int=_int, parse_constant=_
 _ROW_KEYS = ("seq", "t", "fault", *(f.wire for f in FIELDS))
 assert frozenset(_ROW_KEYS) == KNOWN_KEYS
 _ROW_TYPES = frozenset({int, float, type(None)})
-_LO = np.array([f.lo for f in FIELDS])
-_HI = np.array([f.hi for f in FIELDS])
-_TO_SI = np.array([f.to_si for f in FIELDS])
 
 
 def actuator_from_key(key: str) -> str | None:
@@ -175,6 +182,10 @@ class TelemetryDecoder:
         self.max_bytes = max_bytes
         self.max_batch = max_batch
         self.ranges = dict(SENSOR_RANGES if ranges is None else ranges)
+        # the fast path's per-sensor constants, in wire order
+        self._lo = np.array([self.ranges[f.wire][0] for f in FIELDS])
+        self._hi = np.array([self.ranges[f.wire][1] for f in FIELDS])
+        self._to_si = np.array([f.to_si for f in FIELDS])
         self.rejected: Counter[str] = Counter()
         self.flagged: Counter[str] = Counter()
         self.messages = 0
@@ -235,6 +246,8 @@ class TelemetryDecoder:
 
     def _fast_columns(self, actuator: str, obj, text: str) -> SampleColumns | None:
         """The whole message at once, or None where any part needs the per-object path."""
+        if type(obj) is dict and type(obj.get("t")) is list:
+            return self._fast_column_batch(actuator, obj, text)
         items = obj if isinstance(obj, list) else [obj]
         if not all(type(it) is dict and KNOWN_KEYS.issuperset(it) for it in items):
             return None
@@ -248,27 +261,75 @@ class TelemetryDecoder:
             return None  # a string, bool, list or object somewhere
         if set(map(type, cols[0])) != {int} or None in cols[1] or float in set(map(type, cols[2])):
             return None  # seq not an int, t missing, fault not an int
+        if max(cols[0]) >= 2**63:
+            return None
         try:
-            seq = np.array(cols[0], dtype=np.int64)
             raw = np.array(rows, dtype=float)  # null -> NaN; an int past float's range raises
         except OverflowError:
             return None
-        t, fault_f, raw = raw[:, 1], raw[:, 2], raw[:, 3:]
-        fault = np.where(np.isnan(fault_f), 0, fault_f).astype(np.int64)
-        # what the strict hooks would reject (literals past float, ints of over 20 digits) is far
-        # out of every range: anything that large goes down the strict path
-        if ((seq < 0).any() or not (np.abs(t) <= 1e12).all() or ((fault < 0) | (fault > ALL_FAULT_BITS)).any()
-                or (np.abs(raw) >= 1e20).any()):
+        return self._checked_columns(actuator, cols[0], cols[1], cols[2], raw)
+
+    def _fast_column_batch(self, actuator: str, obj: dict, text: str) -> SampleColumns | None:
+        """A column batch at once (the checks of ``_fast_columns``, array by array)."""
+        if not KNOWN_KEYS.issuperset(obj) or text.count(
+                ":" if isinstance(text, str) else b":") != len(obj):
+            return None  # an unknown or a duplicate key: the strict path flags or rejects it
+        arrays = list(obj.values())
+        if set(map(type, arrays)) != {list}:
             return None
-        missing = np.isnan(raw)
-        out_of_range = (raw < _LO) | (raw > _HI)  # False where NaN
-        bits = fault_bits(fault)
-        n_out = int(out_of_range.sum())
+        n = len(arrays[0])
+        if not 0 < n <= self.max_batch or set(map(len, arrays)) != {n}:
+            return None
+        if not _ROW_TYPES.issuperset(set(map(type, chain.from_iterable(arrays)))):
+            return None
+        seq_col, fault_col = obj.get("seq"), obj.get("fault", ())
+        if (seq_col is None or set(map(type, seq_col)) != {int} or None in obj["t"]
+                or float in set(map(type, fault_col))):
+            return None
+        if max(seq_col) >= 2**63:
+            return None
+        none = [None] * n
+        try:
+            raw = np.array([obj.get(k, none) for k in _ROW_KEYS], dtype=float).T
+        except OverflowError:
+            return None
+        return self._checked_columns(actuator, seq_col, obj["t"], fault_col, raw)
+
+    def _checked_columns(self, actuator: str, seq_list, t_list, fault_list,
+                         raw: np.ndarray) -> SampleColumns | None:
+        """Parsed columns -> SampleColumns, or None for the strict path. ``seq_list``: ints;
+        ``t_list``: numbers; ``fault_list``: ints or None, or empty for none; ``raw`` [n, seq t
+        fault sensors...] as floats (NaN for null). The checks on a few numbers are done on
+        the lists: a numpy call costs more than a Python min over 20 of them."""
+        if min(seq_list) < 0 or not (-1e12 <= min(t_list) and max(t_list) <= 1e12):
+            return None
+        n = len(seq_list)
+        if any(fault_list):
+            fault = [0 if f is None else f for f in fault_list]
+            if min(fault) < 0 or max(fault) > ALL_FAULT_BITS:
+                return None
+            bits = fault_bits(fault)
+        else:
+            bits = None
+        vals = raw[:, 3:]
+        out_of_range = (vals < self._lo) | (vals > self._hi)  # False where NaN
+        n_out = int(np.count_nonzero(out_of_range))
         if n_out:
+            # what the strict hooks would reject (literals past float, ints of over 20 digits)
+            # is far out of every range: anything that large goes down the strict path
+            if (np.abs(vals) >= 1e20).any():
+                return None
             self.flagged["out_of_range"] += n_out
-        bad = bits | missing | out_of_range  # Sample.fault's bits: sender's, dropouts, range
-        self.accepted += len(rows)
-        return SampleColumns(actuator, seq, t, np.where(bad, np.nan, raw * _TO_SI), bad, "sender")
+        bad = np.isnan(vals)  # Sample.fault's bits: dropouts, range, the sender's
+        if n_out:
+            bad |= out_of_range
+        if bits is not None:
+            bad |= bits
+        si = vals * self._to_si
+        si[bad] = np.nan
+        self.accepted += n
+        return SampleColumns(actuator, np.array(seq_list, dtype=np.int64), raw[:, 1], si,
+                             bad, "sender")
 
     def _parse(self, key: str, payload) -> tuple[str, object] | None:
         """Message-level checks and the JSON parse: (actuator, object or array) or None."""
@@ -317,16 +378,45 @@ class TelemetryDecoder:
         return actuator, obj
 
     def _samples(self, key: str, actuator: str, obj) -> list[Sample]:
-        items = obj if isinstance(obj, list) else [obj]
+        batch = isinstance(obj, list)
+        if isinstance(obj, dict) and isinstance(obj.get("t"), list):
+            obj = self._column_rows(key, obj)
+            if obj is None:
+                return []
+            batch = True
+        items = obj if batch else [obj]
         out: list[Sample] = []
         for i, item in enumerate(items):
-            where = f"[{i}]" if isinstance(obj, list) else ""
+            where = f"[{i}]" if batch else ""
             try:
                 out.append(self._sample(item, actuator))
             except _Reject as exc:
                 self._reject(key, exc.reason, exc.detail, where)
         self.accepted += len(out)
         return out
+
+    def _column_rows(self, key: str, obj: dict) -> list[dict] | None:
+        """A column batch as the array of objects it stands for (None: rejected as a whole).
+        Each object gets element i of every array; an unknown key is kept as it is, so that it
+        is flagged once per sample, as in an array of objects."""
+        arrays = {k: v for k, v in obj.items() if k in KNOWN_KEYS}
+        for k, v in arrays.items():
+            if not isinstance(v, list):
+                self._reject(key, "wrong_type", f"column {k} is {type(v).__name__}, not an array")
+                return None
+        lengths = {len(v) for v in arrays.values()}
+        if len(lengths) > 1:
+            self._reject(key, "column_length", ", ".join(f"{k}: {len(v)}" for k, v in arrays.items()))
+            return None
+        n = lengths.pop()
+        if n == 0:
+            self._reject(key, "empty_batch")
+            return None
+        if n > self.max_batch:
+            self._reject(key, "batch_too_long", f"{n} > {self.max_batch}")
+            return None
+        other = {k: v for k, v in obj.items() if k not in KNOWN_KEYS}
+        return [{**other, **{k: v[i] for k, v in arrays.items()}} for i in range(n)]
 
     def decode_record(self, record: ZenohRecord) -> list[Sample]:
         return self.decode(record.key, record.payload)
@@ -397,10 +487,9 @@ _FROM_SI = np.array([1.0 / f.to_si for f in FIELDS])
 _OBJ_TEMPLATE = '{"seq":%d,"t":%r' + "".join(f',"{f.wire}":%r' for f in FIELDS) + '%s}'
 
 
-def sample_texts(seq, t_s, values: np.ndarray, fault) -> list[str]:
-    """The one telemetry encoder: the wire objects of n samples as JSON text, rounded to each
-    field's resolution (edge units). ``seq``, ``t_s`` (s), ``fault`` (bits, 0 = no key): n each;
-    ``values`` [n, len(FIELDS)] in SI, wire order; NaN, inf or too large for its field -> null."""
+def _edge_lists(t_s, values: np.ndarray) -> tuple[list[float], list[list[float]]]:
+    """Times and each field's column at the edge unit, rounded to its resolution, as Python
+    floats; NaN where not finite (the encoders write it as null)."""
     with np.errstate(over="ignore", invalid="ignore"):
         edge = np.asarray(values, dtype=float) * _FROM_SI
         cols = []
@@ -410,24 +499,50 @@ def sample_texts(seq, t_s, values: np.ndarray, fault) -> list[str]:
             cols.append(c.tolist())
         t = np.round(np.asarray(t_s, dtype=float), _T_DECIMALS)
         t[~np.isfinite(t)] = np.nan
-        ts = t.tolist()
-    seqs = seq.tolist() if hasattr(seq, "tolist") else [int(q) for q in seq]
-    faults = fault.tolist() if hasattr(fault, "tolist") else [int(f) for f in fault]
+    return t.tolist(), cols
+
+
+def _ints(v) -> list[int]:
+    return v.tolist() if hasattr(v, "tolist") else [int(q) for q in v]
+
+
+def sample_texts(seq, t_s, values: np.ndarray, fault) -> list[str]:
+    """The one telemetry encoder: the wire objects of n samples as JSON text, rounded to each
+    field's resolution (edge units). ``seq``, ``t_s`` (s), ``fault`` (bits, 0 = no key): n each;
+    ``values`` [n, len(FIELDS)] in SI, wire order; NaN, inf or too large for its field -> null."""
+    ts, cols = _edge_lists(t_s, values)
     tmpl = _OBJ_TEMPLATE
     out = []
-    for i, (q, t, f) in enumerate(zip(seqs, ts, faults)):
+    for i, (q, t, f) in enumerate(zip(_ints(seq), ts, _ints(fault))):
         text = tmpl % (q, t, *[c[i] for c in cols], f',"fault":{f}' if f else "")
         out.append(text.replace("nan", "null") if "nan" in text else text)
     return out
 
 
-def encode_samples(samples: Sample | Iterable[Sample]) -> bytes:
-    """One Sample -> a JSON object; an iterable -> a JSON array (a batch)."""
+def columns_text(seq, t_s, values: np.ndarray, fault) -> str:
+    """``sample_texts``'s samples as one column batch (the same values, rounded alike); the
+    ``fault`` array only where some sample has a fault bit."""
+    ts, cols = _edge_lists(t_s, values)
+    faults = _ints(fault)
+    parts = [f'"seq":[{",".join(map(str, _ints(seq)))}]', f'"t":[{",".join(map(repr, ts))}]']
+    parts += [f'"{f.wire}":[{",".join(map(repr, c))}]' for f, c in zip(FIELDS, cols)]
+    if any(faults):
+        parts.append(f'"fault":[{",".join(map(str, faults))}]')
+    text = "{" + ",".join(parts) + "}"
+    return text.replace("nan", "null") if "nan" in text else text
+
+
+def encode_samples(samples: Sample | Iterable[Sample], layout: str = "rows") -> bytes:
+    """One Sample -> a JSON object; an iterable -> a batch: a JSON array of objects
+    (``layout`` "rows") or one object of arrays ("columns")."""
     one = isinstance(samples, Sample)
     ss = [samples] if one else list(samples)
-    texts = sample_texts([s.seq for s in ss], [s.t_s for s in ss],
-                         np.array([s.values() for s in ss], dtype=float).reshape(-1, len(FIELDS)),
-                         [s.fault for s in ss])
+    args = ([s.seq for s in ss], [s.t_s for s in ss],
+            np.array([s.values() for s in ss], dtype=float).reshape(-1, len(FIELDS)),
+            [s.fault for s in ss])
+    if not one and layout == "columns":
+        return columns_text(*args).encode("ascii")
+    texts = sample_texts(*args)
     return (texts[0] if one else "[" + ",".join(texts) + "]").encode("ascii")
 
 
@@ -559,7 +674,10 @@ class ZenohTelemetryPublisher:
 
     def __init__(self, options: SessionOptions | None = None,
                  key_template: str = TELEMETRY_KEY_TEMPLATE, *, session=None,
-                 default_machine: str = "bench") -> None:
+                 default_machine: str = "bench", layout: str = "rows") -> None:
+        if layout not in BATCH_LAYOUTS:
+            raise ValueError(f"layout must be one of {BATCH_LAYOUTS}")
+        self.layout = layout
         self.key_template = key_template
         self.default_machine = default_machine
         self._own = session is None
@@ -645,14 +763,14 @@ class ZenohTelemetryPublisher:
         self.sent_samples += 1
 
     def send_batch(self, samples: Iterable[Sample]) -> None:
-        """One JSON array per key (samples grouped by actuator, order kept)."""
+        """One batch per key (samples grouped by actuator, order kept), in ``layout``."""
         groups: dict[str, list[Sample]] = {}
         for s in samples:
             groups.setdefault(self.key_for(s.actuator), []).append(s)
         for key, group in groups.items():
             for i in range(0, len(group), SINK_BATCH):
                 chunk = group[i:i + SINK_BATCH]
-                self.put_raw(key, encode_samples(chunk))
+                self.put_raw(key, encode_samples(chunk, self.layout))
                 self.sent_samples += len(chunk)
 
     def close(self) -> None:

@@ -27,7 +27,7 @@ from hydrotwin.adapters.rig.truth_file import TruthWriter
 from hydrotwin.adapters.runtime.pipeline import add_speed_arguments, speed_of
 from hydrotwin.adapters.zenoh.session import (add_wait_arguments, add_zenoh_arguments, options_from_args,
                                               wait_for_subscriber)
-from hydrotwin.adapters.zenoh.telemetry import actuator_from_key, telemetry_key
+from hydrotwin.adapters.zenoh.telemetry import BATCH_LAYOUTS, actuator_from_key, telemetry_key
 
 HELP = ("virtual test bench: drive the plant through a scenario and publish what its sensors "
         "see (CAN, Zenoh or a recording file)")
@@ -57,7 +57,10 @@ def add_arguments(p) -> None:
                    help="a truth row every N samples (default 10 = 100 Hz)")
     p.add_argument("--config", metavar="FILE", help="parameter TOML overlaid on the paper's values")
     p.add_argument("--batch", type=int, default=1, metavar="N",
-                   help="Zenoh: N samples per message (a JSON array; default 1 = one object)")
+                   help="Zenoh: N samples per message (a batch; default 1 = one object)")
+    p.add_argument("--batch-layout", choices=BATCH_LAYOUTS, default="rows",
+                   help="Zenoh: a batch as an array of objects (rows, default) or one object of "
+                   "arrays (columns: half the bytes, a fifth of the decode)")
     p.add_argument("--start-time", type=float, metavar="EPOCH",
                    help="timestamp of sample 0 (Unix s; default now): fixed for reproducible files")
     add_overwrite_argument(p)
@@ -147,7 +150,7 @@ def run(args) -> int:
         bench = Bench(params, scenario, seed=args.seed)
     duration = scenario.duration_s if args.duration is None else args.duration
     start = time.time() if args.start_time is None else float(args.start_time)
-    encoder = CanEncoder(node, start) if carries == "can" else ZenohEncoder(key, args.batch, start)
+    encoder = CanEncoder(node, start) if carries == "can" else ZenohEncoder(key, args.batch, start, args.batch_layout)
     if machine is not None:
         from hydrotwin.adapters.can.machine_encoder import MachineEncoder
         encoder = MachineEncoder(machine, start, sa=args.node, seed=args.seed)
