@@ -122,7 +122,9 @@ class Child:
 
     def sample(self) -> None:
         try:
-            self.rss.append((time.perf_counter() - self.t0, proc_rss_mb(self.p.pid)))
+            mb = proc_rss_mb(self.p.pid)
+            if mb > 0:  # an ended child not yet reaped (a zombie) reads 0: not a sample
+                self.rss.append((time.perf_counter() - self.t0, mb))
             self.cpu_last = proc_cpu_s(self.p.pid)
         except (OSError, ValueError, IndexError):
             pass

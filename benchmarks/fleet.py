@@ -15,7 +15,9 @@ Figures: (1) one worker, N actuators (default 20) in real time: every message re
 every sample estimated, the state of every actuator kept up (its ``t`` within 0.5 s of the
 newest sample published at the end), CPU of the worker under one core; (2) two workers with
 N each (site-a, site-b): the real-time throughput (actuator-seconds estimated per second of
-wall time) over that of (1): target >= 1.8x.
+wall time) over that of (1): target >= 1.9x; and the throughput per core-second the workers
+got, over (1)'s (on two cores the publisher and router run beside the workers, so that a
+worker gets less than its core: this ratio is what scales).
 """
 
 from __future__ import annotations
@@ -258,6 +260,10 @@ def main(argv=None) -> dict:
     ok2 = all(r["dropped"] == 0 and r["queue_full"] == 0 and r["kept_up"] and r["estimated_once"]
               for r in two)
     cpu1 = C.median(r["workers"]["site-a"]["cpu_frac"] for r in one)
+    per_core1 = C.median(r["throughput_act_s_per_s"] / sum(w["cpu_frac"] for w in r["workers"].values())
+                         for r in one)
+    per_core2 = C.median(r["throughput_act_s_per_s"] / sum(w["cpu_frac"] for w in r["workers"].values())
+                         for r in two)
     figs = [
         C.figure(f"1 worker: {n} actuators real time, no drops", f">= {max(n, 20)} act, 0 lost", n,
                  "actuators", ok1 and (n >= 20 or quick), throughput=thr1,
@@ -265,8 +271,13 @@ def main(argv=None) -> dict:
         C.figure("1 worker: CPU (fraction of a core)", "< 1", cpu1, "core", cpu1 < 1.0),
         C.figure(f"2 workers (router, {n}+{n}): real time, no drops", "0 lost, kept up", 2 * n,
                  "actuators", ok2, lag_s_max=max(r["lag_s_max"] for r in two)),
-        C.figure("2 workers / 1 worker: throughput", ">= 1.8x", thr2, "act-s/s", thr2 / thr1 >= 1.8,
+        C.figure("2 workers / 1 worker: throughput", ">= 1.9x", thr2, "act-s/s", thr2 / thr1 >= 1.9,
                  reference=thr1, ratio=thr2 / thr1),
+        # on two cores the publisher and the router take their share beside two workers: what
+        # scales is the work per core a worker gets (two workers at 1.9x need >= 0.95x of it)
+        C.figure("2 workers / 1 worker: act-s/s per core-second of the workers", ">= 0.95x",
+                 per_core2, "act-s/s/core", per_core2 / per_core1 >= 0.95, reference=per_core1,
+                 ratio=per_core2 / per_core1),
     ]
     doc = {"command": "python -m benchmarks.fleet" + (" --quick" if quick else "")
            + (f" --actuators {n}" if a.actuators else "") + (f" --duration {dur:g}" if a.duration else "")

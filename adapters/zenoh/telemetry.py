@@ -8,8 +8,8 @@ or a JSON array of such objects (a batch, for fleets)::
      "n_rpm": 1500.0, "tq_nm": 87.3}
 
 or, for fleets, a batch as columns: one JSON object whose fields are arrays of equal length,
-element i of each array being sample i (half the bytes of an array of objects, and about a
-fifth of its decode cost; ``benchmarks.speed_targets``)::
+element i of each array being sample i (half the bytes of an array of objects, and a little
+over half its decode cost; ``benchmarks.speed_targets``)::
 
     {"seq": [17, 18], "t": [12.345, 12.346], "p_pump_bar": [151.2, null], ...}
 
@@ -21,11 +21,12 @@ integer ``fault`` carries the sender's own fault bits (``hydrotwin.twin.sample.S
 The decoder never raises on bad input. It counts in ``rejected`` (a Counter) every message or
 sample it drops, by reason (``REJECT_REASONS``), and in ``flagged`` what it accepted but noted:
 ``unknown_key`` (an unknown field is IGNORED, the sample kept, so senders may add fields) and
-``out_of_range`` (per sensor value turned into a dropout). A column batch is judged sample by sample
-like an array of objects (a null element is that sample's dropout; a sensor's array left out is
-a dropout of every sample); only arrays of different lengths reject the whole message. Message-level reasons (size, UTF-8,
+``out_of_range`` (per sensor value turned into a dropout). Message-level reasons (size, UTF-8,
 JSON syntax, NaN, huge numbers, nesting, top-level shape) count once per message; sample-level
-reasons count once per object, so one bad object in a batch does not drop the others.
+reasons count once per object, so one bad object in a batch does not drop the others. A column
+batch is judged sample by sample like an array of objects (a null element is that sample's
+dropout; a sensor's array left out, a dropout of every sample); only arrays of different
+lengths reject it whole.
 """
 
 from __future__ import annotations
