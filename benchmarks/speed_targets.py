@@ -57,10 +57,16 @@ def side_by_side(log: Path, runs: int, out: Path) -> dict:
             "actuators": len(summary["actuators"])}
 
 
-def replay_cpu(log: Path, runs: int, out: Path) -> float:
-    """The least CPU of ``runs`` replays: another job's interference only ever adds to it (on
-    this shared machine the same replay's CPU varies by up to 40 % from run to run)."""
-    return min(C.run(replay_cmd(log, out, rrd=False), every_s=1.0).cpu_s for _ in range(runs))
+def replay_cpus(logs: list[Path], runs: int, out: Path) -> list[float]:
+    """The least CPU of ``runs`` replays of each log, the logs taken in turn within each run:
+    another job's interference only ever adds, and on this shared machine the same replay's
+    CPU varies by up to 40 % from one minute to the next (in turn, a slow spell hits every
+    length alike instead of one)."""
+    best = [math.inf] * len(logs)
+    for _ in range(runs):
+        for i, log in enumerate(logs):
+            best[i] = min(best[i], C.run(replay_cmd(log, out, rrd=False), every_s=1.0).cpu_s)
+    return best
 
 
 def zenoh_decode(n_msgs: int = 2000) -> dict:
@@ -117,10 +123,12 @@ def main(argv=None) -> dict:
         out = Path(tmp)
         t1 = side_by_side(one_log, runs, out)
         t2 = side_by_side(ten_log, runs, out)
-        start = replay_cpu(C.bench_log(60.0), runs, out)
         half = minutes / 2
-        short = replay_cpu(C.bench_log(60.0 * half), runs, out) if half > 1 else start
-        long_ = replay_cpu(one_log, runs, out) if minutes > 1 else start
+        if half > 1:
+            start, short, long_ = replay_cpus([C.bench_log(60.0), C.bench_log(60.0 * half), one_log],
+                                              runs, out)
+        else:
+            start = short = long_ = math.nan
     zd = zenoh_decode()
     r1w, r1c = t1["replay_wall_s"] / t1["read_wall_s"], t1["replay_cpu_s"] / t1["read_cpu_s"]
     r2w, r2c = t2["replay_wall_s"] / t2["read_wall_s"], t2["replay_cpu_s"] / t2["read_cpu_s"]

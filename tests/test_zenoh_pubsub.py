@@ -59,18 +59,22 @@ def test_round_trip_two_sessions_one_process():
     assert recs == sorted(recs, key=lambda r: r.rt)
 
 
-def test_batched_arrays_for_a_fleet():
+@pytest.mark.parametrize("layout", ["rows", "columns"])
+def test_batched_arrays_for_a_fleet(layout):
     listen, connect = pair_options()
     fleet = [f"m{m}/a{a}" for m in range(3) for a in range(2)]
-    with ZenohTelemetrySource(listen) as src, ZenohTelemetryPublisher(connect) as sink:
+    with ZenohTelemetrySource(listen) as src, ZenohTelemetryPublisher(connect, layout=layout) as sink:
         assert all(sink.wait_matching(act, 10) for act in fleet)
         batch = [make_sample(i, act) for i in range(10) for act in fleet]
         sink.send_batch(batch)
         recs = drain(src, len(fleet))
     assert sorted(r.key for r in recs) == sorted(f"hydraulics/{a}/telemetry" for a in fleet)
-    assert all(isinstance(json.loads(r.payload), list) for r in recs)
+    shape = list if layout == "rows" else dict
+    assert all(isinstance(json.loads(r.payload), shape) for r in recs)
     d = TelemetryDecoder()
     got = [s for r in recs for s in d.decode_record(r)]
+    cols = [TelemetryDecoder().decode_columns(r.key, r.payload) for r in recs]
+    assert sum(map(len, cols)) == 60
     assert len(got) == 60 and d.rejected_total == 0
     for act in fleet:
         mine = [s for s in got if s.actuator == act]

@@ -667,7 +667,8 @@ class ZenohTelemetrySource:
 
 
 class ZenohTelemetryPublisher:
-    """Publish Samples as telemetry JSON: ``send(sample)`` one object, ``send_batch`` arrays.
+    """Publish Samples as telemetry JSON: ``send(sample)`` one object, ``send_batch`` batches
+    (``layout`` "rows": arrays of objects; "columns": objects of arrays).
 
     The key comes from ``key_template`` with ``{machine}`` and ``{actuator}`` taken from
     ``Sample.actuator`` ("machine/actuator"; a bare "node3" uses ``default_machine``).

@@ -60,7 +60,8 @@ def add_arguments(p) -> None:
                    help="Zenoh: N samples per message (a batch; default 1 = one object)")
     p.add_argument("--batch-layout", choices=BATCH_LAYOUTS, default="rows",
                    help="Zenoh: a batch as an array of objects (rows, default) or one object of "
-                   "arrays (columns: half the bytes, a fifth of the decode)")
+                   "arrays (columns: half the bytes, about half the decode); --batch 1 sends one "
+                   "object either way")
     p.add_argument("--start-time", type=float, metavar="EPOCH",
                    help="timestamp of sample 0 (Unix s; default now): fixed for reproducible files")
     add_overwrite_argument(p)
