@@ -137,3 +137,19 @@ def test_archive_replay_quick(results):
     assert all(len(r["per_file_s"]) == 2 for r in runs.values())
     same = [f for f in doc["figures"] if f["name"].endswith("same events on every engine")]
     assert same and same[0]["pass"] is True
+
+
+def test_compiled_kernels_agree_or_say_numba_is_missing(results, capsys):
+    """The numba comparison (numba is no dependency): the kernels give the estimator's x and P,
+    or, without numba, one line saying so and nothing written."""
+    import importlib.util
+
+    from benchmarks import compiled_kernels
+
+    doc = compiled_kernels.main([])
+    if importlib.util.find_spec("numba") is None:
+        assert doc == {} and "numba is not installed" in capsys.readouterr().out
+        assert not list(results.iterdir())
+    else:
+        assert doc["same_update"] and doc["same_predict"]
+        assert json.loads((results / "compiled_kernels.json").read_text())["figures"]
