@@ -55,9 +55,12 @@ def grade(kind: str, seed: int, duration_s: float | None = None) -> dict:
         r.update(events=[f"{e.kind}: {e.message}" for e in ev], eta_v_err=err["eta_v"],
                  eta_m_err=err["eta_m"], payload_err=payload_error(g))
         tol_v = 0.01 if m.separable else max(0.01, 2 * m.flow_class)
+        # within a point, or within the meter's class and flagged where the physics cannot tell
+        # (a plant drawn with its lift near the relief may still lift with the relief shut:
+        # then the piston measures the delivery, and the twin rightly separates)
         checks.update(no_event=not ev, eta_v=err["eta_v"] <= tol_v, eta_m=err["eta_m"] <= 0.01,
                       payload=r["payload_err"] <= 0.05,
-                      flagged=m.separable or r["ambiguity_flagged"])
+                      flagged=m.separable or r["ambiguity_flagged"] or err["eta_v"] <= 0.01)
     elif kind == "seal-step":
         t = g.first_raise("leakage", "alarm")
         j = min(np.searchsorted(g.t, 90.0), len(g.t) - 1)
@@ -87,7 +90,9 @@ def grade(kind: str, seed: int, duration_s: float | None = None) -> dict:
         meter = [e for e in _raised(g, ("sensor_fault",), 100.0) if e.sensor == "q_pump"]
         r.update(step=m.meter_step, efficiency_alarms=len(eff),
                  meter_event_delay_s=(meter[0].t - 100.0) if meter else math.inf)
-        if m.separable:
+        if m.separable or not r["ambiguity_flagged"]:
+            # the target; also where the plant lifts near its relief but the twin separated:
+            # then it must be right
             checks.update(no_efficiency=not eff, meter_event=r["meter_event_delay_s"] <= 30.0)
         else:
             # the data cannot tell: what the twin can do is say so, and name the meter

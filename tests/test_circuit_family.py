@@ -213,6 +213,19 @@ def test_lowering_without_positions_is_no_witness():
     assert coverage(g)["leak_40c"] >= 0.9
 
 
+def test_a_pressure_dropout_in_a_hold_is_no_evidence():
+    """Plant 33's cap pressure is flagged by its sender for 2 s as the piston comes to rest on
+    the bottom stop (45 s): no reading, no dp_A/dt. With the window of slopes kept over the
+    dropout, every block of it took the lowering's old slope as a hold's, and C_t fell to a
+    quarter of the truth with a sigma that excluded it for the next 30 s (coverage 77 %)."""
+    g = run_member(draw("sensor-faults", 33))
+    assert coverage(g)["leak_40c"] >= 0.9
+    j = int(np.searchsorted(g.t, 50.0))
+    ratio = g.est["leak_coeff_40c"][j] / g.truth["leak_coeff_40c_m3_per_s_pa"][j]
+    assert abs(math.log(ratio)) <= 2 * g.est["leak_log_sigma"][j], ratio
+    assert not raised(g, ("leakage", "efficiency"))
+
+
 def test_paper_circuit_meter_reading_low_is_the_meter_not_the_pump():
     """A meter drifting low between lifts looks like a wearing pump to the meter alone; the
     next lift's piston says the pump delivers as before."""

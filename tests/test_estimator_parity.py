@@ -82,8 +82,10 @@ class Reference(E.Estimator):
 
     def _dpdt(self, t, p, h=None):
         win = self._windows.setdefault(id(self._p_hist if h is None else h), [])
-        if math.isfinite(p):
-            win.append((t, p))
+        if not math.isfinite(p):  # a gap: the window starts again
+            win.clear()
+            return math.nan, math.nan, math.nan
+        win.append((t, p))
         n = self.dpdt_n
         if len(win) > n:
             del win[0]

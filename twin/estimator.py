@@ -513,11 +513,18 @@ class Estimator:
         """Slope of the last blocks' cap pressure (least squares), its 1-sigma noise, and the
         mean pressure of the window: the slope belongs to the window's centre, and so does the
         mean, which keeps a fast exponential decay (a big leak against a stop) unbiased.
-        ``h``: the window's times and pressures (default: the cap pressure's)."""
+        ``h``: the window's times and pressures (default: the cap pressure's). A block without
+        the reading (a dropout, a reading flagged by its sender) empties the window: the slope
+        is of the last blocks in a row, never of readings from before a gap taken as this
+        block's (a window kept over a dropout holds its old slope, and every block of the
+        dropout then used it again as new evidence)."""
         ts, ps = self._p_hist if h is None else h
-        if math.isfinite(p):
-            ts.append(t)
-            ps.append(p)
+        if not math.isfinite(p):
+            ts.clear()
+            ps.clear()
+            return math.nan, math.nan, math.nan
+        ts.append(t)
+        ps.append(p)
         n = self.dpdt_n
         if len(ts) > n:
             del ts[0], ps[0]
