@@ -466,3 +466,11 @@ def test_column_batches_carry_the_same_samples(tmp_path):
     for x, y in zip(decoded["rows"], decoded["columns"]):
         assert np.array_equal(x, y, equal_nan=True)
     assert files["columns"].stat().st_size < 0.6 * files["rows"].stat().st_size
+
+
+@pytest.mark.parametrize("opts", [["--batch", "10"], ["--batch-layout", "columns"]])
+def test_batch_options_are_for_zenoh(opts, tmp_path, capsys):
+    rc = main(["bench", "--to", str(tmp_path / "x.log"), "--fast", "--duration", "1", *opts])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and "for Zenoh outputs" in err
+    assert not (tmp_path / "x.log").exists()

@@ -126,6 +126,9 @@ def run(args) -> int:
         raise UserError("--actuator is for Zenoh outputs; CAN uses --node")
     if carries == "zenoh" and args.node is not None:
         raise UserError("--node is for CAN outputs; Zenoh uses --actuator")
+    if carries == "can" and (args.batch != 1 or args.batch_layout != "rows"):
+        raise UserError("--batch and --batch-layout are for Zenoh outputs (a CAN frame carries "
+                        "its own sample)")
     node = 1 if args.node is None else args.node
     if not NODE_MIN <= node <= NODE_MAX:
         raise UserError(f"--node: must be in {NODE_MIN}..{NODE_MAX}, got {node}")
