@@ -169,3 +169,29 @@ def test_source_iteration_ends_on_idle_and_duration():
         assert [r.key for r in src] == ["hydraulics/m1/boom/telemetry"]
     with ZenohTelemetrySource(listen, duration_s=0.2) as src:
         assert list(src) == []
+
+
+def test_a_stopped_receiver_still_takes_what_arrived():
+    """What a session has received when the service stops is taken, not dropped: the receive
+    thread, once stopped, drains its source before it ends."""
+    import queue
+    import time
+
+    from hydrotwin.adapters.runtime.pipeline import ReceiveThread
+
+    listen, connect = pair_options()
+    with ZenohTelemetrySource(listen) as src, ZenohTelemetryPublisher(connect) as sink:
+        assert sink.wait_matching("m1/boom", 10)
+        for i in range(300):
+            sink.send(make_sample(i))
+        deadline = time.monotonic() + 10
+        while src._sub.try_recv() is None and time.monotonic() < deadline:  # the first is here
+            time.sleep(0.01)
+        time.sleep(0.5)  # and the rest with it (loopback)
+        q: queue.Queue = queue.Queue(maxsize=1000)
+        th = ReceiveThread("zenoh", src.recv, q, "zenoh")
+        th.stop_flag.set()  # stopped before it ever ran
+        th.run()
+    assert th.received == 299 and q.qsize() == 299 and th.dropped == 0
+    seqs = [s.seq for _, r in list(q.queue) for s in TelemetryDecoder().decode_record(r)]
+    assert seqs == list(range(1, 300))

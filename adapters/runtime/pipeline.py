@@ -252,8 +252,13 @@ class ReceiveThread(threading.Thread):
     """Pulls records from one live source into a bounded queue; never blocks on the twin.
 
     ``recv(timeout)`` returns a record or None; records the queue cannot take are dropped and
-    counted. ``on_record`` (the raw recorder) sees every record, dropped or not.
+    counted. ``on_record`` (the raw recorder) sees every record, dropped or not. Once stopped,
+    it still takes what the source already holds (``recv(0)`` until None, for at most
+    ``DRAIN_S``, under the service's 2 s wait for its threads): a stop loses nothing that had
+    reached the process.
     """
+
+    DRAIN_S = 1.0
 
     def __init__(self, name: str, recv, q: queue.Queue, kind: str, on_record=None,
                  on_error=None) -> None:
@@ -275,15 +280,26 @@ class ReceiveThread(threading.Thread):
                 if self.on_error is None or not self.on_error(self, exc):
                     return
                 continue
-            if rec is None:
-                continue
-            self.received += 1
-            if self.on_record is not None:
-                self.on_record(rec)
+            if rec is not None:
+                self._take(rec)
+        deadline = time.monotonic() + self.DRAIN_S
+        while time.monotonic() < deadline:
             try:
-                self.q.put_nowait((self.kind, rec))
-            except queue.Full:
-                self.dropped += 1
+                rec = self.recv(0)
+            except Exception:  # the source is closing: what it still held is gone with it
+                return
+            if rec is None:
+                return
+            self._take(rec)
+
+    def _take(self, rec) -> None:
+        self.received += 1
+        if self.on_record is not None:
+            self.on_record(rec)
+        try:
+            self.q.put_nowait((self.kind, rec))
+        except queue.Full:
+            self.dropped += 1
 
 
 def drain(q: queue.Queue, max_items: int = 4096) -> list:
