@@ -260,10 +260,11 @@ def main(argv=None) -> dict:
     ok2 = all(r["dropped"] == 0 and r["queue_full"] == 0 and r["kept_up"] and r["estimated_once"]
               for r in two)
     cpu1 = C.median(r["workers"]["site-a"]["cpu_frac"] for r in one)
-    per_core1 = C.median(r["throughput_act_s_per_s"] / sum(w["cpu_frac"] for w in r["workers"].values())
-                         for r in one)
-    per_core2 = C.median(r["throughput_act_s_per_s"] / sum(w["cpu_frac"] for w in r["workers"].values())
-                         for r in two)
+    def per_core(runs: list[dict]) -> float:  # actuator-s/s per core-second the workers got
+        return C.median(r["throughput_act_s_per_s"] / sum(w["cpu_frac"] for w in r["workers"].values())
+                        for r in runs)
+
+    per_core1, per_core2 = per_core(one), per_core(two)
     figs = [
         C.figure(f"1 worker: {n} actuators real time, no drops", f">= {max(n, 20)} act, 0 lost", n,
                  "actuators", ok1 and (n >= 20 or quick), throughput=thr1,

@@ -51,7 +51,7 @@ from hydrotwin.twin.plant.sensors import SLOW, SensorFault, SensorModel, SensorS
 from hydrotwin.adapters.can.codec import PACKERS, _check_node
 from hydrotwin.adapters.runtime.pipeline import Pacer
 from hydrotwin.adapters.can.layout import DRIVE, LAYOUT, MOTION, PRESSURE, SENSOR_SIGNALS
-from hydrotwin.adapters.zenoh.telemetry import BATCH_LAYOUTS, T_RESOLUTION_S, columns_text, sample_texts
+from hydrotwin.adapters.zenoh.telemetry import T_RESOLUTION_S, check_layout, columns_text, sample_texts
 
 DRIVE_EVERY = 10  # HYD_DRIVE every 10th sample: 100 Hz
 DRIVE_MAX_AGE_S = 0.05  # Zenoh: drive fields null after this long without a reading
@@ -286,11 +286,9 @@ class ZenohEncoder:
                  layout: str = "rows") -> None:
         if batch < 1:
             raise ValueError("batch must be >= 1")
-        if layout not in BATCH_LAYOUTS:
-            raise ValueError(f"layout must be one of {BATCH_LAYOUTS}")
         self.key = key
         self.batch = int(batch)
-        self.columns = layout == "columns" and self.batch > 1
+        self.columns = check_layout(layout) == "columns" and self.batch > 1
         self.start_time = float(start_time)
         self.frames = 0  # messages made
         self.lost = 0  # samples (or drive readings) dropped by lost_frames

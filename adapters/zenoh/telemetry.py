@@ -161,6 +161,18 @@ assert frozenset(_ROW_KEYS) == KNOWN_KEYS
 _ROW_TYPES = frozenset({int, float, type(None)})
 
 
+def _is_column_batch(obj) -> bool:
+    """A parsed payload that is a column batch: an object whose ``t`` is an array."""
+    return type(obj) is dict and type(obj.get("t")) is list
+
+
+def check_layout(layout: str) -> str:
+    """``layout`` if it is one of ``BATCH_LAYOUTS``, else ValueError."""
+    if layout not in BATCH_LAYOUTS:
+        raise ValueError(f"layout must be one of {BATCH_LAYOUTS}")
+    return layout
+
+
 def actuator_from_key(key: str) -> str | None:
     """``hydraulics/m1/boom/telemetry`` -> ``m1/boom``; None if the key has another shape."""
     parts = key.split("/")
@@ -247,7 +259,7 @@ class TelemetryDecoder:
 
     def _fast_columns(self, actuator: str, obj, text: str) -> SampleColumns | None:
         """The whole message at once, or None where any part needs the per-object path."""
-        if type(obj) is dict and type(obj.get("t")) is list:
+        if _is_column_batch(obj):
             return self._fast_column_batch(actuator, obj, text)
         items = obj if isinstance(obj, list) else [obj]
         if not all(type(it) is dict and KNOWN_KEYS.issuperset(it) for it in items):
@@ -262,8 +274,6 @@ class TelemetryDecoder:
             return None  # a string, bool, list or object somewhere
         if set(map(type, cols[0])) != {int} or None in cols[1] or float in set(map(type, cols[2])):
             return None  # seq not an int, t missing, fault not an int
-        if max(cols[0]) >= 2**63:
-            return None
         try:
             raw = np.array(rows, dtype=float)  # null -> NaN; an int past float's range raises
         except OverflowError:
@@ -287,8 +297,6 @@ class TelemetryDecoder:
         if (seq_col is None or set(map(type, seq_col)) != {int} or None in obj["t"]
                 or float in set(map(type, fault_col))):
             return None
-        if max(seq_col) >= 2**63:
-            return None
         none = [None] * n
         try:
             raw = np.array([obj.get(k, none) for k in _ROW_KEYS], dtype=float).T
@@ -302,8 +310,9 @@ class TelemetryDecoder:
         ``t_list``: numbers; ``fault_list``: ints or None, or empty for none; ``raw`` [n, seq t
         fault sensors...] as floats (NaN for null). The checks on a few numbers are done on
         the lists: a numpy call costs more than a Python min over 20 of them."""
-        if min(seq_list) < 0 or not (-1e12 <= min(t_list) and max(t_list) <= 1e12):
-            return None
+        if (min(seq_list) < 0 or max(seq_list) >= 2**63
+                or not (-1e12 <= min(t_list) and max(t_list) <= 1e12)):
+            return None  # seq past int64 (the strict path takes it up to 2**64), or t too large
         n = len(seq_list)
         if any(fault_list):
             fault = [0 if f is None else f for f in fault_list]
@@ -380,7 +389,7 @@ class TelemetryDecoder:
 
     def _samples(self, key: str, actuator: str, obj) -> list[Sample]:
         batch = isinstance(obj, list)
-        if isinstance(obj, dict) and isinstance(obj.get("t"), list):
+        if _is_column_batch(obj):
             obj = self._column_rows(key, obj)
             if obj is None:
                 return []
@@ -677,9 +686,7 @@ class ZenohTelemetryPublisher:
     def __init__(self, options: SessionOptions | None = None,
                  key_template: str = TELEMETRY_KEY_TEMPLATE, *, session=None,
                  default_machine: str = "bench", layout: str = "rows") -> None:
-        if layout not in BATCH_LAYOUTS:
-            raise ValueError(f"layout must be one of {BATCH_LAYOUTS}")
-        self.layout = layout
+        self.layout = check_layout(layout)
         self.key_template = key_template
         self.default_machine = default_machine
         self._own = session is None
