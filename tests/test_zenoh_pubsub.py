@@ -10,7 +10,8 @@ import pytest
 
 from hydrotwin.adapters.zenoh.session import open_session
 from hydrotwin.adapters.zenoh.telemetry import (
-    FIELDS, TelemetryDecoder, ZenohTelemetryPublisher, ZenohTelemetrySource, publish_json,
+    FIELDS, JsonPublishers, TelemetryDecoder, ZenohTelemetryPublisher, ZenohTelemetrySource, json_bytes,
+    publish_json,
 )
 from hydrotwin.twin.sample import Sample
 from zenoh_util import pair_options
@@ -116,6 +117,42 @@ def test_publish_json_twin_state_and_alarm():
     assert [r.key for r in recs] == ["hydraulics/m1/boom/twin/state", "hydraulics/m1/boom/twin/alarm"]
     assert json.loads(recs[0].payload) == {"t": 1.0, "eta_v": 0.93, "x": None}
     assert json.loads(recs[1].payload) == {"alarm": "leak", "level": [1, 2]}
+
+
+def test_json_publishers_put_what_publish_json_puts():
+    """The state sink's declared publishers: the same JSON values and encoding as publish_json,
+    one publisher per key, undeclared on close."""
+    listen, connect = pair_options()
+    with ZenohTelemetrySource(listen, "hydraulics/*/*/twin/*") as src, open_session(connect) as s:
+        out = JsonPublishers(s)
+        probe = s.declare_publisher("hydraulics/m1/boom/twin/state")
+        from zenoh_util import wait_until
+        assert wait_until(lambda: probe.matching_status.matching)
+        probe.undeclare()
+        out.put("hydraulics/m1/boom/twin/state", {"t": 1.0, "eta_v": 0.93, "x": math.nan})
+        out.put("hydraulics/m1/boom/twin/state", {"t": 1.1, "big": 2**70, "v": -math.inf})
+        out.put("hydraulics/m1/boom/twin/alarm", {"alarm": "leak", "level": (1, 2)})
+        assert len(out._pubs) == 2
+        recs = drain(src, 3)
+        out.close()
+        assert not out._pubs
+    assert [json.loads(r.payload) for r in recs] == [
+        {"t": 1.0, "eta_v": 0.93, "x": None}, {"t": 1.1, "big": 2**70, "v": None},
+        {"alarm": "leak", "level": [1, 2]}]
+
+
+def test_json_bytes_are_the_standard_librarys_values():
+    """orjson (where installed) writes the values json.dumps would, floats to the last bit."""
+    import numpy as np
+
+    rng = np.random.default_rng(5)
+    vals = np.concatenate([rng.standard_normal(500) * 10.0 ** rng.integers(-15, 15, 500),
+                           [0.0, -0.0, 5e-324, 1e-5, 1e16, 1e22, 0.1]])
+    obj = {"x": [float(v) for v in vals], "n": np.float64(0.25), "bad": [math.nan, math.inf]}
+    got = json.loads(json_bytes(obj))
+    assert got["x"] == [float(v) for v in vals] and got["n"] == 0.25 and got["bad"] == [None, None]
+    assert json.loads(json_bytes(obj)) == json.loads(json.dumps(
+        {"x": [float(v) for v in vals], "n": 0.25, "bad": [None, None]}))
 
 
 PUBLISHER = textwrap.dedent("""

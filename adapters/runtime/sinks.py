@@ -185,9 +185,11 @@ class ZenohStateSink:
     """
 
     def __init__(self, session, period_s: float = 0.1, recent_alarms: int = 20) -> None:
-        from hydrotwin.adapters.zenoh.telemetry import ALARM_KEY_TEMPLATE, STATE_KEY_TEMPLATE, split_actuator
+        from hydrotwin.adapters.zenoh.telemetry import (ALARM_KEY_TEMPLATE, STATE_KEY_TEMPLATE, JsonPublishers,
+                                                        split_actuator)
 
         self.session = session
+        self._out = JsonPublishers(session)
         self.decim = Decimator(period_s)
         self._split = split_actuator
         self._state_t = STATE_KEY_TEMPLATE
@@ -222,8 +224,6 @@ class ZenohStateSink:
                 query.reply(key, json.dumps(body, allow_nan=False).encode())
 
     def handle_events(self, events) -> None:
-        from hydrotwin.adapters.zenoh.telemetry import publish_json
-
         for ev in events:
             d = ev.as_dict()
             with self._lock:
@@ -231,13 +231,11 @@ class ZenohStateSink:
                 lst.append(d)
                 del lst[:-self.recent]
             try:
-                publish_json(self.session, self._key(self._alarm_t, ev.actuator), d)
+                self._out.put(self._key(self._alarm_t, ev.actuator), d)
             except Exception:  # publishing is best effort; the events file is the record
                 pass
 
     def handle(self, outputs: list[Output]) -> None:
-        from hydrotwin.adapters.zenoh.telemetry import publish_json
-
         for o in outputs:
             self.handle_events(o.events)
             if self.decim.due(o):
@@ -245,7 +243,7 @@ class ZenohStateSink:
                 with self._lock:
                     self.latest[o.actuator] = st
                 try:
-                    publish_json(self.session, self._key(self._state_t, o.actuator), st)
+                    self._out.put(self._key(self._state_t, o.actuator), st)
                     self.sent += 1
                     if self.on_sent:
                         self.on_sent(o)
@@ -257,6 +255,7 @@ class ZenohStateSink:
 
         release(self._queryable)
         self._queryable = None
+        self._out.close()
 
 
 class RerunDashboardSink:

@@ -589,13 +589,47 @@ def _jsonable(obj):
 
 
 def json_bytes(obj) -> bytes:
-    """Strict JSON (NaN/Infinity become null) as UTF-8 bytes."""
-    return json.dumps(_jsonable(obj), separators=(",", ":"), allow_nan=False).encode("utf-8")
+    """Strict JSON (NaN/Infinity become null) as UTF-8 bytes: compact, with orjson where
+    installed (the same values as the standard library's, in a fifth of the time)."""
+    plain = _jsonable(obj)
+    if _ORJSON is not None:
+        try:
+            return _ORJSON.dumps(plain)
+        except TypeError:  # orjson.JSONEncodeError: an int past 64 bits; the standard library takes it
+            pass
+    return json.dumps(plain, separators=(",", ":"), allow_nan=False).encode("utf-8")
 
 
 def publish_json(session, key: str, obj) -> None:
     """Put ``obj`` as strict JSON on ``key`` (for twin/state, twin/alarm and the like)."""
     session.put(key, json_bytes(obj), encoding="application/json")
+
+
+class JsonPublishers:
+    """Strict JSON puts on many keys through one declared Zenoh publisher per key: a declared
+    publisher's put skips the per-put key resolution of ``session.put`` (the state of a hundred
+    actuators at 10 Hz is a thousand puts a second). Same encoding and congestion control as
+    ``publish_json``."""
+
+    def __init__(self, session) -> None:
+        self.session = session
+        self._pubs: dict[str, object] = {}
+
+    def put(self, key: str, obj) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            import zenoh
+
+            pub = self._pubs[key] = self.session.declare_publisher(
+                key, encoding=zenoh.Encoding("application/json"))
+        pub.put(json_bytes(obj))
+
+    def close(self) -> None:
+        from hydrotwin.adapters.zenoh.session import release
+
+        for pub in self._pubs.values():
+            release(pub)
+        self._pubs.clear()
 
 
 # ---------------------------------------------------------------- source and sink
