@@ -226,6 +226,22 @@ def test_a_pressure_dropout_in_a_hold_is_no_evidence():
     assert not raised(g, ("leakage", "efficiency"))
 
 
+def test_a_ringing_hold_is_not_a_settled_one():
+    """Plant 64 lifts 897 kg on a lightly damped oil column: after the valve closes the piston
+    rings at ~8 Hz, +-0.6 mm and +-7 bar, for the whole 1.7 s hold. Taken as a settled hold
+    (tight kinematics, dp_A/dt from a line through a swinging pressure), the swing became payload
+    (+8 %) and creep, and C_t fell to 0.43 of the truth with a sigma that excluded it in every
+    heavy cycle (coverage 84 %). A window whose pressure scatters about its line beyond its
+    noise is no line: its slope carries the scatter, and the piston is not held."""
+    g = run_member(draw("healthy", 64, 200.0))
+    cov = coverage(g)
+    assert cov["leak_40c"] >= 0.9 and cov["payload"] >= 0.99, cov
+    heavy = (g.t > 125.0) & (g.t < 168.0)  # the 897 kg cycles
+    ratio = g.est["leak_coeff_40c"][heavy] / g.truth["leak_coeff_40c_m3_per_s_pa"][heavy]
+    assert np.median(np.abs(np.log(ratio))) < 0.2
+    assert not raised(g)
+
+
 def test_paper_circuit_meter_reading_low_is_the_meter_not_the_pump():
     """A meter drifting low between lifts looks like a wearing pump to the meter alone; the
     next lift's piston says the pump delivers as before."""

@@ -82,6 +82,7 @@ class Reference(E.Estimator):
 
     def _dpdt(self, t, p, h=None):
         win = self._windows.setdefault(id(self._p_hist if h is None else h), [])
+        self._window_rings = False
         if not math.isfinite(p):  # a gap: the window starts again
             win.clear()
             return math.nan, math.nan, math.nan
@@ -97,7 +98,13 @@ class Reference(E.Estimator):
         sxy = sum((a - t_mean) * (b - p_mean) for a, b in win)
         if sxx <= 0:
             return math.nan, math.nan, math.nan
-        return sxy / sxx, self._sigma_block / math.sqrt(sxx), p_mean
+        slope = sxy / sxx
+        # the slope's standard error: the larger of the noise's and the scatter's about the line
+        rss = sum((b - p_mean - slope * (a - t_mean)) ** 2 for a, b in win)
+        noise = self._sigma_block ** 2
+        var = max(noise, rss / (n - 2))
+        self._window_rings = var > E.RINGING_VAR_RATIO * noise
+        return slope, math.sqrt(var / sxx), p_mean
 
 
 def _family_blocks(kind: str, seed: int, duration_s: float):

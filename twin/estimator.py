@@ -117,6 +117,9 @@ X_HI = np.array([np.inf, np.inf, np.inf, 1e6, math.log(1e-9), math.log(1e-9), 1.
 # variance a state is re-opened to when its measurement disagrees persistently
 RESET_VAR = {IX: 1e-4, IV: 0.1, IA: 10.0, IM: 300.0**2, ICT: 1.0**2, ICP: 1.0**2,
              IEM: 0.05**2, IG: 0.02**2}
+# a dp/dt window whose scatter about its line exceeds this many times its noise variance is no
+# line: chi-square per degree of freedom of 4 over a window of at least 2 (p < 2 %)
+RINGING_VAR_RATIO = 4.0
 # the block arrays' channels (SENSORS order), looked up once
 C_X, C_PCYL, C_PPUMP = CH["x_m"], CH["p_cyl_pa"], CH["p_pump_pa"]
 C_Q, C_TQ, C_TOIL = CH["q_pump_m3_per_s"], CH["tq_shaft_nm"], CH["t_oil_c"]
@@ -388,6 +391,8 @@ class Estimator:
         self._dpdt_ts: list[float] | None = None  # the last _dpdt window's times ...
         self._dpdt_dev: tuple[list[float], float] = ([], 0.0)  # ... their deviations and sxx
         self._sigma_block = self.cfg.sigma_p_pa / math.sqrt(block_samples)  # a block mean's noise
+        self._window_rings = False  # the last _dpdt window's pressure scatters beyond its noise
+        self._cap_rings = False  # ... the cap pressure's, as of the last block
         cyl, pump = params.cylinder, params.pump
         self.area = cyl.area_m2
         self.d_per_rad = pump.displacement_m3_per_rev / (2.0 * math.pi)
@@ -519,6 +524,7 @@ class Estimator:
         block's (a window kept over a dropout holds its old slope, and every block of the
         dropout then used it again as new evidence)."""
         ts, ps = self._p_hist if h is None else h
+        self._window_rings = False
         if not math.isfinite(p):
             ts.clear()
             ps.clear()
@@ -555,7 +561,17 @@ class Estimator:
         for d, b in zip(dev, ps):
             sxy += d * (b - p_mean)
         slope = sxy / sxx
-        return slope, self._sigma_block / math.sqrt(sxx), p_mean
+        # the slope's standard error: from the blocks' noise, or from the scatter about the
+        # line where that is larger (a piston ringing on its oil column, a transient): the
+        # window's pressure is then no line, and its slope no measurement of dp/dt
+        rss = 0.0
+        for d, b in zip(dev, ps):
+            r = b - p_mean - slope * d
+            rss += r * r
+        noise = self._sigma_block * self._sigma_block
+        var = max(noise, rss / (n - 2))
+        self._window_rings = var > RINGING_VAR_RATIO * noise
+        return slope, math.sqrt(var / sxx), p_mean
 
     # -- the step --------------------------------------------------------------------------
     def step(self, b: Block) -> Estimate | None:
@@ -591,7 +607,10 @@ class Estimator:
         # held: the valve closed and settled, the piston hanging on its trapped oil away from
         # the stops (near one it may meet it, and its speed then drops to zero within a block)
         x_seen = m[C_X] if math.isfinite(m[C_X]) else self.x[IX]
-        held = (closed and not pump_only
+        # and not ringing: a heavy load on a long oil column, lightly damped, oscillates for
+        # seconds after the valve closes, and a tight model would take the swing for payload
+        # and creep (as of the last block's dp/dt window: the prediction comes before it)
+        held = (closed and not pump_only and not self._cap_rings
                 and c.hold_margin_m < x_seen < cyl.stroke_m - c.hold_margin_m)
         self._predict(dt, held)
         # between lifts the meter's gain may follow the meter (a drift is its own, and is
@@ -698,12 +717,15 @@ class Estimator:
         # 5. continuity while the valve is closed: Eqs. (1)+(2) with Q_A = 0
         p_now = m[C_PCYL] if not pump_only else math.nan
         dpdt, s_dpdt, p_a = self._dpdt(b.t_s, p_now)
+        self._cap_rings = self._window_rings
         informative = False
         window_s = self.dpdt_n * b.expected * self.sample_period_s
         # the dp_A/dt window must not straddle a change: the valve's, or the piston reaching a
         # stop as it creeps down (its speed drops to zero within a block)
         since = b.t_s - max(self._t_valve_change, self._t_contact)
-        if (closed and since > c.settle_s + window_s
+        # nor ring: a piston swinging on its oil column moves tens of times the leak's flow, so
+        # the hold has not settled however long ago the valve closed
+        if (closed and since > c.settle_s + window_s and not self._cap_rings
                 and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5):
             xs = self.x.tolist()
             h, H = h_continuity(xs, self.area, cyl.dead_volume_m3, fl.bulk_modulus_pa, r_mu,
