@@ -37,7 +37,9 @@ the cylinder's leakage, immune to the flow meter. In such a hold, off the stops,
 kinematics are tight (``jerk_psd_hold``: it creeps at C_t p_A / A_p, whose change is as slow as
 the trapped pressure's): with the lifting phases' loose white-jerk model the continuity
 equation moved the speed instead of C_t, and a hold taught C_t the less the longer the blocks
-(a 20x seal step at 100 Hz in 100 ms blocks was not alarmed at all).
+(a 20x seal step at 100 Hz in 100 ms blocks was not alarmed at all). A hold that rings (a heavy
+load swinging on its oil column: the dp/dt window's pressure scatters about its line beyond its
+noise, ``RINGING_VAR_RATIO``) is not settled: loose kinematics, and no Equation 5 until it is.
 
 Equation 6 is used while lifting with the relief shut (pump pressure more than
 ``relief_margin_pa`` below cracking, valve open and settled, piston off the stops): then the
