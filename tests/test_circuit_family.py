@@ -229,10 +229,9 @@ def test_a_pressure_dropout_in_a_hold_is_no_evidence():
 def test_a_ringing_hold_is_not_a_settled_one():
     """Plant 64 lifts 897 kg on a lightly damped oil column: after the valve closes the piston
     rings at ~8 Hz, +-0.6 mm and +-7 bar, for the whole 1.7 s hold. Taken as a settled hold
-    (tight kinematics, dp_A/dt from a line through a swinging pressure), the swing became payload
-    (+8 %) and creep, and C_t fell to 0.43 of the truth with a sigma that excluded it in every
-    heavy cycle (coverage 84 %). A window whose pressure scatters about its line beyond its
-    noise is no line: its slope carries the scatter, and the piston is not held."""
+    (tight kinematics, dp_A/dt from a line through a swinging pressure against the filter's speed
+    of that instant), the swing became payload (+8 %) and creep, and C_t fell to 0.43 of the
+    truth with a sigma that excluded it in every heavy cycle (coverage 84 %)."""
     g = run_member(draw("healthy", 64, 200.0))
     cov = coverage(g)
     assert cov["leak_40c"] >= 0.9 and cov["payload"] >= 0.99, cov
@@ -240,6 +239,20 @@ def test_a_ringing_hold_is_not_a_settled_one():
     ratio = g.est["leak_coeff_40c"][heavy] / g.truth["leak_coeff_40c_m3_per_s_pa"][heavy]
     assert np.median(np.abs(np.log(ratio))) < 0.2
     assert not raised(g)
+
+
+def test_a_hold_that_rings_throughout_still_measures_the_seal():
+    """Plant 33's only informative hold per cycle (the top one; the other rests on the bottom
+    stop) rings for all of its 2.2 s. Skipping ringing holds left the opening period without a
+    single hold, and the baseline was learned after the seal had failed (21.6x the truth: the
+    20x step never alarmed). Over a whole window the trapped oil's content A_p x + V/beta p_A
+    changes by the leak alone, so the window's mean speed from its positions, with its dp/dt,
+    measures C_t through the swing."""
+    g = run_member(draw("seal-step", 33))
+    assert 0.5 < g.baseline / g.truth["leak_coeff_40c_m3_per_s_pa"][0] < 2.0, g.baseline
+    t = g.first_raise("leakage", "alarm")
+    assert 60.0 <= t <= 70.0, t
+    assert coverage(g)["leak_40c"] >= 0.9
 
 
 def test_paper_circuit_meter_reading_low_is_the_meter_not_the_pump():

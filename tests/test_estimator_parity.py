@@ -80,7 +80,7 @@ class Reference(E.Estimator):
         if d.min() <= 0:
             self.P = self.P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
 
-    def _dpdt(self, t, p, h=None):
+    def _dpdt(self, t, p, h=None, noise=None):
         win = self._windows.setdefault(id(self._p_hist if h is None else h), [])
         self._window_rings = False
         if not math.isfinite(p):  # a gap: the window starts again
@@ -101,7 +101,7 @@ class Reference(E.Estimator):
         slope = sxy / sxx
         # the slope's standard error: the larger of the noise's and the scatter's about the line
         rss = sum((b - p_mean - slope * (a - t_mean)) ** 2 for a, b in win)
-        noise = self._sigma_block ** 2
+        noise = (self._sigma_block if noise is None else noise) ** 2
         var = max(noise, rss / (n - 2))
         self._window_rings = var > E.RINGING_VAR_RATIO * noise
         return slope, math.sqrt(var / sxx), p_mean

@@ -39,7 +39,9 @@ the trapped pressure's): with the lifting phases' loose white-jerk model the con
 equation moved the speed instead of C_t, and a hold taught C_t the less the longer the blocks
 (a 20x seal step at 100 Hz in 100 ms blocks was not alarmed at all). A hold that rings (a heavy
 load swinging on its oil column: the dp/dt window's pressure scatters about its line beyond its
-noise, ``RINGING_VAR_RATIO``) is not settled: loose kinematics, and no Equation 5 until it is.
+noise, ``RINGING_VAR_RATIO``) is not settled: loose kinematics, and Equation 5 over the window as a
+whole, with the window's mean speed from its positions (the trapped oil's content A_p x +
+V/beta p_A changes by the leak alone; the swing trades displacement for compression).
 
 Equation 6 is used while lifting with the relief shut (pump pressure more than
 ``relief_margin_pa`` below cracking, valve open and settled, piston off the stops): then the
@@ -366,6 +368,7 @@ class Estimator:
         # the last blocks' (times, pressures) for dp/dt: cap and pump line
         self._p_hist: tuple[list[float], list[float]] = ([], [])
         self._ps_hist: tuple[list[float], list[float]] = ([], [])
+        self._x_hist: tuple[list[float], list[float]] = ([], [])  # positions, for a ringing hold
         self._t_piston = -math.inf  # last block Eq. (6) was applied
         self._t_low_p = -math.inf  # last block the meter was read at low pump pressure
         self._t_cp_info = -math.inf  # last block the meter or the piston informed C_p
@@ -393,6 +396,7 @@ class Estimator:
         self._dpdt_ts: list[float] | None = None  # the last _dpdt window's times ...
         self._dpdt_dev: tuple[list[float], float] = ([], 0.0)  # ... their deviations and sxx
         self._sigma_block = self.cfg.sigma_p_pa / math.sqrt(block_samples)  # a block mean's noise
+        self._sigma_x_block = self.cfg.sigma_x_m / math.sqrt(block_samples)  # ... a position's
         self._window_rings = False  # the last _dpdt window's pressure scatters beyond its noise
         self._cap_rings = False  # ... the cap pressure's, as of the last block
         cyl, pump = params.cylinder, params.pump
@@ -515,8 +519,8 @@ class Estimator:
             d = self.P.diagonal()
             self.P = self.P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
 
-    def _dpdt(self, t: float, p: float, h: tuple[list[float], list[float]] | None = None
-              ) -> tuple[float, float, float]:
+    def _dpdt(self, t: float, p: float, h: tuple[list[float], list[float]] | None = None,
+              noise: float | None = None) -> tuple[float, float, float]:
         """Slope of the last blocks' cap pressure (least squares), its 1-sigma noise, and the
         mean pressure of the window: the slope belongs to the window's centre, and so does the
         mean, which keeps a fast exponential decay (a big leak against a stop) unbiased.
@@ -524,7 +528,8 @@ class Estimator:
         the reading (a dropout, a reading flagged by its sender) empties the window: the slope
         is of the last blocks in a row, never of readings from before a gap taken as this
         block's (a window kept over a dropout holds its old slope, and every block of the
-        dropout then used it again as new evidence)."""
+        dropout then used it again as new evidence). ``noise``: a block mean's 1-sigma noise
+        (default the cap pressure's)."""
         ts, ps = self._p_hist if h is None else h
         self._window_rings = False
         if not math.isfinite(p):
@@ -570,9 +575,9 @@ class Estimator:
         for d, b in zip(dev, ps):
             r = b - p_mean - slope * d
             rss += r * r
-        noise = self._sigma_block * self._sigma_block
-        var = max(noise, rss / (n - 2))
-        self._window_rings = var > RINGING_VAR_RATIO * noise
+        s0 = self._sigma_block if noise is None else noise
+        var = max(s0 * s0, rss / (n - 2))
+        self._window_rings = var > RINGING_VAR_RATIO * s0 * s0
         return slope, math.sqrt(var / sxx), p_mean
 
     # -- the step --------------------------------------------------------------------------
@@ -720,21 +725,33 @@ class Estimator:
         p_now = m[C_PCYL] if not pump_only else math.nan
         dpdt, s_dpdt, p_a = self._dpdt(b.t_s, p_now)
         self._cap_rings = self._window_rings
+        # the piston's mean speed over the same window, from its positions
+        v_win, s_v_win, _ = self._dpdt(b.t_s, m[C_X] if not pump_only else math.nan, self._x_hist,
+                                       self._sigma_x_block)
         informative = False
         window_s = self.dpdt_n * b.expected * self.sample_period_s
         # the dp_A/dt window must not straddle a change: the valve's, or the piston reaching a
         # stop as it creeps down (its speed drops to zero within a block)
         since = b.t_s - max(self._t_valve_change, self._t_contact)
-        # nor ring: a piston swinging on its oil column moves tens of times the leak's flow, so
-        # the hold has not settled however long ago the valve closed
-        if (closed and since > c.settle_s + window_s and not self._cap_rings
-                and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5):
+        # A hold that rings (a piston swinging on its oil column) is taken over its window as a
+        # whole: the trapped oil's content A_p x + V/beta p_A changes by the leak alone, the swing
+        # trading displacement for compression, so the window's mean speed (its positions'
+        # slope) goes with the window's dp/dt, not the filter's speed of this instant
+        rings = self._cap_rings
+        if (closed and since > c.settle_s + window_s
+                and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5
+                and (not rings or math.isfinite(v_win))):
             xs = self.x.tolist()
+            if rings:
+                xs[IV] = v_win
             h, H = h_continuity(xs, self.area, cyl.dead_volume_m3, fl.bulk_modulus_pa, r_mu,
                                 p_a, dpdt)
             ct = math.exp(xs[ICT]) * r_mu
             comp = (cyl.dead_volume_m3 + self.area * xs[IX]) / fl.bulk_modulus_pa
             R = (comp * s_dpdt) ** 2 + c.sigma_cont_m3_s**2 + (ct * c.sigma_p_pa) ** 2 / cnt[C_PCYL]
+            if rings:
+                H[IV] = 0.0
+                R += (self.area * s_v_win) ** 2
             informative = self._update("continuity", 0.0 - h, H, R, (ICT,), c.gate_continuity)
             if not informative:
                 rejected.append("continuity")
