@@ -255,6 +255,18 @@ def test_a_hold_that_rings_throughout_still_measures_the_seal():
     assert coverage(g)["leak_40c"] >= 0.9
 
 
+def test_a_piston_meeting_the_stop_in_a_hold_is_no_swing():
+    """Plant 64's remedy must not see a swing where there is none: plant 26's piston creeps down
+    through a mid-stroke hold onto the bottom stop (40.6 s), and as the stop takes the load the
+    window's pressure bends away from its line. Taken as a ringing hold over the window, one
+    block moved ln C_t by the whole log-step limit, and C_t sat at 0.52 of the truth with a
+    sigma that excluded it for 8 s of every 79 s schedule (coverage 89 %). Near a stop a window
+    that is no line is the contact, not a swing."""
+    g = run_member(draw("payload", 26))
+    assert coverage(g)["leak_40c"] >= 0.95, coverage(g)
+    assert not raised(g)
+
+
 def test_paper_circuit_meter_reading_low_is_the_meter_not_the_pump():
     """A meter drifting low between lifts looks like a wearing pump to the meter alone; the
     next lift's piston says the pump delivers as before."""

@@ -41,7 +41,8 @@ equation moved the speed instead of C_t, and a hold taught C_t the less the long
 load swinging on its oil column: the dp/dt window's pressure scatters about its line beyond its
 noise, ``RINGING_VAR_RATIO``) is not settled: loose kinematics, and Equation 5 over the window as a
 whole, with the window's mean speed from its positions (the trapped oil's content A_p x +
-V/beta p_A changes by the leak alone; the swing trades displacement for compression).
+V/beta p_A changes by the leak alone; the swing trades displacement for compression), except
+within ``stop_margin_m`` of a stop, where a window that is no line is the piston meeting it.
 
 Equation 6 is used while lifting with the relief shut (pump pressure more than
 ``relief_margin_pa`` below cracking, valve open and settled, piston off the stops): then the
@@ -737,10 +738,12 @@ class Estimator:
         # whole: the trapped oil's content A_p x + V/beta p_A changes by the leak alone, the swing
         # trading displacement for compression, so the window's mean speed (its positions'
         # slope) goes with the window's dp/dt, not the filter's speed of this instant
+        # (off the stops: near one, a window that is no line is the piston meeting the stop as
+        # it creeps, the stop taking the load, and no swing)
         rings = self._cap_rings
         if (closed and since > c.settle_s + window_s
                 and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5
-                and (not rings or math.isfinite(v_win))):
+                and (not rings or (math.isfinite(v_win) and not near_stop))):
             xs = self.x.tolist()
             if rings:
                 xs[IV] = v_win
