@@ -80,31 +80,30 @@ class Reference(E.Estimator):
         if d.min() <= 0:
             self.P = self.P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
 
-    def _dpdt(self, t, p, h=None, noise=None):
-        win = self._windows.setdefault(id(self._p_hist if h is None else h), [])
-        self._window_rings = False
+    def _push(self, h, t, p):
+        win = self._windows.setdefault(id(h), [])
         if not math.isfinite(p):  # a gap: the window starts again
             win.clear()
-            return math.nan, math.nan, math.nan
+            return False
         win.append((t, p))
-        n = self.dpdt_n
-        if len(win) > n:
+        if len(win) > self.dpdt_n:
             del win[0]
-        if len(win) < n:
-            return math.nan, math.nan, math.nan
+        return len(win) == self.dpdt_n
+
+    def _fit(self, h, noise=None):
+        win, n = self._windows[id(h)], self.dpdt_n
         t_mean = sum(a for a, _ in win) / n
         p_mean = sum(b for _, b in win) / n
         sxx = sum((a - t_mean) ** 2 for a, _ in win)
         sxy = sum((a - t_mean) * (b - p_mean) for a, b in win)
         if sxx <= 0:
-            return math.nan, math.nan, math.nan
+            return math.nan, math.nan, math.nan, False
         slope = sxy / sxx
         # the slope's standard error: the larger of the noise's and the scatter's about the line
         rss = sum((b - p_mean - slope * (a - t_mean)) ** 2 for a, b in win)
         noise = (self._sigma_block if noise is None else noise) ** 2
         var = max(noise, rss / (n - 2))
-        self._window_rings = var > E.RINGING_VAR_RATIO * noise
-        return slope, math.sqrt(var / sxx), p_mean
+        return slope, math.sqrt(var / sxx), p_mean, var > E.RINGING_VAR_RATIO * noise
 
 
 def _family_blocks(kind: str, seed: int, duration_s: float):

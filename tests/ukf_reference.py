@@ -104,7 +104,7 @@ class UkfReference:
         ekf._valve_prev = valve
         r_mu = ekf._mu_ratio(t_oil) if math.isfinite(t_oil) else 1.0
         p_s = m[CH["p_pump_pa"]]
-        dpdt, s_dpdt, p_a = ekf._dpdt(b.t_s, m[CH["p_cyl_pa"]])
+        dpdt, s_dpdt, p_a, _ = ekf._dpdt(b.t_s, m[CH["p_cyl_pa"]])
         x = self.ukf.x * SCALE
         stroke = self.p.cylinder.stroke_m
         x_now = m[CH["x_m"]] if math.isfinite(m[CH["x_m"]]) else x[IX]

@@ -398,8 +398,7 @@ class Estimator:
         self._dpdt_dev: tuple[list[float], float] = ([], 0.0)  # ... their deviations and sxx
         self._sigma_block = self.cfg.sigma_p_pa / math.sqrt(block_samples)  # a block mean's noise
         self._sigma_x_block = self.cfg.sigma_x_m / math.sqrt(block_samples)  # ... a position's
-        self._window_rings = False  # the last _dpdt window's pressure scatters beyond its noise
-        self._cap_rings = False  # ... the cap pressure's, as of the last block
+        self._cap_rings = False  # the cap pressure's dp/dt window rings, as of the last block
         cyl, pump = params.cylinder, params.pump
         self.area = cyl.area_m2
         self.d_per_rad = pump.displacement_m3_per_rev / (2.0 * math.pi)
@@ -521,29 +520,41 @@ class Estimator:
             self.P = self.P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
 
     def _dpdt(self, t: float, p: float, h: tuple[list[float], list[float]] | None = None,
-              noise: float | None = None) -> tuple[float, float, float]:
-        """Slope of the last blocks' cap pressure (least squares), its 1-sigma noise, and the
-        mean pressure of the window: the slope belongs to the window's centre, and so does the
-        mean, which keeps a fast exponential decay (a big leak against a stop) unbiased.
-        ``h``: the window's times and pressures (default: the cap pressure's). A block without
-        the reading (a dropout, a reading flagged by its sender) empties the window: the slope
-        is of the last blocks in a row, never of readings from before a gap taken as this
-        block's (a window kept over a dropout holds its old slope, and every block of the
-        dropout then used it again as new evidence). ``noise``: a block mean's 1-sigma noise
+              noise: float | None = None) -> tuple[float, float, float, bool]:
+        """Slope of the last blocks' cap pressure (least squares), its 1-sigma noise, the
+        mean pressure of the window, and whether the window rings (``_push`` then ``_fit``):
+        the slope belongs to the window's centre, and so does the mean, which keeps a fast
+        exponential decay (a big leak against a stop) unbiased. ``h``: the window's times and
+        pressures (default: the cap pressure's); ``noise``: a block mean's 1-sigma noise
         (default the cap pressure's)."""
-        ts, ps = self._p_hist if h is None else h
-        self._window_rings = False
+        h = self._p_hist if h is None else h
+        if not self._push(h, t, p):
+            return math.nan, math.nan, math.nan, False
+        return self._fit(h, noise)
+
+    def _push(self, h: tuple[list[float], list[float]], t: float, p: float) -> bool:
+        """Add a block's reading to window ``h``; True once it holds ``dpdt_n`` blocks. A block
+        without the reading (a dropout, a reading flagged by its sender) empties the window:
+        the slope is of the last blocks in a row, never of readings from before a gap taken as
+        this block's (a window kept over a dropout holds its old slope, and every block of the
+        dropout then used it again as new evidence)."""
+        ts, ps = h
         if not math.isfinite(p):
             ts.clear()
             ps.clear()
-            return math.nan, math.nan, math.nan
+            return False
         ts.append(t)
         ps.append(p)
-        n = self.dpdt_n
-        if len(ts) > n:
+        if len(ts) > self.dpdt_n:
             del ts[0], ps[0]
-        if len(ts) < n:
-            return math.nan, math.nan, math.nan
+        return len(ts) == self.dpdt_n
+
+    def _fit(self, h: tuple[list[float], list[float]], noise: float | None = None
+             ) -> tuple[float, float, float, bool]:
+        """Least-squares line through the full window ``h``: slope, its standard error, the
+        mean, and whether the window rings (its scatter about the line beyond its noise)."""
+        ts, ps = h
+        n = self.dpdt_n
         # slope = sum (t - t_mean)(p - p_mean) / sxx, sxx = sum (t - t_mean)^2. The times' part
         # is the same for the cap and the pump-line windows when both got every block's
         # reading: computed once for both
@@ -560,7 +571,7 @@ class Estimator:
                 sxx += d * d
             self._dpdt_ts, self._dpdt_dev = ts.copy(), (dev, sxx)
         if sxx <= 0:
-            return math.nan, math.nan, math.nan
+            return math.nan, math.nan, math.nan, False
         sp = 0.0
         for b in ps:
             sp += b
@@ -578,8 +589,7 @@ class Estimator:
             rss += r * r
         s0 = self._sigma_block if noise is None else noise
         var = max(s0 * s0, rss / (n - 2))
-        self._window_rings = var > RINGING_VAR_RATIO * s0 * s0
-        return slope, math.sqrt(var / sxx), p_mean
+        return slope, math.sqrt(var / sxx), p_mean, var > RINGING_VAR_RATIO * s0 * s0
 
     # -- the step --------------------------------------------------------------------------
     def step(self, b: Block) -> Estimate | None:
@@ -724,11 +734,9 @@ class Estimator:
 
         # 5. continuity while the valve is closed: Eqs. (1)+(2) with Q_A = 0
         p_now = m[C_PCYL] if not pump_only else math.nan
-        dpdt, s_dpdt, p_a = self._dpdt(b.t_s, p_now)
-        self._cap_rings = self._window_rings
-        # the piston's mean speed over the same window, from its positions
-        v_win, s_v_win, _ = self._dpdt(b.t_s, m[C_X] if not pump_only else math.nan, self._x_hist,
-                                       self._sigma_x_block)
+        dpdt, s_dpdt, p_a, rings = self._dpdt(b.t_s, p_now)
+        self._cap_rings = rings
+        x_full = self._push(self._x_hist, b.t_s, m[C_X] if not pump_only else math.nan)
         informative = False
         window_s = self.dpdt_n * b.expected * self.sample_period_s
         # the dp_A/dt window must not straddle a change: the valve's, or the piston reaching a
@@ -740,7 +748,9 @@ class Estimator:
         # slope) goes with the window's dp/dt, not the filter's speed of this instant
         # (off the stops: near one, a window that is no line is the piston meeting the stop as
         # it creeps, the stop taking the load, and no swing)
-        rings = self._cap_rings
+        v_win = s_v_win = math.nan
+        if rings and x_full and closed and not near_stop:
+            v_win, s_v_win, _, _ = self._fit(self._x_hist, self._sigma_x_block)
         if (closed and since > c.settle_s + window_s
                 and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5
                 and (not rings or (math.isfinite(v_win) and not near_stop))):
@@ -760,7 +770,7 @@ class Estimator:
                 rejected.append("continuity")
 
         # 6. pump delivery while lifting with the relief shut: Eq. (6), the piston as flow meter
-        dps_dt, s_dps, _ = self._dpdt(b.t_s, p_s if not pump_only else math.nan, self._ps_hist)
+        dps_dt, s_dps, _, _ = self._dpdt(b.t_s, p_s if not pump_only else math.nan, self._ps_hist)
         delivered = False
         settled = (b.t_s - self._t_valve_change) > c.settle_s + window_s
         was_lifting = self._lifting
