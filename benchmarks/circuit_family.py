@@ -8,7 +8,8 @@ near or well below the relief, bulk modulus, volumes, valve, duty cycle, sensor 
 each scenario kind through the bench, the DBC frames and the decoder into the twin with its one
 default configuration (``hydrotwin.adapters.rig.evaluation.run_member``). The checks are
 ``grade`` below; the table printed is the worst case over plants, with coverage (truth within
-+-2 sigma, blocks after the baseline) beside the errors. Plants where the data cannot tell the
++-2 sigma, blocks after the baseline, a step's first seconds left out as ``coverage`` says)
+beside the errors. Plants where the data cannot tell the
 meter's gain from the pump's leakage (``Member.separable`` False: no low-pressure phase, relief
 open while lifting) are graded on what the twin can do there: say so.
 """
@@ -66,7 +67,9 @@ def grade(kind: str, seed: int, duration_s: float | None = None) -> dict:
         j = min(np.searchsorted(g.t, 90.0), len(g.t) - 1)
         e = g.est["leak_coeff_40c"][j] / g.truth["leak_coeff_40c_m3_per_s_pa"][j] - 1
         r.update(alarm_delay_s=t - 60.0, leak_err=float(e),
-                 early=len([x for x in g.raised("leakage") if x.t < 60.0]))
+                 early=len([x for x in g.raised("leakage") if x.t < 60.0]),
+                 # every block, the 10 s the step is given to be seen included
+                 leak_coverage_through_step=round(coverage(g, after_step_s=0.0)["leak_40c"], 4))
         checks.update(alarm=60.0 <= t <= 70.0, leak=abs(e) <= 0.25, no_early=r["early"] == 0)
     elif kind == "seal-wear":
         ratio = leak_ratio_truth(g)
@@ -152,7 +155,9 @@ def table(rows: list[dict]) -> str:
                    f"{_fmt(worst('payload_err', rs), ' %', 100)}")
         elif kind == "seal-step":
             fig = (f"alarm {_fmt(worst('alarm_delay_s', rs), ' s')} after the step; leak "
-                   f"{_fmt(max(abs(r['leak_err']) for r in rs), ' %', 100, 1)} of truth 30 s after")
+                   f"{_fmt(max(abs(r['leak_err']) for r in rs), ' %', 100, 1)} of truth 30 s after; "
+                   f"C_t coverage through the step's first 10 s "
+                   f"{_fmt(worst('leak_coverage_through_step', rs, min), ' %', 100, 1)}")
         elif kind == "seal-wear":
             fig = (f"alarm {_fmt(worst('alarm_from_10x_s', rs), ' s')} from 10x (latest); "
                    f"{_fmt(worst('alarm_after_5x_s', rs, min), ' s')} after 5x (earliest)")

@@ -11,8 +11,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hydrotwin.adapters.rig.evaluation import (coverage, healthy_errors, loaded_mask, map_eta_o,
-                                               payload_error, run_graded, run_member)
+from hydrotwin.adapters.rig.evaluation import (Graded, coverage, healthy_errors, loaded_mask,
+                                               map_eta_o, payload_error, run_graded, run_member)
 from hydrotwin.adapters.rig.scenario_files import load_builtin
 from hydrotwin.twin.plant.family import KINDS, draw
 from hydrotwin.twin.plant.scenario import parse_scenario
@@ -277,3 +277,47 @@ def test_paper_circuit_meter_reading_low_is_the_meter_not_the_pump():
     meter = [e for e in raised(g, ("sensor_fault",)) if e.sensor == "q_pump"]
     assert meter and 100.0 <= meter[0].t <= 130.0, meter
     assert coverage(g)["eta_v"] >= 0.9
+
+
+def _graded_step(lag_s: float, late_miss_s: float = 0.0) -> Graded:
+    """A seal that fails 20x at 60 s, an estimate following it ``lag_s`` later with a sigma of
+    10 % (log), and, from 80 s, ``late_miss_s`` of the estimate wrongly back at the old value."""
+    t = np.arange(0.0, 120.0, 0.02) + 0.01
+    ct_true = np.where(t < 60.0, 1e-12, 20e-12)
+    ct_est = np.where(t < 60.0 + lag_s, 1e-12, 20e-12)
+    ct_est[(t >= 80.0) & (t < 80.0 + late_miss_s)] = 1e-12
+    one = np.ones_like(t)
+    est = {"eta_v": 0.9 * one, "eta_v_sigma": 0.01 * one, "eta_m": 0.9 * one,
+           "eta_m_sigma": 0.01 * one, "eta_o": 0.81 * one, "eta_o_sigma": 0.01 * one,
+           "payload_kg": 500.0 * one, "payload_sigma_kg": 5.0 * one,
+           "leak_coeff_40c": ct_est, "leak_log_sigma": 0.1 * one}
+    truth = {"eta_v": 0.9 * one, "eta_m": 0.9 * one, "payload_kg": 500.0 * one,
+             "leak_coeff_40c_m3_per_s_pa": ct_true}
+    return Graded("seal-step", 0, t, est, truth)
+
+
+def test_coverage_gives_a_seal_step_its_detection_time_and_no_more():
+    """C_t's coverage leaves out the 10 s a step is given to be seen (the alarm target), as the
+    payload's leaves out a load change's first 5 s: 7 s of lag over the 90 s after the baseline
+    costs nothing, a lag past the 10 s counts block by block, and so does any miss later on."""
+    strict = 1 - 7.0 / 90.0
+    assert coverage(_graded_step(7.0))["leak_40c"] == 1.0
+    assert coverage(_graded_step(7.0), after_step_s=0.0)["leak_40c"] == pytest.approx(strict, abs=1e-3)
+    assert coverage(_graded_step(14.0))["leak_40c"] == pytest.approx(1 - 4.0 / 80.0, abs=1e-3)
+    assert coverage(_graded_step(7.0, late_miss_s=9.0))["leak_40c"] == pytest.approx(1 - 9.0 / 80.0, abs=1e-3)
+    # a wearing seal (10x over 400 s) is counted throughout
+    g = _graded_step(0.0)
+    g.truth["leak_coeff_40c_m3_per_s_pa"] = 1e-12 * 10 ** (g.t / 400.0)
+    g.est["leak_coeff_40c"] = 1e-12 * 10 ** ((g.t - 30.0) / 400.0)  # 30 s behind: 16 % low
+    assert coverage(g)["leak_40c"] == coverage(g, after_step_s=0.0)["leak_40c"]
+
+
+def test_a_seal_step_on_the_bottom_stop_is_covered_once_seen():
+    """Plant 7's step lands as the lowering reaches the bottom stop: with the load on the stop
+    and no pressure in the cap nothing leaks that could be seen, until the next lift 7 s later,
+    which alarms. Through those 7 s the truth is 20x the estimate; after them it is covered."""
+    g = run_member(draw("seal-step", 7))
+    t = g.first_raise("leakage", "alarm")
+    assert 60.0 <= t <= 70.0, t
+    assert coverage(g)["leak_40c"] >= 0.97, coverage(g)
+    assert coverage(g, after_step_s=0.0)["leak_40c"] < 0.9  # the 7 s are there, left out

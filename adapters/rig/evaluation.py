@@ -249,17 +249,32 @@ def leak_ratio_truth(g: Graded) -> np.ndarray:
 COVERAGE_KEYS = ("eta_v", "eta_m", "eta_o", "payload", "leak_40c")
 
 
-def coverage(g: Graded, after_s: float = 30.0, after_change_s: float = 5.0) -> dict[str, float]:
+# a seal step is given this long to be seen (the seal-step target: an alarm within 10 s)
+SEAL_STEP_DETECTION_S = 10.0
+
+
+def coverage(g: Graded, after_s: float = 30.0, after_change_s: float = 5.0,
+             after_step_s: float = SEAL_STEP_DETECTION_S) -> dict[str, float]:
     """Fraction of the blocks after the baseline (``after_s`` from the first) where the truth
     lies within +-2 sigma of the estimate, for eta_v, eta_m, eta_o, payload and C_t at 40 C (in
-    log space: C_t's sigma is relative). Unknown estimates (NaN) count as not covered; payload
-    leaves out ``after_change_s`` after each true change (as ``payload_error``)."""
+    log space: C_t's sigma is relative). Unknown estimates (NaN) count as not covered.
+
+    A step of the truth is left out for the time it is given to be seen: payload
+    ``after_change_s`` after each true change (as ``payload_error``), C_t ``after_step_s``
+    after each step (a change by more than 2x from one block to the next: a seal that fails at
+    once; a wearing seal changes by parts per million a block and is counted throughout). No
+    estimate covers a 20x step before a hold has seen it, and a random walk wide enough to
+    would leave C_t's sigma saying nothing; ``after_step_s=0`` counts every block."""
     ok = g.t > g.t[0] + after_s
     tv, tm = g.truth["eta_v"], g.truth["eta_m"]
     tr = g.truth["payload_kg"]
     pay_ok = ok.copy()
     for tc in g.t[np.flatnonzero(np.diff(tr) != 0) + 1]:
         pay_ok &= ~((g.t >= tc) & (g.t < tc + after_change_s))
+    ct_ok = ok.copy()
+    jump = np.abs(np.diff(np.log(g.truth["leak_coeff_40c_m3_per_s_pa"])))
+    for tc in g.t[np.flatnonzero(jump > math.log(2.0)) + 1]:
+        ct_ok &= ~((g.t >= tc) & (g.t < tc + after_step_s))
     e = g.est
     with np.errstate(invalid="ignore", divide="ignore"):
         hits = {
@@ -272,7 +287,7 @@ def coverage(g: Graded, after_s: float = 30.0, after_change_s: float = 5.0) -> d
         }
     out = {}
     for k, h in hits.items():
-        sel = pay_ok if k == "payload" else ok
+        sel = pay_ok if k == "payload" else ct_ok if k == "leak_40c" else ok
         out[k] = float(np.mean(h[sel])) if sel.any() else math.nan
     return out
 
