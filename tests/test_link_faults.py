@@ -31,6 +31,7 @@ from hydrotwin.adapters.can.recordings import read_recording
 from hydrotwin.adapters.cli.commands import serve_cmd
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.zenoh.jsonl_recording import read_recording as read_jsonl
+from hydrotwin.twin.actuator import TwinConfig
 from zenoh_util import free_port, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
@@ -44,6 +45,16 @@ def events_of(path: Path) -> list[dict]:
 
 def stale_events(events: list[dict], actuator: str) -> list[str]:
     return [e["state"] for e in events if e["kind"] == "stale" and e["actuator"] == actuator]
+
+
+STALE_S = TwinConfig().stale_s  # the silence before stale
+
+
+def silences(rts: list[float], stale_s: float) -> tuple[int, int]:
+    """Gaps in received times that must raise stale (longer than ``stale_s`` by more than a
+    10 Hz tick and scheduling jitter) and that may (longer than ``stale_s`` less the jitter)."""
+    gaps = [b - a for a, b in zip(rts, rts[1:])]
+    return sum(g > stale_s + 0.25 for g in gaps), sum(g > stale_s - 0.15 for g in gaps)
 
 
 def rrd_event_texts(path: Path) -> list[str]:
@@ -205,4 +216,10 @@ def test_zenoh_router_killed_and_restarted(tmp_path):
     s = json.loads(summ.read_text())
     assert s["received"] == len(got) and "queue_full" not in s["rejected"], s
     states = stale_events(events_of(ev), "bench/arm")
-    assert states[:2] == ["raised", "cleared"] and states[2:] in ([], ["raised"]), states
+    # stale says where the telemetry fell silent: the outage, and any stall of the bench or of
+    # the service itself on a loaded host (both record a gap in what was received), and the
+    # silence after the bench's end (a raise left standing)
+    assert states == ["raised", "cleared"] * (len(states) // 2) + ["raised"] * (len(states) % 2), states
+    episodes = states.count("raised") - (states[-1] == "raised")
+    must, may = silences([r.rt for r in got], STALE_S)
+    assert 1 <= must <= episodes <= may, (states, must, may)

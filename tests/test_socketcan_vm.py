@@ -27,7 +27,9 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 VM_DIR = REPO / "tests" / "vm"
 CACHE = Path(os.environ.get("HYDROTWIN_VM_CACHE", REPO / ".cache" / "vm"))
-VM_TIMEOUT_S = int(os.environ.get("HYDROTWIN_VM_TIMEOUT", "420"))
+# a watchdog on a hung VM, not a speed check: the whole directory takes 200-400 s under TCG
+# beside the rest of the suite, and more on a slow spell of a shared host
+VM_TIMEOUT_S = int(os.environ.get("HYDROTWIN_VM_TIMEOUT", "900"))
 
 pytestmark = pytest.mark.slow
 

@@ -39,6 +39,7 @@ import pytest
 VCAN = os.environ.get("HYDROTWIN_VCAN", "vcan0")
 RCVLIST = Path("/proc/net/can/rcvlist_all")
 WAIT_S = 60.0  # generous: the VM runs without KVM
+CANDUMP_RCVBUF = 16 << 20
 
 
 def vcan_present(channel: str = VCAN) -> bool:
@@ -150,8 +151,11 @@ def candump(vcan_channel: str, tmp_path_factory: pytest.TempPathFactory) -> Iter
         path = workdir / f"candump-{len(started)}.log"
         before = receiver_count(channel)
         out = path.open("w")
-        # stdbuf makes the log line-buffered so wait_lines() can follow it.
-        cmd = [exe, "-L", *extra, channel]
+        # stdbuf makes the log line-buffered so wait_lines() can follow it; -r gives its socket
+        # a receive buffer (forced: root in the VM) that holds a whole test's frames, so that a
+        # candump starved by a slow guest drops none (the default holds ~200 frames: 0.1 s of
+        # a 1 kHz bench)
+        cmd = [exe, "-L", "-r", str(CANDUMP_RCVBUF), *extra, channel]
         if shutil.which("stdbuf"):
             cmd = ["stdbuf", "-oL", *cmd]
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.PIPE)
