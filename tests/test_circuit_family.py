@@ -321,3 +321,23 @@ def test_a_seal_step_on_the_bottom_stop_is_covered_once_seen():
     assert 60.0 <= t <= 70.0, t
     assert coverage(g)["leak_40c"] >= 0.97, coverage(g)
     assert coverage(g, after_step_s=0.0)["leak_40c"] < 0.9  # the 7 s are there, left out
+
+
+def test_a_meter_step_is_the_meters_within_the_lift_that_sees_it():
+    """Plant 17's meter steps 6.6 % low at 100 s, just before a lift. The lift pins the pump's
+    delivery through the piston, and the meter's gain is held there (so that a worn pump shows
+    on both and goes to the pump): the meter then disagreed by 3-5 sigma, below the gate, block
+    after block, and C_p took what the gain could not. At the top stop, the relief open, the
+    meter's remaining 3.6 % went to the pump: eta_v 2 points low with a sigma of 0.4 point for
+    13 s, until the next lift (coverage 91 %). A run of readings beyond 2 sigma on one side is
+    a persistent disagreement like one beyond the gate: the gain re-opens within the lift."""
+    m = draw("meter-drift", 17)
+    g = run_member(m)
+    after = (g.t > 102.0) & (g.t < 116.0)
+    err = np.abs(g.est["eta_v"][after] - g.truth["eta_v"][after])
+    assert np.all(err <= 2 * g.est["eta_v_sigma"][after]), err.max()
+    assert coverage(g)["eta_v"] >= 0.97, coverage(g)
+    meter = [e for e in raised(g, ("sensor_fault",)) if e.sensor == "q_pump"]
+    assert meter and 100.0 <= meter[0].t <= 110.0 and not raised(g, ("efficiency",))
+    i, j = np.searchsorted(g.t, [99.0, 103.0])  # the gain has the step once the lift is over
+    assert abs(g.est["flow_gain"][j] / g.est["flow_gain"][i] - 1 - m.meter_step) < 0.015

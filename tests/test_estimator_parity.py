@@ -6,7 +6,8 @@ its ``Estimate`` without the frozen dataclass's ``__init__``. ``Reference`` belo
 hot helpers with the plain textbook forms (``F @ P @ F.T + Q``; ``P @ H``, ``H P H' + R`` and
 ``P - (PH')(PH')'/S`` per scalar update; each regression's sums over its own window of (t, p)
 pairs). Every estimate of real blocks (a seal stepping on a circuit whose relief is shut while
-lifting: Eq. 6, its resets and the lift-end test; a recording with sensor faults: rejections,
+lifting: Eq. 6, its resets and the lift-end test; a flow meter stepping 6.6 % low on the
+paper's circuit: the meter's one-sided run; a recording with sensor faults: rejections,
 dropouts) must agree within 1e-9 relative (summation order only), with the same rejections.
 """
 
@@ -37,6 +38,7 @@ class Reference(E.Estimator):
     def __init__(self, *a, **kw) -> None:
         super().__init__(*a, **kw)
         self._windows: dict[int, list[tuple[float, float]]] = {}
+        self.one_sided_reopens = 0
 
     def _predict(self, dt: float, held: bool = False) -> None:
         x0, P0 = self.x.copy(), self.P.copy()
@@ -44,7 +46,7 @@ class Reference(E.Estimator):
         self.x = self._F @ x0
         self.P = self._F @ P0 @ self._F.T + self._q
 
-    def _update(self, name, y, H, R, informs, gate=None) -> bool:
+    def _update(self, name, y, H, R, informs, gate=None, one_sided=False) -> bool:
         if not (math.isfinite(y) and math.isfinite(R)):
             return False
         H = np.eye(8)[H] if isinstance(H, int) else np.array(H, dtype=float)  # a dense row
@@ -52,11 +54,23 @@ class Reference(E.Estimator):
         S = float(H @ PHt) + R
         if not S > 0:
             return False
+        persists = False
         if y * y / S > (self.cfg.gate if gate is None else gate):
             self._reject_run[name] += 1
             self.rejects[name] += 1
             if self._reject_run[name] < self.gate_reset:
                 return False
+            persists = True
+        elif one_sided:  # a run beyond meter_run_sigma on one side, its length signed by side
+            side = 1 if y > 0 else -1
+            if y * y / S > self.cfg.meter_run_sigma ** 2:
+                self._meter_run = self._meter_run + side if self._meter_run * side >= 0 else side
+            else:
+                self._meter_run = 0
+            if abs(self._meter_run) >= self.gate_reset:
+                persists, self._meter_run = True, 0
+                self.one_sided_reopens += 1
+        if persists:
             for i in informs:
                 self.P[i, i] = max(self.P[i, i], E.RESET_VAR[i])
             PHt = self.P @ H
@@ -137,11 +151,12 @@ def _close(a, b) -> bool:
     return a == b
 
 
-@pytest.mark.parametrize("source", ["family:seal-step:6", "sensor-faults.log.gz"])
+@pytest.mark.parametrize("source", ["family:seal-step:6:80", "family:meter-drift:17:125",
+                                    "sensor-faults.log.gz"])
 def test_estimator_equals_plain_reference(source):
     if source.startswith("family:"):
-        _, kind, seed = source.split(":")
-        params, cfg, blocks = _family_blocks(kind, int(seed), 80.0)
+        _, kind, seed, duration = source.split(":")
+        params, cfg, blocks = _family_blocks(kind, int(seed), float(duration))
     else:
         params, cfg, blocks = _recording_blocks(source)
     fast, ref = E.Estimator(params, cfg), Reference(params, cfg)
@@ -163,6 +178,8 @@ def test_estimator_equals_plain_reference(source):
     assert n > 3000 and held > 100  # the holds' continuity was exercised ...
     if source.startswith("family:"):
         assert delivered > 100 and sum(ref.rejects.values()) > 0  # ... and Eq. (6)
+    if "meter-drift" in source:  # ... and the meter's one-sided run (its step at 100 s)
+        assert ref.one_sided_reopens > 0
 
 
 def test_estimate_is_the_dataclass_it_stands_for():

@@ -91,7 +91,9 @@ variance re-inflated and the measurement is taken. Dropped or faulty channels sk
 update (predict-only); values are clamped to physical ranges; never NaN in the state. A reading
 that disagrees persistently re-opens the states it informs; the flow meter's re-opens only its
 gain when the piston or a low-pressure phase pins the pump leakage (a drifting meter is then
-followed as the meter, and flagged by the monitor, not taken for pump wear).
+followed as the meter, and flagged by the monitor, not taken for pump wear). For the meter,
+whose gain is held during a lift, a run of ``gate_reset_s`` readings beyond ``meter_run_sigma``
+on one side is as persistent as a run beyond the gate: a step below the gate is no spike.
 
 Reported sigmas are the filter's plus the sensors' class (systematic errors a block average does
 not reduce: ``class_*``). An estimate whose sigma exceeds ``unknown_sigma`` is NaN ("unknown",
@@ -255,6 +257,9 @@ class EstimatorConfig:
     gate_x: float = 400.0  # position: block means are robust already; transients are large
     gate_continuity: float = 100.0  # spikes are gone from block means; a leak's change is not one
     gate_reset_s: float = 0.3  # consecutive rejections this long mean the plant changed
+    # ... and so, for the flow meter, do readings this long in a row beyond this many sigma on
+    # one side (a meter stepped by less than the gate, its gain held during a lift)
+    meter_run_sigma: float = 2.0
     settle_s: float = 0.3  # after a valve change, before continuity is trusted
     closed_cmd: float = 0.005  # |valve command| below this is closed
     stop_margin_m: float = 1.5e-3
@@ -363,6 +368,7 @@ class Estimator:
         self.started = False
         self.t_last = math.nan
         self._reject_run = dict.fromkeys(MEAS, 0)
+        self._meter_run = 0  # the meter's readings in a row beyond meter_run_sigma, signed by side
         self.rejects = dict.fromkeys(MEAS, 0)
         self._valve_prev = 0.0
         self._t_valve_change = -math.inf
@@ -458,7 +464,8 @@ class Estimator:
         self.P = F.dot(self.P).dot(FT) + q
 
     def _update(self, name: str, y: float, H: np.ndarray | int, R: float,
-                informs: tuple[int, ...], gate: float | None = None) -> bool:
+                informs: tuple[int, ...], gate: float | None = None, one_sided: bool = False
+                ) -> bool:
         """Scalar update with innovation ``y`` (z - h(x)); returns True if applied. ``H``: the
         Jacobian row dh/dx, or the index j of the one state a reading measures directly
         (H = e_j: then PH' is P's column j and HPH' its element jj, the same numbers without
@@ -476,11 +483,23 @@ class Estimator:
         if not S > 0:
             return False
         cfg = self.cfg
-        if y * y / S > (cfg.gate if gate is None else gate):
+        nis = y * y / S
+        if nis > (cfg.gate if gate is None else gate):
             self._reject_run[name] += 1
             self.rejects[name] += 1
-            if self._reject_run[name] < self.gate_reset:
+            persists = self._reject_run[name] >= self.gate_reset
+            if not persists:
                 return False
+        elif one_sided:
+            # a disagreement below the gate that stays on one side, reading after reading, is
+            # as persistent as one beyond it (by chance: 2.3 % a reading, to the power of the run)
+            run, side = self._meter_run, (1 if y > 0 else -1)
+            run = (run + side if run * side >= 0 else side) if nis > cfg.meter_run_sigma ** 2 else 0
+            persists = abs(run) >= self.gate_reset
+            self._meter_run = 0 if persists else run
+        else:
+            persists = False
+        if persists:
             # persistent disagreement: the plant changed; re-open the states this informs
             for i in informs:
                 P[i, i] = max(P[i, i], RESET_VAR[i])
@@ -712,7 +731,7 @@ class Estimator:
                 H[IG] = 0.0
             # the meter's disagreement before its update: what a delivery reset weighs (below)
             self._y_meter = z - h
-            if not self._update("q_pump", z - h, H, R, opens):
+            if not self._update("q_pump", z - h, H, R, opens, one_sided=True):
                 rejected.append("q_pump")
             else:
                 self._t_cp_info = b.t_s
