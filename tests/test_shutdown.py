@@ -5,8 +5,8 @@ bus; ``hydrotwin serve --events --rrd --record FILE.log --summary`` processes ar
 one after another and sent SIGTERM at different moments, from right after the process starts
 (while it is still importing) to seconds into the stream. Each must exit 0 with every output
 whole: events valid JSON lines, the .rrd passes ``rerun rrd verify`` and reads back, the .log
-reads with python-can's ``LogReader`` to the end, the summary valid JSON that accounts for what
-was recorded.
+reads with python-can's ``LogReader`` to the end (or is absent where nothing was received: no
+empty recording is left behind), the summary valid JSON that accounts for what was recorded.
 
 ``kill -9`` (no chance to flush): the .log and the events file hold everything received up to at
 most 1 s before the kill, and nothing but (at most) one torn last line is damaged.
@@ -70,7 +70,10 @@ def check_outputs(files: dict[str, Path]) -> dict:
     assert v.returncode == 0, v.stderr
     for _ in rr.chunk.RrdReader(str(files["rrd"])).stream():
         pass
-    frames = list(can.LogReader(str(files["record"])))  # raises on a damaged line
+    # serve leaves no empty recording behind: no file means nothing was received (the summary
+    # must say so), as when the stop comes before the first frame on a slow start.
+    # LogReader raises on a damaged line
+    frames = list(can.LogReader(str(files["record"]))) if files["record"].exists() else []
     _, damage = read_recording(files["record"]) if frames else ([], [])
     assert not damage
     s = json.loads(files["summary"].read_text())
