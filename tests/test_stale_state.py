@@ -76,6 +76,23 @@ def test_the_twin_outputs_stale_at_10_hz_while_silent_and_clears_on_data():
     assert twin.tick(1003.1) == [] and twin.tick(1003.2) == []  # heard: not stale
 
 
+def test_the_end_of_the_stream_is_no_resumption():
+    """A partial block held when the input fell silent is flushed at the stop: its samples are
+    from before the silence, so stale stays raised (it once cleared at a time before its raise,
+    "telemetry resumed" with nothing resumed); fresh samples after that do clear it."""
+    twin = Twin(Params())
+    twin.feed_arrays("node1", *samples(3010, 0))  # 150 blocks and 10 samples of the next
+    twin.tick(1000.0)
+    raised = [e for o in run_silence(twin, 1000.0, 2.0) for e in o.events]
+    assert [(e.kind, e.state) for e in raised] == [("stale", "raised")]
+    flushed = twin.flush()
+    assert flushed and all(o.flags & STALE for o in flushed)
+    assert [e for o in flushed for e in o.events if e.kind == "stale"] == []
+    outs = twin.feed_arrays("node1", *samples(100, 6000))
+    cleared = [e for o in outs for e in o.events if e.kind == "stale"]
+    assert [e.state for e in cleared] == ["cleared"] and cleared[0].t > raised[0].t
+
+
 def test_ticks_never_burst_after_a_stalled_caller():
     twin = Twin(Params())
     twin.feed_arrays("node1", *samples(1000, 0))

@@ -200,6 +200,7 @@ class ActuatorTwin:
         self._rx_samples = 0  # samples counted at the last tick, and the caller's clock then
         self._rx_s = math.nan
         self._tick_t = -math.inf  # twin time of the last stale output
+        self._stale_samples = 0  # samples counted when the silence raised stale
 
     def feed_arrays(self, seq: np.ndarray, t_s: np.ndarray, values: np.ndarray,
                     faulty: np.ndarray | None = None, clock: str | None = None) -> list[Output]:
@@ -270,6 +271,8 @@ class ActuatorTwin:
             return []
         t = self.last_t + silent
         events = self.monitor.stale(t, True)  # empty while already stale
+        if events:
+            self._stale_samples = self.samples
         # one output per state period of the silence so far (at most 50 a tick: a stalled
         # caller does not get a burst), the raise riding on the last
         per = self.config.state_period_s
@@ -295,7 +298,9 @@ class ActuatorTwin:
                 self._pending_events = []
             else:
                 resumed = []
-            if mon.stale_active:
+            # samples fed since the raise clear it; a partial block flushed at the end of the
+            # stream holds samples from before the silence, and nothing has resumed
+            if mon.stale_active and self.samples > self._stale_samples:
                 resumed += mon.stale(b.t_s, False)
             est = estimator.step(b)
             if est is not None:
