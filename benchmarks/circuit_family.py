@@ -9,8 +9,7 @@ each scenario kind through the bench, the DBC frames and the decoder into the tw
 default configuration (``hydrotwin.adapters.rig.evaluation.run_member``). The checks are
 ``grade`` below; the table printed is the worst case over plants, with coverage (truth within
 +-2 sigma, blocks after the baseline, a step's first seconds left out as ``coverage`` says)
-beside the errors. Plants where the data cannot tell the
-meter's gain from the pump's leakage (``Member.separable`` False: no low-pressure phase, relief
+beside the errors. Plants where the data cannot tell the meter's gain from the pump's leakage (``Member.separable`` False: no low-pressure phase, relief
 open while lifting) are graded on what the twin can do there: say so.
 """
 
@@ -26,8 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hydrotwin.adapters.rig.evaluation import (COVERAGE_KEYS, coverage, healthy_errors, leak_ratio_truth,
-                                               loaded_mask, map_eta_o, payload_error, run_member)
+from hydrotwin.adapters.rig.evaluation import (COVERAGE_KEYS, SEAL_STEP_DETECTION_S, coverage,
+                                               healthy_errors, leak_ratio_truth, loaded_mask,
+                                               map_eta_o, payload_error, run_member)
 from hydrotwin.twin.plant.family import KINDS, draw
 
 ALARMS = ("leakage", "efficiency", "over_temperature", "over_pressure", "sensor_fault", "stale")
@@ -70,7 +70,8 @@ def grade(kind: str, seed: int, duration_s: float | None = None) -> dict:
                  early=len([x for x in g.raised("leakage") if x.t < 60.0]),
                  # every block, the 10 s the step is given to be seen included
                  leak_coverage_through_step=round(coverage(g, after_step_s=0.0)["leak_40c"], 4))
-        checks.update(alarm=60.0 <= t <= 70.0, leak=abs(e) <= 0.25, no_early=r["early"] == 0)
+        checks.update(alarm=60.0 <= t <= 60.0 + SEAL_STEP_DETECTION_S, leak=abs(e) <= 0.25,
+                      no_early=r["early"] == 0)
     elif kind == "seal-wear":
         ratio = leak_ratio_truth(g)
         t10 = float(g.t[np.flatnonzero(ratio > 10.0)[0]])
@@ -156,7 +157,7 @@ def table(rows: list[dict]) -> str:
         elif kind == "seal-step":
             fig = (f"alarm {_fmt(worst('alarm_delay_s', rs), ' s')} after the step; leak "
                    f"{_fmt(max(abs(r['leak_err']) for r in rs), ' %', 100, 1)} of truth 30 s after; "
-                   f"C_t coverage through the step's first 10 s "
+                   f"C_t coverage through the step's first {SEAL_STEP_DETECTION_S:g} s "
                    f"{_fmt(worst('leak_coverage_through_step', rs, min), ' %', 100, 1)}")
         elif kind == "seal-wear":
             fig = (f"alarm {_fmt(worst('alarm_from_10x_s', rs), ' s')} from 10x (latest); "

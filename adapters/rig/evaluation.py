@@ -228,13 +228,19 @@ def efficiency_errors(g: Graded) -> dict[str, float]:
             "eta_o": float(np.median(np.abs(g.est["eta_o"][m] - tv * tm)))}
 
 
+def _left_out_after(g: Graded, ok: np.ndarray, changed: np.ndarray, span_s: float) -> np.ndarray:
+    """``ok`` without the ``span_s`` after each block where ``changed`` (one per block
+    transition, as ``np.diff`` gives) is true."""
+    ok = ok.copy()
+    for tc in g.t[np.flatnonzero(changed) + 1]:
+        ok &= ~((g.t >= tc) & (g.t < tc + span_s))
+    return ok
+
+
 def payload_error(g: Graded, settle_s: float = 20.0, after_change_s: float = 5.0) -> float:
     """Median relative payload error, leaving out ``after_change_s`` after each true change."""
     tr = g.truth["payload_kg"]
-    ok = g.t > g.t[0] + settle_s
-    changes = g.t[np.flatnonzero(np.diff(tr) != 0) + 1]
-    for tc in changes:
-        ok &= ~((g.t >= tc) & (g.t < tc + after_change_s))
+    ok = _left_out_after(g, g.t > g.t[0] + settle_s, np.diff(tr) != 0, after_change_s)
     return float(np.median(np.abs(g.est["payload_kg"][ok] / tr[ok] - 1.0)))
 
 
@@ -268,13 +274,9 @@ def coverage(g: Graded, after_s: float = 30.0, after_change_s: float = 5.0,
     ok = g.t > g.t[0] + after_s
     tv, tm = g.truth["eta_v"], g.truth["eta_m"]
     tr = g.truth["payload_kg"]
-    pay_ok = ok.copy()
-    for tc in g.t[np.flatnonzero(np.diff(tr) != 0) + 1]:
-        pay_ok &= ~((g.t >= tc) & (g.t < tc + after_change_s))
-    ct_ok = ok.copy()
+    pay_ok = _left_out_after(g, ok, np.diff(tr) != 0, after_change_s)
     jump = np.abs(np.diff(np.log(g.truth["leak_coeff_40c_m3_per_s_pa"])))
-    for tc in g.t[np.flatnonzero(jump > math.log(2.0)) + 1]:
-        ct_ok &= ~((g.t >= tc) & (g.t < tc + after_step_s))
+    ct_ok = _left_out_after(g, ok, jump > math.log(2.0), after_step_s)
     e = g.est
     with np.errstate(invalid="ignore", divide="ignore"):
         hits = {
