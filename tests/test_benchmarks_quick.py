@@ -153,3 +153,19 @@ def test_compiled_kernels_agree_or_say_numba_is_missing(results, capsys):
     else:
         assert doc["same_update"] and doc["same_predict"]
         assert json.loads((results / "compiled_kernels.json").read_text())["figures"]
+
+
+def test_replay_budget_quick_parts_add_up(results):
+    """The budget's parts are measured inside real replays: they add up to the replay's CPU,
+    and the twin's parts (the filter above all) cost something on every recording."""
+    from benchmarks import replay_budget
+
+    replay_budget.main(["--quick"])
+    doc = _doc(results, "replay_budget")
+    for key in ("one_actuator", "ten_actuators"):
+        run = doc[key]
+        parts = run["parts_cpu_s"]
+        assert list(parts)[0] == "start-up (a 2 s replay)" and len(parts) == 8
+        assert sum(parts.values()) == pytest.approx(run["total_cpu_s"], rel=1e-9)
+        assert parts["EKF step"] > 0 and parts["blocks"] > 0 and run["read_cpu_s"] > 0
+        assert run["raw"]["long"]["ekf"] > run["raw"]["short"]["ekf"] > 0

@@ -1,0 +1,173 @@
+"""Benchmark: where a replay's CPU goes, against the 0.4x-the-read budget of speed targets 1-2.
+
+    python -m benchmarks.replay_budget [--quick] [--runs N] [--minutes M]
+
+Speed target 1 of the fleet issue asks a replay of one actuator (M min at 1 kHz, events,
+summary and ``.rrd``) for at most 0.4x the CPU of python-can's ``can.LogReader`` iterating the
+same file; target 2 the same of a 10-actuator ``.log`` (1 min each, interleaved). This splits
+each replay's CPU into its parts, measured inside the real run (nothing stubbed or left out):
+each part's main-thread CPU (``time.thread_time``) is summed around its calls by a wrapper
+installed before the CLI starts (a part's figure is its own, without the parts it calls):
+
+- ``EKF step``: ``Estimator.step`` (the filter, Eqs. 1-6);
+- ``envelope monitor``: ``EnvelopeMonitor.update`` (the map of Eqs. 7-9, the zones);
+- ``blocks``: ``BlockBuilder.feed`` and ``flush`` (block means, spikes, stuck readings);
+- ``twin, rest``: the rest of ``ActuatorTwin.feed_arrays`` and ``flush`` (sequence numbers,
+  baseline, cycle verdicts, outputs);
+- ``rrd, Python side``: the Rerun sink's ``push_many``, ``flush`` and ``close``;
+- ``Rerun's threads``: the process's CPU less its main thread's (Rerun encodes and writes on
+  threads of its own);
+- ``read, decode, other``: the main thread's remainder (the ``.log`` text parsed, the frames
+  decoded through the DBC into samples, the events and summary sinks, the loop).
+
+Each row is what the recording costs beyond the replay of a 2 s one, and the start-up row is
+the whole of that 2 s replay (imports, the DBC, the sinks' set-up, opening and closing the
+files): the rows add up to the replay's CPU. Beside each part, the replay's ratio to the read
+if that part cost nothing: whether a rewrite of that part alone could reach 0.4x. Replay and
+read alternate (least CPU of ``--runs``, default 3: another job's load only ever adds).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from benchmarks import common as C
+from benchmarks.replay_throughput import read_floor_cmd, replay_cmd
+
+PARTS = ("ekf", "envelope", "blocks", "twin", "rrd")
+LABELS = ("EKF step", "envelope monitor", "blocks", "twin, rest", "rrd, Python side")
+
+
+def _install_timers(acc: dict[str, float]) -> None:
+    """Wrap each part's entry points with a main-thread CPU accumulator (nesting subtracts:
+    a part's figure is its own, without the parts it calls)."""
+    from hydrotwin.adapters.rerun.sink import RerunDashboard
+    from hydrotwin.twin.actuator import ActuatorTwin
+    from hydrotwin.twin.blocks import BlockBuilder
+    from hydrotwin.twin.envelope import EnvelopeMonitor
+    from hydrotwin.twin.estimator import Estimator
+
+    stack: list[float] = []  # CPU of the inner parts, per open call
+
+    def timed(part: str, fn):
+        def wrapper(*a, **kw):
+            t0 = time.thread_time()
+            stack.append(0.0)
+            try:
+                return fn(*a, **kw)
+            finally:
+                inner = stack.pop()
+                spent = time.thread_time() - t0
+                acc[part] += spent - inner
+                if stack:
+                    stack[-1] += spent
+        return wrapper
+
+    for cls, names, part in ((Estimator, ("step",), "ekf"), (EnvelopeMonitor, ("update",), "envelope"),
+                             (BlockBuilder, ("feed", "flush"), "blocks"),
+                             (ActuatorTwin, ("feed_arrays", "flush"), "twin"),
+                             (RerunDashboard, ("push_many", "flush", "close"), "rrd")):
+        for name in names:
+            setattr(cls, name, timed(part, getattr(cls, name)))
+
+
+def child(argv: list[str]) -> int:
+    """Run ``hydrotwin`` with the timers; print the parts as one JSON line on stderr."""
+    acc = dict.fromkeys(PARTS, 0.0)
+    _install_timers(acc)
+    from hydrotwin.adapters.cli.main import main
+
+    rc = main(argv)
+    acc["main_thread"] = time.thread_time()
+    acc["process"] = time.process_time()
+    print("BUDGET " + json.dumps(acc), file=sys.stderr)
+    return rc
+
+
+def _parts(stderr: str) -> dict[str, float]:
+    line = next(ln for ln in stderr.splitlines() if ln.startswith("BUDGET "))
+    return json.loads(line[len("BUDGET "):])
+
+
+def _timed_run(log: Path, out: Path) -> dict[str, float]:
+    r = C.run([C.PY, "-m", "benchmarks.replay_budget", "--child", "--"] + replay_cmd(log, out)[3:],
+              every_s=1.0)
+    parts = _parts(r.stderr)
+    parts["total"] = r.cpu_s  # the whole process, from wait4's rusage
+    return parts
+
+
+def measure(log: Path, short: Path, runs: int, out: Path) -> dict:
+    """Least-CPU runs of the replay of ``log`` and of ``short`` (with the timers) and of the
+    read of ``log``, alternating. Each part's row is what ``log`` costs beyond ``short``, and
+    the start-up row is the whole of ``short``: the rows add up to the replay's CPU."""
+    best: dict[str, dict[str, float]] = {}
+    read_cpu = float("inf")
+    loads = []
+    for _ in range(runs):
+        loads.append(C.loadavg())
+        for name, f in (("long", log), ("short", short)):
+            parts = _timed_run(f, out)
+            if name not in best or parts["total"] < best[name]["total"]:
+                best[name] = parts
+        read_cpu = min(read_cpu, C.run(read_floor_cmd(log), every_s=1.0).cpu_s)
+    lg, sh = best["long"], best["short"]
+
+    def other(d: dict[str, float]) -> float:
+        return d["main_thread"] - sum(d[p] for p in PARTS)
+
+    def threads(d: dict[str, float]) -> float:
+        return d["total"] - d["main_thread"]
+
+    rows = {"start-up (a 2 s replay)": sh["total"]}
+    rows.update((label, lg[p] - sh[p]) for p, label in zip(PARTS, LABELS))
+    rows["Rerun's threads"] = threads(lg) - threads(sh)
+    rows["read, decode, other"] = other(lg) - other(sh)
+    return {"total_cpu_s": lg["total"], "read_cpu_s": read_cpu, "parts_cpu_s": rows,
+            "budget_cpu_s": 0.4 * read_cpu, "loadavg": loads, "runs": runs,
+            "raw": {"long": lg, "short": sh}}
+
+
+def figures(label: str, doc: dict) -> list[dict]:
+    """One figure per part: its CPU, and the replay's ratio to the read without it."""
+    total, read = doc["total_cpu_s"], doc["read_cpu_s"]
+    figs = [C.figure(f"{label}: replay / read, CPU", "<= 0.4x", total, "s", total <= 0.4 * read,
+                     reference=read, ratio=total / read)]
+    for name, s in doc["parts_cpu_s"].items():
+        figs.append(C.figure(f"... without {name} ({s / total:.0%})", "<= 0.4x", total - s, "s",
+                             None, reference=read, ratio=(total - s) / read, part_cpu_s=s))
+    return figs
+
+
+def main(argv=None) -> dict:
+    ap = C.argparser(__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int)
+    ap.add_argument("--minutes", type=float)
+    a = ap.parse_args(argv)
+    quick = a.quick
+    runs = a.runs or (1 if quick else 3)
+    minutes = a.minutes or (1.0 if quick else 10.0)
+    per_node_s = 10.0 if quick else 60.0
+    short = C.bench_log(2.0)
+    with tempfile.TemporaryDirectory(prefix="ht-budget-") as d:
+        t1 = measure(C.bench_log(60.0 * minutes), short, runs, Path(d))
+        t2 = measure(C.merged_log(per_node_s, 10), short, runs, Path(d))
+    figs = (figures(f"T1 1 actuator {minutes:g} min", t1)
+            + figures(f"T2 10 actuators x {per_node_s:g} s", t2))
+    if quick:
+        for f in figs:
+            f["pass"] = None  # a minute is mostly start-up: the targets are for 10 min
+    doc = {"command": "python -m benchmarks.replay_budget" + (" --quick" if quick else ""),
+           "one_actuator": t1, "ten_actuators": t2, "figures": figs}
+    return C.publish("replay_budget", "Where a replay's CPU goes (speed targets 1 and 2)", doc,
+                     quick)
+
+
+if __name__ == "__main__":
+    if "--child" in sys.argv:
+        raise SystemExit(child(sys.argv[sys.argv.index("--") + 1:]))
+    main()
