@@ -341,3 +341,47 @@ def test_a_meter_step_is_the_meters_within_the_lift_that_sees_it():
     assert meter and 100.0 <= meter[0].t <= 110.0 and not raised(g, ("efficiency",))
     i, j = np.searchsorted(g.t, [99.0, 103.0])  # the gain has the step once the lift is over
     assert abs(g.est["flow_gain"][j] / g.est["flow_gain"][i] - 1 - m.meter_step) < 0.015
+
+
+def test_the_meters_gain_is_learned_at_the_first_separation_not_taken_as_known_before():
+    """Plant 96 (unloading at idle, lift well below the relief) starts with the filter: its
+    1 %-class meter reads 1 % low, and for the 0.7 s before the first lift's Eq. (6) nothing
+    separates the meter's gain from the pump's leakage. The meter's readings then pinned C_p
+    with the gain taken as known (its column of H zeroed), so C_p's variance lost the gain's
+    share; when the piston came to separate them, C_p was the one already pinned and the meter
+    "measured" the gain at 1.000 instead: eta_v 1.1 points low with a sigma of 0.33 point for
+    the 14 s until the first idle, and a false efficiency departure (eta_o 80.3 % against the
+    map's 83.4 % at 184 bar, 31 C). The gain is a consider state there (Schmidt-Kalman): not
+    learned, its uncertainty kept in C_p's, and learned with C_p moving with it once separated."""
+    m = draw("warm-up", 96, 40.0)
+    g = run_member(m)
+    assert not raised(g), [e.as_dict() for e in raised(g)]
+    sep = (g.t > 1.0) & (g.t < 14.0)  # after the first lift's Eq. (6), before the first idle
+    err = np.abs(g.est["eta_v"][sep] - g.truth["eta_v"][sep])
+    assert np.all(err <= 2 * g.est["eta_v_sigma"][sep]), (err.max(), g.est["eta_v_sigma"][sep].min())
+    assert err.max() < 0.005  # was 1.1 points
+    gain = m.specs["q_pump_m3_per_s"].gain
+    assert abs(g.est["flow_gain"][np.searchsorted(g.t, 2.0)] - gain) < 0.002
+
+
+def test_a_meter_ramping_between_idles_widens_eta_v_until_the_next_idle():
+    """Plant 115 (unloading at idle, lift against an open relief: only the idles, every 15 s,
+    tell the meter's gain from the pump's leakage) has its meter ramp 9.4 % low from 100 s.
+    Between two idles the gain follows at its tracking rate and the rest of the ramp goes to
+    C_p: eta_v was 0.8-5.5 points low with a sigma of 0.2-0.4 point for 18 s (coverage 88 %).
+    C_p's move since the piston or an idle last pinned the gain is of two causes, as it is on a
+    circuit where nothing ever does: it is in eta_v's sigma (``eta_v_cause_sigma``) until the
+    next idle says which."""
+    m = draw("meter-drift", 115)
+    g = run_member(m)
+    ramp = (g.t > 100.0) & (g.t < 120.0)
+    err = np.abs(g.est["eta_v"][ramp] - g.truth["eta_v"][ramp])
+    assert err.max() > 0.005  # the ramp does reach C_p
+    assert np.mean(err <= 2 * g.est["eta_v_sigma"][ramp]) >= 0.95
+    assert coverage(g)["eta_v"] >= 0.97, coverage(g)
+    assert not raised(g, ("efficiency",))
+    meter = [e for e in raised(g, ("sensor_fault",)) if e.sensor == "q_pump"]
+    assert meter and 100.0 <= meter[0].t <= 130.0
+    # once the next idle has pinned the gain, the sigma is narrow again
+    late = g.t > 125.0
+    assert np.median(g.est["eta_v_sigma"][late]) < 0.005

@@ -46,7 +46,7 @@ class Reference(E.Estimator):
         self.x = self._F @ x0
         self.P = self._F @ P0 @ self._F.T + self._q
 
-    def _update(self, name, y, H, R, informs, gate=None, one_sided=False) -> bool:
+    def _update(self, name, y, H, R, informs, gate=None, one_sided=False, consider=None) -> bool:
         if not (math.isfinite(y) and math.isfinite(R)):
             return False
         H = np.eye(8)[H] if isinstance(H, int) else np.array(H, dtype=float)  # a dense row
@@ -80,9 +80,14 @@ class Reference(E.Estimator):
         big = max(abs(dx[E.ICT]), abs(dx[E.ICP]))
         if big > self.cfg.max_log_step:
             dx *= self.cfg.max_log_step / big
+        if consider is not None:  # a consider state: its gain zeroed (test_consider_update_...)
+            dx[consider] = 0.0
         self.x += dx
         u = PHt / math.sqrt(S)
+        var_c = None if consider is None else self.P[consider, consider]
         self.P -= np.outer(u, u)
+        if consider is not None:
+            self.P[consider, consider] = var_c
         return True
 
     def _sanitise(self) -> None:
@@ -197,3 +202,38 @@ def test_estimate_is_the_dataclass_it_stands_for():
         last.x_m = 0.0
     with pytest.raises(TypeError):
         E._new_estimate(t_s=0.0)
+
+
+def test_consider_update_is_the_joseph_form_with_its_gain_zeroed():
+    """A consider update (the meter's gain where nothing separates it from the pump's leakage)
+    is the Schmidt-Kalman filter's: the Joseph form (I - K H) P (I - K H)' + K R K' with the
+    consider state's row of K zeroed. It keeps that state's value and variance, updates its
+    covariances, and leaves C_p's variance wider than taking the gain as known would."""
+    rng = np.random.default_rng(3)
+    params = Params()
+    for _ in range(20):
+        est = E.Estimator(params)
+        A = rng.normal(size=(8, 8))
+        est.P = A @ A.T + 0.1 * np.eye(8)
+        if _ % 2:  # the gain not yet correlated with anything, as before its first reading
+            g = est.P[E.IG, E.IG]
+            est.P[E.IG, :] = est.P[:, E.IG] = 0.0
+            est.P[E.IG, E.IG] = g
+        est.x = np.array([0.1, 0.0, 0.0, 500.0, -30.0, -26.0, 0.9, 1.0])
+        H, R, y = rng.normal(size=8), float(rng.uniform(0.1, 2.0)), float(rng.normal())
+        P0, x0 = est.P.copy(), est.x.copy()
+        known = E.Estimator(params)  # the gain taken as known instead: its column of H zeroed
+        known.P, known.x = P0.copy(), x0.copy()
+        assert est._update("q_pump", y, H.copy(), R, (), math.inf, consider=E.IG)
+        H_known = H.copy()
+        H_known[E.IG] = 0.0
+        assert known._update("q_pump", y, H_known, R, (), math.inf)
+        K = P0 @ H / (H @ P0 @ H + R)
+        K[E.IG] = 0.0
+        IKH = np.eye(8) - np.outer(K, H)
+        np.testing.assert_allclose(est.P, IKH @ P0 @ IKH.T + np.outer(K, K) * R, rtol=1e-9,
+                                   atol=1e-12)
+        np.testing.assert_allclose(est.x, x0 + K * y, rtol=1e-12, atol=1e-12)
+        assert est.x[E.IG] == x0[E.IG] and est.P[E.IG, E.IG] == P0[E.IG, E.IG]
+        if _ % 2:  # the gain's uncertainty stays in the leakage's: taken as known, it would not
+            assert est.P[E.ICP, E.ICP] > known.P[E.ICP, E.ICP]

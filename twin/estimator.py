@@ -78,7 +78,9 @@ so they are told apart only by (a) the piston (Eq. 6), (b) meter readings at low
 (below ``low_p_pa``: an unloaded idle or an open-centre valve, where the leakage vanishes), or
 (c) nothing but the meter's class: the gain's prior (``flow_class``, 1 sigma) and its slow random
 walk (``flow_gain_drift_per_sqrt_h``). In case (c) ("none": no unloading, closed centre, lift
-near the relief) eta_v is known only to about the meter's class, and its sigma says so.
+near the relief) eta_v is known only to about the meter's class, and its sigma says so: the gain
+is then a consider state of the meter's update (Schmidt-Kalman: not learned, its covariance with
+C_p kept), so that C_p's variance keeps the gain's uncertainty until something separates them.
 
 Departure from the paper: Eq. (2) carries the leakage term; eta_v and eta_m are estimated from
 the pump's own flow and torque rather than taken from the Eqs. (8)-(9) map, which is what the
@@ -328,8 +330,9 @@ class Estimate:
     flow_separation: str = "none"
     delivery_informative: bool = False  # Eq. (6) was applied this block
     t_separated_s: float = -math.inf  # last block the piston or a low-pressure reading pinned C_p
-    # the part of eta_v_sigma that is "pump or meter" (a move since the opening period on a
-    # circuit that cannot tell them apart); the monitor judges the apparent departure without it
+    # the part of eta_v_sigma that is "pump or meter" (C_p's move since the piston or an idle
+    # last told them apart, or since the opening period on a circuit where nothing does); the
+    # monitor judges the apparent departure without it
     eta_v_cause_sigma: float = 0.0
 
 
@@ -389,6 +392,7 @@ class Estimator:
         self._lift_last = (math.nan, math.nan, math.nan, math.nan)  # Q_th, p_s, p_A, mu ratio
         self._x_lo = X_LO.copy()  # with the leakage floors once the baseline is learned
         self._lcp_open = math.nan  # ln C_p40 at the end of the opening period
+        self._lcp_sep = math.nan  # ... as of the last block whose piston or idle pinned the gain
         self._t_first = math.nan
         self._delivery_run: list[tuple[float, float, float]] = []  # rejected Eq. (6) blocks
         self._lower_k: dict[float, list[float]] = {}  # the valve's conductance per command, learning
@@ -464,12 +468,15 @@ class Estimator:
         self.P = F.dot(self.P).dot(FT) + q
 
     def _update(self, name: str, y: float, H: np.ndarray | int, R: float,
-                informs: tuple[int, ...], gate: float | None = None, one_sided: bool = False
-                ) -> bool:
+                informs: tuple[int, ...], gate: float | None = None, one_sided: bool = False,
+                consider: int | None = None) -> bool:
         """Scalar update with innovation ``y`` (z - h(x)); returns True if applied. ``H``: the
         Jacobian row dh/dx, or the index j of the one state a reading measures directly
         (H = e_j: then PH' is P's column j and HPH' its element jj, the same numbers without
-        the products by zero)."""
+        the products by zero). ``consider``: a state the reading depends on but may not learn
+        (the Schmidt-Kalman "consider" update): its gain is zero, so it keeps its value and
+        variance, while its covariances with the states the reading moves are updated, and
+        their variances keep its uncertainty instead of taking it as known."""
         if not (math.isfinite(y) and math.isfinite(R)):
             return False
         P = self.P
@@ -514,12 +521,21 @@ class Estimator:
         big = max(abs(dx[ICT]), abs(dx[ICP]))
         if big > cfg.max_log_step:
             dx *= cfg.max_log_step / big
+        if consider is not None:
+            dx[consider] = 0.0
         self.x += dx
         # Joseph form (I - K H) P (I - K H)' + K R K' with the optimal gain, written out for a
         # scalar update: P - K (PH')' - (PH') K' + S K K' = P - (PH')(PH')' / S. As u u' with
         # u = PH' / sqrt(S) it is symmetric to the last bit (one product, no np.outer)
         u = PHt / math.sqrt(S)
+        if consider is None:
+            P -= u[:, None] * u
+            return True
+        # the same Joseph form with the consider state's gain zeroed, K_c = K - K_j e_j, is
+        # P - u u' + u_j^2 e_j e_j': its covariances updated, its own variance kept (exactly)
+        var_c = P.item(consider, consider)
         P -= u[:, None] * u
+        P[consider, consider] = var_c
         return True
 
     def _clamp(self) -> None:
@@ -725,19 +741,21 @@ class Estimator:
             else:
                 opens = (ICP,)  # the gain stays what its class says: nothing can learn it
             # nothing separates gain and leakage: the meter may not learn its own gain (only
-            # its class says it: it is taken as known here, and its class is added to eta_v's
-            # sigma in the estimate), so the whole reading goes to the pump's leakage
-            if sep_now == "none" and not p_s < c.low_p_pa:
-                H[IG] = 0.0
+            # its class says it), so the whole reading goes to the pump's leakage, the gain's
+            # uncertainty kept in C_p's (a consider state: once the piston or a low-pressure
+            # phase separates them, the gain is learned and C_p moves with it)
+            consider = IG if sep_now == "none" and not p_s < c.low_p_pa else None
             # the meter's disagreement before its update: what a delivery reset weighs (below)
             self._y_meter = z - h
-            if not self._update("q_pump", z - h, H, R, opens, one_sided=True):
+            if not self._update("q_pump", z - h, H, R, opens, one_sided=True,
+                                consider=consider):
                 rejected.append("q_pump")
             else:
                 self._t_cp_info = b.t_s
                 self._low_run = self._low_run + 1 if p_s < c.low_p_pa else 0
                 if self._low_run >= self.low_p_n:
                     self._t_low_p = b.t_s
+                    self._lcp_sep = float(self.x[ICP])
 
         # 4. shaft torque: D p_s / (2 pi eta_m)
         z = m[C_TQ]
@@ -827,6 +845,7 @@ class Estimator:
                 delivered = self._update("delivery", 0.0 - h, H, R, (ICP, IG))
             if delivered:
                 self._t_piston = self._t_cp_info = b.t_s
+                self._lcp_sep = float(self.x[ICP])
             else:
                 rejected.append("delivery")
 
@@ -916,6 +935,7 @@ class Estimator:
         if not _meter_says_cylinder(seen, g0 * lost):
             return
         self.x[ICP], self.x[IG] = lcp0, g0
+        self._lcp_sep = lcp0  # what the lift's Eq. (6) separated is undone with it
         self._reinit_ct(math.exp(self.x[ICT]) + lost / (p_a * r_mu))
 
     def _reinit_ct(self, ct_new: float) -> None:
@@ -989,15 +1009,16 @@ class Estimator:
             eta_v = min(max(1.0 - leak_frac, 1e-6), 1.0)
             # the filter's sigma plus the class of what measured it (piston: bore and speed)
             floor = c.class_delivery_rel if sep in ("piston", "piston+low_pressure") else 0.0
-            # nothing separates: the meter's gain (its class, never learned) is eta_v's error
-            amb = eta_v * math.sqrt(d[IG]) if sep == "none" else 0.0
-            s_ev = math.sqrt((leak_frac * math.sqrt(d[ICP])) ** 2 + floor**2 + c.class_eta_v**2
-                             + amb**2)
-            # nothing separates, and the pump's leakage moved since the opening period: the
-            # meter's gain may as well have (beyond its class: a fault), so the whole move is
-            # also eta_v's uncertainty (the value is the pump's reading of it)
-            cause = (abs(cp40 - math.exp(self._lcp_open)) * r_mu * p_use / q_th
-                     if sep == "none" and math.isfinite(self._lcp_open) else 0.0)
+            # (nothing separates: the meter's gain, a consider state, is in C_p's variance)
+            s_ev = math.sqrt((leak_frac * math.sqrt(d[ICP])) ** 2 + floor**2 + c.class_eta_v**2)
+            # the pump's leakage moved since something last told it from the meter's gain (the
+            # piston, an idle; where nothing ever does, since the opening period): the gain may
+            # as well have moved (a drift beyond its class is a fault, and one that ramps
+            # between two idles goes partly to C_p), so the whole move is also eta_v's
+            # uncertainty (the value is the pump's reading of it)
+            ref = self._lcp_open if sep == "none" else self._lcp_sep
+            cause = (abs(cp40 - math.exp(ref)) * r_mu * p_use / q_th
+                     if math.isfinite(ref) else 0.0)
         else:
             eta_v, s_ev, cause = math.nan, math.nan, 0.0
         em = x[IEM]
