@@ -23,8 +23,10 @@ installed before the CLI starts (a part's figure is its own, without the parts i
 Each row is what the recording costs beyond the replay of a 2 s one, and the start-up row is
 the whole of that 2 s replay (imports, the DBC, the sinks' set-up, opening and closing the
 files): the rows add up to the replay's CPU. Beside each part, the replay's ratio to the read
-if that part cost nothing: whether a rewrite of that part alone could reach 0.4x. Replay and
-read alternate (least CPU of ``--runs``, default 3: another job's load only ever adds).
+if that part cost nothing (the replay without the timers, less the part): whether a rewrite of
+that part alone could reach 0.4x. The timed replay, the plain one and the read alternate (least
+CPU of ``--runs``, default 3: another job's load only ever adds); the timers' own cost is the
+timed replay's CPU less the plain one's.
 """
 
 from __future__ import annotations
@@ -106,7 +108,7 @@ def measure(log: Path, short: Path, runs: int, out: Path) -> dict:
     read of ``log``, alternating. Each part's row is what ``log`` costs beyond ``short``, and
     the start-up row is the whole of ``short``: the rows add up to the replay's CPU."""
     best: dict[str, dict[str, float]] = {}
-    read_cpu = float("inf")
+    read_cpu = plain_cpu = float("inf")
     loads = []
     for _ in range(runs):
         loads.append(C.loadavg())
@@ -114,6 +116,7 @@ def measure(log: Path, short: Path, runs: int, out: Path) -> dict:
             parts = _timed_run(f, out)
             if name not in best or parts["total"] < best[name]["total"]:
                 best[name] = parts
+        plain_cpu = min(plain_cpu, C.run(replay_cmd(log, out), every_s=1.0).cpu_s)
         read_cpu = min(read_cpu, C.run(read_floor_cmd(log), every_s=1.0).cpu_s)
     lg, sh = best["long"], best["short"]
 
@@ -127,19 +130,23 @@ def measure(log: Path, short: Path, runs: int, out: Path) -> dict:
     rows.update((label, lg[p] - sh[p]) for p, label in zip(PARTS, LABELS))
     rows["Rerun's threads"] = threads(lg) - threads(sh)
     rows["read, decode, other"] = other(lg) - other(sh)
-    return {"total_cpu_s": lg["total"], "read_cpu_s": read_cpu, "parts_cpu_s": rows,
+    return {"total_cpu_s": lg["total"], "plain_cpu_s": plain_cpu, "read_cpu_s": read_cpu,
+            "timers_cpu_s": lg["total"] - plain_cpu, "parts_cpu_s": rows,
             "budget_cpu_s": 0.4 * read_cpu, "loadavg": loads, "runs": runs,
             "raw": {"long": lg, "short": sh}}
 
 
 def figures(label: str, doc: dict) -> list[dict]:
-    """One figure per part: its CPU, and the replay's ratio to the read without it."""
-    total, read = doc["total_cpu_s"], doc["read_cpu_s"]
-    figs = [C.figure(f"{label}: replay / read, CPU", "<= 0.4x", total, "s", total <= 0.4 * read,
-                     reference=read, ratio=total / read)]
+    """The replay (without the timers) against the read; then one figure per part (its share of
+    the timed replay): the replay's ratio to the read were that part free."""
+    total, plain, read = doc["total_cpu_s"], doc["plain_cpu_s"], doc["read_cpu_s"]
+    figs = [C.figure(f"{label}: replay / read, CPU", "<= 0.4x", plain, "s", plain <= 0.4 * read,
+                     reference=read, ratio=plain / read),
+            C.figure("... the same with the timers (their cost)", "-", total, "s", None,
+                     reference=plain, ratio=total / plain)]
     for name, s in doc["parts_cpu_s"].items():
-        figs.append(C.figure(f"... without {name} ({s / total:.0%})", "<= 0.4x", total - s, "s",
-                             None, reference=read, ratio=(total - s) / read, part_cpu_s=s))
+        figs.append(C.figure(f"... without {name} ({s / total:.0%})", "<= 0.4x", plain - s, "s",
+                             None, reference=read, ratio=(plain - s) / read, part_cpu_s=s))
     return figs
 
 

@@ -167,5 +167,6 @@ def test_replay_budget_quick_parts_add_up(results):
         parts = run["parts_cpu_s"]
         assert list(parts)[0] == "start-up (a 2 s replay)" and len(parts) == 8
         assert sum(parts.values()) == pytest.approx(run["total_cpu_s"], rel=1e-9)
+        assert run["plain_cpu_s"] > 0 and run["timers_cpu_s"] == pytest.approx(run["total_cpu_s"] - run["plain_cpu_s"])
         assert parts["EKF step"] > 0 and parts["blocks"] > 0 and run["read_cpu_s"] > 0
         assert run["raw"]["long"]["ekf"] > run["raw"]["short"]["ekf"] > 0
