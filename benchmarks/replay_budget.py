@@ -39,6 +39,7 @@ from pathlib import Path
 
 from benchmarks import common as C
 from benchmarks.replay_throughput import read_floor_cmd, replay_cmd
+from benchmarks.speed_targets import target_runs
 
 PARTS = ("ekf", "envelope", "blocks", "twin", "rrd")
 LABELS = ("EKF step", "envelope monitor", "blocks", "twin, rest", "rrd, Python side")
@@ -151,20 +152,14 @@ def figures(label: str, doc: dict) -> list[dict]:
 
 
 def main(argv=None) -> dict:
-    ap = C.argparser(__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int)
-    ap.add_argument("--minutes", type=float)
-    a = ap.parse_args(argv)
-    quick = a.quick
-    runs = a.runs or (1 if quick else 3)
-    minutes = a.minutes or (1.0 if quick else 10.0)
-    per_node_s = 10.0 if quick else 60.0
+    tr = target_runs(argv, __doc__.splitlines()[0])
+    quick = tr.quick
     short = C.bench_log(2.0)
     with tempfile.TemporaryDirectory(prefix="ht-budget-") as d:
-        t1 = measure(C.bench_log(60.0 * minutes), short, runs, Path(d))
-        t2 = measure(C.merged_log(per_node_s, 10), short, runs, Path(d))
-    figs = (figures(f"T1 1 actuator {minutes:g} min", t1)
-            + figures(f"T2 10 actuators x {per_node_s:g} s", t2))
+        t1 = measure(tr.one_log, short, tr.runs, Path(d))
+        t2 = measure(tr.ten_log, short, tr.runs, Path(d))
+    figs = (figures(f"T1 1 actuator {tr.minutes:g} min", t1)
+            + figures(f"T2 10 actuators x {tr.per_node_s:g} s", t2))
     if quick:
         for f in figs:
             f["pass"] = None  # a minute is mostly start-up: the targets are for 10 min

@@ -29,6 +29,7 @@ import json
 import math
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from benchmarks import common as C
@@ -108,17 +109,35 @@ def zenoh_decode(n_msgs: int = 2000) -> dict:
     return out
 
 
-def main(argv=None) -> dict:
-    ap = C.argparser(__doc__.splitlines()[0])
+@dataclass(frozen=True)
+class TargetRuns:
+    """Targets 1 and 2's recordings and run count, from a benchmark's command line."""
+
+    quick: bool
+    runs: int
+    minutes: float  # target 1: one actuator this long
+    per_node_s: float  # target 2: ten actuators this long each, interleaved
+    one_log: Path
+    ten_log: Path
+
+
+def target_runs(argv, description: str) -> TargetRuns:
+    """``[--quick] [--runs N] [--minutes M]``: 3 runs of 10 min (quick: 1 of 1 min) and the
+    10-actuator log of 60 s each (quick: 10 s), the recordings made (cached) if need be."""
+    ap = C.argparser(description)
     ap.add_argument("--runs", type=int)
     ap.add_argument("--minutes", type=float)
     a = ap.parse_args(argv)
-    quick = a.quick
-    runs = a.runs or (1 if quick else 3)
-    minutes = a.minutes or (1.0 if quick else 10.0)
-    per_node_s = 10.0 if quick else 60.0
-    one_log = C.bench_log(60.0 * minutes)
-    ten_log = C.merged_log(per_node_s, 10)
+    minutes = a.minutes or (1.0 if a.quick else 10.0)
+    per_node_s = 10.0 if a.quick else 60.0
+    return TargetRuns(a.quick, a.runs or (1 if a.quick else 3), minutes, per_node_s,
+                      C.bench_log(60.0 * minutes), C.merged_log(per_node_s, 10))
+
+
+def main(argv=None) -> dict:
+    tr = target_runs(argv, __doc__.splitlines()[0])
+    quick, runs, minutes, per_node_s = tr.quick, tr.runs, tr.minutes, tr.per_node_s
+    one_log, ten_log = tr.one_log, tr.ten_log
     with tempfile.TemporaryDirectory(prefix="ht-speed-") as tmp:
         out = Path(tmp)
         t1 = side_by_side(one_log, runs, out)
