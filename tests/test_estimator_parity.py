@@ -211,11 +211,11 @@ def test_consider_update_is_the_joseph_form_with_its_gain_zeroed():
     covariances, and leaves C_p's variance wider than taking the gain as known would."""
     rng = np.random.default_rng(3)
     params = Params()
-    for _ in range(20):
+    for i in range(20):
         est = E.Estimator(params)
         A = rng.normal(size=(8, 8))
         est.P = A @ A.T + 0.1 * np.eye(8)
-        if _ % 2:  # the gain not yet correlated with anything, as before its first reading
+        if i % 2:  # the gain not yet correlated with anything, as before its first reading
             g = est.P[E.IG, E.IG]
             est.P[E.IG, :] = est.P[:, E.IG] = 0.0
             est.P[E.IG, E.IG] = g
@@ -235,5 +235,5 @@ def test_consider_update_is_the_joseph_form_with_its_gain_zeroed():
                                    atol=1e-12)
         np.testing.assert_allclose(est.x, x0 + K * y, rtol=1e-12, atol=1e-12)
         assert est.x[E.IG] == x0[E.IG] and est.P[E.IG, E.IG] == P0[E.IG, E.IG]
-        if _ % 2:  # the gain's uncertainty stays in the leakage's: taken as known, it would not
+        if i % 2:  # the gain's uncertainty stays in the leakage's: taken as known, it would not
             assert est.P[E.ICP, E.ICP] > known.P[E.ICP, E.ICP]

@@ -528,14 +528,12 @@ class Estimator:
         # scalar update: P - K (PH')' - (PH') K' + S K K' = P - (PH')(PH')' / S. As u u' with
         # u = PH' / sqrt(S) it is symmetric to the last bit (one product, no np.outer)
         u = PHt / math.sqrt(S)
-        if consider is None:
-            P -= u[:, None] * u
-            return True
-        # the same Joseph form with the consider state's gain zeroed, K_c = K - K_j e_j, is
+        # with a consider state's gain zeroed, K_c = K - K_j e_j, the same Joseph form is
         # P - u u' + u_j^2 e_j e_j': its covariances updated, its own variance kept (exactly)
-        var_c = P.item(consider, consider)
+        var_c = None if consider is None else P.item(consider, consider)
         P -= u[:, None] * u
-        P[consider, consider] = var_c
+        if var_c is not None:
+            P[consider, consider] = var_c
         return True
 
     def _clamp(self) -> None:
