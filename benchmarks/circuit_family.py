@@ -55,8 +55,9 @@ def grade(kind: str, seed: int, duration_s: float | None = None) -> dict:
         err = healthy_errors(g)
         r.update(events=[f"{e.kind}: {e.message}" for e in ev], eta_v_err=err["eta_v"],
                  eta_m_err=err["eta_m"], payload_err=payload_error(g))
-        tol_v = 0.01 if m.separable else max(0.01, 2 * m.flow_class)
+        tol_v = 0.01 if m.separable else max(0.01, m.flow_class)
         # within a point, or within the meter's class and flagged where the physics cannot tell
+        # (the family's meters are of the 0.5 % and 1 % class: a point either way)
         # (a plant drawn with its lift near the relief may still lift with the relief shut:
         # then the piston measures the delivery, and the twin rightly separates)
         checks.update(no_event=not ev, eta_v=err["eta_v"] <= tol_v, eta_m=err["eta_m"] <= 0.01,

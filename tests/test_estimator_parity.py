@@ -7,8 +7,9 @@ hot helpers with the plain textbook forms (``F @ P @ F.T + Q``; ``P @ H``, ``H P
 ``P - (PH')(PH')'/S`` per scalar update; each regression's sums over its own window of (t, p)
 pairs). Every estimate of real blocks (a seal stepping on a circuit whose relief is shut while
 lifting: Eq. 6, its resets and the lift-end test; a flow meter stepping 6.6 % low on the
-paper's circuit: the meter's one-sided run; a recording with sensor faults: rejections,
-dropouts) must agree within 1e-9 relative (summation order only), with the same rejections.
+paper's circuit: the meter's one-sided run; the paper's circuit lifting against an open relief:
+the meter's gain taken as known and the estimate's actual covariance beside it; a recording with
+sensor faults: rejections, dropouts) must agree within 1e-9 relative (summation order only), with the same rejections.
 """
 
 from __future__ import annotations
@@ -39,23 +40,34 @@ class Reference(E.Estimator):
         super().__init__(*a, **kw)
         self._windows: dict[int, list[tuple[float, float]]] = {}
         self.one_sided_reopens = 0
+        self.consider_updates = 0
 
     def _predict(self, dt: float, held: bool = False) -> None:
         x0, P0 = self.x.copy(), self.P.copy()
+        Ph0 = None if self._Ph is None else self._Ph.copy()
         super()._predict(dt, held)  # builds F and Q for this dt and regime; then x = F x, P = F P F' + Q
         self.x = self._F @ x0
         self.P = self._F @ P0 @ self._F.T + self._q
+        if Ph0 is not None:
+            self._Ph = self._F @ Ph0 @ self._F.T + self._q
 
     def _update(self, name, y, H, R, informs, gate=None, one_sided=False, consider=None) -> bool:
         if not (math.isfinite(y) and math.isfinite(R)):
             return False
         H = np.eye(8)[H] if isinstance(H, int) else np.array(H, dtype=float)  # a dense row
+        H_true = H.copy()
+        if consider is not None:  # the estimate takes it as known; _Ph keeps its uncertainty
+            self.consider_updates += 1
+            if self._Ph is None:
+                self._Ph = self.P.copy()
+            H[consider] = 0.0
         PHt = self.P @ H
         S = float(H @ PHt) + R
         if not S > 0:
             return False
+        S_true = S if self._Ph is None else float(H_true @ self._Ph @ H_true) + R
         persists = False
-        if y * y / S > (self.cfg.gate if gate is None else gate):
+        if y * y / S_true > (self.cfg.gate if gate is None else gate):
             self._reject_run[name] += 1
             self.rejects[name] += 1
             if self._reject_run[name] < self.gate_reset:
@@ -63,7 +75,7 @@ class Reference(E.Estimator):
             persists = True
         elif one_sided:  # a run beyond meter_run_sigma on one side, its length signed by side
             side = 1 if y > 0 else -1
-            if y * y / S > self.cfg.meter_run_sigma ** 2:
+            if y * y / S_true > self.cfg.meter_run_sigma ** 2:
                 self._meter_run = self._meter_run + side if self._meter_run * side >= 0 else side
             else:
                 self._meter_run = 0
@@ -73,6 +85,8 @@ class Reference(E.Estimator):
         if persists:
             for i in informs:
                 self.P[i, i] = max(self.P[i, i], E.RESET_VAR[i])
+                if self._Ph is not None:
+                    self._Ph[i, i] = max(self._Ph[i, i], E.RESET_VAR[i])
             PHt = self.P @ H
             S = float(H @ PHt) + R
         self._reject_run[name] = 0
@@ -88,16 +102,26 @@ class Reference(E.Estimator):
         self.P -= np.outer(u, u)
         if consider is not None:
             self.P[consider, consider] = var_c
+        if self._Ph is not None:  # Joseph form of this (for _Ph non-optimal) gain, true H
+            K = PHt / S
+            if consider is not None:
+                K[consider] = 0.0
+            IKH = np.eye(8) - np.outer(K, H_true)
+            self._Ph = IKH @ self._Ph @ IKH.T + np.outer(K, K) * R
         return True
 
     def _sanitise(self) -> None:
         self._clamp()
-        if not (np.isfinite(self.x).all() and np.isfinite(self.P).all()):
+        if not (np.isfinite(self.x).all() and np.isfinite(self.P).all()
+                and (self._Ph is None or np.isfinite(self._Ph).all())):
             self.started = False
             return
         d = self.P.diagonal()
         if d.min() <= 0:
             self.P = self.P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
+        if self._Ph is not None and self._Ph.diagonal().min() <= 0:
+            d = self._Ph.diagonal()
+            self._Ph = self._Ph + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
 
     def _push(self, h, t, p):
         win = self._windows.setdefault(id(h), [])
@@ -157,7 +181,7 @@ def _close(a, b) -> bool:
 
 
 @pytest.mark.parametrize("source", ["family:seal-step:6:80", "family:meter-drift:17:125",
-                                    "sensor-faults.log.gz"])
+                                    "family:pump-wear:89:90", "sensor-faults.log.gz"])
 def test_estimator_equals_plain_reference(source):
     if source.startswith("family:"):
         _, kind, seed, duration = source.split(":")
@@ -180,8 +204,13 @@ def test_estimator_equals_plain_reference(source):
     assert fast.rejects == ref.rejects
     np.testing.assert_allclose(fast.x, ref.x, rtol=1e-9)
     np.testing.assert_allclose(fast.P, ref.P, rtol=1e-9, atol=1e-300)
+    assert (fast._Ph is None) == (ref._Ph is None)
+    if fast._Ph is not None:
+        np.testing.assert_allclose(fast._Ph, ref._Ph, rtol=1e-9, atol=1e-300)
     assert n > 3000 and held > 100  # the holds' continuity was exercised ...
-    if source.startswith("family:"):
+    if "pump-wear:89" in source:  # ... the gain taken as known (nothing separates on 89) ...
+        assert ref.consider_updates > 1000
+    elif source.startswith("family:"):
         assert delivered > 100 and sum(ref.rejects.values()) > 0  # ... and Eq. (6)
     if "meter-drift" in source:  # ... and the meter's one-sided run (its step at 100 s)
         assert ref.one_sided_reopens > 0
@@ -204,11 +233,13 @@ def test_estimate_is_the_dataclass_it_stands_for():
         E._new_estimate(t_s=0.0)
 
 
-def test_consider_update_is_the_joseph_form_with_its_gain_zeroed():
-    """A consider update (the meter's gain where nothing separates it from the pump's leakage)
-    is the Schmidt-Kalman filter's: the Joseph form (I - K H) P (I - K H)' + K R K' with the
-    consider state's row of K zeroed. It keeps that state's value and variance, updates its
-    covariances, and leaves C_p's variance wider than taking the gain as known would."""
+def test_consider_update_takes_the_gain_as_known_and_keeps_its_uncertainty_in_ph():
+    """A consider update (the meter's gain where nothing separates it from the pump's leakage):
+    the estimate and P take the gain as known (its column of H zeroed: the Joseph form with
+    K = P H0' / S0, the gain's row of K zeroed, its value and variance kept), and ``_Ph``, the
+    estimate's actual error covariance, is the Joseph form of the same K with the reading's
+    true H, (I - K H) Ph (I - K H)' + K R K'. Where the gain is not yet correlated with anything,
+    ``_Ph`` keeps C_p's variance wider than P's; the next separation makes ``_Ph`` the filter's P."""
     rng = np.random.default_rng(3)
     params = Params()
     for i in range(20):
@@ -222,18 +253,21 @@ def test_consider_update_is_the_joseph_form_with_its_gain_zeroed():
         est.x = np.array([0.1, 0.0, 0.0, 500.0, -30.0, -26.0, 0.9, 1.0])
         H, R, y = rng.normal(size=8), float(rng.uniform(0.1, 2.0)), float(rng.normal())
         P0, x0 = est.P.copy(), est.x.copy()
-        known = E.Estimator(params)  # the gain taken as known instead: its column of H zeroed
-        known.P, known.x = P0.copy(), x0.copy()
         assert est._update("q_pump", y, H.copy(), R, (), math.inf, consider=E.IG)
-        H_known = H.copy()
-        H_known[E.IG] = 0.0
-        assert known._update("q_pump", y, H_known, R, (), math.inf)
-        K = P0 @ H / (H @ P0 @ H + R)
+        H0 = H.copy()
+        H0[E.IG] = 0.0
+        K = P0 @ H0 / (H0 @ P0 @ H0 + R)
         K[E.IG] = 0.0
-        IKH = np.eye(8) - np.outer(K, H)
-        np.testing.assert_allclose(est.P, IKH @ P0 @ IKH.T + np.outer(K, K) * R, rtol=1e-9,
+        I0, It = np.eye(8) - np.outer(K, H0), np.eye(8) - np.outer(K, H)
+        np.testing.assert_allclose(est.P, I0 @ P0 @ I0.T + np.outer(K, K) * R, rtol=1e-9,
+                                   atol=1e-12)
+        np.testing.assert_allclose(est._Ph, It @ P0 @ It.T + np.outer(K, K) * R, rtol=1e-9,
                                    atol=1e-12)
         np.testing.assert_allclose(est.x, x0 + K * y, rtol=1e-12, atol=1e-12)
         assert est.x[E.IG] == x0[E.IG] and est.P[E.IG, E.IG] == P0[E.IG, E.IG]
+        assert est._Ph[E.IG, E.IG] == P0[E.IG, E.IG]
         if i % 2:  # the gain's uncertainty stays in the leakage's: taken as known, it would not
-            assert est.P[E.ICP, E.ICP] > known.P[E.ICP, E.ICP]
+            assert est._Ph[E.ICP, E.ICP] > est.P[E.ICP, E.ICP]
+        Ph = est._Ph.copy()
+        est._separate()
+        assert est._Ph is None and (est.P == Ph).all()

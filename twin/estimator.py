@@ -80,7 +80,15 @@ so they are told apart only by (a) the piston (Eq. 6), (b) meter readings at low
 walk (``flow_gain_drift_per_sqrt_h``). In case (c) ("none": no unloading, closed centre, lift
 near the relief) eta_v is known only to about the meter's class, and its sigma says so: the gain
 is then a consider state of the meter's update (Schmidt-Kalman: not learned, its covariance with
-C_p kept), so that C_p's variance keeps the gain's uncertainty until something separates them.
+C_p kept), so that C_p's variance keeps the gain's uncertainty until something separates them. Written as
+two covariances (a suboptimal filter's covariance analysis, Gelb, Applied Optimal Estimation,
+ch. 7): the estimate is updated with the gain taken as known (``P``: C_p averages the meter
+over its pressures), while ``_Ph``, the actual error covariance of that estimate, propagates
+through the same gains with the meter's true dependence on the gain (Joseph form with a
+non-optimal K). Sigmas are read from ``_Ph``; when the piston or an idle separates again,
+``_Ph`` becomes the filter's ``P``, so the separating reading moves the gain and C_p together
+along what the data left undecided. (A single Schmidt covariance keeps the same honest sigma,
+but its gain for C_p then stays large and C_p follows the meter from pressure to pressure.)
 
 Departure from the paper: Eq. (2) carries the leakage term; eta_v and eta_m are estimated from
 the pump's own flow and torque rather than taken from the Eqs. (8)-(9) map, which is what the
@@ -399,6 +407,9 @@ class Estimator:
         self._lower_ref: dict[float, tuple[float, float]] = {}  # ... learned: (median, scatter)
         self._lower_run: list[float] = []  # consecutive lowering blocks' excess C_t, m3/(s Pa)
         self._x_run = 0  # consecutive blocks whose position reading was taken
+        # while the meter's gain is taken as known (nothing separates it from C_p): the actual
+        # error covariance of the estimate, which keeps the gain's uncertainty (None otherwise)
+        self._Ph: np.ndarray | None = None
         self._F = np.eye(8)  # F and Q of the last predict
         self._q = np.zeros((8, 8))
         # (dt, F, F', Q) of the last predict in each regime (moving, held)
@@ -427,6 +438,7 @@ class Estimator:
                      math.log(pump.leak_coeff_m3_per_s_pa), self.p.efficiency.eta_m0, 1.0]
         self.P = np.diag([1e-6, 1e-2, 1.0, self.cfg.init_sigma_payload_kg**2, 1.5**2, 0.7**2,
                           0.05**2, self.cfg.flow_class**2])
+        self._Ph = None
         if not math.isfinite(self._t_first):
             self._t_first = b.t_mid_s
         self.started = True
@@ -466,6 +478,31 @@ class Estimator:
         self._F, self._q = F, q
         self.x = F.dot(self.x)
         self.P = F.dot(self.P).dot(FT) + q
+        if self._Ph is not None:
+            self._Ph = F.dot(self._Ph).dot(FT) + q
+
+    def _honest(self) -> np.ndarray:
+        """The estimate's actual error covariance: ``_Ph`` while the meter's gain is taken as
+        known, else ``P``."""
+        return self.P if self._Ph is None else self._Ph
+
+    def _separate(self) -> None:
+        """Something separates the meter's gain from C_p again: the estimate's actual
+        covariance (with the gain's uncertainty and its correlation with C_p) becomes the
+        filter's."""
+        if self._Ph is not None:
+            self.P, self._Ph = self._Ph, None
+
+    def _propagate_honest(self, K: np.ndarray, H: np.ndarray | int, R: float) -> None:
+        """``_Ph`` through an update with gain K (from ``P``, not optimal for ``_Ph``) of a
+        reading whose true Jacobian row is H: the Joseph form (I - K H) Ph (I - K H)' + K R K',
+        as products (expanded, its terms cancel to a few digits where the reading is precise)."""
+        A = np.eye(8)
+        if isinstance(H, int):
+            A[:, H] -= K
+        else:
+            A -= K[:, None] * H
+        self._Ph = A.dot(self._Ph).dot(A.T) + (K[:, None] * K) * R
 
     def _update(self, name: str, y: float, H: np.ndarray | int, R: float,
                 informs: tuple[int, ...], gate: float | None = None, one_sided: bool = False,
@@ -473,12 +510,21 @@ class Estimator:
         """Scalar update with innovation ``y`` (z - h(x)); returns True if applied. ``H``: the
         Jacobian row dh/dx, or the index j of the one state a reading measures directly
         (H = e_j: then PH' is P's column j and HPH' its element jj, the same numbers without
-        the products by zero). ``consider``: a state the reading depends on but may not learn
-        (the Schmidt-Kalman "consider" update): its gain is zero, so it keeps its value and
-        variance, while its covariances with the states the reading moves are updated, and
-        their variances keep its uncertainty instead of taking it as known."""
+        the products by zero). ``consider``: a state the reading depends on but may not learn (the
+        meter's gain where nothing separates it from C_p): the estimate and ``P`` take it as
+        known (its column of H zeroed, its gain zero, its value and variance kept), while
+        ``_Ph``, the estimate's actual error covariance, propagates with the reading's full H
+        and so keeps the state's uncertainty. The gate judges an innovation by its actual
+        variance."""
         if not (math.isfinite(y) and math.isfinite(R)):
             return False
+        H_true = H
+        if consider is not None:
+            if self._Ph is None:
+                self._Ph = self.P.copy()
+            H = H.copy()
+            H[consider] = 0.0
+        Ph = self._Ph
         P = self.P
         unit = isinstance(H, int)
         if unit:
@@ -490,7 +536,12 @@ class Estimator:
         if not S > 0:
             return False
         cfg = self.cfg
-        nis = y * y / S
+        if Ph is None:
+            nis = y * y / S
+        elif isinstance(H_true, int):
+            nis = y * y / (Ph.item(H_true, H_true) + R)
+        else:
+            nis = y * y / (float(H_true.dot(Ph.dot(H_true))) + R)
         if nis > (cfg.gate if gate is None else gate):
             self._reject_run[name] += 1
             self.rejects[name] += 1
@@ -510,6 +561,8 @@ class Estimator:
             # persistent disagreement: the plant changed; re-open the states this informs
             for i in informs:
                 P[i, i] = max(P[i, i], RESET_VAR[i])
+                if Ph is not None:
+                    Ph[i, i] = max(Ph[i, i], RESET_VAR[i])
             if unit:
                 PHt, S = P[:, H], P.item(H, H) + R
             else:
@@ -521,6 +574,10 @@ class Estimator:
         big = max(abs(dx[ICT]), abs(dx[ICP]))
         if big > cfg.max_log_step:
             dx *= cfg.max_log_step / big
+        if Ph is not None:
+            K = PHt / S  # before P changes (PHt may be a view of it)
+            if consider is not None:
+                K[consider] = 0.0
         if consider is not None:
             dx[consider] = 0.0
         self.x += dx
@@ -534,6 +591,8 @@ class Estimator:
         P -= u[:, None] * u
         if var_c is not None:
             P[consider, consider] = var_c
+        if Ph is not None:
+            self._propagate_honest(K, H_true, R)
         return True
 
     def _clamp(self) -> None:
@@ -545,12 +604,17 @@ class Estimator:
         # P stays symmetric by construction (F P F' + Q and u u' updates): no re-symmetrising.
         # A sum is finite only if every term is (inf - inf is nan): one check for the lot
         # (np.add.reduce is what ndarray.sum calls, without its Python wrapper)
-        if not (math.isfinite(_sum(self.x)) and math.isfinite(_sum(self.P, None))):
+        Ph = self._Ph
+        if not (math.isfinite(_sum(self.x)) and math.isfinite(_sum(self.P, None))
+                and (Ph is None or math.isfinite(_sum(Ph, None)))):
             self.started = False  # re-initialise on the next block with a position
             return
         if min(self.P.diagonal().tolist()) <= 0:  # finite here: min of Python floats is exact
             d = self.P.diagonal()
             self.P = self.P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
+        if Ph is not None and min(Ph.diagonal().tolist()) <= 0:
+            d = Ph.diagonal()
+            self._Ph = Ph + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
 
     def _dpdt(self, t: float, p: float, h: tuple[list[float], list[float]] | None = None,
               noise: float | None = None) -> tuple[float, float, float, bool]:
@@ -668,6 +732,8 @@ class Estimator:
         # flagged against the baseline); during a lift it stays put, so that the meter pins
         # the pump's delivery and what the piston misses goes to the pump or the cylinder
         sep_now = self.separation(b.t_s)
+        if sep_now != "none" or p_s < c.low_p_pa:
+            self._separate()  # the gain is learned again from here: with the actual covariance
         if sep_now != "none" and not self._lifting:
             self.P[IG, IG] += c.flow_gain_track_per_sqrt_s**2 * dt
 
@@ -817,6 +883,7 @@ class Estimator:
         if was_lifting and not self._lifting and self._opened(b.t_s):
             self._end_of_lift()
         if self._lifting:
+            self._separate()  # the piston separates the gain from C_p (Eq. 6, below)
             q_th = self.d_per_rad * n_rad
             if not was_lifting:
                 self._lift_start = (self.x[ICP], self.x[IG], self.P[ICP, ICP])
@@ -940,9 +1007,10 @@ class Estimator:
         """The cylinder changed: ln C_t40 from the flow it now loses, uncorrelated, with the
         re-opened variance ``RESET_VAR`` the holds narrow."""
         self.x[ICT] = min(math.log(ct_new), X_HI[ICT])
-        self.P[ICT, :] = 0.0
-        self.P[:, ICT] = 0.0
-        self.P[ICT, ICT] = RESET_VAR[ICT]
+        for P in (self.P,) if self._Ph is None else (self.P, self._Ph):
+            P[ICT, :] = 0.0
+            P[:, ICT] = 0.0
+            P[ICT, ICT] = RESET_VAR[ICT]
 
     def _learn_floors(self, t: float) -> None:
         """Once, ``leak_floor_after_s`` into the run: the leakage coefficients learned by then,
@@ -953,8 +1021,9 @@ class Estimator:
         c = self.cfg
         if c.circuit != "actuator" or math.isfinite(self._lcp_open) or not self._opened(t):
             return
+        P = self._honest()
         for i in (ICP, ICT):
-            self._x_lo[i] = max(X_LO[i], self.x[i] - 3.0 * math.sqrt(self.P[i, i]))
+            self._x_lo[i] = max(X_LO[i], self.x[i] - 3.0 * math.sqrt(P[i, i]))
         self._lcp_open = float(self.x[ICP])
 
     def _delivery_reset(self, h: float, H: np.ndarray, R: float, pa_mu: float) -> bool:
@@ -996,7 +1065,7 @@ class Estimator:
     def _estimate(self, b, t_oil, r_mu, p_s, n_rad, valve, informative, rejected,
                   delivered=False) -> Estimate:
         c = self.cfg
-        x, d = self.x.tolist(), self.P.diagonal().tolist()
+        x, d = self.x.tolist(), self._honest().diagonal().tolist()
         ct40 = math.exp(x[ICT])
         cp40 = math.exp(x[ICP])
         p_use = p_s if math.isfinite(p_s) else 0.0
