@@ -351,8 +351,9 @@ def test_the_meters_gain_is_learned_at_the_first_separation_not_taken_as_known_b
     share; when the piston came to separate them, C_p was the one already pinned and the meter
     "measured" the gain at 1.000 instead: eta_v 1.1 points low with a sigma of 0.33 point for
     the 14 s until the first idle, and a false efficiency departure (eta_o 80.3 % against the
-    map's 83.4 % at 184 bar, 31 C). The gain is a consider state there (Schmidt-Kalman): not
-    learned, its uncertainty kept in C_p's, and learned with C_p moving with it once separated."""
+    map's 83.4 % at 184 bar, 31 C). The gain is a consider parameter there: not learned, its
+    uncertainty kept in the estimate's actual covariance, which becomes the filter's at the
+    separation, so that the gain is learned with C_p moving with it."""
     m = draw("warm-up", 96, 40.0)
     g = run_member(m)
     assert not raised(g), [e.as_dict() for e in raised(g)]
@@ -385,3 +386,23 @@ def test_a_meter_ramping_between_idles_widens_eta_v_until_the_next_idle():
     # once the next idle has pinned the gain, the sigma is narrow again
     late = g.t > 125.0
     assert np.median(g.est["eta_v_sigma"][late]) < 0.005
+
+
+@pytest.mark.parametrize("seed", [18, 34])
+def test_where_nothing_separates_eta_v_is_within_the_meters_class(seed):
+    """Plants 18 and 34 (the paper's circuit lifting against an open relief, a 0.5 %-class
+    meter): nothing ever separates the meter's gain from the pump's leakage, so eta_v is worth
+    the meter's class and no more. With one Schmidt (consider) covariance C_p's gain stayed large
+    and C_p followed the meter from pressure to pressure: eta_v 0.53 and 0.61 point off (10 s
+    running median) in 120 s, past the class. The estimate takes the gain as known and the
+    actual covariance keeps its uncertainty: C_p averages the meter, within the class, and the
+    sigma still spans it."""
+    m = draw("healthy", seed, 120.0)
+    assert not m.separable and m.flow_class == 0.005
+    g = run_member(m)
+    assert not raised(g), [e.as_dict() for e in raised(g)]
+    assert g.summary["ambiguity"] == "flow_gain vs pump leakage"
+    err = healthy_errors(g)["eta_v"]
+    assert err <= m.flow_class, err
+    assert coverage(g)["eta_v"] >= 0.97
+    assert g.summary["eta_v_sigma"] >= m.flow_class  # known to the meter's class, and said so

@@ -78,17 +78,18 @@ so they are told apart only by (a) the piston (Eq. 6), (b) meter readings at low
 (below ``low_p_pa``: an unloaded idle or an open-centre valve, where the leakage vanishes), or
 (c) nothing but the meter's class: the gain's prior (``flow_class``, 1 sigma) and its slow random
 walk (``flow_gain_drift_per_sqrt_h``). In case (c) ("none": no unloading, closed centre, lift
-near the relief) eta_v is known only to about the meter's class, and its sigma says so: the gain
-is then a consider state of the meter's update (Schmidt-Kalman: not learned, its covariance with
-C_p kept), so that C_p's variance keeps the gain's uncertainty until something separates them. Written as
-two covariances (a suboptimal filter's covariance analysis, Gelb, Applied Optimal Estimation,
-ch. 7): the estimate is updated with the gain taken as known (``P``: C_p averages the meter
-over its pressures), while ``_Ph``, the actual error covariance of that estimate, propagates
-through the same gains with the meter's true dependence on the gain (Joseph form with a
-non-optimal K). Sigmas are read from ``_Ph``; when the piston or an idle separates again,
-``_Ph`` becomes the filter's ``P``, so the separating reading moves the gain and C_p together
-along what the data left undecided. (A single Schmidt covariance keeps the same honest sigma,
-but its gain for C_p then stays large and C_p follows the meter from pressure to pressure.)
+near the relief) eta_v is known only to about the meter's class, and its sigma says so. The gain
+is then a consider parameter of the meter's update, held as two covariances (the covariance
+analysis of a suboptimal filter: Gelb, Applied Optimal Estimation, ch. 7). The estimate and
+``P`` take the gain as known (its column of H zeroed, its gain and variance kept), so C_p
+averages the meter over its pressures. Beside them ``_Ph``, the actual error covariance of
+that estimate, propagates through the same gains with the meter's true dependence on the gain
+(the Joseph form of a non-optimal K): C_p's variance and its correlation with the gain keep the
+gain's class. Sigmas are read from ``_Ph``, and the gate judges an innovation by it. When the
+piston or an idle separates them again, ``_Ph`` becomes ``P``, so the separating reading moves
+the gain and C_p together along what the meter alone left undecided. (A single Schmidt
+covariance gives the same sigma, but its gain for C_p then stays large and C_p follows the
+meter from pressure to pressure: eta_v off by up to twice the meter's class.)
 
 Departure from the paper: Eq. (2) carries the leakage term; eta_v and eta_m are estimated from
 the pump's own flow and torque rather than taken from the Eqs. (8)-(9) map, which is what the
@@ -806,8 +807,8 @@ class Estimator:
                 opens = (ICP,)  # the gain stays what its class says: nothing can learn it
             # nothing separates gain and leakage: the meter may not learn its own gain (only
             # its class says it), so the whole reading goes to the pump's leakage, the gain's
-            # uncertainty kept in C_p's (a consider state: once the piston or a low-pressure
-            # phase separates them, the gain is learned and C_p moves with it)
+            # uncertainty kept in the actual covariance _Ph (once the piston or a low-pressure
+            # phase separates them, _Ph becomes P: the gain is learned, C_p moves with it)
             consider = IG if sep_now == "none" and not p_s < c.low_p_pa else None
             # the meter's disagreement before its update: what a delivery reset weighs (below)
             self._y_meter = z - h
@@ -1076,7 +1077,7 @@ class Estimator:
             eta_v = min(max(1.0 - leak_frac, 1e-6), 1.0)
             # the filter's sigma plus the class of what measured it (piston: bore and speed)
             floor = c.class_delivery_rel if sep in ("piston", "piston+low_pressure") else 0.0
-            # (nothing separates: the meter's gain, a consider state, is in C_p's variance)
+            # (nothing separates: the meter's gain is in C_p's actual variance, _Ph's)
             s_ev = math.sqrt((leak_frac * math.sqrt(d[ICP])) ** 2 + floor**2 + c.class_eta_v**2)
             # the pump's leakage moved since something last told it from the meter's gain (the
             # piston, an idle; where nothing ever does, since the opening period): the gain may
