@@ -90,11 +90,20 @@ _ASC_HEAD = (b"date", b"base", b"internal events", b"no internal events", b"//",
 _ASC_LINE = re.compile(rb"^\s*\d+(\.\d+)?\s")  # a frame or event line: timestamp first
 
 
+def _printable(b: int) -> str:
+    """One byte as the error line shows it: printable ASCII as itself, the rest escaped."""
+    if b == 0x27:
+        return "\\'"
+    return chr(b) if 0x20 <= b < 0x7F else f"\\x{b:02x}"
+
+
 def _line1(data: bytes) -> str:
-    """The first non-blank line, shown short and printable."""
+    """The first non-blank line, shown short and printable. Every control byte is escaped: a
+    raw one (a gzip header's 0x1e, a form feed) would break the one-line error in two, or
+    move a terminal's cursor."""
     for raw in data.splitlines():
         if raw.strip():
-            text = raw.strip()[:40].decode("ascii", "backslashreplace").replace("'", "\\'")
+            text = "".join(_printable(b) for b in raw.strip()[:40])
             return f"'{text}'" + ("..." if len(raw.strip()) > 40 else "")
     return "''"
 

@@ -216,6 +216,20 @@ def test_png_or_csv_gzipped_under_a_gz_suffix(fmt, what, tmp_path, capsys):
     _one_wrong_file_line(err, p, NOT_A[fmt.removesuffix(".gz")])
 
 
+@pytest.mark.parametrize("ctrl", [0x1E, 0x1C, 0x0B, 0x0C, 0x85])
+def test_a_control_byte_in_line_1_stays_one_escaped_line(ctrl, tmp_path, capsys):
+    """A gzip file under ``.log`` whose header (its mtime) holds a byte that is a line break to
+    str.splitlines or a terminal (0x1c-0x1e, VT, FF; NEL as 0x85): the error quotes line 1
+    with every control byte escaped, one line. (The header's mtime made this depend on when
+    the file was written: 0x1e once broke the line in two.)"""
+    p = tmp_path / "wrong.log"
+    p.write_bytes(b"\x1f\x8b\x08\x08T" + bytes([ctrl]) + b"*k\x02\xffrec.log\x00t\x9d;")
+    rc, err, doc = replay(p, tmp_path, capsys)
+    assert rc == 2 and doc is None
+    line = _one_wrong_file_line(err, p, NOT_A["log"])
+    assert f"\\x{ctrl:02x}" in line and line.isprintable(), line
+
+
 def test_play_refuses_a_wrong_file_before_opening_the_bus(tmp_path):
     p = tmp_path / "x.log"
     p.write_bytes(CSV)
