@@ -209,6 +209,15 @@ def h_delivery(x: Sequence[float], area: float, dead_volume: float, line_volume:
             - vol / beta * dpa_dt), H
 
 
+def _positive_diagonal(P: np.ndarray) -> np.ndarray:
+    """A finite covariance with any variance <= 0 raised to 1e-12 (P itself if there is none;
+    the min of Python floats is exact)."""
+    if min(P.diagonal().tolist()) > 0:
+        return P
+    d = P.diagonal()
+    return P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
+
+
 def _blocks_in(duration_s: float, block_s: float, least: int) -> int:
     """A window of ``duration_s`` in blocks of ``block_s`` (rounded; at least ``least``)."""
     return max(least, int(round(duration_s / block_s)))
@@ -610,12 +619,9 @@ class Estimator:
                 and (Ph is None or math.isfinite(_sum(Ph, None)))):
             self.started = False  # re-initialise on the next block with a position
             return
-        if min(self.P.diagonal().tolist()) <= 0:  # finite here: min of Python floats is exact
-            d = self.P.diagonal()
-            self.P = self.P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
-        if Ph is not None and min(Ph.diagonal().tolist()) <= 0:
-            d = Ph.diagonal()
-            self._Ph = Ph + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
+        self.P = _positive_diagonal(self.P)
+        if Ph is not None:
+            self._Ph = _positive_diagonal(Ph)
 
     def _dpdt(self, t: float, p: float, h: tuple[list[float], list[float]] | None = None,
               noise: float | None = None) -> tuple[float, float, float, bool]:
