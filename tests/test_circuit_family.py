@@ -97,15 +97,21 @@ def test_unloading_circuit_meter_drift_is_a_flow_meter_event():
     assert g.summary["flow_separation"] == "low_pressure"
 
 
-def test_paper_circuit_pump_wear_is_an_efficiency_departure():
-    m = draw("pump-wear", PAPER_BELOW, 200.0)
-    g = run_member(m)
+def assert_departure_on_time(g, m):
+    """The issue's pump-wear target: the efficiency departure raised no earlier than the truth
+    1.5 points below the map, and within 30 s of 3 points."""
     deficit = map_eta_o(g, m.params) - g.truth["eta_v"] * g.truth["eta_m"]
     lm = loaded_mask(g, 0.0)
     t3 = float(g.t[np.flatnonzero(lm & (deficit > 0.03))[0]])
     t15 = float(g.t[np.flatnonzero(lm & (deficit > 0.015))[0]])
     t = g.first_raise("efficiency")
     assert t15 <= t <= t3 + 30.0, (t15, t, t3)
+
+
+def test_paper_circuit_pump_wear_is_an_efficiency_departure():
+    m = draw("pump-wear", PAPER_BELOW, 200.0)
+    g = run_member(m)
+    assert_departure_on_time(g, m)
     assert not raised(g, ("sensor_fault", "leakage")), [e.as_dict() for e in raised(g)]
     assert all(v >= 0.9 for v in coverage(g).values()), coverage(g)
 
@@ -406,3 +412,36 @@ def test_where_nothing_separates_eta_v_is_within_the_meters_class(seed):
     assert err <= m.flow_class, err
     assert coverage(g)["eta_v"] >= 0.97
     assert g.summary["eta_v_sigma"] >= m.flow_class  # known to the meter's class, and said so
+
+
+# the paper's circuit lifting with the relief shut every 14 s (plant 17) or 18 s (plant 6), over
+# the relief between lifts, where the meter's reading cannot tell the pump from the meter
+PAPER_BELOW_WEAR, PAPER_BELOW_RAMP = 17, 6
+
+
+def test_between_lifts_a_slow_change_is_the_pumps():
+    """Between lifts the meter's reading goes to the pump's leakage, the gain taken as known (a
+    consider state, its uncertainty in ``_Ph``); the next lift's piston gives the gain what was
+    its. So eta_v follows a wearing pump between lifts. (With the gain following the meter
+    between lifts, eta_v lagged by up to a cycle's wear: 0.55 point at the 95th percentile, and
+    the departure came 34.5 s after 3 points.)"""
+    m = draw("pump-wear", PAPER_BELOW_WEAR, 200.0)
+    g = run_member(m)
+    assert_departure_on_time(g, m)
+    relief = (g.t > 60.0) & (g.truth["p_pump_pa"] > 170e5) & np.isfinite(g.est["eta_v"])
+    err = g.est["eta_v"][relief] - g.truth["eta_v"][relief]
+    assert np.percentile(err, 95) < 0.0025, np.percentile(err, 95)
+    assert not raised(g, ("sensor_fault", "leakage")), [e.as_dict() for e in raised(g)]
+    assert all(v >= 0.9 for v in coverage(g).values()), coverage(g)
+
+
+def test_between_lifts_a_fast_change_is_the_meters():
+    """A meter ramping 6.8 % low between lifts moves C_p faster than a pump wears (its random
+    walk): the move is handed to the gain (``_fast_move``) before the next lift confirms it, so
+    no efficiency departure, and the meter's event comes within 30 s."""
+    m = draw("meter-drift", PAPER_BELOW_RAMP, 140.0)
+    g = run_member(m)
+    assert not raised(g, ("efficiency",)), [e.as_dict() for e in raised(g)]
+    meter = [e for e in raised(g, ("sensor_fault",)) if e.sensor == "q_pump"]
+    assert meter and 100.0 <= meter[0].t <= 130.0, [e.as_dict() for e in raised(g)]
+    assert all(v >= 0.9 for v in coverage(g).values()), coverage(g)

@@ -128,3 +128,73 @@ def test_garbage_and_dropouts_never_give_nan_and_keep_p_positive_definite():
         if est.started:
             assert np.allclose(est.P, est.P.T)
             assert np.all(np.linalg.eigvalsh(est.P) > -1e-9 * np.abs(est.P).max())
+
+
+def _badly_scaled_covariance(rng) -> np.ndarray:
+    """A covariance like the filter's at a precise position reading: variances from 1e-10 (x, m2)
+    to 1e4 (payload, kg2), correlated."""
+    scale = np.sqrt([1e-10, 4e-5, 1.6e-2, 1.2e2, 1.6e-2, 3.9e-4, 1.6e-6, 9e-7])
+    a = rng.standard_normal((8, 8))
+    corr = a @ a.T + 8 * np.eye(8)
+    d = np.sqrt(np.diag(corr))
+    return corr / np.outer(d, d) * np.outer(scale, scale)
+
+
+def test_actual_covariance_stays_symmetric_and_positive_through_suboptimal_gains():
+    """``_Ph`` through thousands of updates whose gain is not optimal for it (position readings
+    precise to microns beside a payload known to +-10 kg, the meter's gain a consider state):
+    exactly symmetric and positive definite. Its product form A Ph A', left unsymmetrised, grew
+    an asymmetry (its two triangles round differently, and a gain that is not Ph's own does not
+    damp the difference) until P was indefinite where _Ph became P at a separation."""
+    rng = np.random.default_rng(3)
+    est = Estimator(P)
+    est.P = _badly_scaled_covariance(rng)
+    est._Ph = est.P.copy()
+    est._Ph[E.IG, E.IG] *= 4.0
+    for k in range(3000):
+        est._predict(0.02)
+        est._update("x", 1e-6 * rng.standard_normal(), E.IX, 1e-12, (), math.inf)
+        H = np.zeros(8)
+        H[E.ICP], H[E.IG] = -5e-5, 7.5e-4
+        est._update("q_pump", 1e-7 * rng.standard_normal(), H, 3e-12, (), math.inf,
+                    consider=E.IG)
+        assert (est._Ph == est._Ph.T).all(), k
+    d = np.sqrt(np.diag(est._Ph))
+    assert np.linalg.eigvalsh(est._Ph / np.outer(d, d)).min() > 0
+    est._separate()
+    assert (est.P == est.P.T).all()
+
+
+def test_a_move_of_c_p_faster_than_its_random_walk_is_handed_to_the_meters_gain():
+    """Between two lifts the meter's reading moves C_p, its gain taken as known (a pump wears
+    slowly: ln C_p walks at ``q_ln_cp``). A move since the last separation past the gate for
+    that walk is no pump's: C_p goes back to its separated value and the gain takes the move,
+    the meter's predicted reading unchanged, its variance re-opened. A move within the walk
+    stays the pump's."""
+    healthy = [179e5, 18.3e5, 2e5, 0.25, 0.0, 45 / 6e4, 1.0, 45.0, 157.08]
+    est = Estimator(P)
+    est.step(_block(10.0, healthy))
+    c, n_rad, p_s, r_mu = est.cfg, 157.08, 184e5, 1.0
+    q_th = est.d_per_rad * n_rad
+    lcp0 = float(est.x[E.ICP])
+    est._lcp_sep, est._vcp_sep, est._t_piston = lcp0, 1e-4, 10.0
+    t = 20.0
+    limit = math.sqrt(c.gate * (1e-4 + c.q_ln_cp * (t - 10.0)))
+
+    def meter(x):
+        return x[E.IG] * (q_th - math.exp(x[E.ICP]) * r_mu * p_s)
+
+    est.x[E.ICP] = lcp0 + 0.9 * limit  # within the walk: the pump's
+    x0 = est.x.copy()
+    est._fast_move(t, q_th, p_s, r_mu)
+    assert (est.x == x0).all()
+    for sign in (1.0, -1.0):  # the meter reading low (C_p up), or high (C_p down)
+        est.x[E.ICP], est.x[E.IG] = lcp0 + sign * 1.1 * limit, 1.0
+        before = meter(est.x)
+        est._fast_move(t, q_th, p_s, r_mu)
+        assert est.x[E.ICP] == lcp0
+        assert meter(est.x) == pytest.approx(before, rel=1e-12)
+        assert (est.x[E.IG] < 1.0) == (sign > 0)
+        # the gain re-opened, uncorrelated: the next lift's piston learns it
+        assert est.P[E.IG, E.IG] == E.RESET_VAR[E.IG]
+        assert not est.P[E.IG, :E.IG].any() and (est.P == est.P.T).all()

@@ -7,9 +7,11 @@ hot helpers with the plain textbook forms (``F @ P @ F.T + Q``; ``P @ H``, ``H P
 ``P - (PH')(PH')'/S`` per scalar update; each regression's sums over its own window of (t, p)
 pairs). Every estimate of real blocks (a seal stepping on a circuit whose relief is shut while
 lifting: Eq. 6, its resets and the lift-end test; a flow meter stepping 6.6 % low on the
-paper's circuit: the meter's one-sided run; the paper's circuit lifting against an open relief:
-the meter's gain taken as known and the estimate's actual covariance beside it; a recording with
-sensor faults: rejections, dropouts) must agree within 1e-9 relative (summation order only), with the same rejections.
+paper's circuit: the meter's one-sided run, and between lifts the gain taken as known, the
+step released to it and C_p's fast move handed to it; the paper's circuit lifting against an
+open relief: the meter's gain taken as known and the estimate's actual covariance beside it; a
+recording with sensor faults: rejections, dropouts) must agree within 1e-9 relative (summation
+order only), with the same rejections.
 """
 
 from __future__ import annotations
@@ -41,6 +43,13 @@ class Reference(E.Estimator):
         self._windows: dict[int, list[tuple[float, float]]] = {}
         self.one_sided_reopens = 0
         self.consider_updates = 0
+        self.releases = 0
+        self.handed = 0
+
+    def _fast_move(self, *a) -> None:  # the same scalar code; counted when it hands a move over
+        g0 = self.x[E.IG]
+        super()._fast_move(*a)
+        self.handed += self.x[E.IG] != g0
 
     def _predict(self, dt: float, held: bool = False) -> None:
         x0, P0 = self.x.copy(), self.P.copy()
@@ -51,7 +60,8 @@ class Reference(E.Estimator):
         if Ph0 is not None:
             self._Ph = self._F @ Ph0 @ self._F.T + self._q
 
-    def _update(self, name, y, H, R, informs, gate=None, one_sided=False, consider=None) -> bool:
+    def _update(self, name, y, H, R, informs, gate=None, one_sided=False, consider=None,
+                release=False) -> bool:
         if not (math.isfinite(y) and math.isfinite(R)):
             return False
         H = np.eye(8)[H] if isinstance(H, int) else np.array(H, dtype=float)  # a dense row
@@ -75,13 +85,17 @@ class Reference(E.Estimator):
             persists = True
         elif one_sided:  # a run beyond meter_run_sigma on one side, its length signed by side
             side = 1 if y > 0 else -1
-            if y * y / S_true > self.cfg.meter_run_sigma ** 2:
+            # (release: judged by P, the consider state taken as known)
+            if y * y / (S if release else S_true) > self.cfg.meter_run_sigma ** 2:
                 self._meter_run = self._meter_run + side if self._meter_run * side >= 0 else side
             else:
                 self._meter_run = 0
             if abs(self._meter_run) >= self.gate_reset:
                 persists, self._meter_run = True, 0
                 self.one_sided_reopens += 1
+        if persists and consider is not None and release:  # the change is the consider state's
+            self.releases += 1
+            self.P, self._Ph, H, consider = self._Ph, None, H_true, None
         if persists:
             for i in informs:
                 self.P[i, i] = max(self.P[i, i], E.RESET_VAR[i])
@@ -107,7 +121,8 @@ class Reference(E.Estimator):
             if consider is not None:
                 K[consider] = 0.0
             IKH = np.eye(8) - np.outer(K, H_true)
-            self._Ph = IKH @ self._Ph @ IKH.T + np.outer(K, K) * R
+            M = IKH @ self._Ph @ IKH.T
+            self._Ph = (M + M.T) / 2 + np.outer(K, K) * R
         return True
 
     def _sanitise(self) -> None:
@@ -212,8 +227,10 @@ def test_estimator_equals_plain_reference(source):
         assert ref.consider_updates > 1000
     elif source.startswith("family:"):
         assert delivered > 100 and sum(ref.rejects.values()) > 0  # ... and Eq. (6)
-    if "meter-drift" in source:  # ... and the meter's one-sided run (its step at 100 s)
-        assert ref.one_sided_reopens > 0
+    if "meter-drift" in source:  # ... the meter's one-sided run (its step at 100 s), and
+        # between lifts (the gain taken as known) the step released to the gain and C_p's
+        # fast move handed to it
+        assert ref.one_sided_reopens > 0 and ref.releases > 0 and ref.handed > 0
 
 
 def test_estimate_is_the_dataclass_it_stands_for():

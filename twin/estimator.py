@@ -61,9 +61,19 @@ this is what sees a seal that fails while the piston comes down, a cycle before 
 
 Which part changed, while lifting: the meter reads the pump's delivery g_q Q_p, the piston reads
 what reaches the cylinder, Q_p - C_t p_A. A worn pump lowers both; a leaking seal only the
-piston; a drifting meter only the meter. Between lifts the meter's gain may follow the meter
-(``flow_gain_track_per_sqrt_s``: a drift is the meter's own, flagged against the baseline);
-during a lift it stays put, so the meter pins the delivery. A linear filter splits a sudden gap
+piston; a drifting meter only the meter. Between lifts, at pressure (the paper's circuit
+pumping over its relief while the valve is closed), the meter's reading cannot tell a wearing
+pump from a drifting meter, and the next lift's piston can. Until then the reading goes to the
+pump: the gain is a consider state as in case (c) below, taken as known with its uncertainty
+kept in ``_Ph``, so eta_v follows a wearing pump instead of lagging it by a cycle (the gain
+following the meter between lifts had taken up to a cycle's wear), and the next lift learns the
+gain with the actual covariance. A meter's fault is faster than any wear: a move of C_p since
+the last separation beyond its random walk (``q_ln_cp``, judged at the gate) is handed to the
+gain with its variance re-opened (``_fast_move``), and a run of the meter's readings on one
+side (``meter_run_sigma``, judged by the estimate's own covariance) releases the gain to learn
+the step at once. Only where a reading itself separates (low pressure) may the gain follow the
+meter quickly (``flow_gain_track_per_sqrt_s``: a drift is the meter's own, flagged against the
+baseline); during a lift it stays put, so the meter pins the delivery. A linear filter splits a sudden gap
 by prior variances, which favour "pump worse and meter higher" over a small seal leak's log
 coefficient; so two single-cause tests decide instead: when Eq. (6) disagrees for ``gate_reset_s``
 (``_delivery_reset``) and at the end of each lift (``_end_of_lift``), the cause nearer to
@@ -255,9 +265,9 @@ class EstimatorConfig:
     # turbine meter drifts a few tenths of a percent a year; 0.2 %/sqrt(h) is generous)
     flow_class: float = 0.01
     flow_gain_drift_per_sqrt_h: float = 0.002
-    # while the piston or a low-pressure phase measures the gain, it may follow the meter
-    # quickly (a drift is then flagged against the baseline, not absorbed silently): between
-    # two such phases a meter's disagreement goes to its gain, not to the pump
+    # while a low-pressure phase measures the gain, it may follow the meter quickly (a drift
+    # is then flagged against the baseline, not absorbed silently); between lifts at pressure
+    # it is taken as known instead (the reading goes to the pump; a fault is handed back)
     flow_gain_track_per_sqrt_s: float = 0.003
     sigma_delivery_rel: float = 0.004  # Eq. (6) model error (bore tolerance, valve leak), of Q_th
     relief_margin_pa: float = 5e5  # the relief counts as shut this far below cracking
@@ -411,6 +421,7 @@ class Estimator:
         self._x_lo = X_LO.copy()  # with the leakage floors once the baseline is learned
         self._lcp_open = math.nan  # ln C_p40 at the end of the opening period
         self._lcp_sep = math.nan  # ... as of the last block whose piston or idle pinned the gain
+        self._vcp_sep = math.nan  # ... and its variance then
         self._t_first = math.nan
         self._delivery_run: list[tuple[float, float, float]] = []  # rejected Eq. (6) blocks
         self._lower_k: dict[float, list[float]] = {}  # the valve's conductance per command, learning
@@ -512,11 +523,15 @@ class Estimator:
             A[:, H] -= K
         else:
             A -= K[:, None] * H
-        self._Ph = A.dot(self._Ph).dot(A.T) + (K[:, None] * K) * R
+        M = A.dot(self._Ph).dot(A.T)
+        # symmetrised: the two triangles of a product of three round differently, and a gain
+        # that is not optimal for _Ph does not damp the difference (left alone it grew until the
+        # covariance was indefinite where _Ph became P at a separation)
+        self._Ph = 0.5 * (M + M.T) + (K[:, None] * K) * R
 
     def _update(self, name: str, y: float, H: np.ndarray | int, R: float,
                 informs: tuple[int, ...], gate: float | None = None, one_sided: bool = False,
-                consider: int | None = None) -> bool:
+                consider: int | None = None, release: bool = False) -> bool:
         """Scalar update with innovation ``y`` (z - h(x)); returns True if applied. ``H``: the
         Jacobian row dh/dx, or the index j of the one state a reading measures directly
         (H = e_j: then PH' is P's column j and HPH' its element jj, the same numbers without
@@ -562,11 +577,20 @@ class Estimator:
             # a disagreement below the gate that stays on one side, reading after reading, is
             # as persistent as one beyond it (by chance: 2.3 % a reading, to the power of the run)
             run, side = self._meter_run, (1 if y > 0 else -1)
-            run = (run + side if run * side >= 0 else side) if nis > cfg.meter_run_sigma ** 2 else 0
+            # (with ``release``: judged by the estimate's own covariance, the consider state
+            # taken as known: is the change one its partner's random walk explains?)
+            far = (y * y / S if release else nis) > cfg.meter_run_sigma ** 2
+            run = (run + side if run * side >= 0 else side) if far else 0
             persists = abs(run) >= self.gate_reset
             self._meter_run = 0 if persists else run
         else:
             persists = False
+        if persists and consider is not None and release:
+            # a change faster than the consider state's partner follows: its own (a meter step
+            # between lifts), learned from here with the actual covariance
+            self._separate()
+            H, consider, Ph, P = H_true, None, None, self.P
+            unit = isinstance(H, int)
         if persists:
             # persistent disagreement: the plant changed; re-open the states this informs
             for i in informs:
@@ -735,13 +759,20 @@ class Estimator:
         held = (closed and not pump_only and not self._cap_rings
                 and c.hold_margin_m < x_seen < cyl.stroke_m - c.hold_margin_m)
         self._predict(dt, held)
-        # between lifts the meter's gain may follow the meter (a drift is its own, and is
-        # flagged against the baseline); during a lift it stays put, so that the meter pins
-        # the pump's delivery and what the piston misses goes to the pump or the cylinder
+        # at low pressure the meter's gain may follow the meter (a drift is its own, and is
+        # flagged against the baseline); between lifts at pressure it is taken as known until
+        # the next lift (a consider state: the reading goes to the pump, _fast_move hands a
+        # meter's fault back); during a lift it stays put, so that the meter pins the pump's
+        # delivery and what the piston misses goes to the pump or the cylinder
         sep_now = self.separation(b.t_s)
-        if sep_now != "none" or p_s < c.low_p_pa:
+        low = p_s < c.low_p_pa
+        between = sep_now != "none" and not self._lifting and not low
+        if (sep_now != "none" and not between) or low:
             self._separate()  # the gain is learned again from here: with the actual covariance
-        if sep_now != "none" and not self._lifting:
+        if between:
+            if self._Ph is None:
+                self._Ph = self.P.copy()
+        elif sep_now != "none" and not self._lifting:
             self.P[IG, IG] += c.flow_gain_track_per_sqrt_s**2 * dt
 
         r_mu = self._mu_ratio(t_oil) if math.isfinite(t_oil) else 1.0
@@ -811,15 +842,16 @@ class Estimator:
                 opens = (ICP,)
             else:
                 opens = (ICP,)  # the gain stays what its class says: nothing can learn it
-            # nothing separates gain and leakage: the meter may not learn its own gain (only
-            # its class says it), so the whole reading goes to the pump's leakage, the gain's
-            # uncertainty kept in the actual covariance _Ph (once the piston or a low-pressure
-            # phase separates them, _Ph becomes P: the gain is learned, C_p moves with it)
-            consider = IG if sep_now == "none" and not p_s < c.low_p_pa else None
+            # nothing separates gain and leakage (on this circuit, or between two lifts): the
+            # meter may not learn its own gain, so the whole reading goes to the pump's leakage,
+            # the gain's uncertainty kept in the actual covariance _Ph (once the piston or a
+            # low-pressure phase separates them, _Ph becomes P: the gain is learned, C_p moves
+            # with it); between lifts a step of the meter releases the gain at once
+            consider = IG if (sep_now == "none" or between) and not low else None
             # the meter's disagreement before its update: what a delivery reset weighs (below)
             self._y_meter = z - h
             if not self._update("q_pump", z - h, H, R, opens, one_sided=True,
-                                consider=consider):
+                                consider=consider, release=between):
                 rejected.append("q_pump")
             else:
                 self._t_cp_info = b.t_s
@@ -827,6 +859,9 @@ class Estimator:
                 if self._low_run >= self.low_p_n:
                     self._t_low_p = b.t_s
                     self._lcp_sep = float(self.x[ICP])
+                    self._vcp_sep = float(self.P[ICP, ICP])
+                if between and consider is not None:
+                    self._fast_move(b.t_s, self.d_per_rad * n_rad, p_s, r_mu)
 
         # 4. shaft torque: D p_s / (2 pi eta_m)
         z = m[C_TQ]
@@ -918,6 +953,7 @@ class Estimator:
             if delivered:
                 self._t_piston = self._t_cp_info = b.t_s
                 self._lcp_sep = float(self.x[ICP])
+                self._vcp_sep = float(self.P[ICP, ICP])
             else:
                 rejected.append("delivery")
 
@@ -981,6 +1017,31 @@ class Estimator:
         else:
             self._lower_run.clear()
 
+    def _fast_move(self, t: float, q_th: float, p_s: float, r_mu: float) -> None:
+        """Between two separations the meter's change went to C_p (the gain taken as known).
+        A move of ln C_p since the last separation beyond what its random walk allows (NIS of
+        the move over its variance then plus ``q_ln_cp`` times the time since, past the gate)
+        is no pump's: a pump wears over hours, a meter's fault (a step, a ramp over seconds)
+        moves it far faster. The move is handed to the gain: C_p back to its separated value,
+        the gain set to keep the meter's predicted reading, its variance re-opened and
+        uncorrelated, so the next lift's piston learns it. Not in the paper: a single-cause
+        test like ``_end_of_lift``."""
+        c = self.cfg
+        lcp0, var0 = self._lcp_sep, self._vcp_sep
+        t_sep = max(self._t_piston, self._t_low_p)
+        if not (math.isfinite(lcp0) and math.isfinite(var0) and q_th > 0 and math.isfinite(t_sep)):
+            return
+        d = float(self.x[ICP]) - lcp0
+        if not d * d > c.gate * (var0 + c.q_ln_cp * (t - t_sep)):
+            return
+        cp0, cp1 = math.exp(lcp0) * r_mu, math.exp(self.x[ICP]) * r_mu
+        q0, q1 = q_th - cp0 * p_s, q_th - cp1 * p_s
+        if not (q0 > 0 and q1 > 0):
+            return
+        self.x[IG] = min(max(self.x[IG] * q1 / q0, X_LO[IG]), X_HI[IG])
+        self.x[ICP] = lcp0
+        self._reopen(IG)  # the meter changed: the next lift's piston learns its gain
+
     def _opened(self, t: float) -> bool:
         """Past the opening period (``leak_floor_after_s``): the filter has left its prior."""
         c = self.cfg
@@ -1014,10 +1075,15 @@ class Estimator:
         """The cylinder changed: ln C_t40 from the flow it now loses, uncorrelated, with the
         re-opened variance ``RESET_VAR`` the holds narrow."""
         self.x[ICT] = min(math.log(ct_new), X_HI[ICT])
+        self._reopen(ICT)
+
+    def _reopen(self, i: int) -> None:
+        """State i changed by a single-cause test: uncorrelated, its variance ``RESET_VAR``, in
+        P and in the actual covariance _Ph."""
         for P in (self.P,) if self._Ph is None else (self.P, self._Ph):
-            P[ICT, :] = 0.0
-            P[:, ICT] = 0.0
-            P[ICT, ICT] = RESET_VAR[ICT]
+            P[i, :] = 0.0
+            P[:, i] = 0.0
+            P[i, i] = RESET_VAR[i]
 
     def _learn_floors(self, t: float) -> None:
         """Once, ``leak_floor_after_s`` into the run: the leakage coefficients learned by then,
