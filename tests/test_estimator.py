@@ -198,3 +198,7 @@ def test_a_move_of_c_p_faster_than_its_random_walk_is_handed_to_the_meters_gain(
         # the gain re-opened, uncorrelated: the next lift's piston learns it
         assert est.P[E.IG, E.IG] == E.RESET_VAR[E.IG]
         assert not est.P[E.IG, :E.IG].any() and (est.P == est.P.T).all()
+        # C_p as uncertain as at the separation, with its walk since: the variance it took
+        # from the meter since then is handed over with the move
+        assert est.P[E.ICP, E.ICP] == pytest.approx(1e-4 + c.q_ln_cp * (t - 10.0), rel=1e-12)
+        assert not est.P[E.ICP, :E.ICP].any()
