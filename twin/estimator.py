@@ -145,6 +145,7 @@ X_HI = np.array([np.inf, np.inf, np.inf, 1e6, math.log(1e-9), math.log(1e-9), 1.
 # variance a state is re-opened to when its measurement disagrees persistently
 RESET_VAR = {IX: 1e-4, IV: 0.1, IA: 10.0, IM: 300.0**2, ICT: 1.0**2, ICP: 1.0**2,
              IEM: 0.05**2, IG: 0.02**2}
+_EYE8 = np.eye(8)  # never written: copied where a matrix starts as the identity
 # a dp/dt window whose scatter about its line exceeds this many times its noise variance is no
 # line: chi-square per degree of freedom of 4 over a window of at least 2 (p < 2 %)
 RINGING_VAR_RATIO = 4.0
@@ -518,11 +519,11 @@ class Estimator:
         """``_Ph`` through an update with gain K (from ``P``, not optimal for ``_Ph``) of a
         reading whose true Jacobian row is H: the Joseph form (I - K H) Ph (I - K H)' + K R K',
         as products (expanded, its terms cancel to a few digits where the reading is precise)."""
-        A = np.eye(8)
         if isinstance(H, int):
+            A = _EYE8.copy()
             A[:, H] -= K
         else:
-            A -= K[:, None] * H
+            A = _EYE8 - K[:, None] * H
         M = A.dot(self._Ph).dot(A.T)
         # symmetrised: the two triangles of a product of three round differently, and a gain
         # that is not optimal for _Ph does not damp the difference (left alone it grew until the
