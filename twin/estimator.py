@@ -1041,12 +1041,12 @@ class Estimator:
             return
         self.x[IG] = min(max(self.x[IG] * q1 / q0, X_LO[IG]), X_HI[IG])
         self.x[ICP] = lcp0
-        self._reopen(IG)  # the meter changed: the next lift's piston learns its gain
+        self._reset_state(IG)  # the meter changed: the next lift's piston learns its gain
         # C_p is its separated value again, and as uncertain as then (with its walk since): the
         # variance it took from the meter's readings since is the meter's, handed over with the
         # move (left in C_p, it widened the next separation's variance, and so this gate, until
         # a second fault went by unseen)
-        self._reopen(ICP, var0 + c.q_ln_cp * (t - t_sep))
+        self._reset_state(ICP, var0 + c.q_ln_cp * (t - t_sep))
 
     def _opened(self, t: float) -> bool:
         """Past the opening period (``leak_floor_after_s``): the filter has left its prior."""
@@ -1081,9 +1081,9 @@ class Estimator:
         """The cylinder changed: ln C_t40 from the flow it now loses, uncorrelated, with the
         re-opened variance ``RESET_VAR`` the holds narrow."""
         self.x[ICT] = min(math.log(ct_new), X_HI[ICT])
-        self._reopen(ICT)
+        self._reset_state(ICT)
 
-    def _reopen(self, i: int, var: float | None = None) -> None:
+    def _reset_state(self, i: int, var: float | None = None) -> None:
         """State i changed by a single-cause test: uncorrelated, its variance ``var`` (default
         ``RESET_VAR``), in P and in the actual covariance _Ph."""
         for P in (self.P,) if self._Ph is None else (self.P, self._Ph):
