@@ -445,3 +445,21 @@ def test_between_lifts_a_fast_change_is_the_meters():
     meter = [e for e in raised(g, ("sensor_fault",)) if e.sensor == "q_pump"]
     assert meter and 100.0 <= meter[0].t <= 130.0, [e.as_dict() for e in raised(g)]
     assert all(v >= 0.9 for v in coverage(g).values()), coverage(g)
+
+
+# an unloading valve, lifting against an open relief: only the idles separate the meter's gain
+UNLOADING_NEAR_RAMP = 76
+
+
+def test_after_a_hand_off_the_next_idle_still_sees_the_meter_move():
+    """A meter ramping 6.5 % low is handed to the gain twice before an idle. Each hand-off puts
+    C_p back with its variance as at the separation: the variance it took from the meter's
+    readings since is the meter's. (Left in C_p, the idle's separation kept it, the gate of the
+    next move was 90 times wider, the ramp's next move went to the pump unseen, and eta_o fell
+    3.5 points below the map: a false efficiency departure.)"""
+    m = draw("meter-drift", UNLOADING_NEAR_RAMP, 140.0)
+    g = run_member(m)
+    assert not raised(g, ("efficiency",)), [e.as_dict() for e in raised(g)]
+    meter = [e for e in raised(g, ("sensor_fault",)) if e.sensor == "q_pump"]
+    assert meter and meter[0].t <= 100.0 + 30.0, [e.as_dict() for e in raised(g)]
+    assert all(v >= 0.9 for v in coverage(g).values()), coverage(g)
