@@ -1033,7 +1033,8 @@ class Estimator:
         if not (math.isfinite(lcp0) and math.isfinite(var0) and q_th > 0 and math.isfinite(t_sep)):
             return
         d = float(self.x[ICP]) - lcp0
-        if not d * d > c.gate * (var0 + c.q_ln_cp * (t - t_sep)):
+        var_walk = var0 + c.q_ln_cp * (t - t_sep)  # C_p's variance had only the pump moved it
+        if not d * d > c.gate * var_walk:
             return
         cp0, cp1 = math.exp(lcp0) * r_mu, math.exp(self.x[ICP]) * r_mu
         q0, q1 = q_th - cp0 * p_s, q_th - cp1 * p_s
@@ -1046,7 +1047,7 @@ class Estimator:
         # variance it took from the meter's readings since is the meter's, handed over with the
         # move (left in C_p, it widened the next separation's variance, and so this gate, until
         # a second fault went by unseen)
-        self._reset_state(ICP, var0 + c.q_ln_cp * (t - t_sep))
+        self._reset_state(ICP, var_walk)
 
     def _opened(self, t: float) -> bool:
         """Past the opening period (``leak_floor_after_s``): the filter has left its prior."""
