@@ -329,6 +329,29 @@ def test_a_seal_step_on_the_bottom_stop_is_covered_once_seen():
     assert coverage(g, after_step_s=0.0)["leak_40c"] < 0.9  # the 7 s are there, left out
 
 
+def test_a_seal_step_no_phase_sees_alarms_at_the_first_hold_that_does():
+    """Plant 130 of the fifth draw (unloading valve, the lift against the open relief, a 16.5 s
+    cycle): the seal fails as the lowering reaches the bottom stop. The piston then sits on the
+    stop (no pressure in the cap: nothing leaks that could be seen), the idle unloads, and the
+    lift runs against the relief (the meter measures the relief's flow as well, so the piston
+    measures no delivery). The first block that can see the cylinder is in the hold after that
+    lift, and the alarm follows the valve's closing within 1.5 s (settling, the dp/dt window,
+    C_t's jump in log steps, the debounce): 10.2 s after the step, past the issue's 10 s, which
+    no twin reaches on this cycle. Nothing is blamed on the pump or the meter."""
+    m = draw("seal-step", 130, 80.0)
+    g = run_member(m)
+    t, truth = g.t, g.truth
+    assert np.all(truth["x_m"][(t > 60.6) & (t < 66.0)] < 1e-3)  # on the bottom stop
+    lift = (t > 66.5) & (t < 68.4)
+    assert np.all(truth["p_pump_pa"][lift] >= m.params.relief.crack_pa)  # the relief open
+    closed = t[np.flatnonzero((t > 66.0) & (truth["valve_cmd"] == 0.0))[0]]
+    alarm = g.first_raise("leakage", "alarm")
+    assert closed < alarm <= closed + 1.5, (closed, alarm)
+    assert all(e.t >= 60.0 for e in g.raised("leakage"))
+    assert not raised(g, ("efficiency", "sensor_fault"))
+    assert coverage(g)["leak_40c"] >= 0.97, coverage(g)
+
+
 def test_a_meter_step_is_the_meters_within_the_lift_that_sees_it():
     """Plant 17's meter steps 6.6 % low at 100 s, just before a lift. The lift pins the pump's
     delivery through the piston, and the meter's gain is held there (so that a worn pump shows
