@@ -2,7 +2,9 @@
 
     python -m benchmarks.speed_targets [--quick] [--runs N] [--minutes M]
 
-Measured side by side in one run (medians of ``--runs``, default 3; quick: 1 run, 1 min):
+Measured side by side in one run (medians of ``--runs``, default 3; quick: 1 run, 1 min; within
+each run the replay and the read of target 1's file, then of target 2's, so that a spell of the
+shared host falls on both):
 
 - target 1: ``hydrotwin replay`` of one actuator, M min (default 10) at 1 kHz, with events,
   summary and ``.rrd``, against reference A = ``can.LogReader`` iterating the same file
@@ -37,25 +39,35 @@ from benchmarks.replay_throughput import read_floor_cmd as read_cmd
 from benchmarks.replay_throughput import replay_cmd
 
 
-def side_by_side(log: Path, runs: int, out: Path) -> dict:
-    """Replay and read of one file, alternated, medians of wall and CPU (and the first RSS)."""
-    rep, rd, loads, rss = [], [], [], None
-    for i in range(runs):
-        loads.append(C.loadavg())
-        r = C.run(replay_cmd(log, out), every_s=0.25)
-        rep.append((r.wall_s, r.cpu_s))
-        if rss is None:
-            # warm-up: start-up and the first 4 MB block of text are the first ~1.6 s of a ~5 s replay
-            rss = C.growth(r.rss_mb, 0.4)
-        r = C.run(read_cmd(log), every_s=1.0)
-        rd.append((r.wall_s, r.cpu_s))
-    frames = int(r.stdout.split()[-1])
-    summary = json.loads((out / "summary.json").read_text())
-    return {"replay_wall_s": C.median(w for w, _ in rep), "replay_cpu_s": C.median(c for _, c in rep),
-            "read_wall_s": C.median(w for w, _ in rd), "read_cpu_s": C.median(c for _, c in rd),
-            "frames": frames, "runs": runs, "loadavg": loads, "rss": rss,
-            "all_replay": rep, "all_read": rd, "samples": summary["samples"],
-            "actuators": len(summary["actuators"])}
+def side_by_side(logs: list[Path], runs: int, out: Path) -> list[dict]:
+    """Replay and read of each file, alternated, the files taken in turn within each run (so
+    that a spell of the shared host falls on every file alike, and the ratios between files
+    hold too); per file the medians of wall and CPU, and the first run's RSS."""
+    rep = [[] for _ in logs]
+    rd = [[] for _ in logs]
+    loads = [[] for _ in logs]
+    rss: list[dict | None] = [None for _ in logs]
+    frames = [0 for _ in logs]
+    samples = [None for _ in logs]
+    for _ in range(runs):
+        for k, log in enumerate(logs):
+            d = out / f"log{k}"
+            d.mkdir(exist_ok=True)
+            loads[k].append(C.loadavg())
+            r = C.run(replay_cmd(log, d), every_s=0.25)
+            rep[k].append((r.wall_s, r.cpu_s))
+            if rss[k] is None:
+                # warm-up: start-up and the first 4 MB block of text are the first ~1.6 s of a ~5 s replay
+                rss[k] = C.growth(r.rss_mb, 0.4)
+            r = C.run(read_cmd(log), every_s=1.0)
+            rd[k].append((r.wall_s, r.cpu_s))
+            frames[k] = int(r.stdout.split()[-1])
+            samples[k] = json.loads((d / "summary.json").read_text())
+    return [{"replay_wall_s": C.median(w for w, _ in rep[k]), "replay_cpu_s": C.median(c for _, c in rep[k]),
+             "read_wall_s": C.median(w for w, _ in rd[k]), "read_cpu_s": C.median(c for _, c in rd[k]),
+             "frames": frames[k], "runs": runs, "loadavg": loads[k], "rss": rss[k],
+             "all_replay": rep[k], "all_read": rd[k], "samples": samples[k]["samples"],
+             "actuators": len(samples[k]["actuators"])} for k in range(len(logs))]
 
 
 def replay_cpus(logs: list[Path], runs: int, out: Path) -> list[float]:
@@ -140,8 +152,7 @@ def main(argv=None) -> dict:
     one_log, ten_log = tr.one_log, tr.ten_log
     with tempfile.TemporaryDirectory(prefix="ht-speed-") as tmp:
         out = Path(tmp)
-        t1 = side_by_side(one_log, runs, out)
-        t2 = side_by_side(ten_log, runs, out)
+        t1, t2 = side_by_side([one_log, ten_log], runs, out)
         half = minutes / 2
         if half > 1:
             start, short, long_ = replay_cpus([C.bench_log(60.0), C.bench_log(60.0 * half), one_log],
