@@ -48,7 +48,7 @@ def side_by_side(logs: list[Path], runs: int, out: Path) -> list[dict]:
     loads = [[] for _ in logs]
     rss: list[dict | None] = [None for _ in logs]
     frames = [0 for _ in logs]
-    samples = [None for _ in logs]
+    summaries: list[dict] = [{} for _ in logs]
     for _ in range(runs):
         for k, log in enumerate(logs):
             d = out / f"log{k}"
@@ -62,12 +62,12 @@ def side_by_side(logs: list[Path], runs: int, out: Path) -> list[dict]:
             r = C.run(read_cmd(log), every_s=1.0)
             rd[k].append((r.wall_s, r.cpu_s))
             frames[k] = int(r.stdout.split()[-1])
-            samples[k] = json.loads((d / "summary.json").read_text())
+            summaries[k] = json.loads((d / "summary.json").read_text())
     return [{"replay_wall_s": C.median(w for w, _ in rep[k]), "replay_cpu_s": C.median(c for _, c in rep[k]),
              "read_wall_s": C.median(w for w, _ in rd[k]), "read_cpu_s": C.median(c for _, c in rd[k]),
              "frames": frames[k], "runs": runs, "loadavg": loads[k], "rss": rss[k],
-             "all_replay": rep[k], "all_read": rd[k], "samples": samples[k]["samples"],
-             "actuators": len(samples[k]["actuators"])} for k in range(len(logs))]
+             "all_replay": rep[k], "all_read": rd[k], "samples": summaries[k]["samples"],
+             "actuators": len(summaries[k]["actuators"])} for k in range(len(logs))]
 
 
 def replay_cpus(logs: list[Path], runs: int, out: Path) -> list[float]:
