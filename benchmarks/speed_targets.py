@@ -43,31 +43,30 @@ def side_by_side(logs: list[Path], runs: int, out: Path) -> list[dict]:
     """Replay and read of each file, alternated, the files taken in turn within each run (so
     that a spell of the shared host falls on every file alike, and the ratios between files
     hold too); per file the medians of wall and CPU, and the first run's RSS."""
-    rep = [[] for _ in logs]
-    rd = [[] for _ in logs]
-    loads = [[] for _ in logs]
-    rss: list[dict | None] = [None for _ in logs]
-    frames = [0 for _ in logs]
-    summaries: list[dict] = [{} for _ in logs]
+    acc = [{"rep": [], "rd": [], "loads": [], "rss": None} for _ in logs]
     for _ in range(runs):
-        for k, log in enumerate(logs):
+        for k, (log, a) in enumerate(zip(logs, acc)):
             d = out / f"log{k}"
             d.mkdir(exist_ok=True)
-            loads[k].append(C.loadavg())
+            a["loads"].append(C.loadavg())
             r = C.run(replay_cmd(log, d), every_s=0.25)
-            rep[k].append((r.wall_s, r.cpu_s))
-            if rss[k] is None:
+            a["rep"].append((r.wall_s, r.cpu_s))
+            if a["rss"] is None:
                 # warm-up: start-up and the first 4 MB block of text are the first ~1.6 s of a ~5 s replay
-                rss[k] = C.growth(r.rss_mb, 0.4)
+                a["rss"] = C.growth(r.rss_mb, 0.4)
             r = C.run(read_cmd(log), every_s=1.0)
-            rd[k].append((r.wall_s, r.cpu_s))
-            frames[k] = int(r.stdout.split()[-1])
-            summaries[k] = json.loads((d / "summary.json").read_text())
-    return [{"replay_wall_s": C.median(w for w, _ in rep[k]), "replay_cpu_s": C.median(c for _, c in rep[k]),
-             "read_wall_s": C.median(w for w, _ in rd[k]), "read_cpu_s": C.median(c for _, c in rd[k]),
-             "frames": frames[k], "runs": runs, "loadavg": loads[k], "rss": rss[k],
-             "all_replay": rep[k], "all_read": rd[k], "samples": summaries[k]["samples"],
-             "actuators": len(summaries[k]["actuators"])} for k in range(len(logs))]
+            a["rd"].append((r.wall_s, r.cpu_s))
+            a["frames"] = int(r.stdout.split()[-1])
+    out_rows = []
+    for k, a in enumerate(acc):
+        summary = json.loads((out / f"log{k}" / "summary.json").read_text())
+        rep, rd = a["rep"], a["rd"]
+        out_rows.append({"replay_wall_s": C.median(w for w, _ in rep), "replay_cpu_s": C.median(c for _, c in rep),
+                         "read_wall_s": C.median(w for w, _ in rd), "read_cpu_s": C.median(c for _, c in rd),
+                         "frames": a["frames"], "runs": runs, "loadavg": a["loads"], "rss": a["rss"],
+                         "all_replay": rep, "all_read": rd, "samples": summary["samples"],
+                         "actuators": len(summary["actuators"])})
+    return out_rows
 
 
 def replay_cpus(logs: list[Path], runs: int, out: Path) -> list[float]:
