@@ -132,7 +132,7 @@ class UkfReference:
         if closed and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5:
             vol = self.p.cylinder.dead_volume_m3 + ekf.area * x[IX]
             z[4] = 0.0
-            R[4] = (vol / self.p.fluid.bulk_modulus_pa * s_dpdt) ** 2 + c.sigma_cont_m3_s**2
+            R[4] = (vol / self.p.fluid.bulk_modulus_pa * s_dpdt) ** 2 + c.sigma_cont_m3_per_s**2
         p_cap = m[CH["p_cyl_pa"]]
         weight = x[IM] * self.p.load.gravity_m_per_s2
         if math.isfinite(p_cap):
@@ -142,7 +142,7 @@ class UkfReference:
         else:
             pinned = near_stop
         if pinned:
-            z[5], R[5] = 0.0, c.sigma_v_stop_m_s**2
+            z[5], R[5] = 0.0, c.sigma_v_stop_m_per_s**2
             z[6], R[6] = 0.0, 1e-2
         use = np.flatnonzero(R < BIG)
         if len(use):

@@ -131,6 +131,7 @@ import numpy as np
 
 from hydrotwin.twin.blocks import CH, Block
 from hydrotwin.twin.params import Params
+from hydrotwin.twin.units import NO_UNIT
 
 STATE = ("x_m", "v", "a", "payload", "ln_ct40", "ln_cp40", "eta_m", "flow_gain")
 IX, IV, IA, IM, ICT, ICP, IEM, IG = range(8)
@@ -249,9 +250,9 @@ class EstimatorConfig:
     sigma_p_pa: float = 0.625e5  # 0.25 % of 250 bar
     sigma_q_rel: float = 0.01
     sigma_tq_nm: float = 0.2
-    sigma_n_rad_s: float = 0.1
+    sigma_n_rad_per_s: float = 0.1
     sigma_p_model_pa: float = 0.2e5  # seal friction and the like, not in Eq. (3)
-    sigma_cont_m3_s: float = 2e-8  # continuity model error while the valve is closed
+    sigma_cont_m3_per_s: float = 2e-8  # continuity model error while the valve is closed
     jerk_psd: float = 500.0  # (m/s^3)^2 / Hz
     # ... while the valve is closed and settled, off the stops: the piston creeps at
     # C_t p_A / A_p, its speed changes only as slowly as the trapped pressure (the holds are what measure
@@ -261,7 +262,7 @@ class EstimatorConfig:
     q_payload: float = 10.0**2  # kg^2/s
     q_ln_ct: float = 0.1**2  # 1/s: a 10 s gap between holds re-opens it by about 30 %
     q_ln_cp: float = 0.01**2
-    q_eta_m: float = 0.001**2
+    q_eta_m: float = field(default=0.001**2, metadata=NO_UNIT)  # 1/s (eta_m, not metres)
     # the flow meter's gain: prior 1 sigma of its class, and a slow random walk (a 1 %-class
     # turbine meter drifts a few tenths of a percent a year; 0.2 %/sqrt(h) is generous)
     flow_class: float = 0.01
@@ -272,7 +273,7 @@ class EstimatorConfig:
     flow_gain_track_per_sqrt_s: float = 0.003
     sigma_delivery_rel: float = 0.004  # Eq. (6) model error (bore tolerance, valve leak), of Q_th
     relief_margin_pa: float = 5e5  # the relief counts as shut this far below cracking
-    min_lift_speed_m_s: float = 0.02  # Eq. (6) only while the piston really moves
+    min_lift_speed_m_per_s: float = 0.02  # Eq. (6) only while the piston really moves
     low_p_pa: float = 20e5  # meter readings below this pump pressure see the gain alone
     low_p_s: float = 0.5  # ... in a run this long (a start-up transient is not one)
     separation_memory_s: float = 60.0  # a separating phase this recent still pins C_p
@@ -294,7 +295,7 @@ class EstimatorConfig:
     settle_s: float = 0.3  # after a valve change, before continuity is trusted
     closed_cmd: float = 0.005  # |valve command| below this is closed
     stop_margin_m: float = 1.5e-3
-    sigma_v_stop_m_s: float = 0.02e-3
+    sigma_v_stop_m_per_s: float = 0.02e-3
     stop_force_margin: float = 0.15  # the cap force must exceed (or fall short of) the weight by this
     min_p_torque_pa: float = 20e5  # below this the torque says little about eta_m
     dpdt_window_s: float = 0.2  # the regression window for dp_A/dt
@@ -801,7 +802,7 @@ class Estimator:
 
         # 0. on an end stop the piston stands still (the stop's compliance is microns)
         if at_stop and not pump_only:
-            self._update("stop", 0.0 - self.x[IV], IV, c.sigma_v_stop_m_s**2, (), math.inf)
+            self._update("stop", 0.0 - self.x[IV], IV, c.sigma_v_stop_m_per_s**2, (), math.inf)
             self._update("stop", 0.0 - self.x[IA], IA, 1e-2, (), math.inf)
 
         # 1. position
@@ -832,7 +833,7 @@ class Estimator:
             cp = math.exp(xs[ICP]) * r_mu
             R = ((c.sigma_q_rel * abs(z)) ** 2 / cnt[C_Q]
                  + (xs[IG] * cp * c.sigma_p_pa) ** 2 / cnt[C_PPUMP]
-                 + (xs[IG] * self.d_per_rad * c.sigma_n_rad_s) ** 2)
+                 + (xs[IG] * self.d_per_rad * c.sigma_n_rad_per_s) ** 2)
             # a persistent disagreement re-opens what the other evidence does not pin: the gain
             # at low pressure or while the piston pins C_p; C_p while only a recent
             # low-pressure reading pins the gain; both when nothing does
@@ -905,7 +906,7 @@ class Estimator:
                                 p_a, dpdt)
             ct = math.exp(xs[ICT]) * r_mu
             comp = (cyl.dead_volume_m3 + self.area * xs[IX]) / fl.bulk_modulus_pa
-            R = (comp * s_dpdt) ** 2 + c.sigma_cont_m3_s**2 + (ct * c.sigma_p_pa) ** 2 / cnt[C_PCYL]
+            R = (comp * s_dpdt) ** 2 + c.sigma_cont_m3_per_s**2 + (ct * c.sigma_p_pa) ** 2 / cnt[C_PCYL]
             if rings:
                 H[IV] = 0.0
                 R += (self.area * s_v_win) ** 2
@@ -922,7 +923,7 @@ class Estimator:
                          and math.isfinite(p_s) and math.isfinite(n_rad) and math.isfinite(dpdt)
                          and math.isfinite(dps_dt) and math.isfinite(p_a)
                          and p_s < self.p.relief.crack_pa - c.relief_margin_pa
-                         and self.x[IV] > c.min_lift_speed_m_s)
+                         and self.x[IV] > c.min_lift_speed_m_per_s)
         if was_lifting and not self._lifting and self._opened(b.t_s):
             self._end_of_lift()
         if self._lifting:
@@ -936,7 +937,7 @@ class Estimator:
                               fl.bulk_modulus_pa, r_mu, q_th, p_s, p_a, dps_dt, dpdt)
             vol = cyl.dead_volume_m3 + self.area * xs[IX]
             cp = math.exp(xs[ICP]) * r_mu
-            R = ((c.sigma_delivery_rel * q_th) ** 2 + (self.d_per_rad * c.sigma_n_rad_s) ** 2
+            R = ((c.sigma_delivery_rel * q_th) ** 2 + (self.d_per_rad * c.sigma_n_rad_per_s) ** 2
                  + (vol / fl.bulk_modulus_pa * s_dpdt) ** 2
                  + (self.p.pump.line_volume_m3 / fl.bulk_modulus_pa * s_dps) ** 2
                  + (cp * c.sigma_p_pa) ** 2 / cnt[C_PPUMP])
@@ -989,7 +990,7 @@ class Estimator:
         c, cyl = self.cfg, self.p.cylinder
         dp = p_a - (p_t if math.isfinite(p_t) else 0.0)
         v = float(self.x[IV])
-        if not (dp > c.lowering_min_dp_pa and v < -c.min_lift_speed_m_s):
+        if not (dp > c.lowering_min_dp_pa and v < -c.min_lift_speed_m_per_s):
             self._lower_run.clear()
             return
         ct = math.exp(self.x[ICT]) * r_mu

@@ -189,23 +189,32 @@ _CHOICES = {"form": ("offset", "literal")}
 def field_for_key(cls: Any, key: str, where: str, section: str) -> tuple[str, str | None]:
     """The field of dataclass ``cls`` that TOML key ``key`` sets, and the unit the key carries
     (None for a field without a unit); a one-line ConfigError naming the key otherwise."""
-    by_base: dict[str, tuple[str, str | None]] = {}
+    # base name -> the fields of that base: one without a unit, or one per dimension (a base
+    # may carry two: ``low_p_pa`` and ``low_p_s``, told apart by the key's unit). A field's
+    # ``metadata["unit"]`` overrides its name's suffix (``NO_UNIT``: it ends like a unit but has none)
+    by_base: dict[str, list[tuple[str, str | None]]] = {}
     for f in fields(cls):
         base, unit = split_unit(f.name)
-        by_base[base if unit else f.name] = (f.name, unit)
+        if "unit" in f.metadata:
+            unit = f.metadata["unit"]
+        by_base.setdefault(base if unit else f.name, []).append((f.name, unit))
     qual = f"{section}.{key}"
     base, unit = split_unit(key)
-    if key in by_base and by_base[key][1] is None:
-        return by_base[key][0], None
-    if unit is not None and base in by_base and by_base[base][1] is not None:
-        fname, si_unit = by_base[base]
-        if dimension(unit) != dimension(si_unit):
-            raise ConfigError(f"{where}: {qual}: unit '{unit}' is a {dimension(unit)}, "
-                              f"expected a {dimension(si_unit)} (e.g. {base}_{si_unit})")
-        return fname, unit
+    for fname, u in by_base.get(key, ()):
+        if u is None:
+            return fname, None
+    if unit is not None and base in by_base:
+        cands = [(fname, u) for fname, u in by_base[base] if u is not None]
+        for fname, si_unit in cands:
+            if dimension(unit) == dimension(si_unit):
+                return fname, unit
+        if cands:
+            want = " or ".join(f"a {dimension(u)} (e.g. {base}_{u})" for _, u in cands)
+            raise ConfigError(f"{where}: {qual}: unit '{unit}' is a {dimension(unit)}, expected {want}")
     if key in by_base:
-        raise ConfigError(f"{where}: {qual}: missing unit (write e.g. {key}_{by_base[key][1]})")
-    known = ", ".join(sorted(b + (f"_<{dimension(u)}>" if u else "") for b, (_, u) in by_base.items()))
+        raise ConfigError(f"{where}: {qual}: missing unit (write e.g. {key}_{by_base[key][0][1]})")
+    known = ", ".join(sorted(b + (f"_<{dimension(u)}>" if u else "")
+                             for b, fs in by_base.items() for _, u in fs))
     raise ConfigError(f"{where}: {qual}: unknown key (known: {known})")
 
 

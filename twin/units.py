@@ -23,6 +23,7 @@ _FACTORS: dict[str, dict[str, float]] = {
     "force": {"n": 1.0, "kn": 1e3},
     "damping": {"n_s_per_m": 1.0},
     "stiffness": {"n_per_m": 1.0, "kn_per_mm": 1e6},
+    "speed": {"m_per_s": 1.0, "mm_per_s": 1e-3},
     "acceleration": {"m_per_s2": 1.0},
     "density": {"kg_per_m3": 1.0},
     "viscosity": {"pa_s": 1.0, "mpa_s": 1e-3},
@@ -30,6 +31,8 @@ _FACTORS: dict[str, dict[str, float]] = {
     "per_temperature": {"per_c": 1.0},
     "angular_speed": {"rad_per_s": 1.0, "rpm": 2.0 * math.pi / 60.0},
     "time": {"s": 1.0, "ms": 1e-3, "min": 60.0},
+    # a random walk's intensity: a drift of x per sqrt(s) is x / sqrt(60) per sqrt(min)
+    "per_sqrt_time": {"per_sqrt_s": 1.0, "per_sqrt_min": 1.0 / math.sqrt(60.0)},
     "power": {"w": 1.0, "kw": 1e3},
     "energy": {"j": 1.0, "kj": 1e3},
     "heat_capacity": {"j_per_k": 1.0, "kj_per_k": 1e3},
@@ -44,6 +47,11 @@ UNITS: dict[str, tuple[str, float, float]] = {
 
 # longest tokens first so "m3_per_s_pa" wins over "pa" and "s"
 _TOKENS = sorted(UNITS, key=len, reverse=True)
+
+
+# dataclass field metadata for a field whose name ends like a unit but carries none
+# (``q_eta_m``: the random walk of eta_m, not metres)
+NO_UNIT = {"unit": None}
 
 
 def split_unit(name: str) -> tuple[str, str | None]:
