@@ -14,6 +14,7 @@ import pytest
 from hydrotwin.adapters.rig.evaluation import (Graded, coverage, healthy_errors, loaded_mask,
                                                map_eta_o, payload_error, run_graded, run_member)
 from hydrotwin.adapters.rig.scenario_files import load_builtin
+from hydrotwin.twin.actuator import TwinConfig
 from hydrotwin.twin.plant.family import KINDS, draw
 from hydrotwin.twin.plant.scenario import parse_scenario
 from hydrotwin.twin.plant.sensor_faults import faults_of
@@ -171,7 +172,7 @@ def test_unobservable_eta_v_is_null():
 
 def test_seal_step_between_lifts_goes_to_the_cylinder_not_the_pump_or_meter():
     """The seal fails as a hold ends; the lowering that follows is the first to see it (the
-    piston comes down faster than the valve's orifice passes: ``Estimator._lowering``), then
+    piston comes down faster than the valve's orifice passes: ``Estimator._valve_witness``), then
     the next lift: the piston misses 6 % of the delivery while the meter reads as before. That
     is the cylinder's leak, not a worn pump plus a drifting meter. (Without the lowering the
     alarm waited for that lift, 13.5 s after the step.)"""
@@ -329,27 +330,45 @@ def test_a_seal_step_on_the_bottom_stop_is_covered_once_seen():
     assert coverage(g, after_step_s=0.0)["leak_40c"] < 0.9  # the 7 s are there, left out
 
 
-def test_a_seal_step_no_phase_sees_alarms_at_the_first_hold_that_does():
+def test_a_seal_step_on_the_bottom_stop_is_seen_by_the_lift_against_the_relief():
     """Plant 130 of the fifth draw (unloading valve, the lift against the open relief, a 16.5 s
     cycle): the seal fails as the lowering reaches the bottom stop. The piston then sits on the
     stop (no pressure in the cap: nothing leaks that could be seen), the idle unloads, and the
-    lift runs against the relief (the meter measures the relief's flow as well, so the piston
-    measures no delivery). The first block that can see the cylinder is in the hold after that
-    lift, and the alarm follows the valve's closing within 1.5 s (settling, the dp/dt window,
-    C_t's jump in log steps, the debounce): 10.2 s after the step, past the issue's 10 s, which
-    no twin reaches on this cycle. Nothing is blamed on the pump or the meter."""
+    lift runs against the relief, so the meter measures the relief's flow as well and the piston
+    measures no delivery (Eq. 6 is blind). The valve's orifice still passes K sqrt(p_s - p_A)
+    into the cap, K learned per command in the opening period, and the seal takes part of it
+    past the piston: the lift sees it (``Estimator._valve_witness``). The alarm came 1.3 s after
+    the valve closed, in the hold after that lift, 10.2 s after the step, before the lift was a
+    witness; now within the lift, and the leak right within 10 % at the hold that follows.
+    Nothing is blamed on the pump or the meter."""
     m = draw("seal-step", 130, 80.0)
     g = run_member(m)
     t, truth = g.t, g.truth
     assert np.all(truth["x_m"][(t > 60.6) & (t < 66.0)] < 1e-3)  # on the bottom stop
     lift = (t > 66.5) & (t < 68.4)
     assert np.all(truth["p_pump_pa"][lift] >= m.params.relief.crack_pa)  # the relief open
+    opened = t[np.flatnonzero((t > 66.0) & (truth["valve_cmd"] > 0.0))[0]]
+    closed = t[np.flatnonzero((t > opened) & (truth["valve_cmd"] == 0.0))[0]]
+    alarm = g.first_raise("leakage", "alarm")
+    assert opened < alarm < closed, (opened, alarm, closed)
+    assert all(e.t >= 60.0 for e in g.raised("leakage"))
+    assert not raised(g, ("efficiency", "sensor_fault"))
+    i = np.searchsorted(t, closed + 2.0)
+    assert abs(g.est["leak_coeff_40c"][i] / truth["leak_coeff_40c_m3_per_s_pa"][i] - 1) < 0.1
+    assert coverage(g)["leak_40c"] >= 0.97, coverage(g)
+
+
+def test_without_the_lift_witness_the_same_step_waits_for_the_hold():
+    """The same plant with ``lift_witness = false``: the first block that sees the cylinder is
+    the hold after the lift (the alarm within 1.5 s of the valve's closing: settling, the dp/dt
+    window, C_t's jump in log steps, the debounce). So it is the lift that saw it above."""
+    m = draw("seal-step", 130, 80.0)
+    cfg = TwinConfig()
+    g = run_member(m, config=replace(cfg, estimator=replace(cfg.estimator, lift_witness=False)))
+    t, truth = g.t, g.truth
     closed = t[np.flatnonzero((t > 66.0) & (truth["valve_cmd"] == 0.0))[0]]
     alarm = g.first_raise("leakage", "alarm")
     assert closed < alarm <= closed + 1.5, (closed, alarm)
-    assert all(e.t >= 60.0 for e in g.raised("leakage"))
-    assert not raised(g, ("efficiency", "sensor_fault"))
-    assert coverage(g)["leak_40c"] >= 0.97, coverage(g)
 
 
 def test_a_meter_step_is_the_meters_within_the_lift_that_sees_it():

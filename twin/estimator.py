@@ -55,7 +55,7 @@ cap's oil leaves through the valve's orifice, Q = K(u) sqrt(p_A - p_T), and a le
 more out, so the piston comes down faster than the orifice passes. Its conductance K per valve
 command is learned in the opening period; afterwards a lowering that passes clearly more (beyond
 K's scatter and twice the leak flow already known) for ``gate_reset_s`` re-initialises C_t from
-the excess (``_lowering``; a single-cause test like those below, not an EKF update: K is not a
+the excess (``_valve_witness``; a single-cause test like those below, not an EKF update: K is not a
 state). On a circuit that lifts against an open relief and ends its lowering on the bottom stop
 this is what sees a seal that fails while the piston comes down, a cycle before the next hold.
 
@@ -302,11 +302,12 @@ class EstimatorConfig:
     # at low rates (long blocks) the windows above still span this many blocks at least
     min_window_blocks: int = 4
     max_log_step: float = 0.7  # largest change of ln C per update
-    # the lowering as a witness of the cylinder (_lowering): the valve's conductance per command
+    # the lowering as a witness of the cylinder (_valve_witness; and of a lift against the open relief): the valve's conductance per command
     # (commands in steps of lowering_cmd_step), learned in the opening period from at least
     # lowering_min_blocks blocks; an excess counts past lowering_sigmas of its scatter (at least
     # lowering_rel_floor of it) and past lowering_leak_factor times the leak flow already known
     lowering_witness: bool = True
+    lift_witness: bool = True  # the same test of a lift against the open relief
     lowering_cmd_step: float = 0.05
     lowering_min_blocks: int = 20
     lowering_sigmas: float = 4.0
@@ -429,6 +430,7 @@ class Estimator:
         self._lower_k: dict[float, list[float]] = {}  # the valve's conductance per command, learning
         self._lower_ref: dict[float, tuple[float, float]] = {}  # ... learned: (median, scatter)
         self._lower_run: list[float] = []  # consecutive lowering blocks' excess C_t, m3/(s Pa)
+        self._lift_run: list[float] = []  # ... and lift blocks' (against the open relief)
         self._x_run = 0  # consecutive blocks whose position reading was taken
         # while the meter's gain is taken as known (nothing separates it from C_p): the actual
         # error covariance of the estimate, which keeps the gain's uncertainty (None otherwise)
@@ -959,15 +961,25 @@ class Estimator:
             else:
                 rejected.append("delivery")
 
-        # 7. lowering: the cap's oil leaves through the valve's orifice; a leaking seal lets
-        # more out, so the piston comes down faster than the orifice passes
-        # (its speed from positions: every block of the dp/dt window had one, and the pressure)
-        if (c.lowering_witness and not pump_only and settled and valve < -c.closed_cmd
-                and not near_stop and math.isfinite(p_a) and math.isfinite(dpdt)
-                and self._x_run >= self.dpdt_n and math.isfinite(p_now)):
-            self._lowering(b.t_s, valve, p_a, m[C_PTANK], dpdt, r_mu)
+        # 7. the valve's orifice as a witness of the cylinder. Lowering: the cap's oil leaves
+        # through it, and a leaking seal lets more out (the piston comes down faster than the
+        # orifice passes). Lifting against the open relief, where Eq. (6) is blind (the relief's
+        # flow is unmeasured): the orifice passes the pump line's oil into the cap, and a leaking
+        # seal takes part of it past the piston (it rises on less than the orifice passes).
+        # (Its speed from positions: every block of the dp/dt window had one, and the pressure)
+        witness = (not pump_only and settled and not near_stop and math.isfinite(p_a)
+                   and math.isfinite(dpdt) and self._x_run >= self.dpdt_n and math.isfinite(p_now))
+        if witness and c.lowering_witness and valve < -c.closed_cmd:
+            p_t = m[C_PTANK]
+            self._valve_witness(b.t_s, valve, p_a - (p_t if math.isfinite(p_t) else 0.0), p_a,
+                                dpdt, r_mu, self._lower_run, -1.0)
         else:
             self._lower_run.clear()
+        if (witness and c.lift_witness and valve > c.closed_cmd and not self._lifting
+                and math.isfinite(p_s) and p_s >= self.p.relief.crack_pa - c.relief_margin_pa):
+            self._valve_witness(b.t_s, valve, p_s - p_a, p_a, dpdt, r_mu, self._lift_run, 1.0)
+        else:
+            self._lift_run.clear()
 
         self._learn_floors(b.t_s)
         self._sanitise()
@@ -976,27 +988,31 @@ class Estimator:
         return self._estimate(b, t_oil, r_mu, p_s, n_rad, valve, informative, tuple(rejected),
                               delivered)
 
-    def _lowering(self, t: float, valve: float, p_a: float, p_t: float, dpdt: float,
-                  r_mu: float) -> None:
-        """The lowering as a witness of the cylinder (Eqs. 1+2 with the valve's orifice): the
-        flow through the valve, -A_p v - C_t(T) p_A - V(x)/beta dp_A/dt, over sqrt(p_A - p_T)
-        is the valve's conductance K at that command. The opening period learns K per command
-        (median and MAD of its blocks); afterwards a lowering that passes more than K says, for
-        ``gate_reset_s`` in a row, by more than ``lowering_sigmas`` of K's scatter and more than
-        ``lowering_leak_factor`` times the leak flow C_t already explains, re-initialises C_t
-        from the excess (its sigma re-opened: the next hold measures it). Only more flow counts
-        (seals do not heal; a valve passing less is the valve's). Departure from the paper: the
-        paper does not use the lowering; the orifice law is the plant's usual turbulent one."""
+    def _valve_witness(self, t: float, valve: float, dp: float, p_a: float, dpdt: float,
+                       r_mu: float, run: list[float], into: float) -> None:
+        """The valve's orifice as a witness of the cylinder (Eqs. 1+2 with the orifice law): the
+        flow through the valve, seen from the cap, ``into`` (A_p v + C_t(T) p_A + V(x)/beta
+        dp_A/dt) over sqrt(dp), is the valve's conductance K at that command (``into`` -1: the
+        lowering, the cap's oil out to tank, dp = p_A - p_T; +1: a lift against the open
+        relief, the pump line's oil into the cap, dp = p_s - p_A). The opening period learns K
+        per command (median and MAD of its blocks; a command's sign keeps the two paths
+        apart); afterwards a flow the seal must have taken (a lowering that passes more than K
+        says, a lift whose piston rises on less than K passes) for ``gate_reset_s`` in a row,
+        by more than ``lowering_sigmas`` of K's scatter and more than ``lowering_leak_factor``
+        times the leak flow C_t already explains, re-initialises C_t from it (its sigma
+        re-opened: the next hold measures it). Only a seal's side counts (seals do not heal;
+        the other side is the valve's). Departure from the paper: the paper uses neither the
+        lowering nor the lift against the relief; the orifice law is the plant's usual
+        turbulent one."""
         c, cyl = self.cfg, self.p.cylinder
-        dp = p_a - (p_t if math.isfinite(p_t) else 0.0)
         v = float(self.x[IV])
-        if not (dp > c.lowering_min_dp_pa and v < -c.min_lift_speed_m_per_s):
-            self._lower_run.clear()
+        if not (dp > c.lowering_min_dp_pa and into * v > c.min_lift_speed_m_per_s):
+            run.clear()
             return
         ct = math.exp(self.x[ICT]) * r_mu
         vol = cyl.dead_volume_m3 + self.area * float(self.x[IX])
         root = math.sqrt(dp)
-        k = (-self.area * v - ct * p_a - vol / self.p.fluid.bulk_modulus_pa * dpdt) / root
+        k = into * (self.area * v + ct * p_a + vol / self.p.fluid.bulk_modulus_pa * dpdt) / root
         u = round(valve / c.lowering_cmd_step) * c.lowering_cmd_step
         learned = self._lower_k.setdefault(u, [])
         if not self._opened(t):
@@ -1010,14 +1026,14 @@ class Estimator:
             mad = float(np.median(np.abs(np.asarray(learned) - med)))
             ref = self._lower_ref[u] = (med, max(1.4826 * mad, c.lowering_rel_floor * abs(med)))
         k0, s_k = ref
-        excess = (k - k0) * root  # m3/s the valve's law and the C_t known do not explain
+        excess = -into * (k - k0) * root  # m3/s the valve's law and the C_t known do not explain
         if excess > max(c.lowering_sigmas * s_k * root, c.lowering_leak_factor * ct * p_a):
-            self._lower_run.append(excess / (p_a * r_mu))
-            if len(self._lower_run) >= self.gate_reset:
-                self._reinit_ct(math.exp(self.x[ICT]) + sum(self._lower_run) / len(self._lower_run))
-                self._lower_run.clear()
+            run.append(excess / (p_a * r_mu))
+            if len(run) >= self.gate_reset:
+                self._reinit_ct(math.exp(self.x[ICT]) + sum(run) / len(run))
+                run.clear()
         else:
-            self._lower_run.clear()
+            run.clear()
 
     def _fast_move(self, t: float, q_th: float, p_s: float, r_mu: float) -> None:
         """Between two separations the meter's change went to C_p (the gain taken as known).
