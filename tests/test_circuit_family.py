@@ -371,6 +371,19 @@ def test_without_the_lift_witness_the_same_step_waits_for_the_hold():
     assert closed < alarm <= closed + 1.5, (closed, alarm)
 
 
+@pytest.mark.parametrize("kind", ["payload", "warm-up"])
+def test_a_healthy_lift_against_the_relief_is_no_witness_of_a_seal(kind):
+    """Plant 130 lifts against its open relief (the witness above is active there) while its
+    payload changes (300-900 kg: p_A and so p_s - p_A move) or its oil warms: the orifice law
+    holds, the witness never fires, and the estimates are those of the twin without it."""
+    m = draw(kind, 130, 120.0)
+    cfg = TwinConfig()
+    g = run_member(m)
+    off = run_member(m, config=replace(cfg, estimator=replace(cfg.estimator, lift_witness=False)))
+    assert not raised(g), [e.message for e in raised(g)]
+    assert np.array_equal(g.est["leak_coeff_40c"], off.est["leak_coeff_40c"])
+
+
 def test_a_meter_step_is_the_meters_within_the_lift_that_sees_it():
     """Plant 17's meter steps 6.6 % low at 100 s, just before a lift. The lift pins the pump's
     delivery through the piston, and the meter's gain is held there (so that a worn pump shows

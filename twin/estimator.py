@@ -58,6 +58,11 @@ K's scatter and twice the leak flow already known) for ``gate_reset_s`` re-initi
 the excess (``_valve_witness``; a single-cause test like those below, not an EKF update: K is not a
 state). On a circuit that lifts against an open relief and ends its lowering on the bottom stop
 this is what sees a seal that fails while the piston comes down, a cycle before the next hold.
+A lift against the open relief is the same witness the other way round (``lift_witness``): the
+orifice passes K(u) sqrt(p_s - p_A) from the pump line into the cap whatever the relief takes,
+and a leaking seal takes part of it past the piston, which rises on less (K learned per command
+apart from the lowering's, by the command's sign); it sees a seal that fails while the piston
+sits on the bottom stop, before the next hold.
 
 Which part changed, while lifting: the meter reads the pump's delivery g_q Q_p, the piston reads
 what reaches the cylinder, Q_p - C_t p_A. A worn pump lowers both; a leaking seal only the
@@ -302,7 +307,8 @@ class EstimatorConfig:
     # at low rates (long blocks) the windows above still span this many blocks at least
     min_window_blocks: int = 4
     max_log_step: float = 0.7  # largest change of ln C per update
-    # the lowering as a witness of the cylinder (_valve_witness; and of a lift against the open relief): the valve's conductance per command
+    # the lowering as a witness of the cylinder (_valve_witness, and so is a lift against the
+    # open relief: lift_witness): the valve's conductance per command
     # (commands in steps of lowering_cmd_step), learned in the opening period from at least
     # lowering_min_blocks blocks; an excess counts past lowering_sigmas of its scatter (at least
     # lowering_rel_floor of it) and past lowering_leak_factor times the leak flow already known
