@@ -330,6 +330,10 @@ def test_a_seal_step_on_the_bottom_stop_is_covered_once_seen():
     assert coverage(g, after_step_s=0.0)["leak_40c"] < 0.9  # the 7 s are there, left out
 
 
+_TWIN = TwinConfig()
+NO_LIFT_WITNESS = replace(_TWIN, estimator=replace(_TWIN.estimator, lift_witness=False))
+
+
 def test_a_seal_step_on_the_bottom_stop_is_seen_by_the_lift_against_the_relief():
     """Plant 130 of the fifth draw (unloading valve, the lift against the open relief, a 16.5 s
     cycle): the seal fails as the lowering reaches the bottom stop. The piston then sits on the
@@ -362,9 +366,7 @@ def test_without_the_lift_witness_the_same_step_waits_for_the_hold():
     """The same plant with ``lift_witness = false``: the first block that sees the cylinder is
     the hold after the lift (the alarm within 1.5 s of the valve's closing: settling, the dp/dt
     window, C_t's jump in log steps, the debounce). So it is the lift that saw it above."""
-    m = draw("seal-step", 130, 80.0)
-    cfg = TwinConfig()
-    g = run_member(m, config=replace(cfg, estimator=replace(cfg.estimator, lift_witness=False)))
+    g = run_member(draw("seal-step", 130, 80.0), config=NO_LIFT_WITNESS)
     t, truth = g.t, g.truth
     closed = t[np.flatnonzero((t > 66.0) & (truth["valve_cmd"] == 0.0))[0]]
     alarm = g.first_raise("leakage", "alarm")
@@ -377,9 +379,8 @@ def test_a_healthy_lift_against_the_relief_is_no_witness_of_a_seal(kind):
     payload changes (300-900 kg: p_A and so p_s - p_A move) or its oil warms: the orifice law
     holds, the witness never fires, and the estimates are those of the twin without it."""
     m = draw(kind, 130, 120.0)
-    cfg = TwinConfig()
     g = run_member(m)
-    off = run_member(m, config=replace(cfg, estimator=replace(cfg.estimator, lift_witness=False)))
+    off = run_member(m, config=NO_LIFT_WITNESS)
     assert not raised(g), [e.message for e in raised(g)]
     assert np.array_equal(g.est["leak_coeff_40c"], off.est["leak_coeff_40c"])
 

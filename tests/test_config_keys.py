@@ -1,5 +1,6 @@
 """Config keys carry units: every field of every section is set by its own name, a unit-carrying
-field by any unit of its dimension, and no key is read as a unit it is not."""
+field by any unit of its dimension (the keys refused are among
+``tests/test_twin_core.py::test_twin_config_errors_name_file_and_key``)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import pytest
 
 from hydrotwin.twin.actuator import TwinConfig
 from hydrotwin.twin.config import SECTIONS, config_from_toml
-from hydrotwin.twin.params import ConfigError, Params, field_for_key
+from hydrotwin.twin.params import Params, field_for_key
 from hydrotwin.twin.units import UNITS, dimension, split_unit
 
 
@@ -65,18 +66,3 @@ def test_every_unit_of_a_fields_dimension_reaches_that_field(section):
 def test_estimator_keys_with_compound_units(text, field, value):
     _, cfg = config_from_toml(f"[estimator]\n{text}\n", "t.toml")
     assert getattr(cfg.estimator, field) == pytest.approx(value, rel=1e-12)
-
-
-@pytest.mark.parametrize("text,needle", [
-    # q_eta_m is eta_m's random walk: its "m" is no metre
-    ("q_eta_mm = 1e-6", "estimator.q_eta_mm: unknown key"),
-    ("low_p_kg = 1", "unit 'kg' is a mass, expected a pressure (e.g. low_p_pa) or a time"),
-    ("low_p = 20", "estimator.low_p: missing unit"),
-    ("min_lift_speed_m_s = 0.02", "estimator.min_lift_speed_m_s: unknown key"),
-    ("flow_gain_track_per_sqrt_ms = 0.01", "unknown key"),
-])
-def test_estimator_keys_that_are_no_unit_are_refused(text, needle):
-    with pytest.raises(ConfigError) as exc:
-        config_from_toml(f"[estimator]\n{text}\n", "bad.toml")
-    msg = str(exc.value)
-    assert msg.startswith("bad.toml: ") and needle in msg and "\n" not in msg

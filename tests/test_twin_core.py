@@ -251,11 +251,19 @@ bore_mm = 63
     ("[envelope]\neff_tol = nan", "value must be finite"),
     ("[twin]\nclock = 'wall'", "must be one of"),
     ("[estimator]\ncircuit = 'boat'", "must be one of"),
+    # keys that end like a unit but are none (q_eta_m is eta_m's random walk: no metre), a
+    # base of two fields (low_p_pa, low_p_s), the names before the compound units
+    ("[estimator]\nq_eta_mm = 1e-6", "estimator.q_eta_mm: unknown key"),
+    ("[estimator]\nlow_p_kg = 1", "unit 'kg' is a mass, expected a pressure (e.g. low_p_pa) or a time"),
+    ("[estimator]\nlow_p = 20", "estimator.low_p: missing unit"),
+    ("[estimator]\nmin_lift_speed_m_s = 0.02", "estimator.min_lift_speed_m_s: unknown key"),
+    ("[estimator]\nflow_gain_track_per_sqrt_ms = 0.01", "unknown key"),
 ])
 def test_twin_config_errors_name_file_and_key(text, needle):
     with pytest.raises(ConfigError) as exc:
         config_from_toml(text, "bad.toml")
-    assert str(exc.value).startswith("bad.toml: ") and needle in str(exc.value)
+    msg = str(exc.value)
+    assert msg.startswith("bad.toml: ") and needle in msg and "\n" not in msg
     assert "\n" not in str(exc.value)
 
 
