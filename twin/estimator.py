@@ -433,8 +433,8 @@ class Estimator:
         self._vcp_sep = math.nan  # ... and its variance then
         self._t_first = math.nan
         self._delivery_run: list[tuple[float, float, float]] = []  # rejected Eq. (6) blocks
-        self._lower_k: dict[float, list[float]] = {}  # the valve's conductance per command, learning
-        self._lower_ref: dict[float, tuple[float, float]] = {}  # ... learned: (median, scatter)
+        self._valve_k: dict[float, list[float]] = {}  # the valve's conductance per signed command, learning
+        self._valve_ref: dict[float, tuple[float, float]] = {}  # ... learned: (median, scatter)
         self._lower_run: list[float] = []  # consecutive lowering blocks' excess C_t, m3/(s Pa)
         self._lift_run: list[float] = []  # ... and lift blocks' (against the open relief)
         self._x_run = 0  # consecutive blocks whose position reading was taken
@@ -981,7 +981,8 @@ class Estimator:
                                 dpdt, r_mu, self._lower_run, -1.0)
         else:
             self._lower_run.clear()
-        if (witness and c.lift_witness and valve > c.closed_cmd and not self._lifting
+        # (the relief open: never where Eq. 6 applies, which needs it shut)
+        if (witness and c.lift_witness and valve > c.closed_cmd
                 and math.isfinite(p_s) and p_s >= self.p.relief.crack_pa - c.relief_margin_pa):
             self._valve_witness(b.t_s, valve, p_s - p_a, p_a, dpdt, r_mu, self._lift_run, 1.0)
         else:
@@ -1020,17 +1021,17 @@ class Estimator:
         root = math.sqrt(dp)
         k = into * (self.area * v + ct * p_a + vol / self.p.fluid.bulk_modulus_pa * dpdt) / root
         u = round(valve / c.lowering_cmd_step) * c.lowering_cmd_step
-        learned = self._lower_k.setdefault(u, [])
+        learned = self._valve_k.setdefault(u, [])
         if not self._opened(t):
             learned.append(k)
             return
-        ref = self._lower_ref.get(u)
+        ref = self._valve_ref.get(u)
         if ref is None:
             if len(learned) < c.lowering_min_blocks:
                 return
             med = float(np.median(learned))
             mad = float(np.median(np.abs(np.asarray(learned) - med)))
-            ref = self._lower_ref[u] = (med, max(1.4826 * mad, c.lowering_rel_floor * abs(med)))
+            ref = self._valve_ref[u] = (med, max(1.4826 * mad, c.lowering_rel_floor * abs(med)))
         k0, s_k = ref
         excess = -into * (k - k0) * root  # m3/s the valve's law and the C_t known do not explain
         if excess > max(c.lowering_sigmas * s_k * root, c.lowering_leak_factor * ct * p_a):
