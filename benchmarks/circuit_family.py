@@ -37,11 +37,31 @@ def _raised(g, kinds, after=-math.inf):
     return [e for e in g.events if e.state == "raised" and e.kind in kinds and e.t >= after]
 
 
-def grade(kind: str, seed: int, duration_s: float | None = None) -> dict:
-    """Run plant ``seed`` under ``kind`` and grade it against the issue's targets."""
+def _machine(path: str | None):
+    """The machine layout of ``path`` (a config with a ``[can]`` table), loaded once per process."""
+    if path is None:
+        return None
+    if path not in _MACHINES:
+        from hydrotwin.adapters.can.machine import load_machine
+        _MACHINES[path] = load_machine(Path(path))
+    return _MACHINES[path]
+
+
+_MACHINES: dict = {}
+
+
+def grade(kind: str, seed: int, duration_s: float | None = None, machine: str | None = None) -> dict:
+    """Run plant ``seed`` under ``kind`` and grade it against the issue's targets; through the
+    machine layout of config ``machine`` (its own DBC, rates, no counters) instead of our DBC
+    contract at 1 kHz when given."""
     m = draw(kind, seed, duration_s)
     t0 = time.time()
-    g = run_member(m)
+    mm = _machine(machine)
+    if mm is None:
+        g = run_member(m)
+    else:
+        from hydrotwin.adapters.rig.machine_evaluation import run_graded_machine
+        g = run_graded_machine(m.scenario, mm, seed=m.seed, specs=m.specs, duration_s=m.duration_s)
     cov = coverage(g)
     r = {"kind": kind, "seed": seed, "circuit": m.circuit, "lift_near_relief": m.lift_near_relief,
          "separable": m.separable, "flow_class": m.flow_class,
@@ -187,6 +207,9 @@ def main() -> int:
     ap.add_argument("--kinds", default=",".join(KINDS))
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--machine", metavar="CONFIG",
+                    help="through this machine's own layout (a config with [can], e.g. "
+                         "configs/example-j1939.toml) instead of the 1 kHz DBC contract")
     args = ap.parse_args()
     kinds = [k for k in args.kinds.split(",") if k]
     for k in kinds:
@@ -198,7 +221,7 @@ def main() -> int:
     rows: list[dict] = []
     t0 = time.time()
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        for r in pool.map(grade, *zip(*jobs)):
+        for r in pool.map(grade, *zip(*jobs), [None] * len(jobs), [args.machine] * len(jobs)):
             rows.append(r)
             fail = [k for k, v in r["checks"].items() if not v]
             print(f"{r['kind']} #{r['seed']} {r['circuit']} {'near' if r['lift_near_relief'] else 'below'}"

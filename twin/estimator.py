@@ -973,18 +973,27 @@ class Estimator:
         # flow is unmeasured): the orifice passes the pump line's oil into the cap, and a leaking
         # seal takes part of it past the piston (it rises on less than the orifice passes).
         # (Its speed from positions: every block of the dp/dt window had one, and the pressure)
+        # The piston's speed is the window's positions' slope: kinematics alone, at the window's
+        # centre with its dp/dt and mean pressure. (The filter's speed also answers to the cap
+        # pressure's force balance: after a payload change, until the payload state follows, it
+        # was off by 14 % for a whole lift at a machine's 100 Hz, and a healthy lift read as a
+        # leaking seal.)
         witness = (not pump_only and settled and not near_stop and math.isfinite(p_a)
-                   and math.isfinite(dpdt) and self._x_run >= self.dpdt_n and math.isfinite(p_now))
-        if witness and c.lowering_witness and valve < -c.closed_cmd:
+                   and math.isfinite(dpdt) and self._x_run >= self.dpdt_n and math.isfinite(p_now)
+                   and x_full)
+        lowering = witness and c.lowering_witness and valve < -c.closed_cmd
+        # (the relief open: never where Eq. 6 applies, which needs it shut)
+        lift = (witness and c.lift_witness and valve > c.closed_cmd
+                and math.isfinite(p_s) and p_s >= self.p.relief.crack_pa - c.relief_margin_pa)
+        v_pos = self._fit(self._x_hist, self._sigma_x_block)[0] if lowering or lift else math.nan
+        if lowering:
             p_t = m[C_PTANK]
             self._valve_witness(b.t_s, valve, p_a - (p_t if math.isfinite(p_t) else 0.0), p_a,
-                                dpdt, r_mu, self._lower_run, -1.0)
+                                dpdt, v_pos, r_mu, self._lower_run, -1.0)
         else:
             self._lower_run.clear()
-        # (the relief open: never where Eq. 6 applies, which needs it shut)
-        if (witness and c.lift_witness and valve > c.closed_cmd
-                and math.isfinite(p_s) and p_s >= self.p.relief.crack_pa - c.relief_margin_pa):
-            self._valve_witness(b.t_s, valve, p_s - p_a, p_a, dpdt, r_mu, self._lift_run, 1.0)
+        if lift:
+            self._valve_witness(b.t_s, valve, p_s - p_a, p_a, dpdt, v_pos, r_mu, self._lift_run, 1.0)
         else:
             self._lift_run.clear()
 
@@ -996,7 +1005,7 @@ class Estimator:
                               delivered)
 
     def _valve_witness(self, t: float, valve: float, dp: float, p_a: float, dpdt: float,
-                       r_mu: float, run: list[float], into: float) -> None:
+                       v: float, r_mu: float, run: list[float], into: float) -> None:
         """The valve's orifice as a witness of the cylinder (Eqs. 1+2 with the orifice law): the
         flow through the valve, seen from the cap, ``into`` (A_p v + C_t(T) p_A + V(x)/beta
         dp_A/dt) over sqrt(dp), is the valve's conductance K at that command (``into`` -1: the
@@ -1007,12 +1016,12 @@ class Estimator:
         says, a lift whose piston rises on less than K passes) for ``gate_reset_s`` in a row,
         by more than ``lowering_sigmas`` of K's scatter and more than ``lowering_leak_factor``
         times the leak flow C_t already explains, re-initialises C_t from it (its sigma
-        re-opened: the next hold measures it). Only a seal's side counts (seals do not heal;
+        re-opened: the next hold measures it). ``v``: the piston's speed from its positions
+        (the window's slope, not the filter's). Only a seal's side counts (seals do not heal;
         the other side is the valve's). Departure from the paper: the paper uses neither the
         lowering nor the lift against the relief; the orifice law is the plant's usual
         turbulent one."""
         c, cyl = self.cfg, self.p.cylinder
-        v = float(self.x[IV])
         if not (dp > c.lowering_min_dp_pa and into * v > c.min_lift_speed_m_per_s):
             run.clear()
             return
