@@ -7,6 +7,7 @@ the DBC frames and the decoder, with the twin's one default configuration.
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +21,8 @@ from hydrotwin.twin.plant.scenario import parse_scenario
 from hydrotwin.twin.plant.sensor_faults import faults_of
 from hydrotwin.twin.plant.sensors import SensorModel, default_specs
 from hydrotwin.twin.sample import SENSORS
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 pytestmark = pytest.mark.slow
 
@@ -383,6 +386,23 @@ def test_a_healthy_lift_against_the_relief_is_no_witness_of_a_seal(kind):
     off = run_member(m, config=NO_LIFT_WITNESS)
     assert not raised(g), [e.message for e in raised(g)]
     assert np.array_equal(g.est["leak_coeff_40c"], off.est["leak_coeff_40c"])
+
+
+def test_at_a_machines_rates_a_payload_change_is_no_witness_of_a_seal():
+    """Plant 1 (open centre, lifting against its open relief) through the example J1939 layout
+    (positions and pressures at 100 Hz, 100 ms blocks): at the first lift after its payload
+    drops, the filter's speed (pulled by the cap pressure's force balance until the payload
+    state follows) was 14 % low for the whole lift, and the lift witness took the healthy
+    lift for a piston rising on less than the orifice passes: a 39x leakage alarm at 138 s.
+    The witness's speed is the positions' slope: no event, and C_t within its sigma."""
+    from hydrotwin.adapters.can.machine import load_machine
+    from hydrotwin.adapters.rig.machine_evaluation import run_graded_machine
+    m = draw("healthy", OPEN_CENTRE_NEAR, 150.0)
+    g = run_graded_machine(m.scenario, load_machine(CONFIGS / "example-j1939.toml"), seed=m.seed,
+                           specs=m.specs, duration_s=m.duration_s)
+    assert g.period_s == pytest.approx(0.01)  # the machine's rate, not the contract's
+    assert not raised(g), [e.message for e in raised(g)]
+    assert coverage(g)["leak_40c"] >= 0.97, coverage(g)
 
 
 def test_a_meter_step_is_the_meters_within_the_lift_that_sees_it():

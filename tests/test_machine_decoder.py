@@ -131,8 +131,9 @@ def test_twin_config_follows_the_rates(machine):
     dec = MachineDecoder(machine, attach(twin, machine))
     dec.feed_arrays(*frame_arrays(frames(machine, 3.0)))
     cfg = twin.actuators["excavator-7/boom"].config
-    # 100 Hz: a block grows from 20 ms to min_block_samples (10) samples, 100 ms
-    assert cfg.block.sample_period_s == 0.01 and cfg.block.block_samples == 10
+    # 100 Hz: a block grows from 20 ms towards min_block_samples (10) samples, but to no more
+    # than the dp/dt window's quarter (0.2 s / min_window_blocks): 5 samples, 50 ms
+    assert cfg.block.sample_period_s == 0.01 and cfg.block.block_samples == 5
     # stuck after as many readings as the 1 kHz contract: 30 fast, 6.5 slow
     assert cfg.block.stuck_s[COL["p_pump_pa"]] == pytest.approx(0.3)
     assert cfg.block.stuck_s[COL["t_oil_c"]] == pytest.approx(0.65)
@@ -141,9 +142,11 @@ def test_twin_config_follows_the_rates(machine):
 
 def test_block_length_is_the_configs_at_the_machines_rate(machine):
     """[blocks] block_samples x sample_period_s is the block's length at any rate, and a block
-    grows to min_block_samples samples up to grow_max_s (100 ms): 40 ms at 1 kHz is 40 samples,
-    at 100 Hz 10, at 50 Hz 5, at 10 Hz one; with min_block_samples = 1 it is 4 at 100 Hz, and a
-    period longer than the block is one sample."""
+    grows to min_block_samples samples up to grow_max_s (100 ms) and the dp/dt window over
+    min_window_blocks (50 ms): 40 ms at 1 kHz is 40 samples; 20 ms at 100 Hz grows to 5, at
+    50 Hz to 2 (40 ms), at 10 Hz it is one; with min_block_samples = 1 it is 4 at 100 Hz for
+    40 ms, and a period longer than the block is one sample. A longer dp/dt window lets the
+    block grow to grow_max_s again."""
     from dataclasses import replace
 
     from hydrotwin.adapters.can.machine_decoder import Rates, twin_config_for
@@ -153,13 +156,16 @@ def test_block_length_is_the_configs_at_the_machines_rate(machine):
     cfg40 = replace(cfg, block=replace(cfg.block, block_samples=40))
     exact = replace(cfg, block=replace(cfg.block, min_block_samples=1))
     exact40 = replace(cfg40, block=replace(cfg40.block, min_block_samples=1))
-    for P, base, n40, b1, b40 in ((1e-3, 20, 40, 20, 40), (2e-3, 10, 20, 10, 20),
-                                  (1e-2, 10, 10, 2, 4), (2e-2, 5, 5, 1, 2), (0.1, 1, 1, 1, 1)):
+    wide = replace(cfg, estimator=replace(cfg.estimator, dpdt_window_s=0.4))
+    for P, base, n40, b1, b40, w in ((1e-3, 20, 40, 20, 40, 20), (2e-3, 10, 20, 10, 20, 10),
+                                     (1e-2, 5, 5, 2, 4, 10), (2e-2, 2, 2, 1, 2, 5),
+                                     (0.1, 1, 1, 1, 1, 1)):
         r = Rates(P, "EHYD1", {"EHYD1": P}, (P,) * len(SENSORS))
         assert twin_config_for(cfg, r, machine).block.block_samples == base
         assert twin_config_for(cfg40, r, machine).block.block_samples == n40
         assert twin_config_for(exact, r, machine).block.block_samples == b1
         assert twin_config_for(exact40, r, machine).block.block_samples == b40
+        assert twin_config_for(wide, r, machine).block.block_samples == w
 
 
 def test_no_counter_jitter_lost_frames_and_reordering(machine):

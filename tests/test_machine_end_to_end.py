@@ -86,8 +86,8 @@ def _machine_at(tmp_path, cycle_ms: int):
 
 @pytest.mark.parametrize("cycle_ms", [50, 100])
 def test_the_twin_at_20_and_10_hz(tmp_path, cycle_ms):
-    """Every channel at 20 Hz or 10 Hz (the slow ones stay at 10 Hz): blocks grow to 100 ms
-    (5 samples, 1 sample), and the seal step is still alarmed within 15 s and never before, a
+    """Every channel at 20 Hz or 10 Hz (the slow ones stay at 10 Hz): blocks of one sample (50
+    and 100 ms), and the seal step is still alarmed within 15 s and never before, a
     healthy 100 s raises nothing, and the efficiencies stay within 0.5 point of the 1 kHz
     contract's on the same plant (measured: alarm 7.5 s after; errors 0.1 point)."""
     machine = _machine_at(tmp_path, cycle_ms)

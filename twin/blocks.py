@@ -58,9 +58,10 @@ class BlockConfig:
     block_samples: int = 20  # 20 ms at 1 kHz: the estimator runs at 50 Hz
     sample_period_s: float = 1e-3
     # at a machine's own, lower rate a block grows to hold this many samples, but to no more
-    # than grow_max_s (100 Hz: 100 ms; 10 Hz: one sample, 100 ms): a block mean of two
-    # readings is mostly noise, and each block costs the filter the same whatever it holds
-    # (1 kHz: 20 ms blocks hold 20, unchanged)
+    # than grow_max_s, nor than the estimator's dp/dt window over its min_window_blocks (a
+    # longer block stretches the window; adapters.can.machine_decoder.twin_config_for): 100 Hz:
+    # 5 samples, 50 ms; 10 Hz: one sample, 100 ms. Each block costs the filter the same
+    # whatever it holds (1 kHz: 20 ms blocks hold 20, unchanged)
     min_block_samples: int = 10
     grow_max_s: float = 0.1
     spike_sigma: float = 6.0

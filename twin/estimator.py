@@ -62,7 +62,10 @@ A lift against the open relief is the same witness the other way round (``lift_w
 orifice passes K(u) sqrt(p_s - p_A) from the pump line into the cap whatever the relief takes,
 and a leaking seal takes part of it past the piston, which rises on less (K learned per command
 apart from the lowering's, by the command's sign); it sees a seal that fails while the piston
-sits on the bottom stop, before the next hold.
+sits on the bottom stop, before the next hold. Both take the piston's speed from the window's
+positions (their slope), not from the filter's speed: that one also answers to the cap
+pressure's force balance, and at a machine's 100 Hz, after a payload change, it lagged the
+piston by 14 % for a whole lift, which read as a leaking seal.
 
 Which part changed, while lifting: the meter reads the pump's delivery g_q Q_p, the piston reads
 what reaches the cylinder, Q_p - C_t p_A. A worn pump lowers both; a leaking seal only the
@@ -264,6 +267,9 @@ class EstimatorConfig:
     # C_t: a loose kinematic model there lets the continuity equation move v instead of C_t)
     jerk_psd_hold: float = 5.0
     hold_margin_m: float = 5e-3  # ... and the piston this far from either stop
+    # Eq. (5) in a hold with the piston's speed from the dp/dt window's positions (their slope,
+    # at the window's centre with its dp/dt and mean pressure) instead of the filter's speed
+    hold_speed_from_positions: bool = True
     q_payload: float = 10.0**2  # kg^2/s
     q_ln_ct: float = 0.1**2  # 1/s: a 10 s gap between holds re-opens it by about 30 %
     q_ln_cp: float = 0.01**2
@@ -322,6 +328,10 @@ class EstimatorConfig:
     lowering_min_dp_pa: float = 10e5
     leak_floor_after_s: float | None = 30.0  # then C_p, C_t learned become floors (None: off)
     init_sigma_payload_kg: float = 200.0
+    # on an end stop the load is not weighed (the stop takes it), and a load is picked up or put
+    # down there: leaving a stop re-opens the payload's variance, so that the first blocks off
+    # it weigh the load anew instead of taking a heavier load for an acceleration
+    payload_reopen_off_stop: bool = True
     # "actuator": pump, valve and cylinder; "pump": a pump circuit without the cylinder (a test
     # rig): the cylinder states are frozen and only the pump's equations (3, 4) are used
     circuit: str = "actuator"
@@ -805,6 +815,8 @@ class Estimator:
         at_stop = at_top or at_bottom
         if at_stop != self._at_stop_prev:
             self._t_contact = b.t_s  # the piston reached or left a stop: a new regime
+            if self._at_stop_prev and c.payload_reopen_off_stop:
+                self._reopen(IM)
         self._at_stop_prev = at_stop
         near_stop = x_now < c.stop_margin_m or x_now > stroke - c.stop_margin_m
 
@@ -902,20 +914,21 @@ class Estimator:
         # (off the stops: near one, a window that is no line is the piston meeting the stop as
         # it creeps, the stop taking the load, and no swing)
         v_win = s_v_win = math.nan
-        if rings and x_full and closed and not near_stop:
+        if (rings or c.hold_speed_from_positions) and x_full and closed and not near_stop:
             v_win, s_v_win, _, _ = self._fit(self._x_hist, self._sigma_x_block)
         if (closed and since > c.settle_s + window_s
                 and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5
                 and (not rings or (math.isfinite(v_win) and not near_stop))):
             xs = self.x.tolist()
-            if rings:
+            windowed = math.isfinite(v_win)
+            if windowed:
                 xs[IV] = v_win
             h, H = h_continuity(xs, self.area, cyl.dead_volume_m3, fl.bulk_modulus_pa, r_mu,
                                 p_a, dpdt)
             ct = math.exp(xs[ICT]) * r_mu
             comp = (cyl.dead_volume_m3 + self.area * xs[IX]) / fl.bulk_modulus_pa
             R = (comp * s_dpdt) ** 2 + c.sigma_cont_m3_per_s**2 + (ct * c.sigma_p_pa) ** 2 / cnt[C_PCYL]
-            if rings:
+            if windowed:
                 H[IV] = 0.0
                 R += (self.area * s_v_win) ** 2
             informative = self._update("continuity", 0.0 - h, H, R, (ICT,), c.gate_continuity)
@@ -1116,6 +1129,12 @@ class Estimator:
         re-opened variance ``RESET_VAR`` the holds narrow."""
         self.x[ICT] = min(math.log(ct_new), X_HI[ICT])
         self._reset_state(ICT)
+
+    def _reopen(self, i: int) -> None:
+        """State i may have changed unseen: its variance at least ``RESET_VAR`` (as a
+        persistent disagreement re-opens it), in P and in the actual covariance _Ph."""
+        for P in (self.P,) if self._Ph is None else (self.P, self._Ph):
+            P[i, i] = max(P[i, i], RESET_VAR[i])
 
     def _reset_state(self, i: int, var: float | None = None) -> None:
         """State i changed by a single-cause test: uncorrelated, its variance ``var`` (default

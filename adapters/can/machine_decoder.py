@@ -661,21 +661,27 @@ def block_samples_for(P: float, block_s: float) -> int:
 def twin_config_for(cfg, rates: Rates, machine: MachineMap | None = None):
     """``cfg`` (a ``TwinConfig``) adapted to an actuator's rates (pure): blocks as long as the
     config's (``[blocks]`` block_samples x sample_period_s: 20 ms by default) and holding at least
-    ``min_block_samples`` samples, up to ``grow_max_s`` (10 samples, 100 ms: 100 ms blocks at
-    100 Hz, one-sample blocks at 10 Hz), the sample period
+    ``min_block_samples`` samples, up to ``grow_max_s`` and to no more than the estimator's
+    dp/dt window over ``min_window_blocks`` (0.2 s / 4: 50 ms blocks of 5 samples at 100 Hz,
+    one-sample blocks at 20 and 10 Hz), the sample period
     from the data, stuck times scaled to each channel's own period (as many readings as the
     built-in contract's: 30 of a fast channel, 6.5 of a 100 Hz one), a stale timeout of at least
     5 samples, and the machine's missing sensors marked absent.
 
     The estimator's windows are durations (``EstimatorConfig.dpdt_window_s``, ``gate_reset_s``)
-    and its kinematic model is tight while the valve is held, so longer blocks at a low rate see
-    the holds as well as 20 ms ones: the 20x seal step at 100 Hz is alarmed 2.3 s after it with
-    20 ms or 50 ms blocks and 7.6 s with 100 ms (benchmarks/machine_accuracy.py --block-ms,
-    seed 1), at a fifth of the filter's cost per second of data."""
+    but span at least ``min_window_blocks`` blocks: with blocks longer than the window over that
+    many, the window grows (100 ms blocks: 0.4 s instead of 0.2 s), and a hold shorter than
+    ``settle_s`` plus the window gives the continuity equation no block at all. On the family of
+    circuits through the example J1939 layout (``benchmarks/circuit_family.py --machine``) 100 ms
+    blocks left a plant with 0.9 s holds without a leakage baseline (its seal step never
+    alarmed) and C_t behind a wearing seal at 81-88 % coverage; blocks capped at the window's
+    quarter see the holds as the contract's 20 ms blocks do, at 0.4 of their filter cost per
+    second of data."""
     P = rates.sample_period_s
-    b = cfg.block
+    b, e = cfg.block, cfg.estimator
+    grow_s = min(b.grow_max_s, e.dpdt_window_s / max(e.min_window_blocks, 1))
     n = max(block_samples_for(P, b.block_samples * b.sample_period_s),
-            min(b.min_block_samples, block_samples_for(P, b.grow_max_s)))
+            min(b.min_block_samples, block_samples_for(P, grow_s)))
     builtin = (1e-3,) * 6 + (1e-2,) * 3  # the contract's period of each channel
     stuck = tuple(s if not s else s * max(1.0, (cp if math.isfinite(cp) else P) / bp)
                   for s, cp, bp in zip(b.stuck_s, rates.channel_period_s, builtin))
