@@ -367,13 +367,17 @@ def test_a_seal_step_on_the_bottom_stop_is_seen_by_the_lift_against_the_relief()
 
 def test_without_the_lift_witness_the_same_step_waits_for_the_hold():
     """The same plant with ``lift_witness = false``: the first block that sees the cylinder is
-    the hold after the lift (the alarm within 1.5 s of the valve's closing: settling, the dp/dt
-    window, C_t's jump in log steps, the debounce). So it is the lift that saw it above."""
+    the hold after the lift (the alarm within it, 1.5 s after the valve's closing: settling,
+    the dp/dt window, C_t's jump in log steps, the debounce). So it is the lift that saw it
+    above."""
     g = run_member(draw("seal-step", 130, 80.0), config=NO_LIFT_WITNESS)
     t, truth = g.t, g.truth
     closed = t[np.flatnonzero((t > 66.0) & (truth["valve_cmd"] == 0.0))[0]]
+    reopened = t[np.flatnonzero((t > closed) & (truth["valve_cmd"] != 0.0))[0]]
     alarm = g.first_raise("leakage", "alarm")
-    assert closed < alarm <= closed + 1.5, (closed, alarm)
+    assert closed < alarm <= min(closed + 2.0, reopened), (closed, alarm, reopened)
+    i = np.searchsorted(t, alarm + 0.5)
+    assert abs(g.est["leak_coeff_40c"][i] / truth["leak_coeff_40c_m3_per_s_pa"][i] - 1) < 0.1
 
 
 @pytest.mark.parametrize("kind", ["payload", "warm-up"])
@@ -390,19 +394,67 @@ def test_a_healthy_lift_against_the_relief_is_no_witness_of_a_seal(kind):
 
 def test_at_a_machines_rates_a_payload_change_is_no_witness_of_a_seal():
     """Plant 1 (open centre, lifting against its open relief) through the example J1939 layout
-    (positions and pressures at 100 Hz, 100 ms blocks): at the first lift after its payload
+    (positions and pressures at 100 Hz): at the first lift after its payload
     drops, the filter's speed (pulled by the cap pressure's force balance until the payload
     state follows) was 14 % low for the whole lift, and the lift witness took the healthy
     lift for a piston rising on less than the orifice passes: a 39x leakage alarm at 138 s.
     The witness's speed is the positions' slope: no event, and C_t within its sigma."""
-    from hydrotwin.adapters.can.machine import load_machine
-    from hydrotwin.adapters.rig.machine_evaluation import run_graded_machine
     m = draw("healthy", OPEN_CENTRE_NEAR, 150.0)
-    g = run_graded_machine(m.scenario, load_machine(CONFIGS / "example-j1939.toml"), seed=m.seed,
-                           specs=m.specs, duration_s=m.duration_s)
+    g = _through_the_j1939_example(m)
     assert g.period_s == pytest.approx(0.01)  # the machine's rate, not the contract's
     assert not raised(g), [e.message for e in raised(g)]
     assert coverage(g)["leak_40c"] >= 0.97, coverage(g)
+
+
+def _through_the_j1939_example(m, config=None):
+    from hydrotwin.adapters.can.machine import load_machine
+    from hydrotwin.adapters.rig.machine_evaluation import run_graded_machine
+    return run_graded_machine(m.scenario, load_machine(CONFIGS / "example-j1939.toml"), seed=m.seed,
+                              specs=m.specs, duration_s=m.duration_s, config=config)
+
+
+def test_at_a_machines_rates_a_new_load_is_weighed_as_the_piston_leaves_the_stop():
+    """Plant 13's payload changes on the bottom stop, where the stop takes the load. Off the
+    stop at 100 Hz, with the payload's variance that of a slow random walk, the cap pressure's
+    change went to the acceleration state (the positions pulling it back each block, the
+    pressure pushing it again) and the payload crawled up over the lift, many sigma off (in
+    100 ms blocks: 35 kg a block for a whole 2 s lift on plant 9, coverage 76 %). Leaving a
+    stop re-opens the payload's variance: the new load is weighed as the lift begins."""
+    m = draw("payload", 13)
+    g = _through_the_j1939_example(m)
+    assert coverage(g)["payload"] >= 0.99, coverage(g)
+    assert payload_error(g) <= 0.02
+    off = _through_the_j1939_example(m, replace(TwinConfig(), estimator=replace(
+        TwinConfig().estimator, payload_reopen_off_stop=False)))
+    assert coverage(off)["payload"] < 0.95  # 0.938
+
+
+def test_at_a_machines_rates_a_short_hold_still_teaches_the_baseline():
+    """Plant 16's holds last 0.91 s. In 100 ms blocks the dp/dt window of at least four blocks
+    spans 0.4 s, and with 0.3 s of settling no block of a hold was left: no leakage baseline,
+    and its 20x seal step was never alarmed. Blocks at a machine's rate are no longer than the
+    window's quarter (50 ms at 100 Hz): the step is alarmed within 10 s, never before."""
+    m = draw("seal-step", 16)
+    g = _through_the_j1939_example(m)
+    assert g.period_s == pytest.approx(0.01)
+    assert math.isfinite(g.baseline)
+    t = g.first_raise("leakage", "alarm")
+    assert 60.0 <= t <= 70.0 and all(e.t >= 60.0 for e in raised(g)), [e.message for e in raised(g)]
+
+
+def test_at_a_machines_rates_the_holds_follow_a_wearing_seal():
+    """Plant 2's seal wears from 40 s; it has one informative hold per 17 s cycle. At 100 Hz a
+    block's position says less about the speed than at 1 kHz, and with the filter's speed in
+    Eq. (5) its variance dwarfed the leak flow (40 times C_t's part of the innovation in 100 ms
+    blocks): a hold's continuity readings moved v more than C_t, and C_t lagged the wear by
+    3-5x with a sigma that claimed better (coverage 84 %). The hold's speed is its positions'
+    slope over the dp/dt window: each hold takes C_t to the wear."""
+    m = draw("seal-wear", 2)
+    g = _through_the_j1939_example(m)
+    assert coverage(g)["leak_40c"] >= 0.92, coverage(g)
+    off = _through_the_j1939_example(m, replace(TwinConfig(), estimator=replace(
+        TwinConfig().estimator, speed_from_positions=False)))
+    assert coverage(off)["leak_40c"] < 0.88  # 0.844
 
 
 def test_a_meter_step_is_the_meters_within_the_lift_that_sees_it():

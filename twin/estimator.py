@@ -8,7 +8,8 @@ State vector ``x`` (``STATE`` gives the names):
  0    x_m         piston position from the bottom end stop, m
  1    v           piston velocity, m/s
  2    a           piston acceleration, m/s^2 (white-jerk kinematics)
- 3    payload     load mass m of Eq. (3), kg (slow random walk)
+ 3    payload     load mass m of Eq. (3), kg (slow random walk; re-opened as the piston
+                  leaves an end stop, where a load is not weighed and may change)
  4    ln_ct40     ln of the cylinder leakage coefficient C_t referred to 40 C,
                   ln(m3/(s Pa)) (random walk; the log keeps C_t positive)
  5    ln_cp40     ln of the pump leakage coefficient C_p referred to 40 C (random walk)
@@ -37,17 +38,26 @@ the cylinder's leakage, immune to the flow meter. In such a hold, off the stops,
 kinematics are tight (``jerk_psd_hold``: it creeps at C_t p_A / A_p, whose change is as slow as
 the trapped pressure's): with the lifting phases' loose white-jerk model the continuity
 equation moved the speed instead of C_t, and a hold taught C_t the less the longer the blocks
-(a 20x seal step at 100 Hz in 100 ms blocks was not alarmed at all). A hold that rings (a heavy
-load swinging on its oil column: the dp/dt window's pressure scatters about its line beyond its
-noise, ``RINGING_VAR_RATIO``) is not settled: loose kinematics, and Equation 5 over the window as a
-whole, with the window's mean speed from its positions (the trapped oil's content A_p x +
-V/beta p_A changes by the leak alone; the swing trades displacement for compression), except
-within ``stop_margin_m`` of a stop, where a window that is no line is the piston meeting it.
+(a 20x seal step at 100 Hz in 100 ms blocks was not alarmed at all). Equation 5 is taken over
+the dp/dt window as a whole, with the window's mean speed from its positions (their slope, at
+the window's centre with its dp/dt and mean pressure; ``speed_from_positions``): the
+trapped oil's content A_p x + V/beta p_A changes by the leak alone. Even the hold's tight
+kinematic model leaves the filter's speed uncertain by more than the leak flow at a machine's
+100 Hz (the continuity readings then moved v more than C_t, and C_t lagged a wearing seal with
+a sigma that claimed better), and a window's slope of 20 position readings or more pins it.
+A hold that rings (a heavy load swinging on its oil column: the dp/dt window's pressure
+scatters about its line beyond its noise, ``RINGING_VAR_RATIO``) is not settled: loose
+kinematics, and the window's speed all the more (the swing trades displacement for
+compression), except within ``stop_margin_m`` of a stop, where a window that is no line is the
+piston meeting it. Near a stop otherwise, the filter's speed.
 
 Equation 6 is used while lifting with the relief shut (pump pressure more than
 ``relief_margin_pa`` below cracking, valve open and settled, piston off the stops): then the
 pump's whole delivery reaches the cylinder, so the piston's speed measures the pump's leakage
-independently of the flow meter (NOTES.md), and with it the cylinder's (C_t p_A). On a circuit whose relief is open while lifting
+independently of the flow meter (NOTES.md), and with it the cylinder's (C_t p_A); its speed,
+as in a hold, is the window's positions' slope (with the filter's loose kinematics of a moving
+piston, a seal's share of the delivery went to the speed: at 100 Hz a 20x step was seen 3.5 s
+later, at the hold after the lift). On a circuit whose relief is open while lifting
 (our default bench lifts at 179 bar against 180) it is not used: the relief flow is unmeasured.
 
 The lowering (valve open to tank, settled, off the stops) is a witness of the cylinder too: the
@@ -267,9 +277,10 @@ class EstimatorConfig:
     # C_t: a loose kinematic model there lets the continuity equation move v instead of C_t)
     jerk_psd_hold: float = 5.0
     hold_margin_m: float = 5e-3  # ... and the piston this far from either stop
-    # Eq. (5) in a hold with the piston's speed from the dp/dt window's positions (their slope,
-    # at the window's centre with its dp/dt and mean pressure) instead of the filter's speed
-    hold_speed_from_positions: bool = True
+    # Eqs. (5) (a hold) and (6) (a lift with the relief shut) with the piston's speed from the
+    # dp/dt window's positions (their slope, at the window's centre with its dp/dt and mean
+    # pressure) instead of the filter's speed
+    speed_from_positions: bool = True
     q_payload: float = 10.0**2  # kg^2/s
     q_ln_ct: float = 0.1**2  # 1/s: a 10 s gap between holds re-opens it by about 30 %
     q_ln_cp: float = 0.01**2
@@ -624,12 +635,15 @@ class Estimator:
                 S = float(H.dot(PHt)) + R
         self._reject_run[name] = 0
         dx = PHt * (y / S)  # K y with the gain K = P H' / S
-        # a linearised step in a log state beyond one e-fold overshoots: take it in stages
+        # a linearised step in a log state beyond one e-fold overshoots: take it in stages, with
+        # the gain f K of the step taken (below: the covariance of that gain, not of K's)
         big = max(abs(dx[ICT]), abs(dx[ICP]))
+        f = 1.0
         if big > cfg.max_log_step:
-            dx *= cfg.max_log_step / big
+            f = cfg.max_log_step / big
+            dx *= f
         if Ph is not None:
-            K = PHt / S  # before P changes (PHt may be a view of it)
+            K = PHt * (f / S)  # before P changes (PHt may be a view of it)
             if consider is not None:
                 K[consider] = 0.0
         if consider is not None:
@@ -639,6 +653,11 @@ class Estimator:
         # scalar update: P - K (PH')' - (PH') K' + S K K' = P - (PH')(PH')' / S. As u u' with
         # u = PH' / sqrt(S) it is symmetric to the last bit (one product, no np.outer)
         u = PHt / math.sqrt(S)
+        # a staged step's gain f K in the same Joseph form: P - (2 f - f^2) u u' (f = 1: the
+        # optimal gain's). Shrunk as for the whole step, P had the state a few sigma short of
+        # the reading's with a narrow sigma, and the next readings were gated out
+        if f != 1.0:
+            u *= math.sqrt(f * (2.0 - f))
         # with a consider state's gain zeroed, K_c = K - K_j e_j, the same Joseph form is
         # P - u u' + u_j^2 e_j e_j': its covariances updated, its own variance kept (exactly)
         var_c = None if consider is None else P.item(consider, consider)
@@ -914,7 +933,7 @@ class Estimator:
         # (off the stops: near one, a window that is no line is the piston meeting the stop as
         # it creeps, the stop taking the load, and no swing)
         v_win = s_v_win = math.nan
-        if (rings or c.hold_speed_from_positions) and x_full and closed and not near_stop:
+        if (rings or c.speed_from_positions) and x_full and closed and not near_stop:
             v_win, s_v_win, _, _ = self._fit(self._x_hist, self._sigma_x_block)
         if (closed and since > c.settle_s + window_s
                 and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5
@@ -954,6 +973,10 @@ class Estimator:
                 self._lift_start = (self.x[ICP], self.x[IG], self.P[ICP, ICP])
             self._lift_last = (q_th, p_s, p_a, r_mu)
             xs = self.x.tolist()
+            v_lift = s_v_lift = math.nan
+            if c.speed_from_positions and x_full:
+                v_lift, s_v_lift, _, _ = self._fit(self._x_hist, self._sigma_x_block)
+                xs[IV] = v_lift
             h, H = h_delivery(xs, self.area, cyl.dead_volume_m3, self.p.pump.line_volume_m3,
                               fl.bulk_modulus_pa, r_mu, q_th, p_s, p_a, dps_dt, dpdt)
             vol = cyl.dead_volume_m3 + self.area * xs[IX]
@@ -962,6 +985,9 @@ class Estimator:
                  + (vol / fl.bulk_modulus_pa * s_dpdt) ** 2
                  + (self.p.pump.line_volume_m3 / fl.bulk_modulus_pa * s_dps) ** 2
                  + (cp * c.sigma_p_pa) ** 2 / cnt[C_PPUMP])
+            if math.isfinite(v_lift):
+                H[IV] = 0.0
+                R += (self.area * s_v_lift) ** 2
             # while the filter converges from its prior (the opening period), C_t is the holds'
             # alone: a start-up's gap is the pump's prior, not the seal
             if not self._opened(b.t_s):
