@@ -330,7 +330,8 @@ def test_a_seal_step_on_the_bottom_stop_is_covered_once_seen():
     t = g.first_raise("leakage", "alarm")
     assert 60.0 <= t <= 70.0, t
     assert coverage(g)["leak_40c"] >= 0.97, coverage(g)
-    assert coverage(g, after_step_s=0.0)["leak_40c"] < 0.9  # the 7 s are there, left out
+    # the 7 s are there, left out: 7 of the 70 s after the baseline (0.906 counted)
+    assert coverage(g, after_step_s=0.0)["leak_40c"] < 0.93
 
 
 _TWIN = TwinConfig()

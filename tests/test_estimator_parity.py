@@ -45,6 +45,7 @@ class Reference(E.Estimator):
         self.consider_updates = 0
         self.releases = 0
         self.handed = 0
+        self.staged = 0
 
     def _fast_move(self, *a) -> None:  # the same scalar code; counted when it hands a move over
         g0 = self.x[E.IG]
@@ -106,18 +107,29 @@ class Reference(E.Estimator):
         self._reject_run[name] = 0
         dx = PHt * (y / S)
         big = max(abs(dx[E.ICT]), abs(dx[E.ICP]))
-        if big > self.cfg.max_log_step:
-            dx *= self.cfg.max_log_step / big
+        f = 1.0
+        if big > self.cfg.max_log_step:  # a staged step: the gain f K
+            f = self.cfg.max_log_step / big
+            dx *= f
         if consider is not None:  # a consider state: its gain zeroed (test_consider_update_...)
             dx[consider] = 0.0
         self.x += dx
-        u = PHt / math.sqrt(S)
-        var_c = None if consider is None else self.P[consider, consider]
-        self.P -= np.outer(u, u)
-        if consider is not None:
-            self.P[consider, consider] = var_c
+        if f == 1.0:
+            u = PHt / math.sqrt(S)
+            var_c = None if consider is None else self.P[consider, consider]
+            self.P -= np.outer(u, u)
+            if consider is not None:
+                self.P[consider, consider] = var_c
+        else:  # the Joseph form of the gain taken, as products
+            Kc = PHt * (f / S)
+            if consider is not None:
+                Kc[consider] = 0.0
+            IKH = np.eye(8) - np.outer(Kc, H)
+            M = IKH @ self.P @ IKH.T
+            self.P = (M + M.T) / 2 + np.outer(Kc, Kc) * R
+            self.staged += 1
         if self._Ph is not None:  # Joseph form of this (for _Ph non-optimal) gain, true H
-            K = PHt / S
+            K = PHt * (f / S)
             if consider is not None:
                 K[consider] = 0.0
             IKH = np.eye(8) - np.outer(K, H_true)
@@ -186,12 +198,17 @@ def _recording_blocks(name: str):
     return twin.params, twin.actuators["node1"].config.estimator, blocks
 
 
-def _close(a, b) -> bool:
+# quantities that pass through zero: a relative tolerance means nothing there (a speed of
+# 3e-9 m/s is the difference of flows of 1e-4 m3/s), so these are compared to an absolute one too
+_ABS = {"v_m_per_s": 1e-12}
+
+
+def _close(a, b, name: str = "") -> bool:
     if isinstance(a, float) or isinstance(b, float):
         a, b = float(a), float(b)
         if math.isnan(a) or math.isnan(b):
             return math.isnan(a) and math.isnan(b)
-        return a == b or abs(a - b) <= 1e-9 * max(abs(a), abs(b))
+        return a == b or abs(a - b) <= max(1e-9 * max(abs(a), abs(b)), _ABS.get(name, 0.0))
     return a == b
 
 
@@ -211,13 +228,13 @@ def test_estimator_equals_plain_reference(source):
         assert (e is None) == (r is None)
         if e is None:
             continue
-        bad = [k for k in names if not _close(getattr(e, k), getattr(r, k))]
+        bad = [k for k in names if not _close(getattr(e, k), getattr(r, k), k)]
         assert not bad, (b.t_s, {k: (getattr(e, k), getattr(r, k)) for k in bad})
         n += 1
         delivered += e.delivery_informative
         held += e.informative_hold
     assert fast.rejects == ref.rejects
-    np.testing.assert_allclose(fast.x, ref.x, rtol=1e-9)
+    np.testing.assert_allclose(fast.x, ref.x, rtol=1e-9, atol=1e-12)  # (v passes through 0)
     np.testing.assert_allclose(fast.P, ref.P, rtol=1e-9, atol=1e-300)
     assert (fast._Ph is None) == (ref._Ph is None)
     if fast._Ph is not None:
@@ -227,10 +244,11 @@ def test_estimator_equals_plain_reference(source):
         assert ref.consider_updates > 1000
     elif source.startswith("family:"):
         assert delivered > 100 and sum(ref.rejects.values()) > 0  # ... and Eq. (6)
-    if "meter-drift" in source:  # ... the meter's one-sided run (its step at 100 s), and
+    if "meter-drift" in source:  # ... a log step taken in stages (the covariance of its gain,
+        # as the meter's step is handed to C_p), the meter's one-sided run (its step at 100 s), and
         # between lifts (the gain taken as known) the step released to the gain and C_p's
         # fast move handed to it
-        assert ref.one_sided_reopens > 0 and ref.releases > 0 and ref.handed > 0
+        assert ref.one_sided_reopens > 0 and ref.releases > 0 and ref.handed > 0 and ref.staged > 0
 
 
 def test_estimate_is_the_dataclass_it_stands_for():
@@ -288,3 +306,39 @@ def test_consider_update_takes_the_gain_as_known_and_keeps_its_uncertainty_in_ph
         Ph = est._Ph.copy()
         est._separate()
         assert est._Ph is None and (est.P == Ph).all()
+
+
+@pytest.mark.parametrize("consider", [None, E.IG])
+def test_a_staged_log_step_keeps_the_covariance_of_the_gain_it_took(consider):
+    """A reading that would move a log state by more than ``max_log_step`` is taken in stages:
+    the step is f K y with f = max_log_step / |K y|_log, and P is the Joseph form of that gain,
+    (I - f K H) P (I - f K H)' + f^2 K R K' (with a consider state: its row of K zeroed, its
+    variance kept), not the optimal gain's: shrunk as for the whole step, P had the state a few
+    sigma short of the reading with a narrow sigma, and the next readings were gated out."""
+    rng = np.random.default_rng(5)
+    params = Params()
+    staged = 0
+    for _ in range(20):
+        est = E.Estimator(params)
+        A = rng.normal(size=(8, 8))
+        est.P = A @ A.T + 0.1 * np.eye(8)
+        est.x = np.array([0.1, 0.0, 0.0, 500.0, -30.0, -26.0, 0.9, 1.0])
+        H, R = rng.normal(size=8), float(rng.uniform(0.1, 2.0))
+        y = float(rng.choice([-1.0, 1.0]) * rng.uniform(5.0, 20.0))  # a big innovation
+        P0, x0 = est.P.copy(), est.x.copy()
+        assert est._update("p_cyl", y, H.copy(), R, (), math.inf, consider=consider)
+        H0 = H.copy()
+        if consider is not None:
+            H0[consider] = 0.0
+        K = P0 @ H0 / (H0 @ P0 @ H0 + R)
+        if consider is not None:
+            K[consider] = 0.0
+        big = max(abs(K[E.ICT] * y), abs(K[E.ICP] * y))
+        f = min(1.0, est.cfg.max_log_step / big)
+        staged += f < 1.0
+        Kf = f * K
+        I0 = np.eye(8) - np.outer(Kf, H0)
+        np.testing.assert_allclose(est.P, I0 @ P0 @ I0.T + np.outer(Kf, Kf) * R, rtol=1e-9,
+                                   atol=1e-12)
+        np.testing.assert_allclose(est.x, x0 + Kf * y, rtol=1e-12, atol=1e-12)
+    assert staged >= 10

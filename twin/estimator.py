@@ -653,15 +653,22 @@ class Estimator:
         # scalar update: P - K (PH')' - (PH') K' + S K K' = P - (PH')(PH')' / S. As u u' with
         # u = PH' / sqrt(S) it is symmetric to the last bit (one product, no np.outer)
         u = PHt / math.sqrt(S)
-        # a staged step's gain f K in the same Joseph form: P - (2 f - f^2) u u' (f = 1: the
-        # optimal gain's). Shrunk as for the whole step, P had the state a few sigma short of
-        # the reading's with a narrow sigma, and the next readings were gated out
-        if f != 1.0:
-            u *= math.sqrt(f * (2.0 - f))
         # with a consider state's gain zeroed, K_c = K - K_j e_j, the same Joseph form is
         # P - u u' + u_j^2 e_j e_j': its covariances updated, its own variance kept (exactly)
         var_c = None if consider is None else P.item(consider, consider)
-        P -= u[:, None] * u
+        if f == 1.0:
+            P -= u[:, None] * u
+        else:
+            # a staged step's gain f K_c in the same Joseph form: P - (2f - f^2) u u'
+            # + (f - f^2) u_j (e_j u' + u e_j') (+ the consider's own variance kept). Shrunk as
+            # for the whole step, P had the state a few sigma short of the reading's with a
+            # narrow sigma, and the next readings were gated out
+            w = u * math.sqrt(f * (2.0 - f))
+            P -= w[:, None] * w
+            if var_c is not None:
+                cu = (f - f * f) * u.item(consider) * u
+                P[consider, :] += cu
+                P[:, consider] += cu
         if var_c is not None:
             P[consider, consider] = var_c
         if Ph is not None:
@@ -1081,6 +1088,10 @@ class Estimator:
             mad = float(np.median(np.abs(np.asarray(learned) - med)))
             ref = self._valve_ref[u] = (med, max(1.4826 * mad, c.lowering_rel_floor * abs(med)))
         k0, s_k = ref
+        # beside K's scatter, what the two gauges' class errors make of K at this drop
+        # (dK/K = dp / (2 dp_valve)): at a small drop a gauge within its class (a tank line's
+        # reading drifting by a bar) looks like a valve passing more
+        s_k = math.hypot(s_k, k0 * math.sqrt(2.0) * c.class_p_pa / (2.0 * dp))
         excess = -into * (k - k0) * root  # m3/s the valve's law and the C_t known do not explain
         if excess > max(c.lowering_sigmas * s_k * root, c.lowering_leak_factor * ct * p_a):
             run.append(excess / (p_a * r_mu))
