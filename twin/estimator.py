@@ -625,9 +625,7 @@ class Estimator:
         if persists:
             # persistent disagreement: the plant changed; re-open the states this informs
             for i in informs:
-                P[i, i] = max(P[i, i], RESET_VAR[i])
-                if Ph is not None:
-                    Ph[i, i] = max(Ph[i, i], RESET_VAR[i])
+                self._reopen(i)
             if unit:
                 PHt, S = P[:, H], P.item(H, H) + R
             else:
@@ -1018,7 +1016,6 @@ class Estimator:
         # orifice passes). Lifting against the open relief, where Eq. (6) is blind (the relief's
         # flow is unmeasured): the orifice passes the pump line's oil into the cap, and a leaking
         # seal takes part of it past the piston (it rises on less than the orifice passes).
-        # (Its speed from positions: every block of the dp/dt window had one, and the pressure)
         # The piston's speed is the window's positions' slope: kinematics alone, at the window's
         # centre with its dp/dt and mean pressure. (The filter's speed also answers to the cap
         # pressure's force balance: after a payload change, until the payload state follows, it
@@ -1089,8 +1086,9 @@ class Estimator:
             ref = self._valve_ref[u] = (med, max(1.4826 * mad, c.lowering_rel_floor * abs(med)))
         k0, s_k = ref
         # beside K's scatter, what the two gauges' class errors make of K at this drop
-        # (dK/K = dp / (2 dp_valve)): at a small drop a gauge within its class (a tank line's
-        # reading drifting by a bar) looks like a valve passing more
+        # (dK/K = dp / (2 dp_valve)): at a small drop a few tenths of a bar look like a valve
+        # passing a few percent more (the sensor-fault scenario's tank gauge drifting 2 bar, at
+        # a 16 bar lowering drop: K 4.5 % up, a false 7x leak with K's scatter alone)
         s_k = math.hypot(s_k, k0 * math.sqrt(2.0) * c.class_p_pa / (2.0 * dp))
         excess = -into * (k - k0) * root  # m3/s the valve's law and the C_t known do not explain
         if excess > max(c.lowering_sigmas * s_k * root, c.lowering_leak_factor * ct * p_a):
