@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.rig.evaluation import (COVERAGE_KEYS, SEAL_STEP_DETECTION_S, coverage,
                                                healthy_errors, leak_ratio_truth, loaded_mask,
                                                map_eta_o, payload_error, run_member)
@@ -211,6 +212,13 @@ def main() -> int:
                     help="through this machine's own layout (a config with [can], e.g. "
                          "configs/example-j1939.toml) instead of the 1 kHz DBC contract")
     args = ap.parse_args()
+    if args.machine is not None:  # checked here: a bad file is one line, not a worker's traceback
+        try:
+            if _machine(args.machine) is None:
+                raise ValueError(f"{args.machine}: no [can] table (a machine's layout)")
+        except (OSError, ValueError, UserError) as exc:
+            print(f"--machine: {exc}", file=sys.stderr)
+            return 2
     kinds = [k for k in args.kinds.split(",") if k]
     for k in kinds:
         if k not in KINDS:

@@ -7,8 +7,9 @@ built-in 1 kHz contract (``hydrotwin bench``), and the example J1939 machine
 (configs/example-j1939.toml: 100 Hz and 10 Hz messages, +-0.5 ms jitter, engine traffic beside
 it). Each is replayed as ``hydrotwin replay --fast`` does (ReplaySource -> Pipeline -> twin,
 events and summary), median of ``--repeat`` runs of each, interleaved. Target: mapped <= 1.5x.
-By default the machine's blocks hold at least ``min_block_samples`` (10) samples of its rate:
-100 ms at 100 Hz. ``--block-ms MS``: exactly MS ms blocks at its rate instead
+By default the machine's blocks grow towards ``min_block_samples`` (10) samples of its rate,
+to no more than the dp/dt window over ``min_window_blocks``: 50 ms at 100 Hz. ``--block-ms MS``:
+exactly MS ms blocks at its rate instead
 (``[blocks] block_samples = MS``, ``min_block_samples = 1``; the built-in contract keeps its
 20 ms).
 """
@@ -95,7 +96,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=126_000)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--block-ms", type=int, metavar="MS", help="the machine's blocks, exactly (default: the twin's: 20 ms and at least 10 samples, 100 ms at 100 Hz)")
+    ap.add_argument("--block-ms", type=int, metavar="MS", help="the machine's blocks, exactly (default: the twin's: 20 ms grown towards 10 samples, to at most 50 ms: 50 ms at 100 Hz)")
     ap.add_argument("--json", metavar="FILE")
     a = ap.parse_args()
     from hydrotwin.adapters.can.machine import load_machine
@@ -135,7 +136,7 @@ def main() -> int:
         Path(a.json).write_text(json.dumps({
             "command": "python benchmarks/mapped_replay.py" + (f" --frames {a.frames}" if a.frames != 126_000 else "")
                        + (f" --block-ms {a.block_ms}" if a.block_ms else ""),
-            "block_ms": a.block_ms or "default (10 samples: 100 ms at 100 Hz)",
+            "block_ms": a.block_ms or "default (5 samples: 50 ms at 100 Hz)",
             "frames": {"builtin": nb, "mapped": nm}, "builtin_s": tb, "mapped_s": tm,
             "decode_builtin_s": db, "decode_mapped_s": dm, "decode_ratio": d_m / d_b,
             "samples": {"builtin": sb["samples"], "mapped": sm["samples"]},

@@ -592,3 +592,14 @@ def test_after_a_hand_off_the_next_idle_still_sees_the_meter_move():
     meter = [e for e in raised(g, ("sensor_fault",)) if e.sensor == "q_pump"]
     assert meter and meter[0].t <= 100.0 + 30.0, [e.as_dict() for e in raised(g)]
     assert all(v >= 0.9 for v in coverage(g).values()), coverage(g)
+
+
+@pytest.mark.parametrize("path, says", [("no-such.toml", "config file not found"),
+                                        ("configs/uci-rig.toml", "no [can] table")])
+def test_the_family_benchmark_refuses_a_bad_machine_in_one_line(path, says):
+    import subprocess
+    import sys
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, str(root / "benchmarks" / "circuit_family.py"), "--machine",
+                        path, "--plants", "1"], capture_output=True, text=True, cwd=root, timeout=120)
+    assert r.returncode == 2 and says in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
