@@ -625,7 +625,7 @@ class Estimator:
         if persists:
             # persistent disagreement: the plant changed; re-open the states this informs
             for i in informs:
-                self._reopen(i)
+                self._widen(i)
             if unit:
                 PHt, S = P[:, H], P.item(H, H) + R
             else:
@@ -840,7 +840,7 @@ class Estimator:
         if at_stop != self._at_stop_prev:
             self._t_contact = b.t_s  # the piston reached or left a stop: a new regime
             if self._at_stop_prev and c.payload_reopen_off_stop:
-                self._reopen(IM)
+                self._widen(IM)
         self._at_stop_prev = at_stop
         near_stop = x_now < c.stop_margin_m or x_now > stroke - c.stop_margin_m
 
@@ -1165,7 +1165,7 @@ class Estimator:
         self.x[ICT] = min(math.log(ct_new), X_HI[ICT])
         self._reset_state(ICT)
 
-    def _reopen(self, i: int) -> None:
+    def _widen(self, i: int) -> None:
         """State i may have changed unseen: its variance at least ``RESET_VAR`` (as a
         persistent disagreement re-opens it), in P and in the actual covariance _Ph."""
         for P in (self.P,) if self._Ph is None else (self.P, self._Ph):
