@@ -425,8 +425,7 @@ def test_at_a_machines_rates_a_new_load_is_weighed_as_the_piston_leaves_the_stop
     g = _through_the_j1939_example(m)
     assert coverage(g)["payload"] >= 0.99, coverage(g)
     assert payload_error(g) <= 0.02
-    off = _through_the_j1939_example(m, replace(TwinConfig(), estimator=replace(
-        TwinConfig().estimator, payload_reopen_off_stop=False)))
+    off = _through_the_j1939_example(m, replace(_TWIN, estimator=replace(_TWIN.estimator, payload_reopen_off_stop=False)))
     assert coverage(off)["payload"] < 0.95  # 0.938
 
 
@@ -453,8 +452,7 @@ def test_at_a_machines_rates_the_holds_follow_a_wearing_seal():
     m = draw("seal-wear", 2)
     g = _through_the_j1939_example(m)
     assert coverage(g)["leak_40c"] >= 0.92, coverage(g)
-    off = _through_the_j1939_example(m, replace(TwinConfig(), estimator=replace(
-        TwinConfig().estimator, speed_from_positions=False)))
+    off = _through_the_j1939_example(m, replace(_TWIN, estimator=replace(_TWIN.estimator, speed_from_positions=False)))
     assert coverage(off)["leak_40c"] < 0.88  # 0.844
 
 

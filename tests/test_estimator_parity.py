@@ -35,6 +35,13 @@ from hydrotwin.twin.plant.family import draw
 REC = Path(__file__).resolve().parents[1] / "recordings"
 
 
+def _joseph(P, K, H, R):
+    """(I - K H) P (I - K H)' + K R K', symmetrised: the covariance after gain K, any K."""
+    IKH = np.eye(8) - np.outer(K, H)
+    M = IKH @ P @ IKH.T
+    return (M + M.T) / 2 + np.outer(K, K) * R
+
+
 class Reference(E.Estimator):
     """The same filter with its helpers written the plain way."""
 
@@ -114,27 +121,20 @@ class Reference(E.Estimator):
         if consider is not None:  # a consider state: its gain zeroed (test_consider_update_...)
             dx[consider] = 0.0
         self.x += dx
+        K = PHt * (f / S)  # the gain taken (a consider state's row zeroed)
+        if consider is not None:
+            K[consider] = 0.0
         if f == 1.0:
             u = PHt / math.sqrt(S)
             var_c = None if consider is None else self.P[consider, consider]
             self.P -= np.outer(u, u)
             if consider is not None:
                 self.P[consider, consider] = var_c
-        else:  # the Joseph form of the gain taken, as products
-            Kc = PHt * (f / S)
-            if consider is not None:
-                Kc[consider] = 0.0
-            IKH = np.eye(8) - np.outer(Kc, H)
-            M = IKH @ self.P @ IKH.T
-            self.P = (M + M.T) / 2 + np.outer(Kc, Kc) * R
+        else:  # a staged step: the Joseph form of the gain taken, as products
+            self.P = _joseph(self.P, K, H, R)
             self.staged += 1
         if self._Ph is not None:  # Joseph form of this (for _Ph non-optimal) gain, true H
-            K = PHt * (f / S)
-            if consider is not None:
-                K[consider] = 0.0
-            IKH = np.eye(8) - np.outer(K, H_true)
-            M = IKH @ self._Ph @ IKH.T
-            self._Ph = (M + M.T) / 2 + np.outer(K, K) * R
+            self._Ph = _joseph(self._Ph, K, H_true, R)
         return True
 
     def _sanitise(self) -> None:
