@@ -236,6 +236,26 @@ def test_a_pressure_dropout_in_a_hold_is_no_evidence():
     assert not raised(g, ("leakage", "efficiency"))
 
 
+def test_a_position_dropout_onto_the_stop_is_no_payload_change():
+    """Plant 140's position is flagged by its sender for 1 s (108 s) as the piston comes down
+    onto the bottom stop at 173 mm/s. The prediction reached the stop with the position's sigma
+    at 5 mm: pinning the speed to zero there moved the unmeasured position 18 mm up along its
+    correlation with the speed, and the stop's taking the load then read through Eq. (3) as a
+    payload of 0 kg +-12 (truth 644 kg), kept until the next lift: coverage 90.6 %."""
+    g = run_member(draw("sensor-faults", 140))
+    t = g.t - g.t[0]
+    sel = (t > 107.0) & (t < 125.0)
+    est, sig = g.est["payload_kg"][sel], g.est["payload_sigma_kg"][sel]
+    truth = g.truth["payload_kg"][sel]
+    assert np.all(np.abs(est - truth) <= 2 * sig), np.max(np.abs(est - truth) / sig)
+    # through the dropout and on the stop, to the lift after it (119.6 s, where the load is
+    # weighed anew with its variance re-opened)
+    on = t[sel] < 119.0
+    assert np.all(np.abs(est - truth)[on] <= 0.05 * truth[on])
+    assert coverage(g)["payload"] >= 0.99
+    assert not raised(g, ("leakage", "efficiency"))
+
+
 def test_a_ringing_hold_is_not_a_settled_one():
     """Plant 64 lifts 897 kg on a lightly damped oil column: after the valve closes the piston
     rings at ~8 Hz, +-0.6 mm and +-7 bar, for the whole 1.7 s hold. Taken as a settled hold

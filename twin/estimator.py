@@ -824,7 +824,8 @@ class Estimator:
         x = self.x
         stroke = cyl.stroke_m
         z = m[C_X] if not pump_only else math.nan
-        x_now = z if math.isfinite(z) else x[IX]
+        x_seen_now = math.isfinite(z)
+        x_now = z if x_seen_now else x[IX]
         # pinned on an end stop: near it, with the cap force pressing it there (so a piston
         # that starts to creep off the top stop as its trapped pressure decays is not pinned)
         p_cap = m[C_PCYL]
@@ -842,10 +843,22 @@ class Estimator:
             if self._at_stop_prev and c.payload_reopen_off_stop:
                 self._widen(IM)
         self._at_stop_prev = at_stop
-        near_stop = x_now < c.stop_margin_m or x_now > stroke - c.stop_margin_m
+        # without a position reading the piston is where the prediction says, within its
+        # sigma: near a stop if that reaches it. (A dropout as the piston came down onto the
+        # bottom stop left the prediction 4 mm above it, sigma 5 mm, and the stop's taking the
+        # load read through Eq. (3) as a payload of 0 kg +-12 for the dropout's second.)
+        reach = 0.0 if x_seen_now or pump_only else 3.0 * math.sqrt(self.P.item(IX, IX))
+        near_stop = (x_now - reach < c.stop_margin_m
+                     or x_now + reach > stroke - c.stop_margin_m)
 
-        # 0. on an end stop the piston stands still (the stop's compliance is microns)
+        # 0. on an end stop the piston stands still (the stop's compliance is microns), and
+        # without a position reading the stop gives its position: the speed pinned to zero alone
+        # would move the unmeasured position along its correlation with the speed (an
+        # innovation of the whole lowering speed put the piston 18 mm above the stop it sat on)
         if at_stop and not pump_only:
+            if not x_seen_now:
+                self._update("stop", (stroke if at_top else 0.0) - self.x[IX], IX,
+                             c.stop_margin_m**2, (), math.inf)
             self._update("stop", 0.0 - self.x[IV], IV, c.sigma_v_stop_m_per_s**2, (), math.inf)
             self._update("stop", 0.0 - self.x[IA], IA, 1e-2, (), math.inf)
 
