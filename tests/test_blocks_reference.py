@@ -60,3 +60,39 @@ def test_block_means_equal_numpy_nanmedian_reference(seed):
     np.testing.assert_array_equal([bl.spikes for bl in blocks], spikes)
     np.testing.assert_allclose(got_mean, mean, rtol=1e-12, atol=0, equal_nan=True)
     assert spikes.sum() > 50 and (spikes == 0).sum() > 50  # both kinds of block were met
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_channels_offset_is_the_mean_time_of_its_readings_less_the_blocks(seed):
+    """Lost frames (a channel's reading missing from a sample that came) and lost samples (none
+    of it came): each channel's ``t_offset_s`` is the mean time of the readings its mean is
+    made of, less ``t_mid_s``; a block where every channel was read on every sample has None."""
+    rng = np.random.default_rng(100 + seed)
+    cfg = BlockConfig()
+    nb = 200
+    n = nb * cfg.block_samples
+    v = 1.0 + 0.01 * rng.standard_normal((n, N_CH)) * np.asarray(cfg.spike_floor)
+    lost = rng.random((n, N_CH)) < 0.1
+    lost[: 50 * cfg.block_samples] = False  # the first 50 blocks: every reading came
+    v[lost] = np.nan
+    seq = np.arange(n)
+    came = np.ones(n, dtype=bool)
+    came[60 * cfg.block_samples: 80 * cfg.block_samples] = rng.random(20 * cfg.block_samples) > 0.2
+    t = seq * 1e-3
+    b = BlockBuilder(cfg)
+    blocks = b.feed(seq[came], t[came], v[came]) + b.flush()
+    assert len(blocks) == nb
+    for k, bl in enumerate(blocks):
+        rows = np.flatnonzero(came & (seq // cfg.block_samples == k))
+        assert bl.t_mid_s == pytest.approx(t[rows].mean(), abs=1e-12)
+        read = ~np.isnan(v[rows])
+        if k < 50:
+            assert bl.t_offset_s is None
+            continue
+        if read.all():
+            assert bl.t_offset_s is None
+            continue
+        want = [t[rows][read[:, c]].mean() - t[rows].mean() if read[:, c].any() else 0.0
+                for c in range(N_CH)]
+        np.testing.assert_allclose(bl.t_offset_s, want, rtol=0, atol=1e-12)
+    assert sum(bl.t_offset_s is not None for bl in blocks) > 100

@@ -256,6 +256,22 @@ def test_a_position_dropout_onto_the_stop_is_no_payload_change():
     assert not raised(g, ("leakage", "efficiency"))
 
 
+def test_lost_position_frames_in_a_lift_are_no_payload_change():
+    """Plant 3 loses 10 % of its motion frames for 5 s (122 s), through a lift at 270 mm/s. A
+    block's position mean belongs to the mean time of the readings it got: taken as the block's
+    mid-time's, three lost at one end put it 0.4 mm (30 sigma) off, the filter's speed swung
+    +-40 mm/s block to block, and through the cap pressure's damping term the payload went
+    12 % high with a sigma of 2 % (4 sigma off for 2.6 s). Left: the plant's 0.1-0.3 s beyond
+    2 sigma at the end of every lift, lost frames or not (94, 110, 125, 140 s)."""
+    g = run_member(draw("sensor-faults", 3))
+    t = g.t - g.t[0]
+    sel = (t > 122.0) & (t < 130.0)
+    z = np.abs(g.est["payload_kg"][sel] - g.truth["payload_kg"][sel]) / g.est["payload_sigma_kg"][sel]
+    assert np.mean(z > 2) * 8.0 <= 0.4, np.mean(z > 2) * 8.0  # seconds beyond 2 sigma
+    assert np.max(z) < 3, np.max(z)
+    assert coverage(g)["payload"] >= 0.99
+
+
 def test_a_ringing_hold_is_not_a_settled_one():
     """Plant 64 lifts 897 kg on a lightly damped oil column: after the valve closes the piston
     rings at ~8 Hz, +-0.6 mm and +-7 bar, for the whole 1.7 s hold. Taken as a settled hold

@@ -103,6 +103,11 @@ class Block:
     flagged: np.ndarray | None = None  # the sender's fault bit on some sample of the block
     stuck_any: np.ndarray | None = None  # stuck on some sample of the block
     dropped: np.ndarray | None = None  # dropped out on some sample of the block
+    # per channel: the mean time of its readings less ``t_mid_s``, s (None: every channel read
+    # on every sample received, all 0). A channel that missed samples of the block (lost frames)
+    # has its mean at the time of the readings it got: a piston at 270 mm/s whose block missed
+    # three position readings at one end has its mean 0.4 mm from the block's mid-time position
+    t_offset_s: np.ndarray | None = None
 
 
 FAULT_CAUSES = ("flagged by the sender", "stuck", "dropped out")
@@ -318,12 +323,31 @@ class BlockBuilder:
         received = np.bincount(inv, minlength=nb)
         last = np.append(np.flatnonzero(new[1:]), len(seq) - 1)
         t_mid = np.bincount(inv, weights=t, minlength=nb) / received
+        offsets = self._reading_offsets(seq % n, inv, nb, received, missing, cnt)
         # per block: Python numbers from one tolist each, array rows by iterating (no indexing)
         return [Block(t_s=ts, t_mid_s=tm, first_seq=fs, expected=n, received=rc, mean=mn, count=ct,
-                      faulty=fb, stuck=sk, spikes=sp, flagged=ff, stuck_any=sa, dropped=dr)
-                for ts, tm, fs, rc, mn, ct, fb, sk, sp, ff, sa, dr in zip(
+                      faulty=fb, stuck=sk, spikes=sp, flagged=ff, stuck_any=sa, dropped=dr,
+                      t_offset_s=to)
+                for ts, tm, fs, rc, mn, ct, fb, sk, sp, ff, sa, dr, to in zip(
                     t[last].tolist(), t_mid.tolist(), (uniq * n).tolist(), received.tolist(), mean,
-                    cnt, any_bad, stuck[last], nsp.tolist(), any_f, any_stuck, any_drop)]
+                    cnt, any_bad, stuck[last], nsp.tolist(), any_f, any_stuck, any_drop, offsets)]
+
+    def _reading_offsets(self, slot: np.ndarray, inv: np.ndarray, nb: int, received: np.ndarray,
+                         missing: np.ndarray, cnt: np.ndarray) -> list:
+        """Per block: each channel's mean reading time less the block's mean sample time (in
+        slots of ``sample_period_s``), or None where every channel was read on every sample
+        received (the common block: its means all belong to ``t_mid_s``)."""
+        short = (cnt != received[:, None]).any(axis=1)
+        if not short.any():
+            return [None] * nb
+        got = np.zeros(missing.shape[:2], dtype=bool)
+        got[inv, slot] = True
+        idx = np.arange(missing.shape[1], dtype=float)[None, :]
+        mid = (got * idx).sum(axis=1) / received
+        read = ~missing
+        at = (read * idx[:, :, None]).sum(axis=1) / np.maximum(cnt, 1)
+        off = np.where(cnt > 0, at - mid[:, None], 0.0) * self.config.sample_period_s
+        return [o if s else None for o, s in zip(off, short.tolist())]
 
 
 def silent_block(t_s: float) -> Block:

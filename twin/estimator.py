@@ -862,10 +862,21 @@ class Estimator:
             self._update("stop", 0.0 - self.x[IV], IV, c.sigma_v_stop_m_per_s**2, (), math.inf)
             self._update("stop", 0.0 - self.x[IA], IA, 1e-2, (), math.inf)
 
-        # 1. position
+        # 1. position, at the mean time of the block's position readings: d after the block's
+        # mid-time where lost frames took some of them (h = x + v d + a d^2 / 2, Blocks'
+        # t_offset_s); taken as the mid-time's, a piston at 270 mm/s lost three readings at one
+        # end of a block and was 0.4 mm (30 sigma) off, and the filter's speed swung +-40 mm/s
+        # block to block, with the cap pressure's damping term and the payload after it
         x_ok = math.isfinite(z)
+        d_x = 0.0 if b.t_offset_s is None or not x_ok else float(b.t_offset_s[C_X])
         if x_ok:
-            if not self._update("x", z - self.x[IX], IX, c.sigma_x_m**2 / cnt[C_X],
+            if d_x == 0.0:
+                y_x, H_x = z - self.x[IX], IX
+            else:
+                H_x = np.zeros(8)
+                H_x[IX], H_x[IV], H_x[IA] = 1.0, d_x, 0.5 * d_x * d_x
+                y_x = z - float(H_x.dot(self.x))
+            if not self._update("x", y_x, H_x, c.sigma_x_m**2 / cnt[C_X],
                                 (IX, IV, IA), c.gate_x):
                 rejected.append("x")
                 x_ok = False
@@ -938,7 +949,7 @@ class Estimator:
         p_now = m[C_PCYL] if not pump_only else math.nan
         dpdt, s_dpdt, p_a, rings = self._dpdt(b.t_s, p_now)
         self._cap_rings = rings
-        x_full = self._push(self._x_hist, b.t_s, m[C_X] if not pump_only else math.nan)
+        x_full = self._push(self._x_hist, b.t_s + d_x, m[C_X] if not pump_only else math.nan)
         informative = False
         window_s = self.dpdt_n * b.expected * self.sample_period_s
         # the dp_A/dt window must not straddle a change: the valve's, or the piston reaching a
