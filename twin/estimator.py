@@ -24,7 +24,7 @@ pump pressure p_s (pump leakage and shaft torque).
 Measurements ``z`` (block means, noise variance divided by the number of readings), applied one
 at a time so each has its own innovation gate:
 
-1. position            z_x  = x
+1. position            z_x  = x + v d + a d^2/2  (d: the readings' mean time after the block's)
 2. cap pressure        z_pA = (m (g + a) + B v) / A_p                     Eq. (3)
 3. pump flow           z_q  = g_q (Q_th - C_p(T) p_s)                     pump, eta_v = Q_p/Q_th
 4. shaft torque        z_tq = D p_s / (2 pi eta_m)                        Eq. (5) on the shaft
