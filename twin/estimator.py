@@ -867,7 +867,7 @@ class Estimator:
         # t_offset_s); taken as the mid-time's, a piston at 270 mm/s lost three readings at one
         # end of a block and was 0.4 mm (30 sigma) off, and the filter's speed swung +-40 mm/s
         # block to block, with the cap pressure's damping term and the payload after it
-        x_ok = math.isfinite(z)
+        x_ok = x_seen_now
         d_x = 0.0 if b.t_offset_s is None or not x_ok else float(b.t_offset_s[C_X])
         if x_ok:
             if d_x == 0.0:
