@@ -16,6 +16,7 @@ import signal
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -97,7 +98,9 @@ class Run:
 
 class Child:
     """A child process whose CPU and RSS are sampled while it runs; its exact CPU time comes from
-    ``wait4``'s rusage at the end. stdout/stderr go to temporary files (read back at the end)."""
+    ``wait4``'s rusage at the end, and its wall time from the moment a thread blocked in
+    ``wait4`` reaps it (a poll between samples made every wall time a multiple of the sampling
+    period: up to 1 s off). stdout/stderr go to temporary files (read back at the end)."""
 
     def __init__(self, cmd: list[str], env: dict | None = None, cwd: Path | None = None,
                  stdin=None) -> None:
@@ -115,6 +118,18 @@ class Child:
         self.cpu_last = 0.0
         self.rc: int | None = None
         self.rusage_cpu: float | None = None
+        self._ended = threading.Event()
+        threading.Thread(target=self._reap, name=f"reap-{self.p.pid}", daemon=True).start()
+
+    def _reap(self) -> None:
+        # the only waiter: signals go through os.kill, never Popen's methods, which would poll
+        # (and might reap) the child themselves
+        _, status, ru = os.wait4(self.p.pid, 0)
+        self.wall = time.perf_counter() - self.t0
+        self.rusage_cpu = ru.ru_utime + ru.ru_stime
+        self.p.returncode = os.waitstatus_to_exitcode(status)
+        self.rc = self.p.returncode
+        self._ended.set()
 
     @property
     def pid(self) -> int:
@@ -136,18 +151,14 @@ class Child:
             return self.cpu_last
 
     def poll(self) -> int | None:
-        if self.rc is None:
-            pid, status, ru = os.wait4(self.p.pid, os.WNOHANG)
-            if pid:
-                self.rc = os.waitstatus_to_exitcode(status)
-                self.p.returncode = self.rc
-                self.rusage_cpu = ru.ru_utime + ru.ru_stime
-                self.wall = time.perf_counter() - self.t0
-        return self.rc
+        return self.rc if self._ended.is_set() else None
 
     def stop(self, sig=signal.SIGTERM) -> None:
         if self.poll() is None:
-            self.p.send_signal(sig)
+            try:
+                os.kill(self.p.pid, sig)
+            except ProcessLookupError:  # it ended (and was reaped) since the poll
+                pass
 
     def output(self) -> tuple[str, str]:
         self._out.seek(0)
@@ -159,9 +170,9 @@ class Child:
         while self.poll() is None:
             self.sample()
             if deadline is not None and time.perf_counter() > deadline:
-                self.p.kill()
+                self.stop(signal.SIGKILL)
                 deadline = None
-            time.sleep(min(every_s, 0.02) if len(self.rss) < 5 else every_s)
+            self._ended.wait(min(every_s, 0.02) if len(self.rss) < 5 else every_s)
         out, err = self.output()
         return Run(self.cmd, self.rc, self.wall, self.rusage_cpu, self.rss, out, err)
 

@@ -7,6 +7,12 @@
 one .log (60 s each; quick: 1, 2, 4 nodes of 10 s). Fits wall = a + b n (a: start-up, measured
 as the replay of a 1 s file) and the exponent k of (wall - a) ~ n^k on log-log axes: linear
 means k close to 1 (target 0.9 <= k <= 1.1).
+
+Every replay of a run is taken in turn (the 1 s file, the lengths, the node counts), ``--runs``
+times, and each figure is the least of its runs: another job's interference only ever adds, and
+the shared host's speed drifts by up to 40 % between minutes. Taken one item after another
+instead, a slow spell during the first items (the 1 s start-up among them) made a linear cost
+look superlinear in the actuator count (exponent 1.27 on a cost that was 0.91-1.0 s a node-minute).
 """
 
 from __future__ import annotations
@@ -20,16 +26,21 @@ import numpy as np
 from benchmarks import common as C
 
 
-def replay_wall(log: Path, runs: int) -> tuple[float, float]:
-    walls, cpus = [], []
+def replay_cmd(log: Path, tmp: str) -> list[str]:
+    return C.HYDROTWIN + ["replay", str(log), "--fast", "--events", f"{tmp}/e.jsonl",
+                          "--summary", f"{tmp}/s.json", "--quiet", "--overwrite"]
+
+
+def least_in_turn(logs: list[Path], runs: int) -> list[tuple[float, float]]:
+    """(wall, CPU) of each log's replay, the least of ``runs``, the logs taken in turn within
+    each run (so that a spell of the host falls on every one alike)."""
+    best = [(math.inf, math.inf)] * len(logs)
     with tempfile.TemporaryDirectory(prefix="ht-growth-") as tmp:
-        cmd = C.HYDROTWIN + ["replay", str(log), "--fast", "--events", f"{tmp}/e.jsonl",
-                             "--summary", f"{tmp}/s.json", "--quiet", "--overwrite"]
         for _ in range(runs):
-            r = C.run(cmd, every_s=0.5)
-            walls.append(r.wall_s)
-            cpus.append(r.cpu_s)
-    return C.median(walls), C.median(cpus)
+            for i, log in enumerate(logs):
+                r = C.run(replay_cmd(log, tmp), every_s=0.5)
+                best[i] = (min(best[i][0], r.wall_s), min(best[i][1], r.cpu_s))
+    return best
 
 
 def exponent(n, t, t0) -> float:
@@ -49,17 +60,15 @@ def main(argv=None) -> dict:
     lengths = (10.0, 30.0, 60.0) if quick else (60.0, 600.0, 3600.0)
     counts = (1, 2, 4) if quick else (1, 5, 20)
     node_s = 10.0 if quick else 60.0
-    start_wall, start_cpu = replay_wall(C.bench_log(1.0), runs)
-    by_len, by_nodes = [], []
-    for L in lengths:
-        load = C.loadavg()
-        w, c = replay_wall(C.bench_log(L), runs)
-        by_len.append({"duration_s": L, "wall_s": w, "cpu_s": c, "loadavg": load})
-    for n in counts:
-        log = C.bench_log(node_s) if n == 1 else C.merged_log(node_s, n)
-        load = C.loadavg()
-        w, c = replay_wall(log, runs)
-        by_nodes.append({"nodes": n, "wall_s": w, "cpu_s": c, "loadavg": load})
+    node_logs = [C.bench_log(node_s) if n == 1 else C.merged_log(node_s, n) for n in counts]
+    logs = [C.bench_log(1.0)] + [C.bench_log(L) for L in lengths] + node_logs
+    load = C.loadavg()
+    best = least_in_turn(logs, runs)
+    (start_wall, start_cpu), by_len, by_nodes = best[0], [], []
+    for L, (w, c) in zip(lengths, best[1:1 + len(lengths)]):
+        by_len.append({"duration_s": L, "wall_s": w, "cpu_s": c})
+    for n, (w, c) in zip(counts, best[1 + len(lengths):]):
+        by_nodes.append({"nodes": n, "wall_s": w, "cpu_s": c})
     k_len = exponent(lengths, [r["wall_s"] for r in by_len], start_wall)
     k_len_cpu = exponent(lengths, [r["cpu_s"] for r in by_len], start_cpu)
     k_nodes = exponent(counts, [r["wall_s"] for r in by_nodes], start_wall)
@@ -82,12 +91,14 @@ def main(argv=None) -> dict:
                              cpu_s=r["cpu_s"],
                              us_per_sample=1e6 * (r["wall_s"] - start_wall) / (1000 * node_s * r["nodes"])))
     doc = {"command": "python -m benchmarks.cost_growth" + (" --quick" if quick else ""), "runs": runs,
+           "statistic": "least of the runs, every replay taken in turn within each run",
+           "loadavg_at_start": load, "loadavg_at_end": C.loadavg(),
            "startup": {"wall_s": start_wall, "cpu_s": start_cpu, "note": "replay of a 1 s file"},
            "by_length": by_len, "by_nodes": by_nodes,
            "exponents": {"length_wall": k_len, "length_cpu": k_len_cpu, "nodes_wall": k_nodes,
                          "nodes_cpu": k_nodes_cpu},
            "figures": figs}
-    return C.publish("cost_growth", "Cost growth (replay, medians)", doc, quick)
+    return C.publish("cost_growth", "Cost growth (replay, least of runs in turn)", doc, quick)
 
 
 if __name__ == "__main__":

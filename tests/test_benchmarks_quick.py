@@ -170,3 +170,22 @@ def test_replay_budget_quick_parts_add_up(results):
         assert run["plain_cpu_s"] > 0 and run["timers_cpu_s"] == pytest.approx(run["total_cpu_s"] - run["plain_cpu_s"])
         assert parts["EKF step"] > 0 and parts["blocks"] > 0 and run["read_cpu_s"] > 0
         assert run["raw"]["long"]["ekf"] > run["raw"]["short"]["ekf"] > 0
+
+
+def test_a_childs_wall_time_is_taken_when_it_ends_not_at_the_next_sample():
+    """The wall time of a child comes from its reaping, not from the poll after it: a poll
+    between samples made every wall time a multiple of the sampling period (a replay's read
+    taken with a 1 s period was up to 1 s long). 0.3 s of sleep sampled every 5 s."""
+    r = C.run([sys.executable, "-c", "import time; time.sleep(0.3)"], every_s=5.0)
+    assert r.rc == 0 and 0.3 <= r.wall_s < 2.5, r.wall_s
+    assert r.cpu_s is not None and r.cpu_s < r.wall_s + 1.0
+
+
+def test_a_stopped_child_is_reaped_with_its_signal():
+    import signal
+
+    c = C.Child([sys.executable, "-c", "import time; time.sleep(30)"])
+    c.stop(signal.SIGTERM)
+    r = c.wait(timeout=20)
+    assert r.rc == -signal.SIGTERM and r.wall_s < 20
+    c.stop()  # a child already reaped: nothing to signal, no error
