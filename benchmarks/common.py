@@ -124,11 +124,15 @@ class Child:
     def _reap(self) -> None:
         # the only waiter: signals go through os.kill, never Popen's methods, which would poll
         # (and might reap) the child themselves
-        _, status, ru = os.wait4(self.p.pid, 0)
-        self.wall = time.perf_counter() - self.t0
-        self.rusage_cpu = ru.ru_utime + ru.ru_stime
-        self.p.returncode = os.waitstatus_to_exitcode(status)
-        self.rc = self.p.returncode
+        try:
+            _, status, ru = os.wait4(self.p.pid, 0)
+        except ChildProcessError:  # reaped by someone else after all: no exit status, no accounting
+            self.wall, self.rusage_cpu, self.rc = time.perf_counter() - self.t0, self.cpu_last, -1
+        else:
+            self.wall = time.perf_counter() - self.t0
+            self.rusage_cpu = ru.ru_utime + ru.ru_stime
+            self.p.returncode = os.waitstatus_to_exitcode(status)
+            self.rc = self.p.returncode
         self._ended.set()
 
     @property

@@ -12,7 +12,8 @@ Every replay of a run is taken in turn (the 1 s file, the lengths, the node coun
 times, and each figure is the least of its runs: another job's interference only ever adds, and
 the shared host's speed drifts by up to 40 % between minutes. Taken one item after another
 instead, a slow spell during the first items (the 1 s start-up among them) made a linear cost
-look superlinear in the actuator count (exponent 1.27 on a cost that was 0.91-1.0 s a node-minute).
+look superlinear in the actuator count: an exponent of 1.27 on CPU, where every replay in turn
+gives 1.03.
 """
 
 from __future__ import annotations
