@@ -25,23 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import common as C
-
-
-def replay_cmd(log: Path, tmp: str) -> list[str]:
-    return C.HYDROTWIN + ["replay", str(log), "--fast", "--events", f"{tmp}/e.jsonl",
-                          "--summary", f"{tmp}/s.json", "--quiet", "--overwrite"]
-
-
-def least_in_turn(logs: list[Path], runs: int) -> list[tuple[float, float]]:
-    """(wall, CPU) of each log's replay, the least of ``runs``, the logs taken in turn within
-    each run (so that a spell of the host falls on every one alike)."""
-    best = [(math.inf, math.inf)] * len(logs)
-    with tempfile.TemporaryDirectory(prefix="ht-growth-") as tmp:
-        for _ in range(runs):
-            for i, log in enumerate(logs):
-                r = C.run(replay_cmd(log, tmp), every_s=0.5)
-                best[i] = (min(best[i][0], r.wall_s), min(best[i][1], r.cpu_s))
-    return best
+from benchmarks.replay_throughput import least_in_turn
 
 
 def exponent(n, t, t0) -> float:
@@ -64,7 +48,8 @@ def main(argv=None) -> dict:
     node_logs = [C.bench_log(node_s) if n == 1 else C.merged_log(node_s, n) for n in counts]
     logs = [C.bench_log(1.0)] + [C.bench_log(L) for L in lengths] + node_logs
     load = C.loadavg()
-    best = least_in_turn(logs, runs)
+    with tempfile.TemporaryDirectory(prefix="ht-growth-") as tmp:
+        best = least_in_turn(logs, runs, Path(tmp))
     (start_wall, start_cpu), by_len, by_nodes = best[0], [], []
     for L, (w, c) in zip(lengths, best[1:1 + len(lengths)]):
         by_len.append({"duration_s": L, "wall_s": w, "cpu_s": c})

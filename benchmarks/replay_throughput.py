@@ -13,6 +13,7 @@ Measured side by side in one run, medians of ``--runs`` (default 3; quick: 1 on 
 
 from __future__ import annotations
 
+import math
 import tempfile
 import time
 from pathlib import Path
@@ -25,6 +26,19 @@ def replay_cmd(log: Path, out: Path, rrd: bool = True) -> list[str]:
     cmd = C.HYDROTWIN + ["replay", str(log), "--fast", "--events", str(out / "events.jsonl"),
                          "--summary", str(out / "summary.json"), "--quiet", "--overwrite"]
     return cmd + (["--rrd", str(out / "replay.rrd")] if rrd else [])
+
+
+def least_in_turn(logs: list[Path], runs: int, out: Path) -> list[tuple[float, float]]:
+    """(wall, CPU) of each log's replay (no ``--rrd``), the least of ``runs``, the logs taken in
+    turn within each run: another job's interference only ever adds, and on this shared machine
+    the same replay's CPU varies by up to 40 % from one minute to the next (in turn, a slow spell
+    hits every log alike instead of one)."""
+    best = [(math.inf, math.inf)] * len(logs)
+    for _ in range(runs):
+        for i, log in enumerate(logs):
+            r = C.run(replay_cmd(log, out, rrd=False), every_s=1.0)
+            best[i] = (min(best[i][0], r.wall_s), min(best[i][1], r.cpu_s))
+    return best
 
 
 def read_floor_cmd(log: Path) -> list[str]:

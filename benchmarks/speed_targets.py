@@ -35,8 +35,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from benchmarks import common as C
+from benchmarks.replay_throughput import least_in_turn, replay_cmd
 from benchmarks.replay_throughput import read_floor_cmd as read_cmd
-from benchmarks.replay_throughput import replay_cmd
 
 
 def side_by_side(logs: list[Path], runs: int, out: Path) -> list[dict]:
@@ -67,18 +67,6 @@ def side_by_side(logs: list[Path], runs: int, out: Path) -> list[dict]:
                          "all_replay": rep, "all_read": rd, "samples": summary["samples"],
                          "actuators": len(summary["actuators"])})
     return out_rows
-
-
-def replay_cpus(logs: list[Path], runs: int, out: Path) -> list[float]:
-    """The least CPU of ``runs`` replays of each log, the logs taken in turn within each run:
-    another job's interference only ever adds, and on this shared machine the same replay's
-    CPU varies by up to 40 % from one minute to the next (in turn, a slow spell hits every
-    length alike instead of one)."""
-    best = [math.inf] * len(logs)
-    for _ in range(runs):
-        for i, log in enumerate(logs):
-            best[i] = min(best[i], C.run(replay_cmd(log, out, rrd=False), every_s=1.0).cpu_s)
-    return best
 
 
 def zenoh_decode(n_msgs: int = 2000) -> dict:
@@ -154,8 +142,8 @@ def main(argv=None) -> dict:
         t1, t2 = side_by_side([one_log, ten_log], runs, out)
         half = minutes / 2
         if half > 1:
-            start, short, long_ = replay_cpus([C.bench_log(60.0), C.bench_log(60.0 * half), one_log],
-                                              runs, out)
+            start, short, long_ = (c for _, c in least_in_turn(
+                [C.bench_log(60.0), C.bench_log(60.0 * half), one_log], runs, out))
         else:
             start = short = long_ = math.nan
     zd = zenoh_decode()
