@@ -323,7 +323,7 @@ class BlockBuilder:
         received = np.bincount(inv, minlength=nb)
         last = np.append(np.flatnonzero(new[1:]), len(seq) - 1)
         t_mid = np.bincount(inv, weights=t, minlength=nb) / received
-        offsets = self._reading_offsets(seq % n, inv, nb, received, missing, cnt)
+        offsets = self._reading_offsets(seq, inv, nb, received, missing, cnt)
         # per block: Python numbers from one tolist each, array rows by iterating (no indexing)
         return [Block(t_s=ts, t_mid_s=tm, first_seq=fs, expected=n, received=rc, mean=mn, count=ct,
                       faulty=fb, stuck=sk, spikes=sp, flagged=ff, stuck_any=sa, dropped=dr,
@@ -332,7 +332,7 @@ class BlockBuilder:
                     t[last].tolist(), t_mid.tolist(), (uniq * n).tolist(), received.tolist(), mean,
                     cnt, any_bad, stuck[last], nsp.tolist(), any_f, any_stuck, any_drop, offsets)]
 
-    def _reading_offsets(self, slot: np.ndarray, inv: np.ndarray, nb: int, received: np.ndarray,
+    def _reading_offsets(self, seq: np.ndarray, inv: np.ndarray, nb: int, received: np.ndarray,
                          missing: np.ndarray, cnt: np.ndarray) -> list:
         """Per block: each channel's mean reading time less the block's mean sample time (in
         slots of ``sample_period_s``), or None where every channel was read on every sample
@@ -341,7 +341,7 @@ class BlockBuilder:
         if not short.any():
             return [None] * nb
         got = np.zeros(missing.shape[:2], dtype=bool)
-        got[inv, slot] = True
+        got[inv, seq % self.config.block_samples] = True
         idx = np.arange(missing.shape[1], dtype=float)[None, :]
         mid = (got * idx).sum(axis=1) / received
         read = ~missing
