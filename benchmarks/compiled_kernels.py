@@ -1,78 +1,36 @@
-"""Benchmark: would compiling the EKF's linear algebra with numba pay for its weight?
+"""Benchmark: the EKF's covariance algebra compiled (``twin/ekf_numba.py``) against numpy's.
 
-    python -m benchmarks.compiled_kernels      # needs numba (not a dependency: pip install numba)
+    python -m benchmarks.compiled_kernels [--quick] [--runs N]   # needs the fast extra (numba)
 
-Times the estimator's own scalar update (``Estimator._update`` with a Jacobian row) and predict
-(``Estimator._predict``) on an 8-state filter, against numba kernels of the same math (loops,
-``cache=True``), checks that both give the same x and P (to 1e-12 relative), and prints numba's
-import time, its first call (the JIT, or the cache's load when run again) and the installed size
-of numba and llvmlite. A block takes about 4.4 scalar updates and one predict (the replay
-profile's call counts), so the kernels' saving per block is set beside the whole replay's cost
-per block (``benchmarks.speed_targets`` row T1: about 150 us a block of 20 samples).
+Per call, on the twin's own kernels (``ekf_kernels.KERNELS``): a scalar update (innovation and
+apply) of a Jacobian row with the actual covariance beside P (the flow meter between lifts, the
+most common update of the 10-minute replay: 114,456 of its 131,016), one of a Jacobian row
+alone, one of a state read directly (the position), a predict and a sanitise; each checked to
+give the numpy kernels' numbers (to 1e-12 of the terms' scale). Then what numba costs: its
+import, the JIT of the kernels (a fresh ``NUMBA_CACHE_DIR``) and their load from the cache,
+each in a fresh process, and the installed size of numba and llvmlite. Last, the whole replay
+of ``benchmarks.speed_targets``'s row-1 recording (10 min at 1 kHz, events and summary) with
+``--kernels numpy`` and ``--kernels numba``, the two taken in turn, least CPU of ``--runs``
+(quick: 1 min, one run).
 """
 
 from __future__ import annotations
 
 import importlib.util
 import math
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from benchmarks import common as C
+from benchmarks.replay_throughput import replay_cmd
 
-UPDATES_PER_BLOCK = 4.4  # _update calls per block in the 10-minute replay's profile
-REPLAY_US_PER_BLOCK = 150.0  # row T1's CPU per block of the whole replay (events, summary)
-
-
-def _kernels():
-    import numba
-
-    @numba.njit(cache=True)
-    def update_row(x, P, H, y, R, max_step, i_ct, i_cp):
-        n = x.shape[0]
-        pht = np.empty(n)
-        for i in range(n):
-            s = 0.0
-            for j in range(n):
-                s += P[i, j] * H[j]
-            pht[i] = s
-        S = R
-        for i in range(n):
-            S += H[i] * pht[i]
-        if not S > 0:
-            return False
-        k = y / S
-        big = max(abs(pht[i_ct] * k), abs(pht[i_cp] * k))
-        scale = max_step / big if big > max_step else 1.0
-        for i in range(n):
-            x[i] += pht[i] * k * scale
-        r = 1.0 / math.sqrt(S)
-        for i in range(n):
-            for j in range(n):
-                P[i, j] -= (pht[i] * r) * (pht[j] * r)
-        return True
-
-    @numba.njit(cache=True)
-    def predict(x, P, F, Q):
-        n = x.shape[0]
-        xn = np.zeros(n)
-        fp = np.zeros((n, n))
-        for i in range(n):
-            for k in range(n):
-                xn[i] += F[i, k] * x[k]
-                for j in range(n):
-                    fp[i, j] += F[i, k] * P[k, j]
-        x[:] = xn
-        for i in range(n):
-            for j in range(n):
-                s = Q[i, j]
-                for k in range(n):
-                    s += fp[i, k] * F[j, k]
-                P[i, j] = s
-
-    return update_row, predict
+EPS = np.finfo(float).eps
 
 
 def _size_mb(mod: str) -> float:
@@ -81,88 +39,141 @@ def _size_mb(mod: str) -> float:
     return sum(p.stat().st_size for p in root.rglob("*") if p.is_file()) / 2**20
 
 
-def per_call_us(fn, reset, n: int = 20000) -> float:
+def per_call_us(fn, n: int = 20000) -> float:
+    """Least of 3 runs of ``n`` calls, per call."""
     best = math.inf
     for _ in range(3):
         t0 = time.perf_counter()
         for _ in range(n):
             fn()
-            reset()
         best = min(best, (time.perf_counter() - t0) / n)
-    t0 = time.perf_counter()
-    for _ in range(n):
-        reset()
-    return (best - (time.perf_counter() - t0) / n) * 1e6
+    return best * 1e6
+
+
+def _fresh_process_s(code: str, env: dict | None = None) -> float:
+    """Seconds a fresh interpreter spends in ``code`` (its own clock, start-up excluded)."""
+    prog = f"import time\nt0 = time.perf_counter()\n{code}\nprint(time.perf_counter() - t0)"
+    r = subprocess.run([sys.executable, "-c", prog], capture_output=True, text=True, check=True,
+                       env=env, timeout=600)
+    return float(r.stdout.strip().splitlines()[-1])
+
+
+def _cases(rng):
+    """(name, P, Ph, H, j, consider): the three kinds of scalar update the filter makes."""
+    a = rng.normal(size=(8, 8))
+    P = np.ascontiguousarray(a @ a.T * 1e-3 + np.eye(8) * 1e-4)
+    b = rng.normal(size=(8, 8))
+    Ph = np.ascontiguousarray(b @ b.T * 1e-3 + np.eye(8) * 1e-4)
+    H = rng.normal(size=8)
+    return [("a Jacobian row, the actual covariance beside (the meter between lifts)", P, Ph, H,
+             -1, 7),
+            ("a Jacobian row alone", P, None, H, -1, -1),
+            ("one state read directly (the position)", P, None, np.zeros(8), 0, -1)]
+
+
+def _same(a, b, scale) -> bool:
+    return bool(np.all(np.abs(np.asarray(a) - np.asarray(b)) <= 256 * EPS * scale + 1e-300))
+
+
+def kernel_figures(np_k, nb_k) -> tuple[list[dict], bool]:
+    rng = np.random.default_rng(1)
+    figs, all_same = [], True
+    x0 = rng.normal(size=8) * 0.1
+    y, R, mls = 0.01, 1.0, 0.7
+    for name, P0, Ph0, H, j, cons in _cases(rng):
+        outs = []
+        for k in (np_k, nb_k):
+            x, P, Ph = x0.copy(), P0.copy(), None if Ph0 is None else Ph0.copy()
+            S, nis, pre = k.innovation(P, Ph, H, j, cons, R, y)
+            outs.append(k.apply(x, P, Ph, H, j, cons, y, R, mls, S, pre))
+        sd = np.sqrt(np.diag(P0))
+        same = _same(outs[0][1], outs[1][1], np.outer(sd, sd)) and _same(outs[0][0], outs[1][0], 1.0)
+        if Ph0 is not None:
+            sh = np.sqrt(np.diag(Ph0)) * (1 + np.abs(H).sum())
+            same = same and _same(outs[0][2], outs[1][2], np.outer(sh, sh))
+        all_same = all_same and same
+        # each call from the same start: the copies are timed too, alike for both
+        t = []
+        for k in (np_k, nb_k):
+            def call(k=k):
+                P, Ph = P0.copy(), None if Ph0 is None else Ph0.copy()
+                S, _, pre = k.innovation(P, Ph, H, j, cons, R, y)
+                k.apply(x0.copy(), P, Ph, H, j, cons, y, R, mls, S, pre)
+            t.append(per_call_us(call))
+        figs.append(C.figure(f"scalar update, {name}: numba / numpy", "-", t[1], "us", None,
+                             reference=t[0], ratio=t[1] / t[0], same=same))
+    F = np.eye(8)
+    F[0, 1], F[0, 2], F[1, 2] = 0.02, 2e-4, 0.02
+    q = np.diag(np.full(8, 1e-6))
+    P0, Ph0 = _cases(rng)[0][1:3]
+    t, outs = [], []
+    for k in (np_k, nb_k):
+        outs.append(k.predict(x0.copy(), P0.copy(), Ph0.copy(), F, F.T, q))
+        t.append(per_call_us(lambda k=k: k.predict(x0.copy(), P0.copy(), Ph0.copy(), F, F.T, q)))
+    sd = np.abs(F) @ np.sqrt(np.diag(P0))
+    same = _same(outs[0][1], outs[1][1], np.outer(sd, sd) + q)
+    all_same = all_same and same
+    figs.append(C.figure("predict x = F x, P = F P F' + Q (and the actual covariance): numba / numpy",
+                         "-", t[1], "us", None, reference=t[0], ratio=t[1] / t[0], same=same))
+    from hydrotwin.twin.estimator import X_HI, X_LO
+    t = [per_call_us(lambda k=k: k.sanitise(x0.copy(), P0.copy(), Ph0.copy(), X_LO, X_HI))
+         for k in (np_k, nb_k)]
+    figs.append(C.figure("sanitise (clamp, finite, positive variances): numba / numpy", "-", t[1],
+                         "us", None, reference=t[0], ratio=t[1] / t[0]))
+    return figs, all_same
+
+
+def replay_figures(log: Path, runs: int) -> tuple[list[dict], dict]:
+    """The whole replay with either kernels, taken in turn (least CPU and wall of ``runs``)."""
+    best = {k: (math.inf, math.inf) for k in ("numpy", "numba")}
+    with tempfile.TemporaryDirectory(prefix="ht-kernels-") as tmp:
+        out = Path(tmp)
+        for _ in range(runs):
+            for k in best:
+                r = C.run(replay_cmd(log, out, rrd=False) + ["--kernels", k], every_s=1.0)
+                best[k] = (min(best[k][0], r.wall_s), min(best[k][1], r.cpu_s))
+    (wn, cn), (wb, cb) = best["numpy"], best["numba"]
+    figs = [C.figure(f"replay {log.name} (events, summary), --kernels numba / numpy, CPU", "-", cb,
+                     "s", None, reference=cn, ratio=cb / cn),
+            C.figure("... same, wall", "-", wb, "s", None, reference=wn, ratio=wb / wn)]
+    return figs, {k: {"wall_s": w, "cpu_s": c} for k, (w, c) in best.items()}
 
 
 def main(argv=None) -> dict:
     ap = C.argparser(__doc__.splitlines()[0])
-    ap.parse_args(argv)
-    from hydrotwin.twin.estimator import ICP, ICT, Estimator
-    from hydrotwin.twin.params import Params
-
-    t0 = time.perf_counter()
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        print("numba is not installed (pip install numba): nothing to compare")
+    ap.add_argument("--runs", type=int)
+    a = ap.parse_args(argv)
+    if importlib.util.find_spec("numba") is None:
+        print("numba is not installed (pip install 'hydrotwin[fast]'): nothing to compare")
         return {}
-    t_import = time.perf_counter() - t0
-    update_row, predict = _kernels()
-    rng = np.random.default_rng(1)
-    a = rng.normal(size=(8, 8))
-    P0 = a @ a.T * 1e-3 + np.eye(8) * 1e-4
-    x0 = rng.normal(size=8) * 0.1
-    H = rng.normal(size=8)
-    est = Estimator(Params())
-    step = est.cfg.max_log_step
+    import numba
 
-    def reset_est():
-        est.x[:] = x0
-        est.P[:] = P0
+    from hydrotwin.twin import ekf_numba, ekf_numpy
 
-    def reset_k():
-        xk[:] = x0
-        Pk[:] = P0
-
-    xk, Pk = x0.copy(), P0.copy()
-    t0 = time.perf_counter()
-    update_row(xk, Pk, H, 0.01, 1.0, step, ICT, ICP)
-    reset_k()
-    est._predict(0.02)
-    F, Q = est._F, est._q
-    predict(xk, Pk, F, Q)
-    t_first = time.perf_counter() - t0
-    # the same numbers: one update, then one predict, each from the same start
-    reset_est(), reset_k()
-    est._update("p_cyl", 0.01, H, 1.0, (), math.inf)  # no gate: every update applied
-    update_row(xk, Pk, H, 0.01, 1.0, step, ICT, ICP)
-    same_update = np.allclose(est.x, xk, rtol=1e-12, atol=0) and np.allclose(est.P, Pk, rtol=1e-12, atol=1e-18)
-    reset_est(), reset_k()
-    est._predict(0.02)
-    predict(xk, Pk, F, Q)
-    same_predict = np.allclose(est.x, xk, rtol=1e-12, atol=0) and np.allclose(est.P, Pk, rtol=1e-12, atol=1e-18)
-
-    u_np = per_call_us(lambda: est._update("p_cyl", 0.01, H, 1.0, (), math.inf), reset_est)
-    u_nb = per_call_us(lambda: update_row(xk, Pk, H, 0.01, 1.0, step, ICT, ICP), reset_k)
-    p_np = per_call_us(lambda: est._predict(0.02), reset_est)
-    p_nb = per_call_us(lambda: predict(xk, Pk, F, Q), reset_k)
-    saved = UPDATES_PER_BLOCK * (u_np - u_nb) + (p_np - p_nb)
+    figs, same = kernel_figures(ekf_numpy, ekf_numba)
+    t_import = _fresh_process_s("import numba")
+    with tempfile.TemporaryDirectory(prefix="ht-numba-cache-") as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        t_jit = _fresh_process_s("import numba\nt0 = time.perf_counter()\n"
+                                 "import hydrotwin.twin.ekf_numba", env)
+        t_load = _fresh_process_s("import numba\nt0 = time.perf_counter()\n"
+                                  "import hydrotwin.twin.ekf_numba", env)
     size = _size_mb("numba") + _size_mb("llvmlite")
-    figs = [
-        C.figure("scalar update (Jacobian row): numba / numpy", "-", u_nb, "us", None,
-                 reference=u_np, ratio=u_nb / u_np, same=same_update),
-        C.figure("predict x = F x, P = F P F' + Q: numba / numpy", "-", p_nb, "us", None,
-                 reference=p_np, ratio=p_nb / p_np, same=same_predict),
-        C.figure("saving per block (4.4 updates + 1 predict) / replay's cost per block", "-",
-                 saved, "us", None, reference=REPLAY_US_PER_BLOCK, ratio=saved / REPLAY_US_PER_BLOCK),
-        C.figure("import numba", "-", t_import, "s", None),
-        C.figure("first calls: JIT (or the cache's load when run again)", "-", t_first, "s", None),
+    figs += [
+        C.figure("import numba (a fresh process)", "-", t_import, "s", None),
+        C.figure("the kernels' JIT, numba imported (an empty cache)", "-", t_jit, "s", None),
+        C.figure("... their load from the cache", "-", t_load, "s", None),
         C.figure("installed size, numba + llvmlite", "-", size, "MB", None),
     ]
-    doc = {"command": "python -m benchmarks.compiled_kernels", "numba": numba.__version__,
-           "same_update": same_update, "same_predict": same_predict, "figures": figs}
-    return C.publish("compiled_kernels", "The EKF's linear algebra compiled with numba", doc, False)
+    runs = a.runs or (1 if a.quick else 3)
+    log = C.bench_log(60.0 if a.quick else 600.0)
+    rfigs, replays = replay_figures(log, runs)
+    figs += rfigs
+    doc = {"command": "python -m benchmarks.compiled_kernels" + (" --quick" if a.quick else ""),
+           "numba": numba.__version__, "same": same, "log": str(log), "runs": runs,
+           "replays": replays, "figures": figs}
+    return C.publish("compiled_kernels", "The EKF's covariance algebra compiled with numba", doc,
+                     a.quick)
 
 
 if __name__ == "__main__":

@@ -140,19 +140,24 @@ def test_archive_replay_quick(results):
 
 
 def test_compiled_kernels_agree_or_say_numba_is_missing(results, capsys):
-    """The numba comparison (numba is no dependency): the kernels give the estimator's x and P,
-    or, without numba, one line saying so and nothing written."""
+    """The compiled kernels against numpy's: the same numbers per kernel, numba's import, JIT
+    and cache load, and a replay with either; without numba (the fast extra), one line saying
+    so and nothing written."""
     import importlib.util
 
     from benchmarks import compiled_kernels
 
-    doc = compiled_kernels.main([])
+    doc = compiled_kernels.main(["--quick"])
     if importlib.util.find_spec("numba") is None:
         assert doc == {} and "numba is not installed" in capsys.readouterr().out
         assert not list(results.iterdir())
-    else:
-        assert doc["same_update"] and doc["same_predict"]
-        assert json.loads((results / "compiled_kernels.json").read_text())["figures"]
+        return
+    doc = _doc(results, "compiled_kernels")
+    assert doc["same"] is True
+    names = [f["name"] for f in doc["figures"]]
+    assert sum(n.startswith("scalar update") for n in names) == 3
+    assert all(f["measured"] > 0 for f in doc["figures"])
+    assert set(doc["replays"]) == {"numpy", "numba"}
 
 
 def test_replay_budget_quick_parts_add_up(results):

@@ -199,28 +199,38 @@ def _recording_blocks(name: str):
 
 
 # quantities that pass through zero: a relative tolerance means nothing there (a speed of
-# 3e-9 m/s is the difference of flows of 1e-4 m3/s), so these are compared to an absolute one too
-_ABS = {"v_m_per_s": 1e-12}
+# 3e-9 m/s is the difference of flows of 1e-4 m3/s), so these are compared to an absolute one too.
+# The compiled kernels sum in another order than BLAS (numpy and the reference alike): in the
+# sensor faults' ill-conditioned stretch their speed differs by up to 7e-10 m/s, their position
+# by up to 1e-12 m (tests/test_ekf_kernels.py); and eta_v's share of its sigma from the meter's
+# cause, a difference of two variances, by 5e-16 of 3.9e-7 where the gain's variance has shrunk
+_ABS = {"numpy": {"v_m_per_s": 1e-12},
+        "numba": {"x_m": 1e-12, "v_m_per_s": 1e-9, "eta_v_cause_sigma": 1e-12}}
 
 
-def _close(a, b, name: str = "") -> bool:
+def _close(a, b, name: str = "", floors: dict | None = None) -> bool:
     if isinstance(a, float) or isinstance(b, float):
         a, b = float(a), float(b)
         if math.isnan(a) or math.isnan(b):
             return math.isnan(a) and math.isnan(b)
-        return a == b or abs(a - b) <= max(1e-9 * max(abs(a), abs(b)), _ABS.get(name, 0.0))
+        floor = (floors or _ABS["numpy"]).get(name, 0.0)
+        return a == b or abs(a - b) <= max(1e-9 * max(abs(a), abs(b)), floor)
     return a == b
 
 
+@pytest.mark.parametrize("kernels", ["numpy", "numba"])
 @pytest.mark.parametrize("source", ["family:seal-step:6:80", "family:meter-drift:17:125",
                                     "family:pump-wear:89:90", "sensor-faults.log.gz"])
-def test_estimator_equals_plain_reference(source):
+def test_estimator_equals_plain_reference(source, kernels):
+    if kernels == "numba":
+        pytest.importorskip("numba", reason="the fast extra")
     if source.startswith("family:"):
         _, kind, seed, duration = source.split(":")
         params, cfg, blocks = _family_blocks(kind, int(seed), float(duration))
     else:
         params, cfg, blocks = _recording_blocks(source)
-    fast, ref = E.Estimator(params, cfg), Reference(params, cfg)
+    fast, ref = E.Estimator(params, cfg, kernels=kernels), Reference(params, cfg, kernels="numpy")
+    floors = _ABS[kernels]
     names = [f.name for f in dataclasses.fields(E.Estimate)]
     n = delivered = held = 0
     for b in blocks:
@@ -228,7 +238,7 @@ def test_estimator_equals_plain_reference(source):
         assert (e is None) == (r is None)
         if e is None:
             continue
-        bad = [k for k in names if not _close(getattr(e, k), getattr(r, k), k)]
+        bad = [k for k in names if not _close(getattr(e, k), getattr(r, k), k, floors)]
         assert not bad, (b.t_s, {k: (getattr(e, k), getattr(r, k)) for k in bad})
         n += 1
         delivered += e.delivery_informative

@@ -43,6 +43,9 @@ class TwinConfig:
     clock: str = "seq"
     # per-cycle efficiency verdicts of a machine repeating a load cycle (off unless cycle_s > 0)
     verdicts: VerdictConfig = field(default_factory=VerdictConfig)
+    # the EKF's covariance algebra (twin.ekf_kernels): "numpy", "numba" (compiled, the ``fast``
+    # extra) or "auto" (numba where installed)
+    kernels: str = "auto"
 
 
 class Output:
@@ -179,7 +182,7 @@ class ActuatorTwin:
         self.config = config
         self.blocks = BlockBuilder(config.block)
         self.estimator = Estimator(params, config.estimator, config.block.sample_period_s,
-                                   config.block.block_samples)
+                                   config.block.block_samples, config.kernels)
         fixed = config.baseline_leak_40c is not None
         self.baseline = Baseline(leak_coeff_40c=config.baseline_leak_40c if fixed else math.nan,
                                  learn_s=config.baseline_learn_s, fixed=fixed)

@@ -16,6 +16,7 @@ import tomllib
 from dataclasses import fields, replace
 from typing import Any
 
+from hydrotwin.twin import ekf_kernels
 from hydrotwin.twin.blocks import BlockConfig
 from hydrotwin.twin.envelope import EnvelopeConfig
 from hydrotwin.twin.estimator import EstimatorConfig
@@ -48,7 +49,8 @@ def known_sections() -> tuple[str, ...]:
     """Every section a config file may hold: the circuit's, then the registry's."""
     return circuit_sections() + tuple(SECTIONS)
 _SIGNED = {"temp_warn_c", "temp_alarm_c", "map_t_range_c", "stuck_exempt"}
-_CHOICES = {"clock": ("seq", "sender"), "circuit": ("actuator", "pump")}
+_CHOICES = {"clock": ("seq", "sender"), "circuit": ("actuator", "pump"),
+            "kernels": ekf_kernels.CHOICES}
 _EDGE_SENSORS = ("p_pump", "p_cyl", "p_tank", "x", "q_pump", "valve_cmd", "t_oil", "n_shaft",
                  "tq_shaft")
 

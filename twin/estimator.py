@@ -147,6 +147,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from hydrotwin.twin import ekf_kernels
 from hydrotwin.twin.blocks import CH, Block
 from hydrotwin.twin.params import Params
 from hydrotwin.twin.units import NO_UNIT
@@ -164,7 +165,7 @@ X_HI = np.array([np.inf, np.inf, np.inf, 1e6, math.log(1e-9), math.log(1e-9), 1.
 # variance a state is re-opened to when its measurement disagrees persistently
 RESET_VAR = {IX: 1e-4, IV: 0.1, IA: 10.0, IM: 300.0**2, ICT: 1.0**2, ICP: 1.0**2,
              IEM: 0.05**2, IG: 0.02**2}
-_EYE8 = np.eye(8)  # never written: copied where a matrix starts as the identity
+_NO_ROW = np.zeros(8)  # the H passed with a reading of one state (H = e_j): never read
 # a dp/dt window whose scatter about its line exceeds this many times its noise variance is no
 # line: chi-square per degree of freedom of 4 over a window of at least 2 (p < 2 %)
 RINGING_VAR_RATIO = 4.0
@@ -174,7 +175,6 @@ C_Q, C_TQ, C_TOIL = CH["q_pump_m3_per_s"], CH["tq_shaft_nm"], CH["t_oil_c"]
 C_N, C_VALVE = CH["n_shaft_rad_per_s"], CH["valve_cmd"]
 C_PTANK = CH["p_tank_pa"]
 PLAUSIBLE = tuple(zip(PLAUSIBLE_LO.tolist(), PLAUSIBLE_HI.tolist()))  # (lo, hi) per channel
-_sum = np.add.reduce  # what ndarray.sum calls, without its Python wrapper
 
 
 # -- measurement models: each returns h(x) and its Jacobian row dh/dx --------------------------
@@ -237,15 +237,6 @@ def h_delivery(x: Sequence[float], area: float, dead_volume: float, line_volume:
     H[ICP] = -cp * p_s
     return (q_th - cp * p_s - area * x[IV] - ct * p_a - line_volume / beta * dps_dt
             - vol / beta * dpa_dt), H
-
-
-def _positive_diagonal(P: np.ndarray) -> np.ndarray:
-    """A finite covariance with any variance <= 0 raised to 1e-12 (P itself if there is none;
-    the min of Python floats is exact)."""
-    if min(P.diagonal().tolist()) > 0:
-        return P
-    d = P.diagonal()
-    return P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
 
 
 def _blocks_in(duration_s: float, block_s: float, least: int) -> int:
@@ -411,13 +402,20 @@ def _new_estimate(**values) -> Estimate:
 
 class Estimator:
     """One actuator's filter. ``step(block)`` returns an ``Estimate`` (or None before the first
-    block with a position reading)."""
+    block with a position reading). ``kernels`` names the covariance algebra's implementation
+    (``ekf_kernels.KERNELS``: predict, the scalar update's gain and Joseph forms, the sanitising):
+    ``numpy``, the reference, or ``numba``, the same compiled; this class keeps the decisions
+    (gates, runs, re-opening, separations) and calls them."""
 
     def __init__(self, params: Params, config: EstimatorConfig | None = None,
-                 sample_period_s: float = 1e-3, block_samples: int = 20) -> None:
+                 sample_period_s: float = 1e-3, block_samples: int = 20,
+                 kernels: str = "auto") -> None:
         self.p = params
         self.cfg = config or EstimatorConfig()
         c = self.cfg
+        # the covariance algebra (ekf_kernels: numpy, or the same compiled)
+        self._k = ekf_kernels.load(kernels)
+        self.kernels = ekf_kernels.name_of(self._k)
         # the windows are durations: in blocks at this rate (20 ms blocks: 10, 15, 25 blocks)
         block_s = sample_period_s * block_samples
         self.sample_period_s = sample_period_s
@@ -503,7 +501,7 @@ class Estimator:
         c = self.cfg
         # blocks come at a fixed period: F and Q are cached per regime. Within 1 us of it (the
         # recordings' time grid; block times near 1.8e9 s carry ~0.2 us of float rounding) is
-        # the same period. (ndarray.dot: the same product as @, with less call overhead on 8x8)
+        # the same period
         cached = self._pred[held]
         if abs(dt - cached[0]) < 1e-6:
             _, F, FT, q = cached
@@ -528,10 +526,7 @@ class Estimator:
             FT = F.T
             self._pred[held] = (dt, F, FT, q)
         self._F, self._q = F, q
-        self.x = F.dot(self.x)
-        self.P = F.dot(self.P).dot(FT) + q
-        if self._Ph is not None:
-            self._Ph = F.dot(self._Ph).dot(FT) + q
+        self.x, self.P, self._Ph = self._k.predict(self.x, self.P, self._Ph, F, FT, q)
 
     def _honest(self) -> np.ndarray:
         """The estimate's actual error covariance: ``_Ph`` while the meter's gain is taken as
@@ -544,21 +539,6 @@ class Estimator:
         filter's."""
         if self._Ph is not None:
             self.P, self._Ph = self._Ph, None
-
-    def _propagate_honest(self, K: np.ndarray, H: np.ndarray | int, R: float) -> None:
-        """``_Ph`` through an update with gain K (from ``P``, not optimal for ``_Ph``) of a
-        reading whose true Jacobian row is H: the Joseph form (I - K H) Ph (I - K H)' + K R K',
-        as products (expanded, its terms cancel to a few digits where the reading is precise)."""
-        if isinstance(H, int):
-            A = _EYE8.copy()
-            A[:, H] -= K
-        else:
-            A = _EYE8 - K[:, None] * H
-        M = A.dot(self._Ph).dot(A.T)
-        # symmetrised: the two triangles of a product of three round differently, and a gain
-        # that is not optimal for _Ph does not damp the difference (left alone it grew until the
-        # covariance was indefinite where _Ph became P at a separation)
-        self._Ph = 0.5 * (M + M.T) + (K[:, None] * K) * R
 
     def _update(self, name: str, y: float, H: np.ndarray | int, R: float,
                 informs: tuple[int, ...], gate: float | None = None, one_sided: bool = False,
@@ -574,30 +554,18 @@ class Estimator:
         variance."""
         if not (math.isfinite(y) and math.isfinite(R)):
             return False
-        H_true = H
-        if consider is not None:
-            if self._Ph is None:
-                self._Ph = self.P.copy()
-            H = H.copy()
-            H[consider] = 0.0
-        Ph = self._Ph
-        P = self.P
-        unit = isinstance(H, int)
-        if unit:
-            PHt = P[:, H]  # a view: read before P changes below
-            S = P.item(H, H) + R
+        if isinstance(H, int):
+            j, H = H, _NO_ROW
         else:
-            PHt = P.dot(H)
-            S = float(H.dot(PHt)) + R
+            j = -1
+        cons = -1 if consider is None else consider
+        if consider is not None and self._Ph is None:
+            self._Ph = self.P.copy()
+        k = self._k
+        S, nis, pre = k.innovation(self.P, self._Ph, H, j, cons, R, y)
         if not S > 0:
             return False
         cfg = self.cfg
-        if Ph is None:
-            nis = y * y / S
-        elif isinstance(H_true, int):
-            nis = y * y / (Ph.item(H_true, H_true) + R)
-        else:
-            nis = y * y / (float(H_true.dot(Ph.dot(H_true))) + R)
         if nis > (cfg.gate if gate is None else gate):
             self._reject_run[name] += 1
             self.rejects[name] += 1
@@ -620,57 +588,15 @@ class Estimator:
             # a change faster than the consider state's partner follows: its own (a meter step
             # between lifts), learned from here with the actual covariance
             self._separate()
-            H, consider, Ph, P = H_true, None, None, self.P
-            unit = isinstance(H, int)
+            cons = -1
         if persists:
             # persistent disagreement: the plant changed; re-open the states this informs
             for i in informs:
                 self._widen(i)
-            if unit:
-                PHt, S = P[:, H], P.item(H, H) + R
-            else:
-                PHt = P.dot(H)
-                S = float(H.dot(PHt)) + R
+            pre = None  # P changed: S and P H' anew
         self._reject_run[name] = 0
-        dx = PHt * (y / S)  # K y with the gain K = P H' / S
-        # a linearised step in a log state beyond one e-fold overshoots: take it in stages, with
-        # the gain f K of the step taken (below: the covariance of that gain, not of K's)
-        big = max(abs(dx[ICT]), abs(dx[ICP]))
-        f = 1.0
-        if big > cfg.max_log_step:
-            f = cfg.max_log_step / big
-            dx *= f
-        if Ph is not None:
-            K = PHt * (f / S)  # before P changes (PHt may be a view of it)
-            if consider is not None:
-                K[consider] = 0.0
-        if consider is not None:
-            dx[consider] = 0.0
-        self.x += dx
-        # Joseph form (I - K H) P (I - K H)' + K R K' with the optimal gain, written out for a
-        # scalar update: P - K (PH')' - (PH') K' + S K K' = P - (PH')(PH')' / S. As u u' with
-        # u = PH' / sqrt(S) it is symmetric to the last bit (one product, no np.outer)
-        u = PHt / math.sqrt(S)
-        # with a consider state's gain zeroed, K_c = K - K_j e_j, the same Joseph form is
-        # P - u u' + u_j^2 e_j e_j': its covariances updated, its own variance kept (exactly)
-        var_c = None if consider is None else P.item(consider, consider)
-        if f == 1.0:
-            P -= u[:, None] * u
-        else:
-            # a staged step's gain f K_c in the same Joseph form: P - (2f - f^2) u u'
-            # + (f - f^2) u_j (e_j u' + u e_j') (+ the consider's own variance kept). Shrunk as
-            # for the whole step, P had the state a few sigma short of the reading's with a
-            # narrow sigma, and the next readings were gated out
-            w = u * math.sqrt(f * (2.0 - f))
-            P -= w[:, None] * w
-            if var_c is not None:
-                cu = (f - f * f) * u.item(consider) * u
-                P[consider, :] += cu
-                P[:, consider] += cu
-        if var_c is not None:
-            P[consider, consider] = var_c
-        if Ph is not None:
-            self._propagate_honest(K, H_true, R)
+        self.x, self.P, self._Ph = k.apply(self.x, self.P, self._Ph, H, j, cons, y, R,
+                                           cfg.max_log_step, S, pre)
         return True
 
     def _clamp(self) -> None:
@@ -678,18 +604,11 @@ class Estimator:
         np.minimum(self.x, X_HI, out=self.x)
 
     def _sanitise(self) -> None:
-        self._clamp()
-        # P stays symmetric by construction (F P F' + Q and u u' updates): no re-symmetrising.
-        # A sum is finite only if every term is (inf - inf is nan): one check for the lot
-        # (np.add.reduce is what ndarray.sum calls, without its Python wrapper)
-        Ph = self._Ph
-        if not (math.isfinite(_sum(self.x)) and math.isfinite(_sum(self.P, None))
-                and (Ph is None or math.isfinite(_sum(Ph, None)))):
+        """x clamped to its range; a state or covariance that is not finite restarts the
+        filter on the next block with a position; variances <= 0 raised to 1e-12."""
+        ok, self.P, self._Ph = self._k.sanitise(self.x, self.P, self._Ph, self._x_lo, X_HI)
+        if not ok:
             self.started = False  # re-initialise on the next block with a position
-            return
-        self.P = _positive_diagonal(self.P)
-        if Ph is not None:
-            self._Ph = _positive_diagonal(Ph)
 
     def _dpdt(self, t: float, p: float, h: tuple[list[float], list[float]] | None = None,
               noise: float | None = None) -> tuple[float, float, float, bool]:

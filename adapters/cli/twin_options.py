@@ -6,6 +6,9 @@ import json
 import math
 from pathlib import Path
 
+from dataclasses import replace
+
+from hydrotwin.twin import ekf_kernels
 from hydrotwin.twin.actuator import Twin
 
 from hydrotwin.adapters.can.layout import NODE_MAX, NODE_MIN
@@ -65,6 +68,10 @@ def add_twin_arguments(p) -> None:
     p.add_argument("--node", type=int, action="append", metavar="N",
                    help=f"CAN node id to estimate, {NODE_MIN}..{NODE_MAX}, repeatable "
                         "(default: every node seen)")
+    p.add_argument("--kernels", choices=ekf_kernels.CHOICES,
+                   help="the EKF's covariance algebra: numpy (the reference), numba (the same "
+                        "compiled: the 'fast' extra), auto (numba where installed; the default, "
+                        "or the config's [twin] kernels)")
     add_overwrite_argument(p)
 
 
@@ -110,10 +117,24 @@ def check_twin_args(args) -> None:
     check_outputs(twin_outputs(args), bool(getattr(args, "overwrite", False)))
 
 
-def build_twin(args) -> Twin:
-    """The twin from ``--config`` and ``--baseline``, after :func:`check_twin_args`."""
-    check_twin_args(args)
+def twin_config(args):
+    """(Params, TwinConfig) of ``--config``, with ``--kernels`` over the config's, checked
+    to load (numba asked for and not installed is the user's one-line error)."""
     params, cfg = load_config(getattr(args, "config", None))
+    if getattr(args, "kernels", None):
+        cfg = replace(cfg, kernels=args.kernels)
+    try:
+        ekf_kernels.load(cfg.kernels)
+    except ekf_kernels.KernelsUnavailable as e:
+        raise UserError(f"--kernels (or [twin] kernels): {e}") from None
+    return params, cfg
+
+
+def build_twin(args) -> Twin:
+    """The twin from ``--config``, ``--kernels`` and ``--baseline``, after
+    :func:`check_twin_args`."""
+    check_twin_args(args)
+    params, cfg = twin_config(args)
     twin = Twin(params, cfg)
     twin.baselines = read_baseline(getattr(args, "baseline", None))
     return twin

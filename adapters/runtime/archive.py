@@ -41,11 +41,12 @@ def replay_file(path: str | Path, *, config: str | None = None, baseline: str | 
                 rrd: str | None = None, summary: str | None = None,
                 save_baseline: str | None = None, speed: float | None = None,
                 progress: bool | None = False, overwrite: bool = False,
-                observe: Iterable = ()) -> tuple[dict, list]:
+                observe: Iterable = (), kernels: str | None = None) -> tuple[dict, list]:
     """Replay one recording through the twin and its file sinks: (summary, damage).
 
     ``speed`` None is as fast as possible; ``observe`` are extra sinks (the archive's verdict
-    tally). The summary is written to ``summary`` if given. Raises ``UserError`` for a file
+    tally); ``kernels`` the EKF's (``twin.ekf_kernels``; None: the config's). The summary is
+    written to ``summary`` if given. Raises ``UserError`` for a file
     that cannot be read at all; damage is returned, not raised.
     """
     from hydrotwin.adapters.cli.twin_options import build_file_sinks, build_twin, write_baseline
@@ -55,7 +56,7 @@ def replay_file(path: str | Path, *, config: str | None = None, baseline: str | 
     # the namespace build_twin checks (node range, the outputs under the overwrite policy)
     args = SimpleNamespace(config=config, baseline=baseline, events=events, rrd=rrd,
                            summary=summary, save_baseline=save_baseline, node=nodes,
-                           overwrite=overwrite)
+                           overwrite=overwrite, kernels=kernels)
     twin = build_twin(args)
     src = ReplaySource(path, nodes, config=config, twin=twin)
     pipe = Pipeline(twin, build_file_sinks(args, twin, source=str(path)) + list(observe))
@@ -124,6 +125,7 @@ class ReplayJob:
     baseline: str | None = None
     nodes: tuple[int, ...] | None = None
     overwrite: bool = False
+    kernels: str | None = None
 
 
 def run_job(job: ReplayJob) -> dict:
@@ -137,7 +139,8 @@ def run_job(job: ReplayJob) -> dict:
         summary, damage = replay_file(job.path, config=job.config, baseline=job.baseline,
                                       nodes=list(job.nodes) if job.nodes else None,
                                       events=job.events, summary=job.summary,
-                                      overwrite=job.overwrite, observe=[tally])
+                                      overwrite=job.overwrite, observe=[tally],
+                                      kernels=job.kernels)
     except UserError as exc:
         return failed_entry(job, "error", str(exc), time.monotonic() - t0)
     except Exception as exc:  # one broken file must not stop the archive
@@ -232,7 +235,7 @@ def recording_names(paths: list[Path]) -> list[str]:
 
 def make_jobs(paths: list[Path], out_dir: Path, config: str | None = None,
               baseline: str | None = None, nodes: list[int] | None = None,
-              overwrite: bool = False) -> list[ReplayJob]:
+              overwrite: bool = False, kernels: str | None = None) -> list[ReplayJob]:
     names = recording_names(paths)
     jobs = []
     for p, name in zip(paths, names):
@@ -242,7 +245,8 @@ def make_jobs(paths: list[Path], out_dir: Path, config: str | None = None,
                               summary=str((out_dir / f"{stem}.summary.json").resolve()),
                               config=str(Path(config).resolve()) if config else None,
                               baseline=str(Path(baseline).resolve()) if baseline else None,
-                              nodes=tuple(nodes) if nodes else None, overwrite=overwrite))
+                              nodes=tuple(nodes) if nodes else None, overwrite=overwrite,
+                              kernels=kernels))
     return jobs
 
 

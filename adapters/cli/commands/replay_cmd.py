@@ -62,7 +62,8 @@ def run(args) -> int:
                                   nodes=args.node, events=args.events, rrd=args.rrd,
                                   summary=args.summary, save_baseline=args.save_baseline,
                                   speed=speed, progress=args.progress,
-                                  overwrite=bool(getattr(args, "overwrite", False)))
+                                  overwrite=bool(getattr(args, "overwrite", False)),
+                                  kernels=args.kernels)
     if not args.quiet:
         print_result(summary)
         if args.rrd:  # as demo does
@@ -76,8 +77,7 @@ def run(args) -> int:
 
 def run_archive(args) -> int:
     """Many recordings, each replayed as fast as possible as if alone; one table."""
-    from hydrotwin.adapters.config_files import load_config
-    from hydrotwin.adapters.cli.twin_options import read_baseline
+    from hydrotwin.adapters.cli.twin_options import read_baseline, twin_config
     from hydrotwin.adapters.runtime import archive as ar
     from hydrotwin.adapters.runtime.pipeline import write_json
 
@@ -88,7 +88,7 @@ def run_archive(args) -> int:
                             f"summaries into --out DIR")
     if args.workers is not None and args.workers < 1:
         raise UserError(f"--workers must be at least 1, got {args.workers}")
-    load_config(args.config)  # a bad config or baseline is one error here, not one per file
+    twin_config(args)  # a bad config, kernels or baseline is one error here, not one per file
     read_baseline(args.baseline)
     old = ar.read_table(args.diff) if args.diff else None
     paths = ar.expand_recordings(args.file)
@@ -98,7 +98,7 @@ def run_archive(args) -> int:
     except OSError as exc:
         raise UserError(f"{out_dir}: cannot create the output directory: {exc.strerror}") from None
     jobs = ar.make_jobs(paths, out_dir, args.config, args.baseline, args.node,
-                        overwrite=bool(getattr(args, "overwrite", False)))
+                        overwrite=bool(getattr(args, "overwrite", False)), kernels=args.kernels)
     table_path = args.summary or str(out_dir / "archive-summary.json")
 
     def done(e):

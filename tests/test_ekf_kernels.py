@@ -1,0 +1,331 @@
+"""The compiled EKF kernels (``twin/ekf_numba.py``) against the numpy reference (``ekf_numpy``).
+
+On random inputs kernel by kernel (random covariances, Jacobian rows, unit readings, consider
+states, staged log steps, absent actual covariances, non-finite states), and whole: a fleet of
+actuators that start, stop and go stale at different times, fed to two twins alike but for
+their kernels, must give the same estimates (1e-9 relative, or 1 pm and 1 nm/s for the
+piston's position and speed: summation order only), the same rejections and the same events.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hydrotwin.adapters.runtime.replay_source import ReplaySource
+from hydrotwin.twin import ekf_kernels, ekf_numpy
+from hydrotwin.twin import estimator as E
+from hydrotwin.twin.actuator import Twin, TwinConfig
+from hydrotwin.twin.params import Params
+
+nb = pytest.importorskip("hydrotwin.twin.ekf_numba", reason="the fast extra (numba)")
+
+REC = Path(__file__).resolve().parents[1] / "recordings"
+RTOL = 1e-12
+EPS = np.finfo(float).eps
+ULPS = 256  # an element sums up to 64 products of three (A Ph A'): a few ulps each
+
+
+def _spd(rng, scale):
+    """A random covariance with variances spread over many decades, as the filter's are."""
+    s = np.exp(rng.uniform(-12, 3, 8)) * scale
+    A = rng.normal(size=(8, 8))
+    C = A @ A.T + 8 * np.eye(8)
+    d = np.sqrt(np.diag(C))
+    return np.ascontiguousarray(C / np.outer(d, d) * np.outer(s, s))
+
+
+def _case(rng):
+    P = _spd(rng, 1.0)
+    Ph = _spd(rng, 2.0) if rng.random() < 0.6 else None
+    j = int(rng.integers(0, 8)) if rng.random() < 0.3 else -1
+    H = rng.normal(size=8) * np.exp(rng.uniform(-6, 6, 8))
+    consider = int(rng.integers(0, 8)) if j < 0 and rng.random() < 0.4 else -1
+    R = float(np.exp(rng.uniform(-20, 2)))
+    y = float(rng.normal() * np.exp(rng.uniform(-8, 4)))
+    max_log_step = float(rng.choice([0.7, 1e-3, 1e-9]))  # the small ones stage the step
+    return P, Ph, H, j, consider, R, y, max_log_step
+
+
+def _close_arr(a, b, scale):
+    """Equal to within ``ULPS`` of the scale of the terms each element sums (a different
+    summation order rounds differently by a few ulps of the terms, not of a result that
+    cancels to near zero)."""
+    return bool(np.all(np.abs(a - b) <= ULPS * EPS * scale + 1e-300))
+
+
+def _update_scales(x, P, Ph, H, j, consider, R, y, S, pre):
+    """The terms' scales of the updated x, P and Ph: |x| + |P| |H_c| |y / S|; by Cauchy-Schwarz
+    sqrt(P_ii P_kk) for P - u u'; for (I - K H) Ph (I - K H)' + K R K' the same with each row
+    of I - K H weighted by its magnitude."""
+    Hd = np.eye(8)[j] if j >= 0 else H.copy()
+    Hc = Hd.copy()
+    if consider >= 0:
+        Hc[consider] = 0.0
+    sx = np.abs(x) + np.abs(P) @ np.abs(Hc) * abs(y / S)
+    sd = np.sqrt(np.diag(P))
+    sP = np.outer(sd, sd)
+    if Ph is None:
+        return sx, sP, None
+    K = np.abs(np.asarray(pre)) / S
+    if consider >= 0:
+        K[consider] = 0.0
+    sd = np.sqrt(np.diag(Ph))
+    s = sd + K * (np.abs(Hd) @ sd)
+    return sx, sP, np.outer(s, s) + np.outer(K, K) * R
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_innovation_and_update_agree_on_random_inputs(seed):
+    rng = np.random.default_rng(seed)
+    staged = considered = unit = honest = 0
+    for _ in range(500):
+        P, Ph, H, j, consider, R, y, mls = _case(rng)
+        S0, nis0, pre = ekf_numpy.innovation(P, Ph, H, j, consider, R, y)
+        S1, nis1, _ = nb.innovation(P.copy(), None if Ph is None else Ph.copy(), H, j, consider,
+                                    R, y)
+        assert S1 == pytest.approx(S0, rel=RTOL) and nis1 == pytest.approx(nis0, rel=RTOL)
+        if not S0 > 0:
+            continue
+        x = rng.normal(size=8)
+        args = (H, j, consider, y, R, mls)
+        x0, P0, Ph0 = ekf_numpy.apply(x.copy(), P.copy(), None if Ph is None else Ph.copy(),
+                                      *args, S0, None)
+        x1, P1, Ph1 = nb.apply(x.copy(), P.copy(), None if Ph is None else Ph.copy(),
+                               *args, S1, None)
+        sx, sP, sPh = _update_scales(x, P, Ph, H, j, consider, R, y, S0, pre)
+        assert _close_arr(x0, x1, sx) and _close_arr(P0, P1, sP)
+        assert (Ph0 is None) == (Ph1 is None)
+        if Ph0 is not None:
+            assert _close_arr(Ph0, Ph1, sPh)
+            honest += 1
+        if consider >= 0:  # the consider state's value and variance are kept exactly
+            assert x1[consider] == x[consider] and P1[consider, consider] == P[consider, consider]
+            considered += 1
+        staged += mls < 0.7 and max(abs(x0[E.ICT] - x[E.ICT]), abs(x0[E.ICP] - x[E.ICP])) \
+            == pytest.approx(mls)
+        unit += j >= 0
+    assert staged > 20 and considered > 50 and unit > 50 and honest > 100
+
+
+def test_update_reuses_innovation_products_as_it_recomputes_them():
+    """``apply`` with the ``pre`` that ``innovation`` handed over equals ``apply`` that
+    recomputes it (numpy), and the compiled one always recomputes."""
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        P, Ph, H, j, consider, R, y, mls = _case(rng)
+        S, _, pre = ekf_numpy.innovation(P, Ph, H, j, consider, R, y)
+        if not S > 0:
+            continue
+        a = ekf_numpy.apply(np.zeros(8), P.copy(), Ph, H, j, consider, y, R, mls, S,
+                            pre.copy() if j < 0 else P.copy()[:, j])
+        b = ekf_numpy.apply(np.zeros(8), P.copy(), Ph, H, j, consider, y, R, mls, S, None)
+        for u, v in zip(a, b):
+            assert (u is None and v is None) or np.array_equal(u, v)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_predict_and_sanitise_agree_on_random_inputs(seed):
+    rng = np.random.default_rng(100 + seed)
+    for _ in range(300):
+        P = _spd(rng, 1.0)
+        Ph = _spd(rng, 1.0) if rng.random() < 0.5 else None
+        dt = float(rng.uniform(1e-3, 0.5))
+        F = np.eye(8)
+        F[E.IX, E.IV], F[E.IX, E.IA], F[E.IV, E.IA] = dt, 0.5 * dt * dt, dt
+        q = np.diag(np.exp(rng.uniform(-20, 0, 8)))
+        x = rng.normal(size=8)
+        r0 = ekf_numpy.predict(x.copy(), P.copy(), None if Ph is None else Ph.copy(), F, F.T, q)
+        r1 = nb.predict(x.copy(), P.copy(), None if Ph is None else Ph.copy(), F, F.T, q)
+        # the terms' scales: |F| |x|, and |F| sqrt(diag) outer itself, plus Q
+        assert _close_arr(r0[0], r1[0], np.abs(F) @ np.abs(x))
+        for a, b, C in ((r0[1], r1[1], P), (r0[2], r1[2], Ph)):
+            assert (a is None) == (b is None)
+            if a is not None:
+                s = np.abs(F) @ np.sqrt(np.diag(C))
+                assert _close_arr(a, b, np.outer(s, s) + q)
+        # sanitise: a clamp, a non-positive variance, a non-finite element somewhere
+        x = rng.normal(size=8) * 100
+        P2 = P.copy()
+        P2[3, 3] = -abs(P2[3, 3]) if rng.random() < 0.5 else 0.0
+        bad = rng.random() < 0.3
+        if bad:
+            (P2 if Ph is None or rng.random() < 0.5 else Ph)[int(rng.integers(8)), 2] = \
+                rng.choice([np.inf, -np.inf, np.nan])
+        lo, hi = E.X_LO.copy(), E.X_HI.copy()
+        a = (x.copy(), P2.copy(), None if Ph is None else Ph.copy())
+        b = (x.copy(), P2.copy(), None if Ph is None else Ph.copy())
+        ok0, Pa, Pha = ekf_numpy.sanitise(*a, lo, hi)
+        ok1, Pb, Phb = nb.sanitise(*b, lo, hi)
+        assert ok0 == ok1 == (not bad)
+        assert np.array_equal(a[0], b[0])  # the clamp is exact
+        if ok0:
+            # raised as numpy's arithmetic raises it (d + (1e-12 - d): near 1e-12, positive)
+            assert np.array_equal(Pa, Pb) and 0 < Pa[3, 3] < 1e-11
+            assert (Pha is None and Phb is None) or np.array_equal(Pha, Phb)
+
+
+def test_sanitise_clamps_and_keeps_nan_as_the_restart_signal():
+    x = np.array([0.1, 0.0, 0.0, -5.0, 0.0, -99.0, 2.0, math.nan])
+    for k in (ekf_numpy, nb):
+        xx = x.copy()
+        ok, _, _ = k.sanitise(xx, np.eye(8), None, E.X_LO, E.X_HI)
+        assert not ok and math.isnan(xx[7])
+        assert xx[3] == 0.0 and xx[5] == E.X_LO[5] and xx[6] == E.X_HI[6]
+
+
+# -- whole twins: a fleet whose actuators start, stop and go stale at different times ----------
+
+_FIELDS = [f.name for f in dataclasses.fields(E.Estimate)]
+
+
+# the piston's position and speed pass through zero (its speed is a difference of flows of
+# 1e-4 m3/s, its position near the bottom stop micrometres): there a relative tolerance means
+# nothing, and they are compared to 1 pm and 1 nm/s as well. Measured on this fleet: the
+# speed's largest difference 6.8e-10 m/s and the position's 8.3e-13 m, both in the sensor
+# faults' stretch at 79-86 s, where the position sensor fails and the filter's updates are
+# ill-conditioned (elsewhere 1.1e-14 m/s and 3.3e-16 m); every other estimate within 1e-9.
+_ABS = {"x_m": 1e-12, "v_m_per_s": 1e-9}
+
+
+def _close(a, b, name=""):
+    if isinstance(a, float) or isinstance(b, float):
+        a, b = float(a), float(b)
+        if math.isnan(a) or math.isnan(b):
+            return math.isnan(a) and math.isnan(b)
+        return a == b or abs(a - b) <= max(1e-9 * max(abs(a), abs(b)), _ABS.get(name, 0.0))
+    return a == b
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    """The shipped recordings' sample columns, chunk by chunk."""
+    out = {}
+    for name in ("nominal", "seal-failure", "pump-wear", "sensor-faults", "cooler-failure"):
+        out[name] = [c for _, c in ReplaySource(REC / f"{name}.log.gz")]
+    return out
+
+
+def _schedule(recorded):
+    """(round, actuator, chunk) in feeding order, and the live clock of each round: five
+    actuators of five recordings; one starts 20 rounds late, one stops at a third of its
+    recording, one goes silent for 30 rounds (its data resumes with a gap: stale raised and
+    cleared) and one stops half-way while the clock runs on (stale ticks to the end)."""
+    plan = {"a-nominal": ("nominal", 0, None, ()),
+            "b-seal": ("seal-failure", 20, None, ()),
+            "c-wear": ("pump-wear", 0, 1 / 3, ()),
+            "d-faults": ("sensor-faults", 5, None, range(40, 70)),
+            "e-cooler": ("cooler-failure", 0, 0.5, ())}
+    feeds = []
+    for act, (rec, start, stop, silent) in plan.items():
+        chunks = recorded[rec]
+        n = len(chunks) if stop is None else int(len(chunks) * stop)
+        for i, c in enumerate(chunks[:n]):
+            if i not in silent:
+                feeds.append((start + i, act, c))
+    feeds.sort(key=lambda f: (f[0], f[1]))
+    return feeds
+
+
+def _run_fleet(feeds, kernels):
+    twin = Twin(Params(), TwinConfig(kernels=kernels))
+    outs = []
+    last_round = None
+    for rnd, act, c in feeds:
+        if rnd != last_round:
+            outs += twin.tick(rnd * 1.0)  # a live clock: 1 s a round, as a service's
+            last_round = rnd
+        outs += twin.feed_arrays(act, c.seq, c.t_s, c.values, c.faulty, c.clock)
+    for extra in range(1, 5):
+        outs += twin.tick((last_round + extra) * 1.0)
+    outs += twin.flush()
+    return twin, outs
+
+
+def test_a_fleet_gives_the_same_estimates_and_events_with_either_kernels(recorded):
+    feeds = _schedule(recorded)
+    ref_twin, ref = _run_fleet(feeds, "numpy")
+    fast_twin, fast = _run_fleet(feeds, "numba")
+    assert {a.estimator.kernels for a in ref_twin.actuators.values()} == {"numpy"}
+    assert {a.estimator.kernels for a in fast_twin.actuators.values()} == {"numba"}
+    assert len(ref) == len(fast) > 10000
+    kinds = set()
+    for r, f in zip(ref, fast):
+        assert (r.actuator, r.block.t_s, r.block.received, r.flags) == \
+            (f.actuator, f.block.t_s, f.block.received, f.flags)
+        assert (r.estimate is None) == (f.estimate is None)
+        if r.estimate is not None:
+            bad = [k for k in _FIELDS if not _close(getattr(r.estimate, k), getattr(f.estimate, k), k)]
+            assert not bad, (r.actuator, r.block.t_s,
+                             {k: (getattr(r.estimate, k), getattr(f.estimate, k)) for k in bad})
+        assert len(r.events) == len(f.events)
+        for er, ef in zip(r.events, f.events):
+            assert (er.t, er.actuator, er.kind, er.state, er.severity, er.message) == \
+                (ef.t, ef.actuator, ef.kind, ef.state, ef.severity, ef.message)
+            assert _close(er.value, ef.value) and _close(er.expected, ef.expected)
+            kinds.add((er.actuator, er.kind, er.state))
+    for name, a in ref_twin.actuators.items():
+        assert a.estimator.rejects == fast_twin.actuators[name].estimator.rejects
+    assert ref_twin.summary().keys() == fast_twin.summary().keys()
+    # the schedule did what it says: a late start, a gap inside the data, a live silence
+    assert ("d-faults", "stale", "raised") in kinds and ("d-faults", "stale", "cleared") in kinds
+    assert ("e-cooler", "stale", "raised") in kinds
+    assert sum(r.block.received == 0 for r in ref) > 10  # stale ticks, the estimate held
+    assert any(k[0] == "b-seal" and k[1] != "stale" for k in kinds)  # the seal's alarm
+
+
+def test_replay_gives_the_same_events_and_summary_with_either_kernels(tmp_path):
+    """The CLI's ``--kernels`` and the config's ``[twin] kernels``: a shipped recording with a
+    seal failure, replayed with each, writes the same events and summary (but its wall time)."""
+    import json
+
+    cfg = tmp_path / "numpy.toml"
+    cfg.write_text('[twin]\nkernels = "numpy"\n')
+    runs = {"numba": ["--kernels", "numba"], "numpy": ["--config", str(cfg)]}
+    out = {}
+    for name, extra in runs.items():
+        ev, sm = tmp_path / f"{name}.jsonl", tmp_path / f"{name}.json"
+        r = subprocess.run([sys.executable, "-m", "hydrotwin", "replay",
+                            str(REC / "seal-failure.log.gz"), "--fast", "--quiet",
+                            "--events", str(ev), "--summary", str(sm), *extra],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        doc = json.loads(sm.read_text())
+        doc.pop("wall_s")
+        out[name] = (ev.read_bytes(), doc)
+    assert out["numba"] == out["numpy"]
+    assert b'"kind":"leakage"' in out["numpy"][0] and b'"severity":"alarm"' in out["numpy"][0]
+
+
+def test_auto_picks_numba_where_installed_and_the_table_names_it():
+    assert ekf_kernels.load("auto") is nb
+    assert ekf_kernels.name_of(ekf_kernels.load("numpy")) == "numpy"
+    assert E.Estimator(Params(), kernels="numpy").kernels == "numpy"
+    with pytest.raises(ekf_kernels.KernelsUnavailable, match="unknown EKF kernels 'fortran'"):
+        ekf_kernels.load("fortran")
+
+
+def test_numba_absent_auto_falls_back_and_asking_for_it_is_one_line(tmp_path):
+    """An install without the fast extra: a numba that does not import (made real for the
+    child process by a package of that name that raises ImportError, first on its path)."""
+    (tmp_path / "numba").mkdir()
+    (tmp_path / "numba" / "__init__.py").write_text("raise ImportError('No module named numba')\n")
+    code = ("from hydrotwin.twin import ekf_kernels as k\n"
+            "print(k.name_of(k.load('auto')))\n")
+    env_path = f"{tmp_path}"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env={"PYTHONPATH": env_path, "PATH": "/usr/bin:/bin"}, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "numpy", r.stderr
+    r = subprocess.run([sys.executable, "-m", "hydrotwin", "replay", str(REC / "nominal.log.gz"),
+                        "--fast", "--quiet", "--kernels", "numba"], capture_output=True, text=True,
+                       env={"PYTHONPATH": env_path, "PATH": "/usr/bin:/bin"}, timeout=120)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--kernels" in lines[0] and "hydrotwin[fast]" in lines[0], r.stderr
+    assert "Traceback" not in r.stderr

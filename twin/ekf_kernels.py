@@ -1,0 +1,40 @@
+"""The EKF's covariance algebra, one implementation chosen by name from one table.
+
+``KERNELS`` maps a name to the module that implements the four kernels (``ekf_numpy``'s
+docstring gives them): ``numpy``, the reference, always present; ``numba``, the same math
+compiled, with the ``fast`` extra (``pip install 'hydrotwin[fast]'``). ``auto`` is ``numba``
+where it imports and ``numpy`` otherwise.
+"""
+
+from __future__ import annotations
+
+import importlib
+from types import ModuleType
+
+KERNELS = {"numpy": "hydrotwin.twin.ekf_numpy", "numba": "hydrotwin.twin.ekf_numba"}
+CHOICES = ("auto", *KERNELS)
+
+
+class KernelsUnavailable(ValueError):
+    """A kernel implementation was asked for by name and cannot be loaded."""
+
+
+def load(name: str = "auto") -> ModuleType:
+    """The kernels' module for ``name`` (one of ``CHOICES``)."""
+    if name == "auto":
+        try:
+            return importlib.import_module(KERNELS["numba"])
+        except ImportError:
+            return importlib.import_module(KERNELS["numpy"])
+    if name not in KERNELS:
+        raise KernelsUnavailable(f"unknown EKF kernels {name!r}: choose one of {', '.join(CHOICES)}")
+    try:
+        return importlib.import_module(KERNELS[name])
+    except ImportError as e:
+        raise KernelsUnavailable(f"EKF kernels {name!r} unavailable ({e}): "
+                                 f"pip install 'hydrotwin[fast]', or choose 'numpy'") from None
+
+
+def name_of(kernels: ModuleType) -> str:
+    """The table's name of a loaded kernels' module."""
+    return next(k for k, v in KERNELS.items() if v == kernels.__name__)

@@ -1,0 +1,206 @@
+"""The EKF's covariance algebra compiled with numba (``ekf_kernels.KERNELS["numba"]``).
+
+The same four kernels as ``ekf_numpy`` (whose docstring gives their arguments and math), as
+loops over the 8 states, updating x, P and Ph in place. Each is compiled once for one
+signature (C-contiguous float64 arrays) and cached beside this file (numba's ``cache=True``;
+``NUMBA_CACHE_DIR`` moves the cache). ``Ph`` absent is passed to the compiled code as a flag and
+a dummy array, so no second specialisation is compiled.
+
+Rounding departs from the numpy path's: a sum here runs over the states in order, one term
+after another (no fused multiply-add: numba contracts nothing without ``fastmath``), while
+numpy's ``dot`` hands its 8-term sums to BLAS, which may split them over SIMD lanes. The two
+agree to the last few bits of each product (``tests/test_ekf_kernels.py``); these loops give
+the same bits on every x86-64 CPU, which BLAS's kernels, chosen per CPU, need not.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from hydrotwin.twin.ekf_numpy import ICP, ICT
+
+N = 8
+_NO_PH = np.zeros((N, N))  # stands in for an absent Ph (never read or written)
+
+_V = "float64[::1]"
+_M = "float64[:, ::1]"
+
+
+@njit(f"void({_V}, {_M}, {_M}, boolean, {_M}, {_M})", cache=True)
+def _predict(x, P, Ph, has_ph, F, q):  # pragma: no cover - compiled
+    xn = np.empty(N)
+    for i in range(N):
+        s = 0.0
+        for k in range(N):
+            s += F[i, k] * x[k]
+        xn[i] = s
+    x[:] = xn
+    T = np.empty((N, N))
+    for m in range(2 if has_ph else 1):
+        A = P if m == 0 else Ph
+        for i in range(N):
+            for j in range(N):
+                s = 0.0
+                for k in range(N):
+                    s += F[i, k] * A[k, j]
+                T[i, j] = s
+        for i in range(N):
+            for j in range(N):
+                s = 0.0
+                for k in range(N):
+                    s += T[i, k] * F[j, k]
+                A[i, j] = s + q[i, j]
+
+
+@njit(cache=True)
+def _pht(P, H, j, consider, R, out):  # pragma: no cover - compiled
+    """out = P H_c'; returns S = H_c P H_c' + R."""
+    if j >= 0:
+        for i in range(N):
+            out[i] = P[i, j]
+        return P[j, j] + R
+    for i in range(N):
+        s = 0.0
+        for k in range(N):
+            if k != consider:
+                s += P[i, k] * H[k]
+        out[i] = s
+    s = 0.0
+    for k in range(N):
+        if k != consider:
+            s += H[k] * out[k]
+    return s + R
+
+
+@njit(f"UniTuple(float64, 2)({_M}, {_M}, boolean, {_V}, int64, int64, float64, float64)",
+      cache=True)
+def _innovation(P, Ph, has_ph, H, j, consider, R, y):  # pragma: no cover - compiled
+    pht = np.empty(N)
+    S = _pht(P, H, j, consider, R, pht)
+    if not S > 0:
+        return S, math.nan
+    if not has_ph:
+        return S, y * y / S
+    if j >= 0:
+        return S, y * y / (Ph[j, j] + R)
+    s = 0.0
+    for i in range(N):
+        r = 0.0
+        for k in range(N):
+            r += Ph[i, k] * H[k]
+        s += H[i] * r
+    return S, y * y / (s + R)
+
+
+@njit(f"void({_V}, {_M}, {_M}, boolean, {_V}, int64, int64, float64, float64, float64)",
+      cache=True)
+def _apply(x, P, Ph, has_ph, H, j, consider, y, R, max_log_step):  # pragma: no cover - compiled
+    pht = np.empty(N)
+    S = _pht(P, H, j, consider, R, pht)
+    ys = y / S
+    big = max(abs(pht[ICT] * ys), abs(pht[ICP] * ys))
+    f = 1.0
+    if big > max_log_step:
+        f = max_log_step / big
+    for i in range(N):
+        if i != consider:
+            x[i] += pht[i] * ys * f
+    r = math.sqrt(S)
+    u = np.empty(N)
+    for i in range(N):
+        u[i] = pht[i] / r
+    var_c = P[consider, consider] if consider >= 0 else 0.0
+    w = math.sqrt(f * (2.0 - f)) if f != 1.0 else 1.0
+    for i in range(N):
+        for k in range(N):
+            P[i, k] -= (u[i] * w) * (u[k] * w)
+    if f != 1.0 and consider >= 0:
+        c = (f - f * f) * u[consider]
+        for i in range(N):
+            P[consider, i] += c * u[i]
+        for i in range(N):
+            P[i, consider] += c * u[i]
+    if consider >= 0:
+        P[consider, consider] = var_c
+    if not has_ph:
+        return
+    # Ph = (I - K H) Ph (I - K H)' + K R K', symmetrised, with the gain taken (f K_c) and the
+    # reading's true row H
+    K = np.empty(N)
+    for i in range(N):
+        K[i] = 0.0 if i == consider else pht[i] * (f / S)
+    A = np.empty((N, N))
+    for i in range(N):
+        for k in range(N):
+            hk = (1.0 if k == j else 0.0) if j >= 0 else H[k]
+            A[i, k] = (1.0 if i == k else 0.0) - K[i] * hk
+    T = np.empty((N, N))
+    for i in range(N):
+        for k in range(N):
+            s = 0.0
+            for m in range(N):
+                s += A[i, m] * Ph[m, k]
+            T[i, k] = s
+    M = np.empty((N, N))
+    for i in range(N):
+        for k in range(N):
+            s = 0.0
+            for m in range(N):
+                s += T[i, m] * A[k, m]
+            M[i, k] = s
+    for i in range(N):
+        for k in range(N):
+            Ph[i, k] = 0.5 * (M[i, k] + M[k, i]) + (K[i] * K[k]) * R
+
+
+@njit(f"boolean({_V}, {_M}, {_M}, boolean, {_V}, {_V})", cache=True)
+def _sanitise(x, P, Ph, has_ph, lo, hi):  # pragma: no cover - compiled
+    finite = True
+    for i in range(N):
+        v = x[i]
+        if v < lo[i]:
+            v = lo[i]
+        if v > hi[i]:
+            v = hi[i]
+        x[i] = v
+        finite = finite and math.isfinite(v)
+    for m in range(2 if has_ph else 1):
+        A = P if m == 0 else Ph
+        for i in range(N):
+            for k in range(N):
+                finite = finite and math.isfinite(A[i, k])
+    if not finite:
+        return False
+    for m in range(2 if has_ph else 1):
+        A = P if m == 0 else Ph
+        for i in range(N):
+            if A[i, i] <= 0:
+                A[i, i] += 1e-12 - A[i, i]  # numpy's arithmetic, which need not give 1e-12
+    return True
+
+
+def predict(x, P, Ph, F, FT, q):
+    """x = F x, P = F P F' + Q, Ph = F Ph F' + Q, in place."""
+    _predict(x, P, _NO_PH if Ph is None else Ph, Ph is not None, F, q)
+    return x, P, Ph
+
+
+def innovation(P, Ph, H, j, consider, R, y):
+    """(S, NIS, None): ``apply`` recomputes P H' (cheaper here than handing it over)."""
+    S, nis = _innovation(P, _NO_PH if Ph is None else Ph, Ph is not None, H, j, consider, R, y)
+    return S, nis, None
+
+
+def apply(x, P, Ph, H, j, consider, y, R, max_log_step, S, pre):
+    """The scalar update, in place (``S`` and ``pre`` unused: recomputed)."""
+    _apply(x, P, _NO_PH if Ph is None else Ph, Ph is not None, H, j, consider, y, R,
+           max_log_step)
+    return x, P, Ph
+
+
+def sanitise(x, P, Ph, lo, hi):
+    """(finite, P, Ph), in place."""
+    return _sanitise(x, P, _NO_PH if Ph is None else Ph, Ph is not None, lo, hi), P, Ph

@@ -1,0 +1,161 @@
+"""The EKF's covariance algebra in numpy: the reference path (``ekf_kernels.KERNELS["numpy"]``).
+
+Four kernels, the same in every implementation (``ekf_numba`` is the compiled one):
+
+- ``predict(x, P, Ph, F, FT, q)``: x = F x, P = F P F' + Q (and the actual covariance ``Ph``).
+- ``innovation(P, Ph, H, j, consider, R, y)``: a scalar reading's innovation variance
+  S = H_c P H_c' + R (H_c: H with the consider state's element zeroed) and its normalised square
+  y^2 / (H Ph H' + R), judged by the actual covariance where there is one; plus ``pre``, what
+  ``apply`` may reuse (here P H_c').
+- ``apply(x, P, Ph, H, j, consider, y, R, max_log_step, S, pre)``: the update itself (the gain,
+  the staged log step, the Joseph form of P and of Ph). ``pre=None``: S and P H' recomputed
+  (P changed since ``innovation``).
+- ``sanitise(x, P, Ph, lo, hi)``: x clamped to [lo, hi]; False if anything is not finite, else
+  any variance <= 0 raised to 1e-12.
+
+Arguments: ``x`` the state (8), ``P`` its covariance (8x8), ``Ph`` the estimate's actual error
+covariance while a consider state is taken as known, else None; ``H`` the reading's Jacobian row
+(8), or ``j`` >= 0 the one state it measures directly (H = e_j; ``H`` is then not read);
+``consider`` the index of a consider state, or -1. Each returns the new (x, P, Ph) where it
+changes them; an implementation may update the arrays passed in place. The math and its
+reasons are in ``estimator.Estimator._update``'s docstring.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+IX, IV, IA, IM, ICT, ICP, IEM, IG = range(8)
+_EYE8 = np.eye(8)  # never written: copied where a matrix starts as the identity
+_sum = np.add.reduce  # what ndarray.sum calls, without its Python wrapper
+
+
+def predict(x: np.ndarray, P: np.ndarray, Ph: np.ndarray | None, F: np.ndarray, FT: np.ndarray,
+            q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """x = F x, P = F P F' + Q, Ph = F Ph F' + Q (ndarray.dot: the same product as @, with
+    less call overhead on 8x8)."""
+    x = F.dot(x)
+    P = F.dot(P).dot(FT) + q
+    if Ph is not None:
+        Ph = F.dot(Ph).dot(FT) + q
+    return x, P, Ph
+
+
+def _pht(P: np.ndarray, H: np.ndarray, j: int, consider: int, R: float
+         ) -> tuple[np.ndarray, float]:
+    """(P H_c', H_c P H_c' + R). For H = e_j, P's column j (a view: read it before P changes)
+    and its element jj, the same numbers without the products by zero."""
+    if j >= 0:
+        return P[:, j], P.item(j, j) + R
+    if consider >= 0:
+        H = H.copy()
+        H[consider] = 0.0
+    PHt = P.dot(H)
+    return PHt, float(H.dot(PHt)) + R
+
+
+def innovation(P: np.ndarray, Ph: np.ndarray | None, H: np.ndarray, j: int, consider: int,
+               R: float, y: float) -> tuple[float, float, np.ndarray]:
+    """(S, NIS, P H_c'); NIS is NaN where S is not positive."""
+    PHt, S = _pht(P, H, j, consider, R)
+    if not S > 0:
+        return S, math.nan, PHt
+    if Ph is None:
+        nis = y * y / S
+    elif j >= 0:
+        nis = y * y / (Ph.item(j, j) + R)
+    else:
+        nis = y * y / (float(H.dot(Ph.dot(H))) + R)
+    return S, nis, PHt
+
+
+def propagate_honest(Ph: np.ndarray, K: np.ndarray, H: np.ndarray, j: int, R: float
+                     ) -> np.ndarray:
+    """``Ph`` through an update with gain K (from ``P``, not optimal for ``Ph``) of a reading
+    whose true Jacobian row is H: the Joseph form (I - K H) Ph (I - K H)' + K R K', as products
+    (expanded, its terms cancel to a few digits where the reading is precise)."""
+    if j >= 0:
+        A = _EYE8.copy()
+        A[:, j] -= K
+    else:
+        A = _EYE8 - K[:, None] * H
+    M = A.dot(Ph).dot(A.T)
+    # symmetrised: the two triangles of a product of three round differently, and a gain
+    # that is not optimal for Ph does not damp the difference (left alone it grew until the
+    # covariance was indefinite where Ph became P at a separation)
+    return 0.5 * (M + M.T) + (K[:, None] * K) * R
+
+
+def apply(x: np.ndarray, P: np.ndarray, Ph: np.ndarray | None, H: np.ndarray, j: int,
+          consider: int, y: float, R: float, max_log_step: float, S: float,
+          pre: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The scalar update of innovation y (x and P in place; Ph anew)."""
+    if pre is None:
+        PHt, S = _pht(P, H, j, consider, R)
+    else:
+        PHt = pre
+    dx = PHt * (y / S)  # K y with the gain K = P H' / S
+    # a linearised step in a log state beyond one e-fold overshoots: take it in stages, with
+    # the gain f K of the step taken (below: the covariance of that gain, not of K's)
+    big = max(abs(dx[ICT]), abs(dx[ICP]))
+    f = 1.0
+    if big > max_log_step:
+        f = max_log_step / big
+        dx *= f
+    if Ph is not None:
+        K = PHt * (f / S)  # before P changes (PHt may be a view of it)
+        if consider >= 0:
+            K[consider] = 0.0
+    if consider >= 0:
+        dx[consider] = 0.0
+    x += dx
+    # Joseph form (I - K H) P (I - K H)' + K R K' with the optimal gain, written out for a
+    # scalar update: P - K (PH')' - (PH') K' + S K K' = P - (PH')(PH')' / S. As u u' with
+    # u = PH' / sqrt(S) it is symmetric to the last bit (one product, no np.outer)
+    u = PHt / math.sqrt(S)
+    # with a consider state's gain zeroed, K_c = K - K_j e_j, the same Joseph form is
+    # P - u u' + u_j^2 e_j e_j': its covariances updated, its own variance kept (exactly)
+    var_c = None if consider < 0 else P.item(consider, consider)
+    if f == 1.0:
+        P -= u[:, None] * u
+    else:
+        # a staged step's gain f K_c in the same Joseph form: P - (2f - f^2) u u'
+        # + (f - f^2) u_j (e_j u' + u e_j') (+ the consider's own variance kept). Shrunk as
+        # for the whole step, P had the state a few sigma short of the reading's with a
+        # narrow sigma, and the next readings were gated out
+        w = u * math.sqrt(f * (2.0 - f))
+        P -= w[:, None] * w
+        if var_c is not None:
+            cu = (f - f * f) * u.item(consider) * u
+            P[consider, :] += cu
+            P[:, consider] += cu
+    if var_c is not None:
+        P[consider, consider] = var_c
+    if Ph is not None:
+        Ph = propagate_honest(Ph, K, H, j, R)
+    return x, P, Ph
+
+
+def _positive_diagonal(P: np.ndarray) -> np.ndarray:
+    """A finite covariance with any variance <= 0 raised to 1e-12 (P itself if there is none;
+    the min of Python floats is exact)."""
+    if min(P.diagonal().tolist()) > 0:
+        return P
+    d = P.diagonal()
+    return P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
+
+
+def sanitise(x: np.ndarray, P: np.ndarray, Ph: np.ndarray | None, lo: np.ndarray,
+             hi: np.ndarray) -> tuple[bool, np.ndarray, np.ndarray | None]:
+    """(finite, P, Ph): x clamped in place (NaN stays NaN: the caller restarts on it)."""
+    np.maximum(x, lo, out=x)
+    np.minimum(x, hi, out=x)
+    # P stays symmetric by construction (F P F' + Q and u u' updates): no re-symmetrising.
+    # A sum is finite only if every term is (inf - inf is nan): one check for the lot
+    # (np.add.reduce is what ndarray.sum calls, without its Python wrapper)
+    if not (math.isfinite(_sum(x)) and math.isfinite(_sum(P, None))
+            and (Ph is None or math.isfinite(_sum(Ph, None)))):
+        return False, P, Ph
+    return True, _positive_diagonal(P), None if Ph is None else _positive_diagonal(Ph)
