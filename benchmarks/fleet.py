@@ -143,17 +143,20 @@ def start_router() -> tuple[C.Child, str]:
     return r, f"tcp/127.0.0.1:{port}"
 
 
-def worker_cmd(ep: str, site: str, summary: Path, core: int | None) -> list[str]:
+def worker_cmd(ep: str, site: str, summary: Path, core: int | None,
+               kernels: str | None = None) -> list[str]:
     cmd = C.HYDROTWIN + ["serve", "--zenoh-mode", "client", "--zenoh-connect", ep,
                          "--from", f"zenoh:hydraulics/{site}/**/telemetry",
                          "--to", "zenoh:hydraulics/**", "--summary", str(summary), "--quiet", "--overwrite"]
+    if kernels:
+        cmd += ["--kernels", kernels]
     if core is not None and shutil.which("taskset") and (C.machine()["cores"] or 1) > core:
         cmd = ["taskset", "-c", str(core)] + cmd
     return cmd
 
 
 def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = True,
-              layout: str = "columns") -> dict:
+              layout: str = "columns", kernels: str | None = None) -> dict:
     """Router, one worker per site, one publisher for all keys; returns per-worker figures."""
     tpl = template(max(duration_s, 10.0), layout)
     router, ep = start_router()
@@ -163,7 +166,7 @@ def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = 
         try:
             for i, site in enumerate(sites):
                 summ = Path(tmp) / f"{site}.json"
-                workers.append((site, summ, C.Child(worker_cmd(ep, site, summ, i if pin else None))))
+                workers.append((site, summ, C.Child(worker_cmd(ep, site, summ, i if pin else None, kernels))))
             watch = StateWatch(ep)
             time.sleep(4.0)  # workers import and subscribe
             keys = [f"hydraulics/{site}/a{j:02d}/telemetry" for site in sites for j in range(n_per_site)]
@@ -244,6 +247,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--runs", type=int)
     ap.add_argument("--layout", choices=("rows", "columns"), default="columns",
                     help="the telemetry batches: arrays of objects or objects of arrays (default)")
+    ap.add_argument("--kernels", choices=("auto", "numpy", "numba"),
+                    help="the workers' EKF kernels (hydrotwin serve --kernels; default auto)")
     ap.add_argument("--result", default="fleet", metavar="NAME",
                     help="write benchmarks/results/NAME.json (default fleet)")
     a = ap.parse_args(argv)
@@ -251,8 +256,9 @@ def main(argv=None) -> dict:
     n = a.actuators or (4 if quick else 20)
     dur = a.duration or (8.0 if quick else 60.0)
     runs = a.runs or (1 if quick else 3)
-    one = [fleet_run(["site-a"], n, dur, layout=a.layout) for _ in range(runs)]
-    two = [fleet_run(["site-a", "site-b"], n, dur, layout=a.layout) for _ in range(runs)]
+    one = [fleet_run(["site-a"], n, dur, layout=a.layout, kernels=a.kernels) for _ in range(runs)]
+    two = [fleet_run(["site-a", "site-b"], n, dur, layout=a.layout, kernels=a.kernels)
+           for _ in range(runs)]
     thr1 = C.median(r["throughput_act_s_per_s"] for r in one)
     thr2 = C.median(r["throughput_act_s_per_s"] for r in two)
     ok1 = all(r["dropped"] == 0 and r["queue_full"] == 0 and r["kept_up"] and r["estimated_once"]
@@ -282,7 +288,8 @@ def main(argv=None) -> dict:
     ]
     doc = {"command": "python -m benchmarks.fleet" + (" --quick" if quick else "")
            + (f" --actuators {n}" if a.actuators else "") + (f" --duration {dur:g}" if a.duration else "")
-           + f" --layout {a.layout}", "runs": runs, "layout": a.layout,
+           + f" --layout {a.layout}" + (f" --kernels {a.kernels}" if a.kernels else ""),
+           "runs": runs, "layout": a.layout, "kernels": a.kernels or "auto",
            "one_worker": one, "two_workers": two, "figures": figs}
     C.write_result(a.result, doc, quick)
     C.print_table(f"Fleet over Zenoh ({dur:g} s, medians of {runs})", figs)
