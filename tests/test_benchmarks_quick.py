@@ -160,6 +160,21 @@ def test_compiled_kernels_agree_or_say_numba_is_missing(results, capsys):
     assert set(doc["replays"]) == {"numpy", "numba"}
 
 
+def test_kernel_agreement_quick_compares_both_kernels_on_a_family_member(results):
+    """One plant of the accuracy runs' family through twins alike but for their kernels: the
+    same events and summary, and every estimate compared (none missing)."""
+    pytest.importorskip("numba", reason="the fast extra")
+    from benchmarks import kernel_agreement
+
+    kernel_agreement.main(["--quick"])
+    doc = _doc(results, "kernel_agreement")
+    (row,) = doc["rows"]
+    assert row["blocks"] > 1000 and row["same_blocks"] and row["same_events"]
+    assert row["summary_diff"] == []
+    assert set(row["estimates"]) == set(kernel_agreement.EST_KEYS)
+    assert all(f["pass"] for f in doc["figures"])
+
+
 def test_replay_budget_quick_parts_add_up(results):
     """The budget's parts are measured inside real replays: they add up to the replay's CPU,
     and the twin's parts (the filter above all) cost something on every recording."""
