@@ -303,6 +303,39 @@ def test_replay_gives_the_same_events_and_summary_with_either_kernels(tmp_path):
     assert b'"kind":"leakage"' in out["numpy"][0] and b'"severity":"alarm"' in out["numpy"][0]
 
 
+def test_an_archive_job_carries_its_kernels_to_the_worker(tmp_path):
+    """``hydrotwin replay A B --kernels K``: each job replays with K (a job of numpy's and one of
+    numba's write the same events), and kernels that do not exist fail the run once, up front."""
+    from hydrotwin.adapters.runtime import archive as ar
+
+    rec = [REC / "seal-failure.log.gz"]
+    events = {}
+    for k in ("numpy", "numba"):
+        (job,) = ar.make_jobs(rec, tmp_path / k, kernels=k)
+        assert job.kernels == k
+        (tmp_path / k).mkdir()
+        entry = ar.run_job(job)
+        assert entry["status"] == "ok", entry
+        events[k] = Path(job.events).read_bytes()
+    assert events["numpy"] == events["numba"] and b'"kind":"leakage"' in events["numpy"]
+    r = subprocess.run([sys.executable, "-m", "hydrotwin", "replay", str(rec[0]),
+                        str(REC / "nominal.log.gz"),
+                        "--out", str(tmp_path / "x"), "--kernels", "numba", "--quiet"],
+                       capture_output=True, text=True, timeout=300,
+                       env={"PYTHONPATH": str(_no_numba(tmp_path)), "PATH": "/usr/bin:/bin"})
+    assert r.returncode == 2 and "--kernels" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "x").exists()  # refused before any output
+
+
+def _no_numba(tmp_path: Path) -> Path:
+    """A directory whose ``numba`` package raises ImportError: first on a child's path, an
+    install without the fast extra."""
+    d = tmp_path / "no-numba"
+    (d / "numba").mkdir(parents=True, exist_ok=True)
+    (d / "numba" / "__init__.py").write_text("raise ImportError('No module named numba')\n")
+    return d
+
+
 def test_auto_picks_numba_where_installed_and_the_table_names_it():
     assert ekf_kernels.load("auto") is nb
     assert ekf_kernels.name_of(ekf_kernels.load("numpy")) == "numpy"
@@ -314,11 +347,9 @@ def test_auto_picks_numba_where_installed_and_the_table_names_it():
 def test_numba_absent_auto_falls_back_and_asking_for_it_is_one_line(tmp_path):
     """An install without the fast extra: a numba that does not import (made real for the
     child process by a package of that name that raises ImportError, first on its path)."""
-    (tmp_path / "numba").mkdir()
-    (tmp_path / "numba" / "__init__.py").write_text("raise ImportError('No module named numba')\n")
     code = ("from hydrotwin.twin import ekf_kernels as k\n"
             "print(k.name_of(k.load('auto')))\n")
-    env_path = f"{tmp_path}"
+    env_path = str(_no_numba(tmp_path))
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        env={"PYTHONPATH": env_path, "PATH": "/usr/bin:/bin"}, timeout=120)
     assert r.returncode == 0 and r.stdout.strip() == "numpy", r.stderr

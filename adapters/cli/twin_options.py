@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
-
 from dataclasses import replace
+from pathlib import Path
 
 from hydrotwin.twin import ekf_kernels
 from hydrotwin.twin.actuator import Twin
