@@ -327,6 +327,25 @@ def test_an_archive_job_carries_its_kernels_to_the_worker(tmp_path):
     assert not (tmp_path / "x").exists()  # refused before any output
 
 
+def test_a_workers_warm_up_loads_the_kernels_its_jobs_use(tmp_path):
+    """The LocalCluster's warm-up loads the jobs' kernels in every worker before the first job
+    (in a fresh process: numba's import is what it moves out of the jobs); a config or choice
+    that cannot load is left for the jobs to report."""
+    code = ("import sys\n"
+            "from hydrotwin.adapters.runtime.archive import warm_up\n"
+            "warm_up(None, 'numba')\n"
+            "print('numba' in sys.modules, 'hydrotwin.twin.ekf_numba' in sys.modules)\n"
+            f"warm_up({str(tmp_path / 'missing.toml')!r}, None)\n"
+            "warm_up(None, 'fortran')\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.split() == ["True", "True"], r.stderr
+    r = subprocess.run([sys.executable, "-c", "import sys\n"
+                        "from hydrotwin.adapters.runtime.archive import warm_up\n"
+                        "warm_up(None, 'numpy')\nprint('numba' in sys.modules)\n"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "False", r.stderr
+
+
 def _no_numba(tmp_path: Path) -> Path:
     """A directory whose ``numba`` package raises ImportError: first on a child's path, an
     install without the fast extra."""

@@ -351,10 +351,19 @@ def run_dask(jobs: list[ReplayJob], client, task: Callable = run_job,
     return entries, time.monotonic() - t0  # type: ignore[return-value]
 
 
-def warm_up() -> None:
-    """Import what a job needs (numpy, the twin, the readers, the Rerun-free sinks)."""
-    import hydrotwin.adapters.cli.twin_options  # noqa: F401
+def warm_up(config: str | None = None, kernels: str | None = None) -> None:
+    """Import what a job needs (numpy, the twin, the readers, the Rerun-free sinks) and load
+    the EKF kernels its jobs use (numba's import and its cache's load are about 0.9 s a
+    process: paid by every worker at once, not in each one's first job). A choice that cannot
+    load is left to the jobs, which report it."""
     import hydrotwin.adapters.runtime.replay_source  # noqa: F401
+    from hydrotwin.adapters.cli.twin_options import twin_config
+    from hydrotwin.twin.params import ConfigError
+
+    try:
+        twin_config(SimpleNamespace(config=config, kernels=kernels))
+    except (UserError, ConfigError):
+        pass
 
 
 def run_archive(jobs: list[ReplayJob], workers: int | None = None, scheduler: str | None = None,
@@ -381,7 +390,9 @@ def run_archive(jobs: list[ReplayJob], workers: int | None = None, scheduler: st
     try:
         with distributed.Client(cluster) as client:
             client.wait_for_workers(workers, timeout=60)
-            client.run(warm_up)  # imports in every worker at once, not in each one's first job
+            # imports in every worker at once, not in each one's first job
+            client.run(warm_up, jobs[0].config if jobs else None,
+                       jobs[0].kernels if jobs else None)
             startup = time.monotonic() - t0
             entries, jobs_wall = run_dask(jobs, client, task, on_done)
     finally:
