@@ -355,6 +355,31 @@ def _no_numba(tmp_path: Path) -> Path:
     return d
 
 
+def test_the_compiled_kernels_round_alike_on_every_cpu(tmp_path):
+    """The machine code numba makes here for the kernels has no fused multiply-add and no
+    packed (SIMD) arithmetic: every sum is taken term by term in the loops' order, so it rounds
+    the same on a CPU with FMA as on one without. (Compiled afresh into an empty cache: numba
+    shows no machine code for cached kernels.)"""
+    code = ("from hydrotwin.twin import ekf_numba as k\n"
+            "import re\n"
+            "for f in (k._predict, k._innovation, k._apply, k._sanitise):\n"
+            "    asm = ''.join(f.inspect_asm().values())\n"
+            "    fused = len(re.findall(r'\\bv?f(n)?m(add|sub)\\w*', asm))\n"
+            "    packed = len(re.findall(r'\\bv?(add|sub|mul|div)pd\\b', asm))\n"
+            "    scalar = len(re.findall(r'\\bv?(add|mul)sd\\b', asm))\n"
+            "    print(f.__name__, fused, packed, scalar)\n")
+    import os
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    rows = [line.split() for line in r.stdout.strip().splitlines()]
+    assert len(rows) == 4
+    for name, fused, packed, scalar in rows:
+        assert int(fused) == 0 and int(packed) == 0, (name, fused, packed)
+        assert int(scalar) > 10, name  # the arithmetic is there, as scalar instructions
+
+
 def test_auto_picks_numba_where_installed_and_the_table_names_it():
     assert ekf_kernels.load("auto") is nb
     assert ekf_kernels.name_of(ekf_kernels.load("numpy")) == "numpy"

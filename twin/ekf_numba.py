@@ -7,10 +7,11 @@ signature (C-contiguous float64 arrays) and cached beside this file (numba's ``c
 a dummy array, so no second specialisation is compiled.
 
 Rounding departs from the numpy path's: a sum here runs over the states in order, one term
-after another (no fused multiply-add: numba contracts nothing without ``fastmath``), while
+after another (no fused multiply-add, no SIMD lanes: without ``fastmath`` LLVM neither contracts
+nor reassociates, and ``tests/test_ekf_kernels.py`` checks the machine code for both), while
 numpy's ``dot`` hands its 8-term sums to BLAS, which may split them over SIMD lanes. The two
-agree to the last few bits of each product (``tests/test_ekf_kernels.py``); these loops give
-the same bits on every x86-64 CPU, which BLAS's kernels, chosen per CPU, need not.
+agree to a few ulps of the terms each element sums (the same tests); these loops give the same
+bits on every x86-64 CPU, which BLAS's kernels, chosen per CPU, need not.
 """
 
 from __future__ import annotations
