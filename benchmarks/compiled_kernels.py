@@ -84,7 +84,7 @@ def kernel_figures(np_k, nb_k) -> tuple[list[dict], bool]:
         outs = []
         for k in (np_k, nb_k):
             x, P, Ph = x0.copy(), P0.copy(), None if Ph0 is None else Ph0.copy()
-            S, nis, pre = k.innovation(P, Ph, H, j, cons, R, y)
+            S, _, pre = k.innovation(P, Ph, H, j, cons, R, y)
             outs.append(k.apply(x, P, Ph, H, j, cons, y, R, mls, S, pre))
         sd = np.sqrt(np.diag(P0))
         same = _same(outs[0][1], outs[1][1], np.outer(sd, sd)) and _same(outs[0][0], outs[1][0], 1.0)
@@ -95,7 +95,7 @@ def kernel_figures(np_k, nb_k) -> tuple[list[dict], bool]:
         # each call from the same start: the copies are timed too, alike for both
         t = []
         for k in (np_k, nb_k):
-            def call(k=k):
+            def call(k=k, P0=P0, Ph0=Ph0, H=H, j=j, cons=cons):
                 P, Ph = P0.copy(), None if Ph0 is None else Ph0.copy()
                 S, _, pre = k.innovation(P, Ph, H, j, cons, R, y)
                 k.apply(x0.copy(), P, Ph, H, j, cons, y, R, mls, S, pre)

@@ -161,7 +161,7 @@ def _apply(x, P, Ph, has_ph, H, j, consider, y, R, max_log_step):  # pragma: no 
 def _sanitise(x, P, Ph, has_ph, lo, hi):  # pragma: no cover - compiled
     finite = True
     for i in range(N):
-        v = x[i]
+        v = x[i]  # comparisons, not min/max: NaN stays NaN (the caller restarts on it)
         if v < lo[i]:
             v = lo[i]
         if v > hi[i]:
