@@ -404,3 +404,12 @@ def test_numba_absent_auto_falls_back_and_asking_for_it_is_one_line(tmp_path):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "--kernels" in lines[0] and "hydrotwin[fast]" in lines[0], r.stderr
     assert "Traceback" not in r.stderr
+    # a command that builds its twin from the config alone (whatif): the config's choice, the
+    # same one line
+    cfg = tmp_path / "numba.toml"
+    cfg.write_text('[twin]\nkernels = "numba"\n')
+    r = subprocess.run([sys.executable, "-m", "hydrotwin", "whatif", str(REC / "nominal.log.gz"),
+                        "--config", str(cfg)], capture_output=True, text=True,
+                       env={"PYTHONPATH": env_path, "PATH": "/usr/bin:/bin"}, timeout=120)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "'numba' unavailable" in lines[0], r.stderr

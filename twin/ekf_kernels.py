@@ -11,12 +11,15 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
+from hydrotwin.twin.params import ConfigError
+
 KERNELS = {"numpy": "hydrotwin.twin.ekf_numpy", "numba": "hydrotwin.twin.ekf_numba"}
 CHOICES = ("auto", *KERNELS)
 
 
-class KernelsUnavailable(ValueError):
-    """A kernel implementation was asked for by name and cannot be loaded."""
+class KernelsUnavailable(ConfigError):
+    """A kernel implementation was asked for by name and cannot be loaded (a config error: the
+    CLI reports it in one line, whichever command built the twin)."""
 
 
 def load(name: str = "auto") -> ModuleType:
