@@ -30,6 +30,25 @@ _V = "float64[::1]"
 _M = "float64[:, ::1]"
 
 
+@njit(cache=True)
+def _congruence(A, X, out):  # pragma: no cover - compiled
+    """out = A X A' (F P F' of the predict, (I - K H) Ph (I - K H)' of the update), each sum
+    in index order: (A X) first, then its rows against A's."""
+    T = np.empty((N, N))
+    for i in range(N):
+        for j in range(N):
+            s = 0.0
+            for k in range(N):
+                s += A[i, k] * X[k, j]
+            T[i, j] = s
+    for i in range(N):
+        for j in range(N):
+            s = 0.0
+            for k in range(N):
+                s += T[i, k] * A[j, k]
+            out[i, j] = s
+
+
 @njit(f"void({_V}, {_M}, {_M}, boolean, {_M}, {_M})", cache=True)
 def _predict(x, P, Ph, has_ph, F, q):  # pragma: no cover - compiled
     xn = np.empty(N)
@@ -39,21 +58,13 @@ def _predict(x, P, Ph, has_ph, F, q):  # pragma: no cover - compiled
             s += F[i, k] * x[k]
         xn[i] = s
     x[:] = xn
-    T = np.empty((N, N))
+    M = np.empty((N, N))
     for m in range(2 if has_ph else 1):
         A = P if m == 0 else Ph
+        _congruence(F, A, M)
         for i in range(N):
             for j in range(N):
-                s = 0.0
-                for k in range(N):
-                    s += F[i, k] * A[k, j]
-                T[i, j] = s
-        for i in range(N):
-            for j in range(N):
-                s = 0.0
-                for k in range(N):
-                    s += T[i, k] * F[j, k]
-                A[i, j] = s + q[i, j]
+                A[i, j] = M[i, j] + q[i, j]
 
 
 @njit(cache=True)
@@ -138,20 +149,8 @@ def _apply(x, P, Ph, has_ph, H, j, consider, y, R, max_log_step):  # pragma: no 
         for k in range(N):
             hk = (1.0 if k == j else 0.0) if j >= 0 else H[k]
             A[i, k] = (1.0 if i == k else 0.0) - K[i] * hk
-    T = np.empty((N, N))
-    for i in range(N):
-        for k in range(N):
-            s = 0.0
-            for m in range(N):
-                s += A[i, m] * Ph[m, k]
-            T[i, k] = s
     M = np.empty((N, N))
-    for i in range(N):
-        for k in range(N):
-            s = 0.0
-            for m in range(N):
-                s += T[i, m] * A[k, m]
-            M[i, k] = s
+    _congruence(A, Ph, M)
     for i in range(N):
         for k in range(N):
             Ph[i, k] = 0.5 * (M[i, k] + M[k, i]) + (K[i] * K[k]) * R
