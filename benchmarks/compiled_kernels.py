@@ -31,6 +31,7 @@ from benchmarks import common as C
 from benchmarks.replay_throughput import replay_cmd
 
 EPS = np.finfo(float).eps
+ULPS = 256  # an element sums up to 64 products of three (A Ph A'): a few ulps each
 
 
 def _size_mb(mod: str) -> float:
@@ -71,8 +72,11 @@ def _cases(rng):
             ("one state read directly (the position)", P, None, np.zeros(8), 0, -1)]
 
 
-def _same(a, b, scale) -> bool:
-    return bool(np.all(np.abs(np.asarray(a) - np.asarray(b)) <= 256 * EPS * scale + 1e-300))
+def within_ulps(a, b, scale) -> bool:
+    """Equal to within ``ULPS`` of ``scale``, the scale of the terms each element sums (a
+    different summation order rounds differently by a few ulps of the terms, not of a result
+    that cancels to near zero)."""
+    return bool(np.all(np.abs(np.asarray(a) - np.asarray(b)) <= ULPS * EPS * scale + 1e-300))
 
 
 def kernel_figures(np_k, nb_k) -> tuple[list[dict], bool]:
@@ -87,10 +91,10 @@ def kernel_figures(np_k, nb_k) -> tuple[list[dict], bool]:
             S, _, pre = k.innovation(P, Ph, H, j, cons, R, y)
             outs.append(k.apply(x, P, Ph, H, j, cons, y, R, mls, S, pre))
         sd = np.sqrt(np.diag(P0))
-        same = _same(outs[0][1], outs[1][1], np.outer(sd, sd)) and _same(outs[0][0], outs[1][0], 1.0)
+        same = within_ulps(outs[0][1], outs[1][1], np.outer(sd, sd)) and within_ulps(outs[0][0], outs[1][0], 1.0)
         if Ph0 is not None:
             sh = np.sqrt(np.diag(Ph0)) * (1 + np.abs(H).sum())
-            same = same and _same(outs[0][2], outs[1][2], np.outer(sh, sh))
+            same = same and within_ulps(outs[0][2], outs[1][2], np.outer(sh, sh))
         all_same = all_same and same
         # each call from the same start: the copies are timed too, alike for both
         t = []
@@ -111,7 +115,7 @@ def kernel_figures(np_k, nb_k) -> tuple[list[dict], bool]:
         outs.append(k.predict(x0.copy(), P0.copy(), Ph0.copy(), F, F.T, q))
         t.append(per_call_us(lambda k=k: k.predict(x0.copy(), P0.copy(), Ph0.copy(), F, F.T, q)))
     sd = np.abs(F) @ np.sqrt(np.diag(P0))
-    same = _same(outs[0][1], outs[1][1], np.outer(sd, sd) + q)
+    same = within_ulps(outs[0][1], outs[1][1], np.outer(sd, sd) + q)
     all_same = all_same and same
     figs.append(C.figure("predict x = F x, P = F P F' + Q (and the actual covariance): numba / numpy",
                          "-", t[1], "us", None, reference=t[0], ratio=t[1] / t[0], same=same))

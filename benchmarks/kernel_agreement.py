@@ -24,7 +24,20 @@ from hydrotwin.adapters.rig.evaluation import EST_KEYS, run_member
 from hydrotwin.twin.actuator import TwinConfig
 from hydrotwin.twin.plant.family import KINDS, draw
 
+# the kernels' estimates agree to REL relative, or to these absolute floors for the piston's
+# position and speed, which pass through zero (tests/test_ekf_kernels.py says what was measured)
+REL = 1e-9
 FLOORS = {"x_m": 1e-12, "v_m_per_s": 1e-9}
+
+
+def close(a, b, name: str = "", floors: dict = FLOORS) -> bool:
+    """Two estimates agree: equal, both NaN, or within ``REL`` relative or ``floors[name]``."""
+    if isinstance(a, float) or isinstance(b, float):
+        a, b = float(a), float(b)
+        if math.isnan(a) or math.isnan(b):
+            return math.isnan(a) and math.isnan(b)
+        return a == b or abs(a - b) <= max(REL * max(abs(a), abs(b)), floors.get(name, 0.0))
+    return a == b
 
 
 def _events(g) -> list[tuple]:
@@ -39,10 +52,7 @@ def _summary_diff(a, b, path="") -> list[str]:
             out += _summary_diff(a[k], b[k], f"{path}.{k}")
         return out
     if isinstance(a, float) and isinstance(b, float):
-        if (math.isnan(a) and math.isnan(b)) or a == b \
-                or abs(a - b) <= 1e-9 * max(abs(a), abs(b)):
-            return []
-        return [f"{path}: {a!r} != {b!r}"]
+        return [] if close(a, b) else [f"{path}: {a!r} != {b!r}"]
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)) and len(a) == len(b):
         return [d for i, (u, v) in enumerate(zip(a, b)) for d in _summary_diff(u, v, f"{path}[{i}]")]
     return [] if a == b else [f"{path}: {a!r} != {b!r}"]
@@ -59,7 +69,7 @@ def compare(kind: str, seed: int) -> dict:
         nan_mismatch = int(np.sum(np.isnan(u) != np.isnan(v)))
         d = np.abs(u[both] - v[both])
         scale = np.maximum(np.abs(u[both]), np.abs(v[both]))
-        excess = d - np.maximum(1e-9 * scale, FLOORS.get(k, 0.0))
+        excess = d - np.maximum(REL * scale, FLOORS.get(k, 0.0))
         rel = d / np.where(scale > 0, scale, 1.0)
         worst[k] = {"max_rel": float(rel.max()) if rel.size else 0.0,
                     "max_abs": float(d.max()) if d.size else 0.0,

@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from benchmarks.compiled_kernels import within_ulps
+from benchmarks.kernel_agreement import close as _close
 from hydrotwin.adapters.runtime.replay_source import ReplaySource
 from hydrotwin.twin import ekf_kernels, ekf_numpy
 from hydrotwin.twin import estimator as E
@@ -28,8 +30,6 @@ nb = pytest.importorskip("hydrotwin.twin.ekf_numba", reason="the fast extra (num
 
 REC = Path(__file__).resolve().parents[1] / "recordings"
 RTOL = 1e-12
-EPS = np.finfo(float).eps
-ULPS = 256  # an element sums up to 64 products of three (A Ph A'): a few ulps each
 
 
 def _spd(rng, scale):
@@ -51,13 +51,6 @@ def _case(rng):
     y = float(rng.normal() * np.exp(rng.uniform(-8, 4)))
     max_log_step = float(rng.choice([0.7, 1e-3, 1e-9]))  # the small ones stage the step
     return P, Ph, H, j, consider, R, y, max_log_step
-
-
-def _close_arr(a, b, scale):
-    """Equal to within ``ULPS`` of the scale of the terms each element sums (a different
-    summation order rounds differently by a few ulps of the terms, not of a result that
-    cancels to near zero)."""
-    return bool(np.all(np.abs(a - b) <= ULPS * EPS * scale + 1e-300))
 
 
 def _update_scales(x, P, Ph, H, j, consider, R, y, S, pre):
@@ -100,10 +93,10 @@ def test_innovation_and_update_agree_on_random_inputs(seed):
         x1, P1, Ph1 = nb.apply(x.copy(), P.copy(), None if Ph is None else Ph.copy(),
                                *args, S1, None)
         sx, sP, sPh = _update_scales(x, P, Ph, H, j, consider, R, y, S0, pre)
-        assert _close_arr(x0, x1, sx) and _close_arr(P0, P1, sP)
+        assert within_ulps(x0, x1, sx) and within_ulps(P0, P1, sP)
         assert (Ph0 is None) == (Ph1 is None)
         if Ph0 is not None:
-            assert _close_arr(Ph0, Ph1, sPh)
+            assert within_ulps(Ph0, Ph1, sPh)
             honest += 1
         if consider >= 0:  # the consider state's value and variance are kept exactly
             assert x1[consider] == x[consider] and P1[consider, consider] == P[consider, consider]
@@ -144,12 +137,12 @@ def test_predict_and_sanitise_agree_on_random_inputs(seed):
         r0 = ekf_numpy.predict(x.copy(), P.copy(), None if Ph is None else Ph.copy(), F, F.T, q)
         r1 = nb.predict(x.copy(), P.copy(), None if Ph is None else Ph.copy(), F, F.T, q)
         # the terms' scales: |F| |x|, and |F| sqrt(diag) outer itself, plus Q
-        assert _close_arr(r0[0], r1[0], np.abs(F) @ np.abs(x))
+        assert within_ulps(r0[0], r1[0], np.abs(F) @ np.abs(x))
         for a, b, C in ((r0[1], r1[1], P), (r0[2], r1[2], Ph)):
             assert (a is None) == (b is None)
             if a is not None:
                 s = np.abs(F) @ np.sqrt(np.diag(C))
-                assert _close_arr(a, b, np.outer(s, s) + q)
+                assert within_ulps(a, b, np.outer(s, s) + q)
         # sanitise: a clamp, a non-positive variance, a non-finite element somewhere
         x = rng.normal(size=8) * 100
         P2 = P.copy()
@@ -185,22 +178,13 @@ def test_sanitise_clamps_and_keeps_nan_as_the_restart_signal():
 _FIELDS = [f.name for f in dataclasses.fields(E.Estimate)]
 
 
-# the piston's position and speed pass through zero (its speed is a difference of flows of
+# The piston's position and speed pass through zero (its speed is a difference of flows of
 # 1e-4 m3/s, its position near the bottom stop micrometres): there a relative tolerance means
-# nothing, and they are compared to 1 pm and 1 nm/s as well. Measured on this fleet: the
-# speed's largest difference 6.8e-10 m/s and the position's 8.3e-13 m, both in the sensor
-# faults' stretch at 79-86 s, where the position sensor fails and the filter's updates are
-# ill-conditioned (elsewhere 1.1e-14 m/s and 3.3e-16 m); every other estimate within 1e-9.
-_ABS = {"x_m": 1e-12, "v_m_per_s": 1e-9}
-
-
-def _close(a, b, name=""):
-    if isinstance(a, float) or isinstance(b, float):
-        a, b = float(a), float(b)
-        if math.isnan(a) or math.isnan(b):
-            return math.isnan(a) and math.isnan(b)
-        return a == b or abs(a - b) <= max(1e-9 * max(abs(a), abs(b)), _ABS.get(name, 0.0))
-    return a == b
+# nothing, and they are compared to 1 pm and 1 nm/s as well (``kernel_agreement.close``, whose
+# floors are these). Measured on this fleet: the speed's largest difference 6.8e-10 m/s and the
+# position's 8.3e-13 m, both in the sensor faults' stretch at 79-86 s, where the position sensor
+# fails and the filter's updates are ill-conditioned (elsewhere 1.1e-14 m/s and 3.3e-16 m);
+# every other estimate within 1e-9.
 
 
 @pytest.fixture(scope="module")

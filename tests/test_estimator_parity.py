@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from benchmarks.kernel_agreement import FLOORS
+from benchmarks.kernel_agreement import close as _close
 from hydrotwin.adapters.rig.evaluation import FrameArrays
 from hydrotwin.adapters.rig.runner import Bench
 from hydrotwin.adapters.runtime.decode import can_array_columns
@@ -205,17 +207,7 @@ def _recording_blocks(name: str):
 # by up to 1e-12 m (tests/test_ekf_kernels.py); and eta_v's share of its sigma from the meter's
 # cause, a difference of two variances, by 5e-16 of 3.9e-7 where the gain's variance has shrunk
 _ABS = {"numpy": {"v_m_per_s": 1e-12},
-        "numba": {"x_m": 1e-12, "v_m_per_s": 1e-9, "eta_v_cause_sigma": 1e-12}}
-
-
-def _close(a, b, name: str = "", floors: dict | None = None) -> bool:
-    if isinstance(a, float) or isinstance(b, float):
-        a, b = float(a), float(b)
-        if math.isnan(a) or math.isnan(b):
-            return math.isnan(a) and math.isnan(b)
-        floor = (floors or _ABS["numpy"]).get(name, 0.0)
-        return a == b or abs(a - b) <= max(1e-9 * max(abs(a), abs(b)), floor)
-    return a == b
+        "numba": {**FLOORS, "eta_v_cause_sigma": 1e-12}}
 
 
 @pytest.mark.parametrize("kernels", ["numpy", "numba"])
