@@ -492,6 +492,33 @@ def test_flush_by_data_span_or_wall_time(tmp_path, span_s, wall_s, chunks):
     assert len(t) == 200
 
 
+def test_a_replays_file_is_flushed_by_data_time_alone(tmp_path):
+    """A replay's .rrd has no wall-clock flush: its data comes faster than real time, so with N
+    actuators interleaved a flush every 5 s of wall time cut each actuator's series into chunks
+    of 1/N of what one actuator's replay sends (3x the chunks for a 10-actuator log). A live
+    file sink keeps it (a kill loses at most 5 s), and so does a viewer (data within 0.5 s)."""
+    from argparse import Namespace
+
+    from hydrotwin.adapters.cli.twin_options import build_file_sinks
+    from hydrotwin.twin.actuator import Twin
+
+    twin = Twin(P)
+    made = {}
+    for name, replay in (("replay", True), ("live", False)):
+        args = Namespace(events=None, rrd=str(tmp_path / f"{name}.rrd"), viewer=None)
+        (sink,) = build_file_sinks(args, twin, source=name, replay=replay)
+        made[name] = sink.inner.flush_wall_s
+        sink.close()
+    assert made == {"replay": math.inf, "live": 5.0}
+    path = tmp_path / "f.rrd"
+    s = RerunDashboard(path=path, flush_span_s=1e9, flush_wall_s=math.inf, full_rate=True)
+    for k in range(200):
+        s.push(make_output(k))
+        s._wall0 -= 10.0  # as if each output came 10 s of wall time after the last
+    s.close()
+    assert _chunks_of(path, f"{ROOT}/payload/estimated") == 1
+
+
 def test_file_rotates_into_segments_of_one_recording(tmp_path):
     """A long-running file sink starts <stem>.001.rrd, ... every rotate_chunks chunks (Rerun
     keeps each chunk's metadata until the footer is written): each segment is a valid file with

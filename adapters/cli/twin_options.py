@@ -139,13 +139,17 @@ def build_twin(args) -> Twin:
     return twin
 
 
-def build_file_sinks(args, twin: Twin, source: str) -> list:
+def build_file_sinks(args, twin: Twin, source: str, replay: bool = False) -> list:
+    """The sinks of ``--events``, ``--rrd`` and ``--viewer``. ``replay``: the source is a file
+    (a replay's ``.rrd`` is flushed by data time alone, in chunks of a minute of each actuator's
+    data whatever the number of actuators; a live one also every 5 s of wall time)."""
     sinks: list = []
     if getattr(args, "events", None):
         sinks.append(EventsFileSink(args.events))
     if getattr(args, "rrd", None):
         sinks.append(RerunDashboardSink(path=args.rrd, params=twin.params, source=source,
-                                            eff_tol=twin.config.envelope.eff_tol))
+                                        eff_tol=twin.config.envelope.eff_tol,
+                                        flush_wall_s=math.inf if replay else None))
     if getattr(args, "viewer", None):
         sinks.append(RerunDashboardSink(url=args.viewer, params=twin.params, source=source,
                                             eff_tol=twin.config.envelope.eff_tol))

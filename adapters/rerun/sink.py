@@ -29,7 +29,9 @@ data the sink saw (``Block.t_s`` minus ``t_origin``: a CAN recording's clock is 
 ``log_tick`` timelines and the wall-clock start-time property are off, and the recording id is
 derived from ``source`` (or the path/url), so the same input gives the same data (Rerun's row ids
 still differ between runs). Series are buffered and sent as columns (``send_columns``) when they
-span ``flush_span_s`` of data time or ``flush_wall_s`` of wall time has passed, and on ``close``
+span ``flush_span_s`` of data time or ``flush_wall_s`` of wall time has passed (``math.inf`` for a
+replay's file: data faster than real time, read after the run; with N actuators interleaved, a
+wall-clock flush would cut each one's series into chunks of 1/N the data), and on ``close``
 (Rerun's file sink keeps about 1.5 kB of metadata per chunk in memory until it writes the
 file's footer, so a fast replay sends one chunk per series a minute of data, not one per 5 s;
 and after ``rotate_chunks`` chunks, about 30 MB of it, a file sink closes the file and goes on

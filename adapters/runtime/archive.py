@@ -59,7 +59,7 @@ def replay_file(path: str | Path, *, config: str | None = None, baseline: str | 
                            overwrite=overwrite, kernels=kernels)
     twin = build_twin(args)
     src = ReplaySource(path, nodes, config=config, twin=twin)
-    pipe = Pipeline(twin, build_file_sinks(args, twin, source=str(path)) + list(observe))
+    pipe = Pipeline(twin, build_file_sinks(args, twin, source=str(path), replay=True) + list(observe))
     pacer = Pacer(speed)
     bar = None
     try:
