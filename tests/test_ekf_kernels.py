@@ -146,7 +146,7 @@ def test_predict_and_sanitise_agree_on_random_inputs(seed):
         # sanitise: a clamp, a non-positive variance, a non-finite element somewhere
         x = rng.normal(size=8) * 100
         P2 = P.copy()
-        P2[3, 3] = -abs(P2[3, 3]) if rng.random() < 0.5 else 0.0
+        P2[3, 3] = -abs(P2[3, 3]) * 10.0 ** rng.uniform(-3, 9) if rng.random() < 0.5 else 0.0
         bad = rng.random() < 0.3
         if bad:
             (P2 if Ph is None or rng.random() < 0.5 else Ph)[int(rng.integers(8)), 2] = \
@@ -159,8 +159,13 @@ def test_predict_and_sanitise_agree_on_random_inputs(seed):
         assert ok0 == ok1 == (not bad)
         assert np.array_equal(a[0], b[0])  # the clamp is exact
         if ok0:
-            # raised as numpy's arithmetic raises it (d + (1e-12 - d): near 1e-12, positive)
-            assert np.array_equal(Pa, Pb) and 0 < Pa[3, 3] < 1e-11
+            # set to 1e-12 whatever its size (raised by adding 1e-12 - d, a variance below
+            # about -1e4 became exactly 0); the rest of P as it was
+            assert np.array_equal(Pa, Pb) and Pa[3, 3] == 1e-12
+            want = P2.copy()
+            k = np.flatnonzero(np.diag(P2) <= 0)
+            want[k, k] = 1e-12
+            assert np.array_equal(Pa, want)
             assert (Pha is None and Phb is None) or np.array_equal(Pha, Phb)
 
 
@@ -361,7 +366,8 @@ def test_the_compiled_kernels_round_alike_on_every_cpu(tmp_path):
     assert len(rows) == 4
     for name, fused, packed, scalar in rows:
         assert int(fused) == 0 and int(packed) == 0, (name, fused, packed)
-        assert int(scalar) > 10, name  # the arithmetic is there, as scalar instructions
+        if name != "_sanitise":  # (it only compares, clamps and sets)
+            assert int(scalar) > 10, name  # the arithmetic is there, as scalar instructions
 
 
 def test_auto_picks_numba_where_installed_and_the_table_names_it():

@@ -178,7 +178,7 @@ def _sanitise(x, P, Ph, has_ph, lo, hi):  # pragma: no cover - compiled
         A = P if m == 0 else Ph
         for i in range(N):
             if A[i, i] <= 0:
-                A[i, i] += 1e-12 - A[i, i]  # numpy's arithmetic, which need not give 1e-12
+                A[i, i] = 1e-12
     return True
 
 

@@ -11,7 +11,7 @@ Four kernels, the same in every implementation (``ekf_numba`` is the compiled on
   the staged log step, the Joseph form of P and of Ph). ``pre=None``: S and P H' recomputed
   (P changed since ``innovation``).
 - ``sanitise(x, P, Ph, lo, hi)``: x clamped to [lo, hi]; False if anything is not finite, else
-  any variance <= 0 raised to 1e-12.
+  any variance <= 0 set to 1e-12.
 
 Arguments: ``x`` the state (8), ``P`` its covariance (8x8), ``Ph`` the estimate's actual error
 covariance while a consider state is taken as known, else None; ``H`` the reading's Jacobian row
@@ -139,12 +139,15 @@ def apply(x: np.ndarray, P: np.ndarray, Ph: np.ndarray | None, H: np.ndarray, j:
 
 
 def _positive_diagonal(P: np.ndarray) -> np.ndarray:
-    """A finite covariance with any variance <= 0 raised to 1e-12 (P itself if there is none;
-    the min of Python floats is exact)."""
+    """A finite covariance with any variance <= 0 set to 1e-12 (P itself if there is none;
+    the min of Python floats is exact). (Set, not raised by adding 1e-12 - d: for |d| above
+    about 1e4 that sum rounds to exactly 0, a variance that no update can move.)"""
     if min(P.diagonal().tolist()) > 0:
         return P
-    d = P.diagonal()
-    return P + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
+    out = P.copy()
+    i = np.flatnonzero(P.diagonal() <= 0)
+    out[i, i] = 1e-12
+    return out
 
 
 def sanitise(x: np.ndarray, P: np.ndarray, Ph: np.ndarray | None, lo: np.ndarray,
