@@ -123,6 +123,35 @@ def test_update_reuses_innovation_products_as_it_recomputes_them():
             assert (u is None and v is None) or np.array_equal(u, v)
 
 
+@pytest.mark.parametrize("kernels", [ekf_numpy, nb], ids=["numpy", "numba"])
+def test_the_fused_update_is_innovation_then_apply_bit_for_bit(kernels):
+    """``update`` (one call) gives exactly what ``innovation`` and, unless gated, ``apply`` give
+    in two, in either implementation: the same S, NIS, decision and x, P, Ph bits. Gates at,
+    below and above the NIS, an infinite one and a NaN NIS's (never beyond: applied) included."""
+    rng = np.random.default_rng(11)
+    applied = gated = 0
+    for _ in range(600):
+        P, Ph, H, j, consider, R, y, mls = _case(rng)
+        S, nis, pre = kernels.innovation(P.copy(), None if Ph is None else Ph.copy(), H, j,
+                                         consider, R, y)
+        gate = float(rng.choice([math.inf, 9.0, 1.0, 0.01, nis if math.isfinite(nis) else 1.0]))
+        x = rng.normal(size=8)
+        two = (x.copy(), P.copy(), None if Ph is None else Ph.copy())
+        ok = S > 0 and not nis > gate
+        if ok:
+            S2, _, pre2 = kernels.innovation(two[1], two[2], H, j, consider, R, y)
+            two = kernels.apply(*two, H, j, consider, y, R, mls, S2, pre2)
+        one = kernels.update(x.copy(), P.copy(), None if Ph is None else Ph.copy(), H, j,
+                             consider, y, R, mls, gate)
+        assert one[0] == ok
+        assert np.array_equal([one[1], one[2]], [S, nis], equal_nan=True)
+        for u, v in zip(one[3:], two):
+            assert (u is None and v is None) or np.array_equal(u, v)
+        applied += ok
+        gated += S > 0 and not ok
+    assert applied > 200 and gated > 50
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_predict_and_sanitise_agree_on_random_inputs(seed):
     rng = np.random.default_rng(100 + seed)
@@ -351,7 +380,7 @@ def test_the_compiled_kernels_round_alike_on_every_cpu(tmp_path):
     shows no machine code for cached kernels.)"""
     code = ("from hydrotwin.twin import ekf_numba as k\n"
             "import re\n"
-            "for f in (k._predict, k._innovation, k._apply, k._sanitise):\n"
+            "for f in (k._predict, k._innovation, k._apply, k._update, k._sanitise):\n"
             "    asm = ''.join(f.inspect_asm().values())\n"
             "    fused = len(re.findall(r'\\bv?f(n)?m(add|sub)\\w*', asm))\n"
             "    packed = len(re.findall(r'\\bv?(add|sub|mul|div)pd\\b', asm))\n"
@@ -363,7 +392,7 @@ def test_the_compiled_kernels_round_alike_on_every_cpu(tmp_path):
                        timeout=300)
     assert r.returncode == 0, r.stderr
     rows = [line.split() for line in r.stdout.strip().splitlines()]
-    assert len(rows) == 4
+    assert len(rows) == 5
     for name, fused, packed, scalar in rows:
         assert int(fused) == 0 and int(packed) == 0, (name, fused, packed)
         if name != "_sanitise":  # (it only compares, clamps and sets)

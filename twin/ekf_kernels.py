@@ -1,6 +1,6 @@
 """The EKF's covariance algebra, one implementation chosen by name from one table.
 
-``KERNELS`` maps a name to the module that implements the four kernels (``ekf_numpy``'s
+``KERNELS`` maps a name to the module that implements the kernels (``ekf_numpy``'s
 docstring gives them): ``numpy``, the reference, always present; ``numba``, the same math
 compiled, with the ``fast`` extra (``pip install 'hydrotwin[fast]'``). ``auto`` is ``numba``
 where it imports and ``numpy`` otherwise.

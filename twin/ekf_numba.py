@@ -1,6 +1,6 @@
 """The EKF's covariance algebra compiled with numba (``ekf_kernels.KERNELS["numba"]``).
 
-The same four kernels as ``ekf_numpy`` (whose docstring gives their arguments and math), as
+The same kernels as ``ekf_numpy`` (whose docstring gives their arguments and math), as
 loops over the 8 states, updating x, P and Ph in place. Each is compiled once for one
 signature (C-contiguous float64 arrays) and cached beside this file (numba's ``cache=True``;
 ``NUMBA_CACHE_DIR`` moves the cache). ``Ph`` absent is passed to the compiled code as a flag and
@@ -156,6 +156,16 @@ def _apply(x, P, Ph, has_ph, H, j, consider, y, R, max_log_step):  # pragma: no 
             Ph[i, k] = 0.5 * (M[i, k] + M[k, i]) + (K[i] * K[k]) * R
 
 
+@njit(f"Tuple((boolean, float64, float64))({_V}, {_M}, {_M}, boolean, {_V}, int64, int64, "
+      "float64, float64, float64, float64)", cache=True)
+def _update(x, P, Ph, has_ph, H, j, consider, y, R, max_log_step, gate):  # pragma: no cover - compiled
+    S, nis = _innovation(P, Ph, has_ph, H, j, consider, R, y)
+    if not S > 0 or nis > gate:
+        return False, S, nis
+    _apply(x, P, Ph, has_ph, H, j, consider, y, R, max_log_step)
+    return True, S, nis
+
+
 @njit(f"boolean({_V}, {_M}, {_M}, boolean, {_V}, {_V})", cache=True)
 def _sanitise(x, P, Ph, has_ph, lo, hi):  # pragma: no cover - compiled
     finite = True
@@ -199,6 +209,13 @@ def apply(x, P, Ph, H, j, consider, y, R, max_log_step, S, pre):
     _apply(x, P, _NO_PH if Ph is None else Ph, Ph is not None, H, j, consider, y, R,
            max_log_step)
     return x, P, Ph
+
+
+def update(x, P, Ph, H, j, consider, y, R, max_log_step, gate):
+    """(applied, S, NIS, x, P, Ph): ``innovation`` and, unless gated, ``apply``, in one call."""
+    applied, S, nis = _update(x, P, _NO_PH if Ph is None else Ph, Ph is not None, H, j, consider,
+                              y, R, max_log_step, gate)
+    return applied, S, nis, x, P, Ph
 
 
 def sanitise(x, P, Ph, lo, hi):

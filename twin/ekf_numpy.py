@@ -1,6 +1,6 @@
 """The EKF's covariance algebra in numpy: the reference path (``ekf_kernels.KERNELS["numpy"]``).
 
-Four kernels, the same in every implementation (``ekf_numba`` is the compiled one):
+Five kernels, the same in every implementation (``ekf_numba`` is the compiled one):
 
 - ``predict(x, P, Ph, F, FT, q)``: x = F x, P = F P F' + Q (and the actual covariance ``Ph``).
 - ``innovation(P, Ph, H, j, consider, R, y)``: a scalar reading's innovation variance
@@ -10,6 +10,9 @@ Four kernels, the same in every implementation (``ekf_numba`` is the compiled on
 - ``apply(x, P, Ph, H, j, consider, y, R, max_log_step, S, pre)``: the update itself (the gain,
   the staged log step, the Joseph form of P and of Ph). ``pre=None``: S and P H' recomputed
   (P changed since ``innovation``).
+- ``update(x, P, Ph, H, j, consider, y, R, max_log_step, gate)``: ``innovation``, and ``apply``
+  unless S is not positive or the NIS is beyond ``gate``, in one call (a compiled
+  implementation saves a call a reading): (applied, S, NIS, x, P, Ph).
 - ``sanitise(x, P, Ph, lo, hi)``: x clamped to [lo, hi]; False if anything is not finite, else
   any variance <= 0 set to 1e-12.
 
@@ -69,6 +72,17 @@ def innovation(P: np.ndarray, Ph: np.ndarray | None, H: np.ndarray, j: int, cons
     else:
         nis = y * y / (float(H.dot(Ph.dot(H))) + R)
     return S, nis, PHt
+
+
+def update(x: np.ndarray, P: np.ndarray, Ph: np.ndarray | None, H: np.ndarray, j: int,
+           consider: int, y: float, R: float, max_log_step: float, gate: float
+           ) -> tuple[bool, float, float, np.ndarray, np.ndarray, np.ndarray | None]:
+    """``innovation``, then ``apply`` with its P H' unless S <= 0 or NIS > ``gate``."""
+    S, nis, pre = innovation(P, Ph, H, j, consider, R, y)
+    if not S > 0 or nis > gate:
+        return False, S, nis, x, P, Ph
+    x, P, Ph = apply(x, P, Ph, H, j, consider, y, R, max_log_step, S, pre)
+    return True, S, nis, x, P, Ph
 
 
 def propagate_honest(Ph: np.ndarray, K: np.ndarray, H: np.ndarray, j: int, R: float

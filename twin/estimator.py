@@ -562,11 +562,21 @@ class Estimator:
         if consider is not None and self._Ph is None:
             self._Ph = self.P.copy()
         k = self._k
-        S, nis, pre = k.innovation(self.P, self._Ph, H, j, cons, R, y)
+        cfg = self.cfg
+        limit = cfg.gate if gate is None else gate
+        if not one_sided:
+            # the common case in one call: applied unless gated (then judged below)
+            applied, S, nis, self.x, self.P, self._Ph = k.update(
+                self.x, self.P, self._Ph, H, j, cons, y, R, cfg.max_log_step, limit)
+            if applied:
+                self._reject_run[name] = 0
+                return True
+            pre = None
+        else:
+            S, nis, pre = k.innovation(self.P, self._Ph, H, j, cons, R, y)
         if not S > 0:
             return False
-        cfg = self.cfg
-        if nis > (cfg.gate if gate is None else gate):
+        if nis > limit:
             self._reject_run[name] += 1
             self.rejects[name] += 1
             persists = self._reject_run[name] >= self.gate_reset
@@ -605,7 +615,7 @@ class Estimator:
 
     def _sanitise(self) -> None:
         """x clamped to its range; a state or covariance that is not finite restarts the
-        filter on the next block with a position; variances <= 0 raised to 1e-12."""
+        filter on the next block with a position; variances <= 0 set to 1e-12."""
         ok, self.P, self._Ph = self._k.sanitise(self.x, self.P, self._Ph, self._x_lo, X_HI)
         if not ok:
             self.started = False  # re-initialise on the next block with a position
