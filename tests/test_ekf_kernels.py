@@ -152,6 +152,43 @@ def test_the_fused_update_is_innovation_then_apply_bit_for_bit(kernels):
     assert applied > 200 and gated > 50
 
 
+def test_the_windows_agree_bit_for_bit_and_fit_the_line():
+    """The dp/dt windows in either implementation: the same pushes (dropouts empty them), the
+    same full/not-full answers and the same fits to the last bit (the same sums in the same
+    order); a window on a line gives its slope and mean, and one that rings says so."""
+    rng = np.random.default_rng(5)
+    for n in (4, 10, 25):
+        w0 = (np.zeros(n), np.zeros(n), np.zeros(1, np.int64))
+        w1 = (np.zeros(n), np.zeros(n), np.zeros(1, np.int64))
+        full = fits = 0
+        t = 1.8e9  # an epoch clock's block times
+        for _ in range(400):
+            t += 0.02 * rng.uniform(0.5, 1.5)
+            p = float(rng.normal(1e7, 1e5)) if rng.random() > 0.03 else math.nan
+            s0, ratio = float(rng.choice([1e3, 1e5, 1e7])), 4.0
+            a = ekf_numpy.window_push_fit(*w0, t, p, s0, ratio)
+            b = nb.window_push_fit(*w1, t, p, s0, ratio)
+            assert np.array_equal(a, b, equal_nan=True) and type(a[3]) is type(b[3]) is bool
+            assert all(np.array_equal(u, v) for u, v in zip(w0, w1))
+            assert ekf_numpy.window_push(*[c.copy() for c in w0], t, math.inf) is False
+            if w0[2][0] == n:
+                full += 1
+                fa = ekf_numpy.window_fit(w0[0], w0[1], s0, ratio)
+                assert np.array_equal(fa, nb.window_fit(w1[0], w1[1], s0, ratio)) and fa == a
+                fits += 1
+        assert full > 100 and fits == full
+    for k in (ekf_numpy, nb):
+        w = (np.zeros(10), np.zeros(10), np.zeros(1, np.int64))
+        for i in range(12):
+            out = k.window_push_fit(*w, 0.02 * i, 5e6 + 2e6 * 0.02 * i, 1e3, 4.0)
+        slope, se, mean, rings = out
+        assert slope == pytest.approx(2e6, rel=1e-9) and mean == pytest.approx(5e6 + 2e6 * 0.13)
+        assert se == pytest.approx(1e3 / math.sqrt(np.sum((np.arange(2, 12) * 0.02 - 0.13) ** 2)))
+        assert not rings
+        ring = k.window_fit(w[0], w[1] + np.where(np.arange(10) % 2, 1e5, -1e5), 1e3, 4.0)
+        assert ring[3] and ring[1] > 100 * se
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_predict_and_sanitise_agree_on_random_inputs(seed):
     rng = np.random.default_rng(100 + seed)
@@ -380,7 +417,8 @@ def test_the_compiled_kernels_round_alike_on_every_cpu(tmp_path):
     shows no machine code for cached kernels.)"""
     code = ("from hydrotwin.twin import ekf_numba as k\n"
             "import re\n"
-            "for f in (k._predict, k._innovation, k._apply, k._update, k._sanitise):\n"
+            "for f in (k._predict, k._innovation, k._apply, k._update, k._sanitise,\n"
+            "          k.window_fit):\n"
             "    asm = ''.join(f.inspect_asm().values())\n"
             "    fused = len(re.findall(r'\\bv?f(n)?m(add|sub)\\w*', asm))\n"
             "    packed = len(re.findall(r'\\bv?(add|sub|mul|div)pd\\b', asm))\n"
@@ -392,7 +430,7 @@ def test_the_compiled_kernels_round_alike_on_every_cpu(tmp_path):
                        timeout=300)
     assert r.returncode == 0, r.stderr
     rows = [line.split() for line in r.stdout.strip().splitlines()]
-    assert len(rows) == 5
+    assert len(rows) == 6
     for name, fused, packed, scalar in rows:
         assert int(fused) == 0 and int(packed) == 0, (name, fused, packed)
         if name != "_sanitise":  # (it only compares, clamps and sets)

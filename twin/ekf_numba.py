@@ -221,3 +221,64 @@ def update(x, P, Ph, H, j, consider, y, R, max_log_step, gate):
 def sanitise(x, P, Ph, lo, hi):
     """(finite, P, Ph), in place."""
     return _sanitise(x, P, _NO_PH if Ph is None else Ph, Ph is not None, lo, hi), P, Ph
+
+
+# -- the dp/dt windows (ekf_numpy's docstrings): the same sums in the same order ---------------
+
+@njit(f"boolean({_V}, {_V}, int64[::1], float64, float64)", cache=True)
+def window_push(t_buf, p_buf, count, t, p):  # pragma: no cover - compiled
+    if not math.isfinite(p):
+        count[0] = 0
+        return False
+    n = t_buf.shape[0]
+    k = count[0]
+    if k == n:
+        for i in range(n - 1):
+            t_buf[i] = t_buf[i + 1]
+            p_buf[i] = p_buf[i + 1]
+        k -= 1
+    t_buf[k] = t
+    p_buf[k] = p
+    count[0] = k + 1
+    return k + 1 == n
+
+
+@njit(f"Tuple((float64, float64, float64, boolean))({_V}, {_V}, float64, float64)", cache=True)
+def window_fit(t_buf, p_buf, s0, ringing_ratio):  # pragma: no cover - compiled
+    n = t_buf.shape[0]
+    st = 0.0
+    for i in range(n):
+        st += t_buf[i]
+    t_mean = st / n
+    # the deviations t - t_mean recomputed in each loop (the same numbers): an array of them
+    # would be filled with packed (SIMD) subtractions, exact too, but beyond the check that
+    # no packed arithmetic is in the machine code (tests/test_ekf_kernels.py)
+    sxx = 0.0
+    for i in range(n):
+        d = t_buf[i] - t_mean
+        sxx += d * d
+    if sxx <= 0:
+        return math.nan, math.nan, math.nan, False
+    sp = 0.0
+    for i in range(n):
+        sp += p_buf[i]
+    p_mean = sp / n
+    sxy = 0.0
+    for i in range(n):
+        sxy += (t_buf[i] - t_mean) * (p_buf[i] - p_mean)
+    slope = sxy / sxx
+    rss = 0.0
+    for i in range(n):
+        r = p_buf[i] - p_mean - slope * (t_buf[i] - t_mean)
+        rss += r * r
+    q = rss / (n - 2)
+    var = q if q > s0 * s0 else s0 * s0
+    return slope, math.sqrt(var / sxx), p_mean, var > ringing_ratio * s0 * s0
+
+
+@njit(f"Tuple((float64, float64, float64, boolean))({_V}, {_V}, int64[::1], float64, float64, "
+      "float64, float64)", cache=True)
+def window_push_fit(t_buf, p_buf, count, t, p, s0, ringing_ratio):  # pragma: no cover - compiled
+    if not window_push(t_buf, p_buf, count, t, p):
+        return math.nan, math.nan, math.nan, False
+    return window_fit(t_buf, p_buf, s0, ringing_ratio)

@@ -1,6 +1,6 @@
-"""The EKF's covariance algebra in numpy: the reference path (``ekf_kernels.KERNELS["numpy"]``).
+"""The EKF's covariance algebra (and its dp/dt windows) in numpy: the reference path (``ekf_kernels.KERNELS["numpy"]``).
 
-Five kernels, the same in every implementation (``ekf_numba`` is the compiled one):
+The kernels, the same in every implementation (``ekf_numba`` is the compiled one):
 
 - ``predict(x, P, Ph, F, FT, q)``: x = F x, P = F P F' + Q (and the actual covariance ``Ph``).
 - ``innovation(P, Ph, H, j, consider, R, y)``: a scalar reading's innovation variance
@@ -13,6 +13,9 @@ Five kernels, the same in every implementation (``ekf_numba`` is the compiled on
 - ``update(x, P, Ph, H, j, consider, y, R, max_log_step, gate)``: ``innovation``, and ``apply``
   unless S is not positive or the NIS is beyond ``gate``, in one call (a compiled
   implementation saves a call a reading): (applied, S, NIS, x, P, Ph).
+- ``window_push(t_buf, p_buf, count, t, p)``, ``window_fit(t_buf, p_buf, s0, ringing_ratio)``
+  and ``window_push_fit`` (the two in one call): the dp/dt windows' least-squares lines (their
+  docstrings here; the estimator's ``_dpdt`` gives the reasons).
 - ``sanitise(x, P, Ph, lo, hi)``: x clamped to [lo, hi]; False if anything is not finite, else
   any variance <= 0 set to 1e-12.
 
@@ -176,3 +179,72 @@ def sanitise(x: np.ndarray, P: np.ndarray, Ph: np.ndarray | None, lo: np.ndarray
             and (Ph is None or math.isfinite(_sum(Ph, None)))):
         return False, P, Ph
     return True, _positive_diagonal(P), None if Ph is None else _positive_diagonal(Ph)
+
+
+# -- the dp/dt windows: a window of n blocks is (t_buf, p_buf, count), two float arrays of n,
+# oldest first, and count[0] the blocks held (an int64 array of one, updated in place) ----------
+
+def window_push(t_buf: np.ndarray, p_buf: np.ndarray, count: np.ndarray, t: float,
+                p: float) -> bool:
+    """Add a block's (t, p) to the window, the oldest dropped once it holds n; a reading that is
+    not finite empties it. True once it holds n blocks."""
+    if not math.isfinite(p):
+        count[0] = 0
+        return False
+    n = len(t_buf)
+    k = int(count[0])
+    if k == n:
+        t_buf[:-1] = t_buf[1:]
+        p_buf[:-1] = p_buf[1:]
+        k -= 1
+    t_buf[k] = t
+    p_buf[k] = p
+    count[0] = k + 1
+    return k + 1 == n
+
+
+def window_fit(t_buf: np.ndarray, p_buf: np.ndarray, s0: float, ringing_ratio: float
+               ) -> tuple[float, float, float, bool]:
+    """Least-squares line through a full window: (slope, its standard error, the mean, whether
+    it rings: its scatter about the line beyond ``ringing_ratio`` times the variance of ``s0``,
+    a block's 1-sigma noise). Each sum is taken term by term, oldest first."""
+    ts, ps = t_buf.tolist(), p_buf.tolist()
+    n = len(ts)
+    # slope = sum (t - t_mean)(p - p_mean) / sxx, sxx = sum (t - t_mean)^2
+    st = 0.0
+    for a in ts:
+        st += a
+    t_mean = st / n
+    dev = [a - t_mean for a in ts]
+    sxx = 0.0
+    for d in dev:
+        sxx += d * d
+    if sxx <= 0:
+        return math.nan, math.nan, math.nan, False
+    sp = 0.0
+    for b in ps:
+        sp += b
+    p_mean = sp / n
+    sxy = 0.0
+    for d, b in zip(dev, ps):
+        sxy += d * (b - p_mean)
+    slope = sxy / sxx
+    # the slope's standard error: from the blocks' noise, or from the scatter about the line
+    # where that is larger (a piston ringing on its oil column, a transient): the window is
+    # then no line, and its slope no measurement of the rate
+    rss = 0.0
+    for d, b in zip(dev, ps):
+        r = b - p_mean - slope * d
+        rss += r * r
+    q = rss / (n - 2)
+    var = q if q > s0 * s0 else s0 * s0  # max(s0^2, q), as Python's max picks
+    return slope, math.sqrt(var / sxx), p_mean, var > ringing_ratio * s0 * s0
+
+
+def window_push_fit(t_buf: np.ndarray, p_buf: np.ndarray, count: np.ndarray, t: float,
+                    p: float, s0: float, ringing_ratio: float
+                    ) -> tuple[float, float, float, bool]:
+    """``window_push``, then ``window_fit`` once the window is full (NaNs and False before)."""
+    if not window_push(t_buf, p_buf, count, t, p):
+        return math.nan, math.nan, math.nan, False
+    return window_fit(t_buf, p_buf, s0, ringing_ratio)

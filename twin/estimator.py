@@ -239,6 +239,14 @@ def h_delivery(x: Sequence[float], area: float, dead_volume: float, line_volume:
             - vol / beta * dpa_dt), H
 
 
+Window = tuple  # (times, values, count): float arrays of n, oldest first, and an int64 array of 1
+
+
+def _window(n: int) -> Window:
+    """An empty window of ``n`` blocks (``ekf_numpy.window_push``'s layout)."""
+    return np.zeros(n), np.zeros(n), np.zeros(1, dtype=np.int64)
+
+
 def _blocks_in(duration_s: float, block_s: float, least: int) -> int:
     """A window of ``duration_s`` in blocks of ``block_s`` (rounded; at least ``least``)."""
     return max(least, int(round(duration_s / block_s)))
@@ -431,10 +439,11 @@ class Estimator:
         self.rejects = dict.fromkeys(MEAS, 0)
         self._valve_prev = 0.0
         self._t_valve_change = -math.inf
-        # the last blocks' (times, pressures) for dp/dt: cap and pump line
-        self._p_hist: tuple[list[float], list[float]] = ([], [])
-        self._ps_hist: tuple[list[float], list[float]] = ([], [])
-        self._x_hist: tuple[list[float], list[float]] = ([], [])  # positions, for a ringing hold
+        # the last blocks' (times, pressures) for dp/dt: cap and pump line; and the positions'
+        # (for a ringing hold). Each is (times, values, count): ekf_numpy's windows
+        self._p_hist = _window(self.dpdt_n)
+        self._ps_hist = _window(self.dpdt_n)
+        self._x_hist = _window(self.dpdt_n)
         self._t_piston = -math.inf  # last block Eq. (6) was applied
         self._t_low_p = -math.inf  # last block the meter was read at low pump pressure
         self._t_cp_info = -math.inf  # last block the meter or the piston informed C_p
@@ -465,8 +474,6 @@ class Estimator:
         # (dt, F, F', Q) of the last predict in each regime (moving, held)
         self._pred = dict.fromkeys((False, True), (math.nan, None, None, None))
         self._last_good = np.full(len(CH), np.nan)
-        self._dpdt_ts: list[float] | None = None  # the last _dpdt window's times ...
-        self._dpdt_dev: tuple[list[float], float] = ([], 0.0)  # ... their deviations and sxx
         self._sigma_block = self.cfg.sigma_p_pa / math.sqrt(block_samples)  # a block mean's noise
         self._sigma_x_block = self.cfg.sigma_x_m / math.sqrt(block_samples)  # ... a position's
         self._cap_rings = False  # the cap pressure's dp/dt window rings, as of the last block
@@ -620,7 +627,7 @@ class Estimator:
         if not ok:
             self.started = False  # re-initialise on the next block with a position
 
-    def _dpdt(self, t: float, p: float, h: tuple[list[float], list[float]] | None = None,
+    def _dpdt(self, t: float, p: float, h: Window | None = None,
               noise: float | None = None) -> tuple[float, float, float, bool]:
         """Slope of the last blocks' cap pressure (least squares), its 1-sigma noise, the
         mean pressure of the window, and whether the window rings (``_push`` then ``_fit``):
@@ -629,68 +636,24 @@ class Estimator:
         pressures (default: the cap pressure's); ``noise``: a block mean's 1-sigma noise
         (default the cap pressure's)."""
         h = self._p_hist if h is None else h
-        if not self._push(h, t, p):
-            return math.nan, math.nan, math.nan, False
-        return self._fit(h, noise)
+        s0 = self._sigma_block if noise is None else noise
+        return self._k.window_push_fit(h[0], h[1], h[2], t, p, s0, RINGING_VAR_RATIO)
 
-    def _push(self, h: tuple[list[float], list[float]], t: float, p: float) -> bool:
+    def _push(self, h: Window, t: float, p: float) -> bool:
         """Add a block's reading to window ``h``; True once it holds ``dpdt_n`` blocks. A block
         without the reading (a dropout, a reading flagged by its sender) empties the window:
         the slope is of the last blocks in a row, never of readings from before a gap taken as
         this block's (a window kept over a dropout holds its old slope, and every block of the
         dropout then used it again as new evidence)."""
-        ts, ps = h
-        if not math.isfinite(p):
-            ts.clear()
-            ps.clear()
-            return False
-        ts.append(t)
-        ps.append(p)
-        if len(ts) > self.dpdt_n:
-            del ts[0], ps[0]
-        return len(ts) == self.dpdt_n
+        return self._k.window_push(h[0], h[1], h[2], t, p)
 
-    def _fit(self, h: tuple[list[float], list[float]], noise: float | None = None
-             ) -> tuple[float, float, float, bool]:
+    def _fit(self, h: Window, noise: float | None = None) -> tuple[float, float, float, bool]:
         """Least-squares line through the full window ``h``: slope, its standard error, the
-        mean, and whether the window rings (its scatter about the line beyond its noise)."""
-        ts, ps = h
-        n = self.dpdt_n
-        # slope = sum (t - t_mean)(p - p_mean) / sxx, sxx = sum (t - t_mean)^2. The times' part
-        # is the same for the cap and the pump-line windows when both got every block's
-        # reading: computed once for both
-        if ts == self._dpdt_ts:
-            dev, sxx = self._dpdt_dev
-        else:
-            st = 0.0
-            for a in ts:
-                st += a
-            t_mean = st / n
-            dev = [a - t_mean for a in ts]
-            sxx = 0.0
-            for d in dev:
-                sxx += d * d
-            self._dpdt_ts, self._dpdt_dev = ts.copy(), (dev, sxx)
-        if sxx <= 0:
-            return math.nan, math.nan, math.nan, False
-        sp = 0.0
-        for b in ps:
-            sp += b
-        p_mean = sp / n
-        sxy = 0.0
-        for d, b in zip(dev, ps):
-            sxy += d * (b - p_mean)
-        slope = sxy / sxx
-        # the slope's standard error: from the blocks' noise, or from the scatter about the
-        # line where that is larger (a piston ringing on its oil column, a transient): the
-        # window's pressure is then no line, and its slope no measurement of dp/dt
-        rss = 0.0
-        for d, b in zip(dev, ps):
-            r = b - p_mean - slope * d
-            rss += r * r
+        mean, and whether the window rings (its scatter about the line beyond
+        ``RINGING_VAR_RATIO`` times its noise variance: a piston ringing on its oil column, a
+        transient; the window is then no line, and its slope no measurement of dp/dt)."""
         s0 = self._sigma_block if noise is None else noise
-        var = max(s0 * s0, rss / (n - 2))
-        return slope, math.sqrt(var / sxx), p_mean, var > RINGING_VAR_RATIO * s0 * s0
+        return self._k.window_fit(h[0], h[1], s0, RINGING_VAR_RATIO)
 
     # -- the step --------------------------------------------------------------------------
     def step(self, b: Block) -> Estimate | None:
