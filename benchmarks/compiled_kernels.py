@@ -2,12 +2,12 @@
 
     python -m benchmarks.compiled_kernels [--quick] [--runs N]   # needs the fast extra (numba)
 
-Per call, on the twin's own kernels (``ekf_kernels.KERNELS``): a scalar update (innovation and
-apply) of a Jacobian row with the actual covariance beside P (the flow meter between lifts, the
-most common update of the 10-minute replay: 114,456 of its 131,016), one of a Jacobian row
-alone, one of a state read directly (the position), a predict and a sanitise; each checked to
-give the numpy kernels' numbers (to 1e-12 of the terms' scale). Then what numba costs: its
-import, the JIT of the kernels (a fresh ``NUMBA_CACHE_DIR``) and their load from the cache,
+Per call, on the twin's own kernels (``ekf_kernels.KERNELS``): a scalar update (``update``, one
+call; and as ``innovation`` and ``apply``, the meter's two) of a Jacobian row with the actual
+covariance beside P (the flow meter between lifts, the most common update of the 10-minute
+replay: 114,456 of its 131,016), one of a Jacobian row alone, one of a state read directly (the
+position), a predict, a sanitise and a dp/dt window's push and fit; each checked to give the
+numpy kernels' numbers (to 1e-12 of the terms' scale). Then what numba costs: its import, the JIT of the kernels (a fresh ``NUMBA_CACHE_DIR``) and their load from the cache,
 each in a fresh process, and the installed size of numba and llvmlite. Last, the whole replay
 of ``benchmarks.speed_targets``'s row-1 recording (10 min at 1 kHz, events and summary) with
 ``--kernels numpy`` and ``--kernels numba``, the two taken in turn, least CPU of ``--runs``
@@ -97,15 +97,24 @@ def kernel_figures(np_k, nb_k) -> tuple[list[dict], bool]:
             same = same and within_ulps(outs[0][2], outs[1][2], np.outer(sh, sh))
         all_same = all_same and same
         # each call from the same start: the copies are timed too, alike for both
-        t = []
+        # as the twin calls them: ``update`` (one call) for every reading but the meter's
+        # one-sided one, which takes ``innovation`` and ``apply`` (two)
+        t, t2 = [], []
         for k in (np_k, nb_k):
             def call(k=k, P0=P0, Ph0=Ph0, H=H, j=j, cons=cons):
+                P, Ph = P0.copy(), None if Ph0 is None else Ph0.copy()
+                k.update(x0.copy(), P, Ph, H, j, cons, y, R, mls, math.inf)
+
+            def call2(k=k, P0=P0, Ph0=Ph0, H=H, j=j, cons=cons):
                 P, Ph = P0.copy(), None if Ph0 is None else Ph0.copy()
                 S, _, pre = k.innovation(P, Ph, H, j, cons, R, y)
                 k.apply(x0.copy(), P, Ph, H, j, cons, y, R, mls, S, pre)
             t.append(per_call_us(call))
+            t2.append(per_call_us(call2))
         figs.append(C.figure(f"scalar update, {name}: numba / numpy", "-", t[1], "us", None,
                              reference=t[0], ratio=t[1] / t[0], same=same))
+        figs.append(C.figure("... as innovation and apply, two calls: numba / numpy", "-", t2[1],
+                             "us", None, reference=t2[0], ratio=t2[1] / t2[0]))
     F = np.eye(8)
     F[0, 1], F[0, 2], F[1, 2] = 0.02, 2e-4, 0.02
     q = np.diag(np.full(8, 1e-6))
@@ -124,6 +133,18 @@ def kernel_figures(np_k, nb_k) -> tuple[list[dict], bool]:
          for k in (np_k, nb_k)]
     figs.append(C.figure("sanitise (clamp, finite, positive variances): numba / numpy", "-", t[1],
                          "us", None, reference=t[0], ratio=t[1] / t[0]))
+    # a dp/dt window of 10 blocks, full: push a block and fit its line (every block does two)
+    t, outs = [], []
+    for k in (np_k, nb_k):
+        w = (np.zeros(10), np.zeros(10), np.zeros(1, np.int64))
+        for i in range(10):
+            k.window_push(*w, 1.8e9 + 0.02 * i, 1e7 + 3e3 * i)
+        outs.append(k.window_push_fit(*[a.copy() for a in w], 1.8e9 + 0.2, 1.003e7, 1e3, 4.0))
+        t.append(per_call_us(lambda k=k, w=w: k.window_push_fit(*w, 1.8e9 + 0.2, 1.003e7, 1e3, 4.0)))
+    same = outs[0] == outs[1]  # the same sums in the same order: to the last bit
+    all_same = all_same and same
+    figs.append(C.figure("dp/dt window: push a block, fit its line: numba / numpy", "-", t[1],
+                         "us", None, reference=t[0], ratio=t[1] / t[0], same=same))
     return figs, all_same
 
 

@@ -132,8 +132,8 @@ def test_the_fused_update_is_innovation_then_apply_bit_for_bit(kernels):
     applied = gated = 0
     for _ in range(600):
         P, Ph, H, j, consider, R, y, mls = _case(rng)
-        S, nis, pre = kernels.innovation(P.copy(), None if Ph is None else Ph.copy(), H, j,
-                                         consider, R, y)
+        S, nis, _ = kernels.innovation(P.copy(), None if Ph is None else Ph.copy(), H, j,
+                                       consider, R, y)
         gate = float(rng.choice([math.inf, 9.0, 1.0, 0.01, nis if math.isfinite(nis) else 1.0]))
         x = rng.normal(size=8)
         two = (x.copy(), P.copy(), None if Ph is None else Ph.copy())

@@ -272,7 +272,7 @@ def window_fit(t_buf, p_buf, s0, ringing_ratio):  # pragma: no cover - compiled
         r = p_buf[i] - p_mean - slope * (t_buf[i] - t_mean)
         rss += r * r
     q = rss / (n - 2)
-    var = q if q > s0 * s0 else s0 * s0
+    var = q if q > s0 * s0 else s0 * s0  # noqa: FURB136 - Python's max(s0 * s0, q), NaN and all
     return slope, math.sqrt(var / sxx), p_mean, var > ringing_ratio * s0 * s0
 
 

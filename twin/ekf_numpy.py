@@ -237,7 +237,7 @@ def window_fit(t_buf: np.ndarray, p_buf: np.ndarray, s0: float, ringing_ratio: f
         r = b - p_mean - slope * d
         rss += r * r
     q = rss / (n - 2)
-    var = q if q > s0 * s0 else s0 * s0  # max(s0^2, q), as Python's max picks
+    var = max(s0 * s0, q)
     return slope, math.sqrt(var / sxx), p_mean, var > ringing_ratio * s0 * s0
 
 
