@@ -477,13 +477,17 @@ def _chunks_of(path, entity: str) -> int:
                if str(c.entity_path) == entity and not c.is_static)
 
 
-@pytest.mark.parametrize(("span_s", "wall_s", "chunks"), [(1.0, 1e9, 4), (1e9, 1e9, 1), (1e9, 0.0, 200)])
-def test_flush_by_data_span_or_wall_time(tmp_path, span_s, wall_s, chunks):
+@pytest.mark.parametrize(("span_s", "wall_s", "rows", "chunks"),
+                         [(1.0, 1e9, 10**9, 4), (1e9, 1e9, 10**9, 1), (1e9, 0.0, 10**9, 200),
+                          (1e9, 1e9, 50, 4)])
+def test_flush_by_data_span_wall_time_or_rows(tmp_path, span_s, wall_s, rows, chunks):
     """Series go out when the buffer spans flush_span_s of data (4 s of data at 1 s: 4 chunks a
     series, which bounds what Rerun's file sink keeps per chunk for its footer), or when
-    flush_wall_s has passed (0: every output), or at close."""
+    flush_wall_s has passed (0: every output), or when it holds flush_rows rows (200 at 50: 4
+    chunks; what a replay of many actuators buffers is bounded), or at close."""
     path = tmp_path / "f.rrd"
-    s = RerunDashboard(path=path, flush_span_s=span_s, flush_wall_s=wall_s, full_rate=True)
+    s = RerunDashboard(path=path, flush_span_s=span_s, flush_wall_s=wall_s, flush_rows=rows,
+                       full_rate=True)
     for k in range(200):  # t = 0.02 .. 4.0 s
         s.push(make_output(k))
     s.close()

@@ -31,7 +31,9 @@ derived from ``source`` (or the path/url), so the same input gives the same data
 still differ between runs). Series are buffered and sent as columns (``send_columns``) when they
 span ``flush_span_s`` of data time or ``flush_wall_s`` of wall time has passed (``math.inf`` for a
 replay's file: data faster than real time, read after the run; with N actuators interleaved, a
-wall-clock flush would cut each one's series into chunks of 1/N the data), and on ``close``
+wall-clock flush would cut each one's series into chunks of 1/N the data), or hold
+``flush_rows`` series rows in all (a minute of ten actuators: what a replay of many actuators
+buffers stays bounded), and on ``close``
 (Rerun's file sink keeps about 1.5 kB of metadata per chunk in memory until it writes the
 file's footer, so a fast replay sends one chunk per series a minute of data, not one per 5 s;
 and after ``rotate_chunks`` chunks, about 30 MB of it, a file sink closes the file and goes on
@@ -304,6 +306,7 @@ class RerunDashboard:
                  series_hz: float = 10.0, spatial_hz: float = 5.0, bars_hz: float = 1.0,
                  full_rate: bool = False,
                  flush_span_s: float | None = None, flush_wall_s: float | None = None,
+                 flush_rows: int = 6000,
                  trail_points: int = 50, rotate_chunks: int | None = 20_000,
                  actuators: Iterable[str] = (), flush_timeout_s: float = 5.0,
                  eff_tol: float | None = None) -> None:
@@ -335,6 +338,8 @@ class RerunDashboard:
         self._acts: dict[str, _Actuator] = {}
         self._blueprint_due = False  # a file's blueprint lags its actuators until the next flush
         self._buf_t0: float | None = None  # data time of the first output since the last flush
+        self.flush_rows = int(flush_rows)
+        self._buf_rows = 0  # series rows buffered since the last flush, all actuators
         # the timeline is seconds since the first data (a CAN recording's clock is the epoch)
         self.t_origin: float | None = None
         if eff_tol is None:
@@ -385,11 +390,13 @@ class RerunDashboard:
             if keep_series:
                 act.t.append(t_rel)
                 act.rows.append(row)
+                self._buf_rows += 1
             if keep_spatial:
                 self._buffer_spatial(act, t_rel, out, extra)
         if self._buf_t0 is None:
             self._buf_t0 = t
-        if t - self._buf_t0 >= self.flush_span_s or time.monotonic() - self._wall0 >= self.flush_wall_s:
+        if (t - self._buf_t0 >= self.flush_span_s or self._buf_rows >= self.flush_rows
+                or time.monotonic() - self._wall0 >= self.flush_wall_s):
             self.flush()
 
     def push_many(self, outs: Iterable[Output]) -> None:
@@ -431,6 +438,7 @@ class RerunDashboard:
         for act in list(self._acts.values()):
             self._flush_actuator(act)
         self._buf_t0 = None
+        self._buf_rows = 0
         self._wall0 = time.monotonic()
         if rotate and self.rotate_chunks and self._chunks >= self.rotate_chunks:
             self._rotate()
