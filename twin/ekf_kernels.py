@@ -1,4 +1,5 @@
-"""The EKF's covariance algebra, one implementation chosen by name from one table.
+"""The EKF's arithmetic (its covariance algebra and dp/dt windows), one implementation chosen by
+name from one table.
 
 ``KERNELS`` maps a name to the module that implements the kernels (``ekf_numpy``'s
 docstring gives them): ``numpy``, the reference, always present; ``numba``, the same math

@@ -1,4 +1,4 @@
-"""The EKF's covariance algebra compiled with numba (``ekf_kernels.KERNELS["numba"]``).
+"""The EKF's arithmetic (covariances, dp/dt windows) compiled with numba (``KERNELS["numba"]``).
 
 The same kernels as ``ekf_numpy`` (whose docstring gives their arguments and math), as
 loops over the 8 states, updating x, P and Ph in place. Each is compiled once for one

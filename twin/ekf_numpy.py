@@ -1,4 +1,4 @@
-"""The EKF's covariance algebra (and its dp/dt windows) in numpy: the reference path (``ekf_kernels.KERNELS["numpy"]``).
+"""The EKF's arithmetic (covariances, dp/dt windows) in numpy: the reference (``KERNELS["numpy"]``).
 
 The kernels, the same in every implementation (``ekf_numba`` is the compiled one):
 
