@@ -175,6 +175,20 @@ def test_kernel_agreement_quick_compares_both_kernels_on_a_family_member(results
     assert all(f["pass"] for f in doc["figures"])
 
 
+def test_estimator_step_quick_times_the_step_alone_on_the_replays_blocks(results):
+    """The step alone on a recording's blocks: every block stepped with each kernels installed
+    (each gives an estimate: the recording starts with a position), and the runs of one
+    kernels alike to the bit."""
+    from benchmarks import estimator_step
+
+    estimator_step.main(["--quick", "--runs", "2"])
+    doc = _doc(results, "estimator_step")
+    assert doc["blocks"] == 3000 and doc["hash_stable"] is True
+    assert set(doc["estimates"].values()) == {3000}
+    assert all(len(h) == 1 for h in doc["hashes"].values())
+    assert all(f["measured"] > 0 for f in doc["figures"])
+
+
 def test_replay_budget_quick_parts_add_up(results):
     """The budget's parts are measured inside real replays: they add up to the replay's CPU,
     and the twin's parts (the filter above all) cost something on every recording."""
