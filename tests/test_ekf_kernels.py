@@ -126,8 +126,8 @@ def test_update_reuses_innovation_products_as_it_recomputes_them():
 @pytest.mark.parametrize("kernels", [ekf_numpy, nb], ids=["numpy", "numba"])
 def test_the_fused_update_is_innovation_then_apply_bit_for_bit(kernels):
     """``update`` (one call) gives exactly what ``innovation`` and, unless gated, ``apply`` give
-    in two, in either implementation: the same S, NIS, decision and x, P, Ph bits. Gates at,
-    below and above the NIS, an infinite one and a NaN NIS's (never beyond: applied) included."""
+    in two, in either implementation: the same S, NIS, decision and x, P, Ph bits, with gates
+    at, below and above the NIS and an infinite one."""
     rng = np.random.default_rng(11)
     applied = gated = 0
     for _ in range(600):
