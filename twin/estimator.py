@@ -589,8 +589,9 @@ class Estimator:
             persists = self._reject_run[name] >= self.gate_reset
             if not persists:
                 return False
-        elif one_sided:
-            # a disagreement below the gate that stays on one side, reading after reading, is
+        else:
+            # one-sided (any other reading below the gate was applied by ``update`` above): a
+            # disagreement below the gate that stays on one side, reading after reading, is
             # as persistent as one beyond it (by chance: 2.3 % a reading, to the power of the run)
             run, side = self._meter_run, (1 if y > 0 else -1)
             # (with ``release``: judged by the estimate's own covariance, the consider state
@@ -599,8 +600,6 @@ class Estimator:
             run = (run + side if run * side >= 0 else side) if far else 0
             persists = abs(run) >= self.gate_reset
             self._meter_run = 0 if persists else run
-        else:
-            persists = False
         if persists and consider is not None and release:
             # a change faster than the consider state's partner follows: its own (a meter step
             # between lifts), learned from here with the actual covariance
