@@ -243,13 +243,19 @@ def window_push(t_buf, p_buf, count, t, p):  # pragma: no cover - compiled
     return k + 1 == n
 
 
+@njit(cache=True)
+def _mean(a):  # pragma: no cover - compiled
+    """The mean of ``a``, its sum taken term by term from the first."""
+    s = 0.0
+    for i in range(a.shape[0]):
+        s += a[i]
+    return s / a.shape[0]
+
+
 @njit(f"Tuple((float64, float64, float64, boolean))({_V}, {_V}, float64, float64)", cache=True)
 def window_fit(t_buf, p_buf, s0, ringing_ratio):  # pragma: no cover - compiled
     n = t_buf.shape[0]
-    st = 0.0
-    for i in range(n):
-        st += t_buf[i]
-    t_mean = st / n
+    t_mean = _mean(t_buf)
     # the deviations t - t_mean recomputed in each loop (the same numbers): an array of them
     # would be filled with packed (SIMD) subtractions, exact too, but beyond the check that
     # no packed arithmetic is in the machine code (tests/test_ekf_kernels.py)
@@ -259,10 +265,7 @@ def window_fit(t_buf, p_buf, s0, ringing_ratio):  # pragma: no cover - compiled
         sxx += d * d
     if sxx <= 0:
         return math.nan, math.nan, math.nan, False
-    sp = 0.0
-    for i in range(n):
-        sp += p_buf[i]
-    p_mean = sp / n
+    p_mean = _mean(p_buf)
     sxy = 0.0
     for i in range(n):
         sxy += (t_buf[i] - t_mean) * (p_buf[i] - p_mean)
