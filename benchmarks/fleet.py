@@ -46,13 +46,13 @@ def template(duration_s: float, layout: str = "rows") -> Path:
 
 
 def load_payloads(path: Path) -> list[bytes]:
-    out = []
-    with open(path, encoding="utf-8") as f:
-        for line in f:
-            d = json.loads(line)
-            if "payload" in d:
-                out.append(d["payload"].encode())
-    return out
+    """The recorded payloads of a ``.jsonl`` template, in order (its header skipped)."""
+    from hydrotwin.adapters.zenoh.jsonl_recording import read_recording
+
+    records, damage = read_recording(path)
+    if damage:
+        raise RuntimeError(f"{path}: damaged template ({damage[0]})")
+    return [r.payload for r in records]
 
 
 def publish_main(argv: list[str]) -> int:
@@ -156,7 +156,7 @@ def worker_cmd(ep: str, site: str, summary: Path, core: int | None,
 
 
 def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = True,
-              layout: str = "columns", kernels: str | None = None) -> dict:
+              layout: str = "binary", kernels: str | None = None) -> dict:
     """Router, one worker per site, one publisher for all keys; returns per-worker figures."""
     tpl = template(max(duration_s, 10.0), layout)
     router, ep = start_router()
@@ -245,8 +245,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--actuators", type=int)
     ap.add_argument("--duration", type=float)
     ap.add_argument("--runs", type=int)
-    ap.add_argument("--layout", choices=("rows", "columns"), default="columns",
-                    help="the telemetry batches: arrays of objects or objects of arrays (default)")
+    ap.add_argument("--layout", choices=("rows", "columns", "binary"), default="binary",
+                    help="the telemetry batches: arrays of objects, objects of arrays or binary "
+                    "batches (default)")
     ap.add_argument("--kernels", choices=("auto", "numpy", "numba"),
                     help="the workers' EKF kernels (hydrotwin serve --kernels; default auto)")
     ap.add_argument("--result", default="fleet", metavar="NAME",

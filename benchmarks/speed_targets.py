@@ -76,6 +76,7 @@ def zenoh_decode(n_msgs: int = 2000) -> dict:
 
     payloads = load_payloads(template(10.0))[:n_msgs]
     columns = load_payloads(template(10.0, "columns"))[:n_msgs]
+    binary = load_payloads(template(10.0, "binary"))[:n_msgs]
     key = "hydraulics/site-a/template/telemetry"
     dec = TelemetryDecoder()
 
@@ -91,8 +92,10 @@ def zenoh_decode(n_msgs: int = 2000) -> dict:
     out = {"samples_per_message": len(json.loads(payloads[0])),
            "decode_columns_us": per_msg(lambda p: dec.decode_columns(key, p)),
            "decode_column_batch_us": per_msg(lambda p: dec.decode_columns(key, p), columns),
+           "decode_binary_us": per_msg(lambda p: dec.decode_columns(key, p), binary),
            "bytes_per_message": {"rows": sum(map(len, payloads)) / len(payloads),
-                                 "columns": sum(map(len, columns)) / len(columns)},
+                                 "columns": sum(map(len, columns)) / len(columns),
+                                 "binary": sum(map(len, binary)) / len(binary)},
            "json_loads_us": per_msg(lambda p: json.loads(p.decode()))}
     try:
         import orjson
@@ -179,6 +182,9 @@ def main(argv=None) -> dict:
         C.figure("... the same samples as one object of arrays", "-", zd["decode_column_batch_us"],
                  "us", None, reference=zd["decode_columns_us"],
                  ratio=zd["decode_column_batch_us"] / zd["decode_columns_us"]),
+        C.figure("... the same samples as a binary batch", "-", zd["decode_binary_us"],
+                 "us", None, reference=zd["decode_column_batch_us"],
+                 ratio=zd["decode_binary_us"] / zd["decode_column_batch_us"]),
         C.figure("... its JSON parse: stdlib json.loads", "-", zd["json_loads_us"], "us", None),
     ]
     if "orjson_loads_us" in zd:

@@ -445,10 +445,11 @@ def test_sigterm_stops_cleanly_and_flushes(tmp_path):
 
 
 def test_column_batches_carry_the_same_samples(tmp_path):
-    """``bench --batch-layout columns``: the same samples as the arrays of objects (the same
-    plant, seed and sensor faults) to the last bit, in half the bytes."""
+    """``bench --batch-layout columns`` and ``binary``: the same samples as the arrays of
+    objects (the same plant, seed and sensor faults) to the last bit; columns in half the
+    bytes."""
     files = {}
-    for layout in ("rows", "columns"):
+    for layout in ("rows", "columns", "binary"):
         files[layout] = tmp_path / f"{layout}.jsonl"
         r = subprocess.run([sys.executable, "-m", "hydrotwin", "bench", "--fast", "--to", str(files[layout]),
                             "--batch", "20", "--batch-layout", layout, "--duration", "18", "--scenario",
@@ -463,8 +464,9 @@ def test_column_batches_carry_the_same_samples(tmp_path):
         assert d.rejected_total == 0 and all(c is not None for c in cols)
         decoded[layout] = [np.concatenate([getattr(c, a) for c in cols]) for a in ("seq", "t_s", "values", "faulty")]
     assert decoded["rows"][0].size == 18000 and decoded["rows"][3].any()  # the 15-17 s dropout
-    for x, y in zip(decoded["rows"], decoded["columns"]):
-        assert np.array_equal(x, y, equal_nan=True)
+    for other in ("columns", "binary"):
+        for x, y in zip(decoded["rows"], decoded[other]):
+            assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True)
     assert files["columns"].stat().st_size < 0.6 * files["rows"].stat().st_size
 
 

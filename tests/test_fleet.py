@@ -24,9 +24,10 @@ def test_router_two_workers_several_benches(tmp_path):
         for site in ("site-a", "site-b"):
             workers[site] = C.Child(worker_cmd(ep, site, tmp_path / f"{site}.json", None))
         watch = StateWatch(ep)
-        for act in ACTUATORS:
+        for k, act in enumerate(ACTUATORS):  # every batch layout, on each worker
             benches.append(C.Child(C.HYDROTWIN + [
                 "bench", "--to", "zenoh:hydraulics/**", "--actuator", act, "--batch", "20",
+                "--batch-layout", ("rows", "binary", "columns", "rows", "binary")[k],
                 "--duration", "6", "--zenoh-mode", "client", "--zenoh-connect", ep,
                 "--wait-subscriber", "20"]))
         for b in benches:
@@ -48,7 +49,9 @@ def test_router_two_workers_several_benches(tmp_path):
         router.stop()
         router.wait(timeout=10)
     assert all(r.rc == 0 for r in runs.values()), {s: r.stderr[-500:] for s, r in runs.items()}
-    est = {s: set(json.loads((tmp_path / f"{s}.json").read_text())["actuators"]) for s in workers}
+    sums = {s: json.loads((tmp_path / f"{s}.json").read_text()) for s in workers}
+    assert all(not d["rejected"] and d["samples"] > 0 for d in sums.values())  # every layout read
+    est = {s: set(d["actuators"]) for s, d in sums.items()}
     assert est["site-a"] == {"site-a/a1", "site-a/a2"}
     assert est["site-b"] == {"site-b/b1", "site-b/b2", "site-b/b3"}
     assert not est["site-a"] & est["site-b"]  # exactly once

@@ -3,12 +3,14 @@
 import dataclasses
 import json
 import math
+import struct
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from hydrotwin.adapters.zenoh import binary_batch
 from hydrotwin.adapters.zenoh.telemetry import (
     FIELDS, KNOWN_KEYS, MAX_PAYLOAD_BYTES, REJECT_REASONS, SENSOR_RANGES, T_RESOLUTION_S, TelemetryDecoder, encode_samples,
     sample_to_obj, telemetry_key,
@@ -19,6 +21,18 @@ KEY = "hydraulics/m1/boom/telemetry"
 GOOD = {"seq": 17, "t": 12.345, "p_pump_bar": 151.2, "p_cyl_bar": 148.9, "p_tank_bar": 1.1,
         "x_mm": 212.5, "q_pump_lpm": 45.1, "valve_pct": -50.0, "t_oil_c": 40.2,
         "n_rpm": 1500.0, "tq_nm": 87.3}
+
+
+def _binary(n=1, t=1.0, fault=0, version=1, flags=None, reserved=0) -> bytes:
+    """A binary batch of ``n`` copies of GOOD (seq 0..n-1, time ``t``), its header written by
+    hand (the layout of ``binary_batch``'s docstring) so that it can be made wrong."""
+    has_fault = bool(fault) if flags is None else bool(flags & 1)
+    head = binary_batch.MAGIC + struct.pack("<BBHII", version, int(has_fault) if flags is None else flags,
+                                            reserved, n, 0)
+    edge = np.array([[GOOD[f.wire] for f in FIELDS]] * n, dtype="<f8")
+    body = (np.arange(n, dtype="<u8").tobytes() + np.full(n, t, "<f8").tobytes()
+            + np.ascontiguousarray(edge.T).tobytes())
+    return head + body + (np.full(n, fault, "<u2").tobytes() if has_fault else b"")
 
 
 def dec(payload, key=KEY, **kw):
@@ -128,6 +142,18 @@ REJECTS = [
     (b'{"seq":[1],"t":[1.0],"p_pump_bar":["150"]}', "wrong_type"),
     (b'{"seq":[-1],"t":[1.0]}', "bad_seq"),
     (b'{"seq":[1],"t":[null]}', "missing_t"),
+    # binary batches (binary_batch): the header and the size judged whole, t and fault per sample
+    (_binary(version=2), "bad_header"),
+    (_binary(flags=2), "bad_header"),
+    (_binary(reserved=1), "bad_header"),
+    (_binary()[:-1], "wrong_size"),
+    (_binary() + b"\0", "wrong_size"),
+    (_binary()[:10], "wrong_size"),
+    (_binary(n=0), "empty_batch"),
+    (_binary(t=math.nan), "missing_t"),
+    (_binary(t=1e13), "bad_t"),
+    (_binary(t=-math.inf), "bad_t"),
+    (_binary(fault=512), "bad_fault"),
 ]
 
 
@@ -151,17 +177,23 @@ def test_too_large_is_rejected_before_parsing():
     assert len(out) == 1
     d, out = dec(at_limit + b" ")
     assert out == [] and d.rejected == {"too_large": 1}
+    big = _binary(n=3)
+    d, out = dec(big, max_bytes=len(big) - 1)
+    assert out == [] and d.rejected == {"too_large": 1}
+    assert len(dec(big, max_bytes=len(big))[1]) == 3
 
 
-def test_batch_too_long():
-    d, out = dec([GOOD] * 11, max_batch=10)
+@pytest.mark.parametrize("payload", [[GOOD] * 11, _binary(n=11)], ids=["json", "binary"])
+def test_batch_too_long(payload):
+    d, out = dec(payload, max_batch=10)
     assert out == [] and d.rejected == {"batch_too_long": 1}
 
 
+@pytest.mark.parametrize("payload", [GOOD, _binary()], ids=["json", "binary"])
 @pytest.mark.parametrize("key", ["hydraulics/m1/telemetry", "hydraulics/m1/a/b/telemetry",
                                  "other/m1/a/telemetry", "hydraulics/m1/a/state"])
-def test_bad_key(key):
-    d, out = dec(GOOD, key=key)
+def test_bad_key(key, payload):
+    d, out = dec(payload, key=key)
     assert out == [] and d.rejected == {"bad_key": 1}
 
 

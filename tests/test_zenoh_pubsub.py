@@ -8,6 +8,7 @@ import textwrap
 
 import pytest
 
+from hydrotwin.adapters.zenoh import binary_batch
 from hydrotwin.adapters.zenoh.session import open_session
 from hydrotwin.adapters.zenoh.telemetry import (
     FIELDS, JsonPublishers, TelemetryDecoder, ZenohTelemetryPublisher, ZenohTelemetrySource, json_bytes,
@@ -60,7 +61,7 @@ def test_round_trip_two_sessions_one_process():
     assert recs == sorted(recs, key=lambda r: r.rt)
 
 
-@pytest.mark.parametrize("layout", ["rows", "columns"])
+@pytest.mark.parametrize("layout", ["rows", "columns", "binary"])
 def test_batched_arrays_for_a_fleet(layout):
     listen, connect = pair_options()
     fleet = [f"m{m}/a{a}" for m in range(3) for a in range(2)]
@@ -70,8 +71,11 @@ def test_batched_arrays_for_a_fleet(layout):
         sink.send_batch(batch)
         recs = drain(src, len(fleet))
     assert sorted(r.key for r in recs) == sorted(f"hydraulics/{a}/telemetry" for a in fleet)
-    shape = list if layout == "rows" else dict
-    assert all(isinstance(json.loads(r.payload), shape) for r in recs)
+    if layout == "binary":
+        assert all(binary_batch.is_binary(r.payload) for r in recs)
+    else:
+        shape = list if layout == "rows" else dict
+        assert all(isinstance(json.loads(r.payload), shape) for r in recs)
     d = TelemetryDecoder()
     got = [s for r in recs for s in d.decode_record(r)]
     cols = [TelemetryDecoder().decode_columns(r.key, r.payload) for r in recs]

@@ -71,9 +71,12 @@ class SampleColumns:
         return len(self.seq)
 
 
+_BIT_MASKS = np.array([1 << i for i in range(len(SENSORS))], dtype=np.int64)
+
+
 def fault_bits(fault) -> np.ndarray:
     """``Sample.fault`` words (n,) as an (n, len(SENSORS)) bool matrix, bit i in column i."""
-    return ((np.asarray(fault, dtype=np.int64)[:, None] >> np.arange(len(SENSORS))[None, :]) & 1).astype(bool)
+    return (np.asarray(fault, dtype=np.int64)[:, None] & _BIT_MASKS) != 0
 
 
 def columns_from_samples(actuator: str, samples: list[Sample], clock: str = "sender") -> SampleColumns:
@@ -82,3 +85,11 @@ def columns_from_samples(actuator: str, samples: list[Sample], clock: str = "sen
     return SampleColumns(actuator, seq_array([s.seq for s in samples]),
                          np.array([s.t_s for s in samples], dtype=float), vals,
                          fault_bits([s.fault for s in samples]), clock)
+
+
+def samples_from_columns(cols: SampleColumns) -> list[Sample]:
+    """``columns_from_samples`` undone: one Sample per row, ``fault`` the OR of its flagged
+    sensors' bits."""
+    words = (cols.faulty.astype(np.int64) << np.arange(len(SENSORS))[None, :]).sum(axis=1).tolist()
+    return [Sample(t, q, *v, fault=f, actuator=cols.actuator)
+            for t, q, v, f in zip(cols.t_s.tolist(), cols.seq.tolist(), cols.values.tolist(), words)]

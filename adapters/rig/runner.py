@@ -51,7 +51,7 @@ from hydrotwin.twin.plant.sensors import SLOW, SensorFault, SensorModel, SensorS
 from hydrotwin.adapters.can.codec import PACKERS, _check_node
 from hydrotwin.adapters.runtime.pipeline import Pacer
 from hydrotwin.adapters.can.layout import DRIVE, LAYOUT, MOTION, PRESSURE, SENSOR_SIGNALS
-from hydrotwin.adapters.zenoh.telemetry import T_RESOLUTION_S, check_layout, columns_text, sample_texts
+from hydrotwin.adapters.zenoh.telemetry import T_RESOLUTION_S, binary_payload, check_layout, columns_text, sample_texts
 
 DRIVE_EVERY = 10  # HYD_DRIVE every 10th sample: 100 Hz
 DRIVE_MAX_AGE_S = 0.05  # Zenoh: drive fields null after this long without a reading
@@ -280,7 +280,8 @@ _BITS = np.array([SENSOR_BITS[n] for n in SENSORS], dtype=np.int64)
 class ZenohEncoder:
     """Chunks -> telemetry JSON messages ``(rt, key, payload)`` of ``batch`` samples each
     (batch 1: one JSON object per sample; else a JSON array of objects, or with ``layout``
-    "columns" one object of arrays; a batch may span chunks)."""
+    "columns" one object of arrays; a batch may span chunks). ``layout`` "binary": binary
+    batches (``binary_batch``) of ``batch`` samples, of one sample too."""
 
     def __init__(self, key: str, batch: int = 1, start_time: float = 0.0,
                  layout: str = "rows") -> None:
@@ -288,7 +289,9 @@ class ZenohEncoder:
             raise ValueError("batch must be >= 1")
         self.key = key
         self.batch = int(batch)
-        self.columns = check_layout(layout) == "columns" and self.batch > 1
+        self.layout = check_layout(layout)
+        # pending rows as (seq, t, values, fault) tuples for the layouts made from columns
+        self.columns = layout == "binary" or (layout == "columns" and self.batch > 1)
         self.start_time = float(start_time)
         self.frames = 0  # messages made
         self.lost = 0  # samples (or drive readings) dropped by lost_frames
@@ -319,12 +322,15 @@ class ZenohEncoder:
         return vals, bad
 
     def _emit(self, out: list, rows: list[int], row: int) -> None:
-        if self.columns:
+        if self.layout == "binary":
             seq, t, values, fault = zip(*self._pending)
-            body = columns_text(seq, t, np.array(values), fault)
+            payload = binary_payload(seq, t, np.array(values), fault)
+        elif self.columns:
+            seq, t, values, fault = zip(*self._pending)
+            payload = columns_text(seq, t, np.array(values), fault).encode("ascii")
         else:
             body = self._pending[0] if self.batch == 1 else "[" + ",".join(self._pending) + "]"
-        payload = body.encode("ascii")
+            payload = body.encode("ascii")
         if self._pending_bad:
             payload = payload[: len(payload) // 2]
             self.wrong_length += 1

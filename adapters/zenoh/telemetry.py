@@ -27,6 +27,11 @@ reasons count once per object, so one bad object in a batch does not drop the ot
 batch is judged sample by sample like an array of objects (a null element is that sample's
 dropout; a sensor's array left out, a dropout of every sample); only arrays of different
 lengths reject it whole.
+
+A third layout, for fleets, carries the same samples as packed little-endian arrays that need no
+parse (``binary_batch``: magic ``b"\\x89HTB"``, then seq, t, each sensor's column and the fault
+bits). The decoder tells it by its magic, judges it by the same contract, and adds two
+message-level reasons of its own, ``bad_header`` and ``wrong_size``.
 """
 
 from __future__ import annotations
@@ -41,11 +46,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hydrotwin.twin.sample import SENSOR_BITS, SENSORS, Sample, SampleColumns, columns_from_samples, fault_bits
+from hydrotwin.twin.sample import (SENSOR_BITS, SENSORS, Sample, SampleColumns, columns_from_samples, fault_bits,
+                                   samples_from_columns)
 from hydrotwin.twin.units import M3S_PER_LPM, PA_PER_BAR, RAD_S_PER_RPM
 
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.recording_base import ZenohRecord
+from hydrotwin.adapters.zenoh import binary_batch
 from hydrotwin.adapters.zenoh.session import SessionOptions, open_session, release
 
 TELEMETRY_KEY_TEMPLATE = "hydraulics/{machine}/{actuator}/telemetry"
@@ -56,7 +63,8 @@ ALARM_KEY_TEMPLATE = "hydraulics/{machine}/{actuator}/twin/alarm"
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024  # a batch of ~15 000 samples; bigger is rejected unparsed
 MAX_BATCH = 20_000
 SINK_BATCH = 10_000  # samples per published array (~2 MB, under MAX_PAYLOAD_BYTES)
-BATCH_LAYOUTS = ("rows", "columns")  # a batch as an array of objects, or as one object of arrays
+# a batch as an array of objects, as one object of arrays, or as packed arrays (binary_batch)
+BATCH_LAYOUTS = ("rows", "columns", "binary")
 MAX_INT_DIGITS = 20  # longer integer literals are "huge_number" (Python refuses > 4300 anyway)
 
 
@@ -84,7 +92,7 @@ FIELDS: tuple[Field, ...] = (
     Field("n_rpm", "n_shaft_rad_per_s", RAD_S_PER_RPM, 1e-2, -20_000.0, 20_000.0),
     Field("tq_nm", "tq_shaft_nm", 1.0, 1e-2, -100_000.0, 100_000.0),
 )
-assert tuple(f.attr for f in FIELDS) == SENSORS
+assert tuple(f.attr for f in FIELDS) == SENSORS and len(FIELDS) == binary_batch.N_SENSORS
 SENSOR_RANGES: dict[str, tuple[float, float]] = {f.wire: (f.lo, f.hi) for f in FIELDS}
 T_RESOLUTION_S = 1e-6
 KNOWN_KEYS = frozenset({"seq", "t", "fault", *(f.wire for f in FIELDS)})
@@ -109,6 +117,8 @@ REJECT_REASONS = (
     "bad_t",            # |t| > 1e12 s
     "bad_fault",        # fault not an integer in [0, 2**9)
     "bad_key",          # the Zenoh key is not hydraulics/<machine>/<actuator>/telemetry
+    "bad_header",       # a binary batch's version, flags or reserved bytes are not this contract's
+    "wrong_size",       # a binary batch's length is not the one its header gives
 )
 
 
@@ -199,6 +209,9 @@ class TelemetryDecoder:
         self._lo = np.array([self.ranges[f.wire][0] for f in FIELDS])
         self._hi = np.array([self.ranges[f.wire][1] for f in FIELDS])
         self._to_si = np.array([f.to_si for f in FIELDS])
+        # a binary batch's t row and sensor rows checked in one comparison
+        self._te_lo = np.array([-1e12, *self._lo])[:, None]
+        self._te_hi = np.array([1e12, *self._hi])[:, None]
         self.rejected: Counter[str] = Counter()
         self.flagged: Counter[str] = Counter()
         self.messages = 0
@@ -215,6 +228,9 @@ class TelemetryDecoder:
 
     def decode(self, key: str, payload: bytes | bytearray | memoryview | str) -> list[Sample]:
         """Decode one message; returns the accepted Samples (possibly none)."""
+        if binary_batch.is_binary(payload):
+            cols = self._binary_columns(key, payload)
+            return [] if cols is None else samples_from_columns(cols)
         parsed = self._parse(key, payload)
         return [] if parsed is None else self._samples(key, *parsed)
 
@@ -226,6 +242,8 @@ class TelemetryDecoder:
         as a whole with numpy; any other message goes through ``decode``'s per-object path, so
         every reject keeps its reason and one bad object still drops only itself.
         """
+        if binary_batch.is_binary(payload):
+            return self._binary_columns(key, payload)
         fast = self._fast_parse(key, payload)
         if fast is not None:
             cols = self._fast_columns(*fast)
@@ -340,6 +358,57 @@ class TelemetryDecoder:
         self.accepted += n
         return SampleColumns(actuator, np.array(seq_list, dtype=np.int64), raw[:, 1], si,
                              bad, "sender")
+
+    def _binary_columns(self, key: str, payload) -> SampleColumns | None:
+        """A binary batch (``binary_batch``) judged by the contract: the header and size whole,
+        then t and fault sample by sample, then the sensors' ranges as in ``_checked_columns``."""
+        self.messages += 1
+        actuator = actuator_from_key(key)
+        if actuator is None:
+            self._reject(key, "bad_key")
+            return None
+        if len(payload) > self.max_bytes:
+            self._reject(key, "too_large", f"{len(payload)} bytes > {self.max_bytes}")
+            return None
+        got = binary_batch.unpack(payload, self.max_batch)
+        if isinstance(got[0], str):
+            self._reject(key, *got)
+            return None
+        seq, te, fault = got
+        inr = (te >= self._te_lo) & (te <= self._te_hi)  # t and sensors in range: False where NaN
+        all_in = bool(inr.all())  # the common case: no dropout, nothing out of range
+        fault_ok = None if fault is None else fault <= ALL_FAULT_BITS
+        if (not all_in and not inr[0].all()) or (fault_ok is not None and not fault_ok.all()):
+            all_in = False
+            keep = inr[0] if fault_ok is None else inr[0] & fault_ok
+            t = te[0]
+            missing = np.isnan(t)
+            # the strict path's order: a missing t before a bad one, t before fault
+            reason = np.where(missing, "missing_t", np.where(inr[0], "bad_fault", "bad_t"))
+            for r, k in zip(*np.unique(reason[~keep], return_counts=True)):
+                self.rejected[str(r)] += int(k)
+            i = int(np.flatnonzero(~keep)[-1])
+            detail = "" if missing[i] else (f"{int(fault[i])}" if reason[i] == "bad_fault" else f"{float(t[i])!r}")
+            self.last_reject = f"{key}[{i}]: {reason[i]}" + (f" ({detail})" if detail else "")
+            if not keep.any():
+                return None
+            seq, te, inr = seq[keep], te[:, keep], inr[:, keep]
+            fault = None if fault is None else fault[keep]
+        edge = te[1:].T
+        bad = ~inr[1:].T  # a dropout (NaN) or out of range
+        any_bad = not all_in and bool(bad.any())
+        if any_bad:
+            n_out = int(np.count_nonzero(bad)) - int(np.count_nonzero(np.isnan(edge)))
+            if n_out:
+                self.flagged["out_of_range"] += n_out
+        if fault is not None and fault.any():
+            bad |= fault_bits(fault)
+            any_bad = True
+        si = edge * self._to_si
+        if any_bad:
+            si[bad] = np.nan
+        self.accepted += len(seq)
+        return SampleColumns(actuator, seq, np.array(te[0]), si, bad, "sender")
 
     def _parse(self, key: str, payload) -> tuple[str, object] | None:
         """Message-level checks and the JSON parse: (actuator, object or array) or None."""
@@ -497,19 +566,25 @@ _FROM_SI = np.array([1.0 / f.to_si for f in FIELDS])
 _OBJ_TEMPLATE = '{"seq":%d,"t":%r' + "".join(f',"{f.wire}":%r' for f in FIELDS) + '%s}'
 
 
-def _edge_lists(t_s, values: np.ndarray) -> tuple[list[float], list[list[float]]]:
-    """Times and each field's column at the edge unit, rounded to its resolution, as Python
-    floats; NaN where not finite (the encoders write it as null)."""
+def _edge_arrays(t_s, values: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Times and each field's column at the edge unit, rounded to its resolution; NaN where
+    not finite (the JSON encoders write it as null)."""
     with np.errstate(over="ignore", invalid="ignore"):
-        edge = np.asarray(values, dtype=float) * _FROM_SI
+        edge = np.asarray(values, dtype=float).reshape(-1, len(FIELDS)) * _FROM_SI
         cols = []
         for j, d in enumerate(_DECIMALS):
             c = np.round(edge[:, j], d)
             c[~np.isfinite(c)] = np.nan
-            cols.append(c.tolist())
+            cols.append(c)
         t = np.round(np.asarray(t_s, dtype=float), _T_DECIMALS)
         t[~np.isfinite(t)] = np.nan
-    return t.tolist(), cols
+    return t, cols
+
+
+def _edge_lists(t_s, values: np.ndarray) -> tuple[list[float], list[list[float]]]:
+    """``_edge_arrays`` as Python floats."""
+    t, cols = _edge_arrays(t_s, values)
+    return t.tolist(), [c.tolist() for c in cols]
 
 
 def _ints(v) -> list[int]:
@@ -542,14 +617,25 @@ def columns_text(seq, t_s, values: np.ndarray, fault) -> str:
     return text.replace("nan", "null") if "nan" in text else text
 
 
+def binary_payload(seq, t_s, values: np.ndarray, fault) -> bytes:
+    """``sample_texts``'s samples as one binary batch (``binary_batch``): the same values,
+    rounded alike (NaN where the JSON has null)."""
+    t, cols = _edge_arrays(t_s, values)
+    edge = np.stack(cols, axis=1) if cols else np.empty((0, len(FIELDS)))
+    return binary_batch.pack(_ints(seq), t, edge, _ints(fault))
+
+
 def encode_samples(samples: Sample | Iterable[Sample], layout: str = "rows") -> bytes:
     """One Sample -> a JSON object; an iterable -> a batch: a JSON array of objects
-    (``layout`` "rows") or one object of arrays ("columns")."""
+    (``layout`` "rows"), one object of arrays ("columns") or a binary batch ("binary", which
+    makes a batch of one Sample too)."""
     one = isinstance(samples, Sample)
     ss = [samples] if one else list(samples)
     args = ([s.seq for s in ss], [s.t_s for s in ss],
             np.array([s.values() for s in ss], dtype=float).reshape(-1, len(FIELDS)),
             [s.fault for s in ss])
+    if layout == "binary":
+        return binary_payload(*args)
     if not one and layout == "columns":
         return columns_text(*args).encode("ascii")
     texts = sample_texts(*args)
@@ -710,8 +796,9 @@ class ZenohTelemetrySource:
 
 
 class ZenohTelemetryPublisher:
-    """Publish Samples as telemetry JSON: ``send(sample)`` one object, ``send_batch`` batches
-    (``layout`` "rows": arrays of objects; "columns": objects of arrays).
+    """Publish Samples as telemetry: ``send(sample)`` one JSON object, ``send_batch`` batches
+    (``layout`` "rows": arrays of objects; "columns": objects of arrays; "binary": binary
+    batches, ``binary_batch``).
 
     The key comes from ``key_template`` with ``{machine}`` and ``{actuator}`` taken from
     ``Sample.actuator`` ("machine/actuator"; a bare "node3" uses ``default_machine``).
@@ -747,7 +834,8 @@ class ZenohTelemetryPublisher:
 
             try:
                 pub = self._session.declare_publisher(
-                    key, encoding=zenoh.Encoding("application/json"),
+                    key, encoding=zenoh.Encoding(
+                        "application/octet-stream" if self.layout == "binary" else "application/json"),
                     congestion_control=zenoh.CongestionControl.BLOCK)
             except Exception as exc:
                 raise UserError(f"cannot publish on {key!r}: {' '.join(str(exc).split())}") from None

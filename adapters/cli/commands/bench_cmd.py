@@ -59,9 +59,10 @@ def add_arguments(p) -> None:
     p.add_argument("--batch", type=int, default=1, metavar="N",
                    help="Zenoh: N samples per message (a batch; default 1 = one object)")
     p.add_argument("--batch-layout", choices=BATCH_LAYOUTS, default="rows",
-                   help="Zenoh: a batch as an array of objects (rows, default) or one object of "
-                   "arrays (columns: half the bytes, about half the decode); --batch 1 sends one "
-                   "object either way")
+                   help="Zenoh: a batch as an array of objects (rows, default), one object of "
+                   "arrays (columns: half the bytes, about half the decode; --batch 1 sends one "
+                   "object either way) or packed binary arrays (binary: a third of the columns' "
+                   "decode)")
     p.add_argument("--start-time", type=float, metavar="EPOCH",
                    help="timestamp of sample 0 (Unix s; default now): fixed for reproducible files")
     add_overwrite_argument(p)
@@ -182,7 +183,7 @@ def run(args) -> int:
             sinks.append(_can_sender(bus))
         else:
             from hydrotwin.adapters.zenoh.telemetry import ZenohTelemetryPublisher
-            zs = ZenohTelemetryPublisher(options_from_args(args))
+            zs = ZenohTelemetryPublisher(options_from_args(args), layout=args.batch_layout)
             closers.append(zs.close)
             wait_for_subscriber(zs, key, args, "bench")
             sinks.append(lambda item: zs.put_raw(item[1], item[2]))
