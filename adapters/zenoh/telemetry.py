@@ -36,6 +36,7 @@ message-level reasons of its own, ``bad_header`` and ``wrong_size``.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import time
@@ -183,6 +184,7 @@ def check_layout(layout: str) -> str:
     return layout
 
 
+@functools.lru_cache(maxsize=65536)  # a fleet's keys recur with every message
 def actuator_from_key(key: str) -> str | None:
     """``hydraulics/m1/boom/telemetry`` -> ``m1/boom``; None if the key has another shape."""
     parts = key.split("/")
@@ -375,10 +377,13 @@ class TelemetryDecoder:
             self._reject(key, *got)
             return None
         seq, te, fault = got
+        n = len(seq)
         inr = (te >= self._te_lo) & (te <= self._te_hi)  # t and sensors in range: False where NaN
-        all_in = bool(inr.all())  # the common case: no dropout, nothing out of range
+        # count_nonzero, not .all(): a C call where .all() goes through numpy's Python wrapper
+        all_in = np.count_nonzero(inr) == inr.size  # the common case: no dropout, none out of range
         fault_ok = None if fault is None else fault <= ALL_FAULT_BITS
-        if (not all_in and not inr[0].all()) or (fault_ok is not None and not fault_ok.all()):
+        if ((not all_in and np.count_nonzero(inr[0]) < n)
+                or (fault_ok is not None and np.count_nonzero(fault_ok) < n)):
             all_in = False
             keep = inr[0] if fault_ok is None else inr[0] & fault_ok
             t = te[0]
@@ -396,7 +401,7 @@ class TelemetryDecoder:
             fault = None if fault is None else fault[keep]
         edge = te[1:].T
         bad = ~inr[1:].T  # a dropout (NaN) or out of range
-        any_bad = not all_in and bool(bad.any())
+        any_bad = not all_in and np.count_nonzero(bad) > 0
         if any_bad:
             n_out = int(np.count_nonzero(bad)) - int(np.count_nonzero(np.isnan(edge)))
             if n_out:
