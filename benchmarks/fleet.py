@@ -1,15 +1,17 @@
 """Benchmark 3: one twin worker fed over Zenoh by many actuators, then two behind a router.
 
-    python -m benchmarks.fleet [--quick] [--actuators N] [--duration S]
+    python -m benchmarks.fleet [--quick] [--actuators N] [--duration S] [--layout binary|columns|rows]
+                               [--congestion block|drop] [--kernels auto|numpy|numba]
 
 Topology (all loopback, scouting off): ``benchmarks/zenoh_router.py`` (the Python package's router
 mode on tcp/127.0.0.1:PORT); workers ``hydrotwin serve --zenoh-mode client --zenoh-connect
 ROUTER --from zenoh:hydraulics/site-a/**/telemetry --to zenoh:hydraulics/**`` (worker B:
 site-b), each pinned to its own core with ``taskset`` where present; one publisher process
 (``python -m benchmarks.fleet publish``) putting every actuator's samples in batches of 20 at
-1 kHz real time. The publisher replays one ``hydrotwin bench --batch 20`` recording (nominal,
-made once) on every actuator's key: one light process instead of N benches, so the two cores
-go to the twins, not to N plant simulations.
+1 kHz real time, binary batches unless ``--layout`` says otherwise, its puts waiting where the
+transport's queue is full (``--congestion drop`` for Zenoh's default). The publisher replays one
+``hydrotwin bench --batch 20`` recording (nominal, made once) on every actuator's key: one light
+process instead of N benches, so the two cores go to the twins, not to N plant simulations.
 
 Figures: (1) one worker, N actuators (default 20) in real time: every message received,
 every sample estimated, the state of every actuator kept up (its ``t`` within 0.5 s of the
@@ -56,12 +58,20 @@ def load_payloads(path: Path) -> list[bytes]:
 
 
 def publish_main(argv: list[str]) -> int:
-    """``publish ENDPOINT TEMPLATE DURATION KEY...``: put the template's messages on every key,
-    one message per key every 20 ms of wall time; prints a JSON line of what was sent."""
+    """``publish [--block] ENDPOINT TEMPLATE DURATION KEY...``: put the template's messages on
+    every key, one message per key every 20 ms of wall time; prints a JSON line of what was
+    sent. The puts drop where the transport's queue is full (Zenoh's default congestion
+    control); ``--block`` makes them wait instead, as ``ZenohTelemetryPublisher``'s do. On two
+    cores the publisher and the router share one: a moment without CPU there drops a few puts
+    (0-90 of 150,000 in a run) that no worker could have seen; a wait shows in the lateness."""
     import signal
+
+    import zenoh
 
     from hydrotwin.adapters.zenoh.session import SessionOptions, open_session
 
+    block = argv[:1] == ["--block"]
+    argv = argv[1:] if block else argv
     ep, tpl, dur, keys = argv[0], Path(argv[1]), float(argv[2]), argv[3:]
     payloads = load_payloads(tpl)
     n_msgs = min(len(payloads), int(round(dur / 0.02)))
@@ -70,7 +80,8 @@ def publish_main(argv: list[str]) -> int:
     sent = 0
     late = []
     with open_session(SessionOptions(mode="client", connect=(ep,))) as s:
-        pubs = [s.declare_publisher(k) for k in keys]
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        pubs = [s.declare_publisher(k, congestion_control=cc) for k in keys]
         deadline = time.monotonic() + 30.0  # every key matched by a worker's subscriber
         while time.monotonic() < deadline:
             if all(getattr(p.matching_status, "matching", False) for p in pubs):
@@ -156,7 +167,7 @@ def worker_cmd(ep: str, site: str, summary: Path, core: int | None,
 
 
 def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = True,
-              layout: str = "binary", kernels: str | None = None) -> dict:
+              layout: str = "binary", kernels: str | None = None, block: bool = False) -> dict:
     """Router, one worker per site, one publisher for all keys; returns per-worker figures."""
     tpl = template(max(duration_s, 10.0), layout)
     router, ep = start_router()
@@ -173,7 +184,8 @@ def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = 
             load = C.loadavg()
             cpu0 = {site: w.cpu_s() for site, _, w in workers}
             w0 = time.perf_counter()
-            pub = C.Child([C.PY, "-m", "benchmarks.fleet", "publish", ep, str(tpl), f"{duration_s:g}"] + keys)
+            pub = C.Child([C.PY, "-m", "benchmarks.fleet", "publish", *(["--block"] if block else []), ep,
+                           str(tpl), f"{duration_s:g}"] + keys)
             pr = pub.wait(timeout=duration_s + 60)
             w1 = time.perf_counter()
             cpu1 = {site: w.cpu_s() for site, _, w in workers}
@@ -250,6 +262,9 @@ def main(argv=None) -> dict:
                     "batches (default)")
     ap.add_argument("--kernels", choices=("auto", "numpy", "numba"),
                     help="the workers' EKF kernels (hydrotwin serve --kernels; default auto)")
+    ap.add_argument("--congestion", choices=("drop", "block"), default="block",
+                    help="the publisher's puts where the transport's queue is full: waiting "
+                    "(default, as hydrotwin's own publisher does) or dropped (Zenoh's default)")
     ap.add_argument("--result", default="fleet", metavar="NAME",
                     help="write benchmarks/results/NAME.json (default fleet)")
     a = ap.parse_args(argv)
@@ -257,8 +272,10 @@ def main(argv=None) -> dict:
     n = a.actuators or (4 if quick else 20)
     dur = a.duration or (8.0 if quick else 60.0)
     runs = a.runs or (1 if quick else 3)
-    one = [fleet_run(["site-a"], n, dur, layout=a.layout, kernels=a.kernels) for _ in range(runs)]
-    two = [fleet_run(["site-a", "site-b"], n, dur, layout=a.layout, kernels=a.kernels)
+    block = a.congestion == "block"
+    one = [fleet_run(["site-a"], n, dur, layout=a.layout, kernels=a.kernels, block=block)
+           for _ in range(runs)]
+    two = [fleet_run(["site-a", "site-b"], n, dur, layout=a.layout, kernels=a.kernels, block=block)
            for _ in range(runs)]
     thr1 = C.median(r["throughput_act_s_per_s"] for r in one)
     thr2 = C.median(r["throughput_act_s_per_s"] for r in two)
@@ -289,7 +306,8 @@ def main(argv=None) -> dict:
     ]
     doc = {"command": "python -m benchmarks.fleet" + (" --quick" if quick else "")
            + (f" --actuators {n}" if a.actuators else "") + (f" --duration {dur:g}" if a.duration else "")
-           + f" --layout {a.layout}" + (f" --kernels {a.kernels}" if a.kernels else ""),
+           + f" --layout {a.layout}" + (f" --kernels {a.kernels}" if a.kernels else "")
+           + ("" if block else " --congestion drop"),
            "runs": runs, "layout": a.layout, "kernels": a.kernels or "auto",
            "one_worker": one, "two_workers": two, "figures": figs}
     C.write_result(a.result, doc, quick)

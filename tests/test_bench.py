@@ -295,6 +295,25 @@ def test_frame_faults_on_zenoh_jsonl(tmp_path, capsys):
     assert all(math.isnan(s.p_cyl_pa) and s.fault & SENSOR_BITS["p_cyl_pa"] for s in drop)
 
 
+def test_frame_faults_in_binary_batches(tmp_path, capsys):
+    """The same faults sent as binary batches of 20: a wrong-length message is cut short and
+    rejected whole by its size; the lost and dropped-out samples are those of the JSON run."""
+    scen = scenario_file(tmp_path)
+    got = {}
+    for layout in ("rows", "binary"):
+        out = tmp_path / f"{layout}.jsonl"
+        assert main(["bench", "--scenario", str(scen), "--to", str(out), "--fast", "--batch", "20",
+                     "--batch-layout", layout, "--start-time", str(START)]) == 0
+        assert ", 4 wrong length" in capsys.readouterr().err.strip().splitlines()[-1]
+        recs, damage = read_jsonl(out)
+        assert not damage
+        d = TelemetryDecoder()
+        got[layout] = ([s for r in recs for s in d.decode_record(r)], d.rejected)
+    assert got["rows"][1] == {"invalid_json": 4} and got["binary"][1] == {"wrong_size": 4}
+    assert [repr(s) for s in got["rows"][0]] == [repr(s) for s in got["binary"][0]]
+    assert 5000 < len(got["binary"][0]) < 6000 - 4
+
+
 def test_bad_sensor_fault_table_is_one_line_error(tmp_path, capsys):
     scen = scenario_file(tmp_path, faults='[[sensor_fault]]\nkind = "spikes"\nsensor = "p_pump"\n'
                          'start_s = 1\nduration_s = 2\nmagnitude_mm = 5\nrate_hz = 3\n')

@@ -51,7 +51,7 @@ from hydrotwin.twin.plant.sensors import SLOW, SensorFault, SensorModel, SensorS
 from hydrotwin.adapters.can.codec import PACKERS, _check_node
 from hydrotwin.adapters.runtime.pipeline import Pacer
 from hydrotwin.adapters.can.layout import DRIVE, LAYOUT, MOTION, PRESSURE, SENSOR_SIGNALS
-from hydrotwin.adapters.zenoh.telemetry import T_RESOLUTION_S, binary_payload, check_layout, columns_text, sample_texts
+from hydrotwin.adapters.zenoh.telemetry import BATCH_ENCODERS, T_RESOLUTION_S, check_layout, sample_texts
 
 DRIVE_EVERY = 10  # HYD_DRIVE every 10th sample: 100 Hz
 DRIVE_MAX_AGE_S = 0.05  # Zenoh: drive fields null after this long without a reading
@@ -322,12 +322,9 @@ class ZenohEncoder:
         return vals, bad
 
     def _emit(self, out: list, rows: list[int], row: int) -> None:
-        if self.layout == "binary":
+        if self.columns:
             seq, t, values, fault = zip(*self._pending)
-            payload = binary_payload(seq, t, np.array(values), fault)
-        elif self.columns:
-            seq, t, values, fault = zip(*self._pending)
-            payload = columns_text(seq, t, np.array(values), fault).encode("ascii")
+            payload = BATCH_ENCODERS[self.layout](seq, t, np.array(values), fault)
         else:
             body = self._pending[0] if self.batch == 1 else "[" + ",".join(self._pending) + "]"
             payload = body.encode("ascii")

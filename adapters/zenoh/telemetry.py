@@ -64,8 +64,6 @@ ALARM_KEY_TEMPLATE = "hydraulics/{machine}/{actuator}/twin/alarm"
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024  # a batch of ~15 000 samples; bigger is rejected unparsed
 MAX_BATCH = 20_000
 SINK_BATCH = 10_000  # samples per published array (~2 MB, under MAX_PAYLOAD_BYTES)
-# a batch as an array of objects, as one object of arrays, or as packed arrays (binary_batch)
-BATCH_LAYOUTS = ("rows", "columns", "binary")
 MAX_INT_DIGITS = 20  # longer integer literals are "huge_number" (Python refuses > 4300 anyway)
 
 
@@ -630,6 +628,22 @@ def binary_payload(seq, t_s, values: np.ndarray, fault) -> bytes:
     return binary_batch.pack(_ints(seq), t, edge, _ints(fault))
 
 
+def rows_payload(seq, t_s, values: np.ndarray, fault) -> bytes:
+    """``sample_texts``'s samples as one JSON array of objects."""
+    return ("[" + ",".join(sample_texts(seq, t_s, values, fault)) + "]").encode("ascii")
+
+
+def columns_payload(seq, t_s, values: np.ndarray, fault) -> bytes:
+    """``columns_text`` as bytes."""
+    return columns_text(seq, t_s, values, fault).encode("ascii")
+
+
+# The batch layouts, each by its encoder of (seq, t_s, values [n, FIELDS] SI, fault) -> payload:
+# an array of objects, one object of arrays, packed arrays (binary_batch). One decoder reads all.
+BATCH_ENCODERS = {"rows": rows_payload, "columns": columns_payload, "binary": binary_payload}
+BATCH_LAYOUTS = tuple(BATCH_ENCODERS)
+
+
 def encode_samples(samples: Sample | Iterable[Sample], layout: str = "rows") -> bytes:
     """One Sample -> a JSON object; an iterable -> a batch: a JSON array of objects
     (``layout`` "rows"), one object of arrays ("columns") or a binary batch ("binary", which
@@ -639,12 +653,9 @@ def encode_samples(samples: Sample | Iterable[Sample], layout: str = "rows") -> 
     args = ([s.seq for s in ss], [s.t_s for s in ss],
             np.array([s.values() for s in ss], dtype=float).reshape(-1, len(FIELDS)),
             [s.fault for s in ss])
-    if layout == "binary":
-        return binary_payload(*args)
-    if not one and layout == "columns":
-        return columns_text(*args).encode("ascii")
-    texts = sample_texts(*args)
-    return (texts[0] if one else "[" + ",".join(texts) + "]").encode("ascii")
+    if one and layout != "binary":
+        return sample_texts(*args)[0].encode("ascii")
+    return BATCH_ENCODERS[check_layout(layout)](*args)
 
 
 def sample_to_obj(s: Sample) -> dict:
