@@ -167,8 +167,9 @@ def worker_cmd(ep: str, site: str, summary: Path, core: int | None,
 
 
 def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = True,
-              layout: str = "binary", kernels: str | None = None, block: bool = False) -> dict:
-    """Router, one worker per site, one publisher for all keys; returns per-worker figures."""
+              layout: str = "binary", kernels: str | None = None, block: bool = True) -> dict:
+    """Router, one worker per site, one publisher for all keys (its puts waiting where the
+    transport is full, unless not ``block``); returns per-worker figures."""
     tpl = template(max(duration_s, 10.0), layout)
     router, ep = start_router()
     watch = None

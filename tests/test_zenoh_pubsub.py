@@ -159,6 +159,20 @@ def test_json_bytes_are_the_standard_librarys_values():
         {"x": [float(v) for v in vals], "n": 0.25, "bad": [None, None]}))
 
 
+def test_json_bytes_of_a_state_are_its_sanitised_copys():
+    """A state as the sink sends it (NaN, infinities, tuples, nested lists, big and small
+    numbers) gives the same bytes whether orjson takes it whole or after the sanitiser."""
+    orjson = pytest.importorskip("orjson")
+    from hydrotwin.adapters.zenoh.telemetry import _jsonable
+
+    state = {"t": 12.345678, "actuator": "m1/boom", "eta_v": math.nan, "x_mm": -math.inf,
+             "flags": 5, "active": ["leak", "stale"], "pair": (1.5, None), "nested": {"a": [math.nan, 1e-5]},
+             "big": 2**63 - 1, "tiny": 5e-324, "neg0": -0.0, "ok": True}
+    assert json_bytes(state) == orjson.dumps(_jsonable(state))
+    assert json.loads(json_bytes(state)) == json.loads(json.dumps(_jsonable(state), allow_nan=False))
+    assert json_bytes({1: 2, "b": 2**70}) == json.dumps({"1": 2, "b": 2**70}, separators=(",", ":")).encode()
+
+
 PUBLISHER = textwrap.dedent("""
     import sys
     from hydrotwin.adapters.zenoh.session import SessionOptions

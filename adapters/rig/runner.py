@@ -278,7 +278,7 @@ _BITS = np.array([SENSOR_BITS[n] for n in SENSORS], dtype=np.int64)
 
 
 class ZenohEncoder:
-    """Chunks -> telemetry JSON messages ``(rt, key, payload)`` of ``batch`` samples each
+    """Chunks -> telemetry messages ``(rt, key, payload)`` of ``batch`` samples each
     (batch 1: one JSON object per sample; else a JSON array of objects, or with ``layout``
     "columns" one object of arrays; a batch may span chunks). ``layout`` "binary": binary
     batches (``binary_batch``) of ``batch`` samples, of one sample too."""

@@ -693,6 +693,13 @@ def _jsonable(obj):
 def json_bytes(obj) -> bytes:
     """Strict JSON (NaN/Infinity become null) as UTF-8 bytes: compact, with orjson where
     installed (the same values as the standard library's, in a fifth of the time)."""
+    if _ORJSON is not None:
+        try:
+            # orjson writes NaN and infinities as null and tuples as arrays, as _jsonable makes
+            # them; what it refuses (numpy scalars, non-str keys, ints past 64 bits) goes below
+            return _ORJSON.dumps(obj)
+        except TypeError:
+            pass
     plain = _jsonable(obj)
     if _ORJSON is not None:
         try:
