@@ -229,10 +229,9 @@ def test_source_iteration_ends_on_idle_and_duration():
 def test_a_stopped_receiver_still_takes_what_arrived():
     """What a session has received when the service stops is taken, not dropped: the receive
     thread, once stopped, drains its source before it ends."""
-    import queue
     import time
 
-    from hydrotwin.adapters.runtime.pipeline import ReceiveThread
+    from hydrotwin.adapters.runtime.pipeline import ReceiveThread, RecordQueue
 
     listen, connect = pair_options()
     with ZenohTelemetrySource(listen) as src, ZenohTelemetryPublisher(connect) as sink:
@@ -243,10 +242,10 @@ def test_a_stopped_receiver_still_takes_what_arrived():
         while src._sub.try_recv() is None and time.monotonic() < deadline:  # the first is here
             time.sleep(0.01)
         time.sleep(0.5)  # and the rest with it (loopback)
-        q: queue.Queue = queue.Queue(maxsize=1000)
+        q = RecordQueue(1000)
         th = ReceiveThread("zenoh", src.recv, q, "zenoh")
         th.stop_flag.set()  # stopped before it ever ran
         th.run()
     assert th.received == 299 and q.qsize() == 299 and th.dropped == 0
-    seqs = [s.seq for _, r in list(q.queue) for s in TelemetryDecoder().decode_record(r)]
+    seqs = [s.seq for _, r in q.drain() for s in TelemetryDecoder().decode_record(r)]
     assert seqs == list(range(1, 300))

@@ -248,6 +248,52 @@ class Progress:
 
 # ---------------------------------------------------------------- live ingest
 
+class RecordQueue:
+    """The bounded FIFO of ``(kind, record)`` between the receive threads and the filter.
+
+    A ``queue.SimpleQueue`` (its put and get are C calls; ``queue.Queue`` runs a Python condition
+    for each, about 2.6 us a record more, which a worker fed 5,000 messages a second pays on
+    both threads) with its bound kept by the producers: ``offer`` refuses a record while
+    ``maxsize`` wait. Each producer checks before it puts, so with k receive threads the queue
+    may hold up to k - 1 records past the bound.
+    """
+
+    def __init__(self, maxsize: int) -> None:
+        self.maxsize = maxsize
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+
+    def offer(self, item) -> bool:
+        """Put ``item`` unless ``maxsize`` items wait; whether it was put."""
+        if self._q.qsize() >= self.maxsize:
+            return False
+        self._q.put(item)
+        return True
+
+    def get(self, timeout_s: float):
+        """The oldest item, or None after ``timeout_s``."""
+        try:
+            return self._q.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+    def drain(self, max_items: int = 4096) -> list:
+        """Up to ``max_items`` items that wait now, oldest first."""
+        items = []
+        get = self._q.get_nowait
+        try:
+            while len(items) < max_items:
+                items.append(get())
+        except queue.Empty:
+            pass
+        return items
+
+    def qsize(self) -> int:
+        return self._q.qsize()
+
+    def empty(self) -> bool:
+        return self._q.empty()
+
+
 class ReceiveThread(threading.Thread):
     """Pulls records from one live source into a bounded queue; never blocks on the twin.
 
@@ -260,7 +306,7 @@ class ReceiveThread(threading.Thread):
 
     DRAIN_S = 1.0
 
-    def __init__(self, name: str, recv, q: queue.Queue, kind: str, on_record=None,
+    def __init__(self, name: str, recv, q: RecordQueue, kind: str, on_record=None,
                  on_error=None) -> None:
         super().__init__(name=f"recv-{name}", daemon=True)
         self.recv = recv
@@ -296,17 +342,5 @@ class ReceiveThread(threading.Thread):
         self.received += 1
         if self.on_record is not None:
             self.on_record(rec)
-        try:
-            self.q.put_nowait((self.kind, rec))
-        except queue.Full:
+        if not self.q.offer((self.kind, rec)):
             self.dropped += 1
-
-
-def drain(q: queue.Queue, max_items: int = 4096) -> list:
-    items = []
-    try:
-        while len(items) < max_items:
-            items.append(q.get_nowait())
-    except queue.Empty:
-        pass
-    return items

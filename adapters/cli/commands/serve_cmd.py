@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import queue
 import sys
 import threading
 import time
@@ -12,7 +11,7 @@ from hydrotwin.adapters.runtime import stop_signals as signals
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.runtime.decode import Batcher, CanDecoder, ColumnBatcher, ZenohDecoder
 from hydrotwin.adapters.runtime.live_sources import CanLiveSource, ZenohLiveSource
-from hydrotwin.adapters.runtime.pipeline import Pipeline, ReceiveThread, drain, write_json
+from hydrotwin.adapters.runtime.pipeline import Pipeline, ReceiveThread, RecordQueue, write_json
 from hydrotwin.adapters.runtime.sinks import CanTwinStateSink, ZenohStateSink
 from hydrotwin.adapters.cli.twin_options import add_twin_arguments, build_file_sinks, build_twin, write_baseline
 from hydrotwin.adapters.zenoh.session import add_zenoh_arguments, open_session, options_from_args, release
@@ -86,7 +85,7 @@ class Service:
         self.session = None
         self.sources: list = []
         self.threads: list[ReceiveThread] = []
-        self.q: queue.Queue = queue.Queue(maxsize=args.queue)
+        self.q = RecordQueue(args.queue)
         from hydrotwin.adapters.can.machine_decoder import decoder_from_config
         # [can] in the config: the machine's own layout (rates from the data, into the twin)
         self.decoders = {"can": decoder_from_config(getattr(args, "config", None), self.twin, args.node),
@@ -195,11 +194,8 @@ class Service:
             while not self.stop.is_set():
                 if t_end is not None and time.monotonic() >= t_end:
                     break
-                try:
-                    first = self.q.get(timeout=0.05)
-                except queue.Empty:
-                    first = None
-                items = ([first] if first is not None else []) + drain(self.q)
+                first = self.q.get(0.05)
+                items = ([first] if first is not None else []) + self.q.drain()
                 self._process(items)
                 now = time.monotonic()
                 if self.wall_watchdog and now >= next_watch:
@@ -234,7 +230,7 @@ class Service:
             th.stop_flag.set()
         for th in self.threads:
             th.join(timeout=2.0)
-        self._process(drain(self.q, max_items=10**9))
+        self._process(self.q.drain(max_items=10**9))
         for kind, d in self.decoders.items():
             for cols in self.batchers[kind].add(d.flush()) + self.batchers[kind].drain():
                 self.pipe.push(cols)
