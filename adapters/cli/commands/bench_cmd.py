@@ -61,7 +61,7 @@ def add_arguments(p) -> None:
     p.add_argument("--batch-layout", choices=BATCH_LAYOUTS, default="rows",
                    help="Zenoh: a batch as an array of objects (rows, default), one object of "
                    "arrays (columns: half the bytes, about half the decode; --batch 1 sends one "
-                   "object either way) or packed binary arrays (binary: a third of the columns' "
+                   "object either way) or packed binary arrays (binary: about a quarter of the columns' "
                    "decode)")
     p.add_argument("--start-time", type=float, metavar="EPOCH",
                    help="timestamp of sample 0 (Unix s; default now): fixed for reproducible files")
