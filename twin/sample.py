@@ -79,6 +79,11 @@ def fault_bits(fault) -> np.ndarray:
     return (np.asarray(fault, dtype=np.int64)[:, None] & _BIT_MASKS) != 0
 
 
+def fault_words(faulty: np.ndarray) -> np.ndarray:
+    """``fault_bits`` undone: an (n, len(SENSORS)) bool matrix as (n,) int64 ``Sample.fault`` words."""
+    return (np.asarray(faulty, dtype=np.int64) * _BIT_MASKS).sum(axis=1)
+
+
 def columns_from_samples(actuator: str, samples: list[Sample], clock: str = "sender") -> SampleColumns:
     n = len(samples)
     vals = np.array([s.values() for s in samples], dtype=float).reshape(n, len(SENSORS))
@@ -90,6 +95,6 @@ def columns_from_samples(actuator: str, samples: list[Sample], clock: str = "sen
 def samples_from_columns(cols: SampleColumns) -> list[Sample]:
     """``columns_from_samples`` undone: one Sample per row, ``fault`` the OR of its flagged
     sensors' bits."""
-    words = (cols.faulty.astype(np.int64) << np.arange(len(SENSORS))[None, :]).sum(axis=1).tolist()
     return [Sample(t, q, *v, fault=f, actuator=cols.actuator)
-            for t, q, v, f in zip(cols.t_s.tolist(), cols.seq.tolist(), cols.values.tolist(), words)]
+            for t, q, v, f in zip(cols.t_s.tolist(), cols.seq.tolist(), cols.values.tolist(),
+                                  fault_words(cols.faulty).tolist())]

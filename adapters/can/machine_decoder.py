@@ -34,7 +34,7 @@ from typing import Callable
 
 import numpy as np
 
-from hydrotwin.twin.sample import SENSORS, Sample, SampleColumns
+from hydrotwin.twin.sample import SENSORS, Sample, SampleColumns, samples_from_columns
 
 from hydrotwin.adapters.can.j1939_tp import TP_CM, TP_DT, TpReassembler
 from hydrotwin.adapters.can.machine import MachineMap
@@ -478,12 +478,7 @@ class MachineDecoder:
 
     @staticmethod
     def _samples(cols: list[SampleColumns]) -> list[Sample]:
-        out = []
-        for c in cols:
-            for k in range(len(c)):
-                fault = int((c.faulty[k] * (1 << np.arange(N_CH))).sum())
-                out.append(Sample(float(c.t_s[k]), int(c.seq[k]), *c.values[k].tolist(), fault, c.actuator))
-        return out
+        return [s for c in cols for s in samples_from_columns(c)]
 
     # ----------------------------------------------------------------- sampling
     def _settle(self, st: _Actuator, final: bool) -> bool:

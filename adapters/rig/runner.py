@@ -43,7 +43,7 @@ import numpy as np
 
 from hydrotwin.twin.params import Params
 from hydrotwin.twin.plant.simulator import DT_S, TRUTH_FIELDS, Plant
-from hydrotwin.twin.sample import SENSOR_BITS, SENSORS
+from hydrotwin.twin.sample import SENSORS, fault_words
 from hydrotwin.twin.plant.scenario import Scenario
 from hydrotwin.twin.plant.sensor_faults import MESSAGES, FrameFault, faults_of
 from hydrotwin.twin.plant.sensors import SLOW, SensorFault, SensorModel, SensorSpec, default_specs
@@ -274,7 +274,6 @@ class CanEncoder:
 # --------------------------------------------------------------------------- Zenoh messages
 
 _T_DEC = max(0, -math.floor(math.log10(T_RESOLUTION_S) + 1e-9))
-_BITS = np.array([SENSOR_BITS[n] for n in SENSORS], dtype=np.int64)
 
 
 class ZenohEncoder:
@@ -349,7 +348,7 @@ class ZenohEncoder:
         values[faulty] = np.nan
         rt = np.round(self.start_time + chunk.t_s, _T_DEC)
         ts = rt.tolist()
-        fault = (faulty.astype(np.int64) * _BITS).sum(axis=1)
+        fault = fault_words(faulty)
         if self.columns:
             texts = list(zip(chunk.seq.tolist(), ts, values, fault.tolist()))
         else:
