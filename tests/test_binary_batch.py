@@ -174,3 +174,57 @@ def test_ranges_of_the_decoder_apply():
     _columns_equal(a.decode_columns(KEY, encode_samples(ss, "columns")),
                    b.decode_columns(KEY, encode_samples(ss, "binary")))
     assert a.flagged == b.flagged == {"out_of_range": 3}
+
+
+def _decoder_state(d: TelemetryDecoder) -> tuple:
+    return (d.messages, d.accepted, dict(d.rejected), dict(d.flagged), d.last_reject)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.sampled_from(["good", "good", "good", "good20", "dropout", "range", "fault",
+                                 "bad_t", "short", "header", "other_n", "bad_key", "json", "text"]),
+                min_size=1, max_size=40), st.integers(0, 2**32 - 1))
+def test_many_messages_decode_as_each_alone(kinds, seed):
+    """``decode_columns_many`` (what a live worker hands each drain of its queue to) against
+    ``decode_columns`` of one message at a time: the same columns, dtypes and counts, and the
+    same last reject, whatever the mix (binary batches of two sizes, with dropouts, values out
+    of range, fault columns, bad times, damaged headers and sizes, a bad key, JSON text)."""
+    rng = np.random.default_rng(seed)
+    msgs = []
+    for k, kind in enumerate(kinds):
+        n = 20 if kind == "good20" else 7 if kind == "other_n" else 12
+        ss = [_sample(100 * k + i, p_pump_pa=float(rng.uniform(10e5, 200e5))) for i in range(n)]
+        key = "hydraulics/m1/boom/telemetry" if kind != "bad_key" else "hydraulics/boom"
+        if kind == "json":
+            msgs.append((key, encode_samples(ss, "columns")))
+            continue
+        if kind == "text":
+            msgs.append((key, encode_samples(ss, "rows").decode()))
+            continue
+        p = encode_samples(ss, "binary")
+        seq = np.frombuffer(p, "<u8", n, 16)
+        te = np.frombuffer(p, "<f8", 10 * n, 16 + 8 * n).reshape(10, n).copy()
+        if kind == "dropout":
+            te[1 + rng.integers(0, 9), rng.integers(0, n)] = np.nan
+        elif kind == "range":
+            te[1, rng.integers(0, n)] = 1e9
+        elif kind == "bad_t":
+            te[0, rng.integers(0, n)] = 1e13
+        fault = np.where(rng.random(n) < 0.3, 4, 0) if kind == "fault" else None
+        p = _raw(seq, te[0], te[1:].T, fault)
+        if kind == "short":
+            p = p[:-8]
+        elif kind == "header":
+            p = p[:6] + b"\x01" + p[7:]
+        msgs.append((key, p))
+    one, many = TelemetryDecoder(), TelemetryDecoder()
+    want = [one.decode_columns(k, p) for k, p in msgs]
+    got = many.decode_columns_many(msgs)
+    assert len(got) == len(want)
+    for g, w in zip(got, want):
+        assert (g is None) == (w is None)
+        if g is not None:
+            assert g.actuator == w.actuator and g.clock == w.clock
+            _columns_equal(g, w)
+            assert g.values.tobytes() == w.values.tobytes()
+    assert _decoder_state(many) == _decoder_state(one)

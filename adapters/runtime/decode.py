@@ -174,6 +174,12 @@ class ZenohDecoder:
         c = self.inner.decode_columns(record.key, record.payload)
         return [] if c is None else [c]
 
+    def feed_columns_many(self, records) -> list[list[SampleColumns]]:
+        """``feed_columns`` of each record (binary batches decoded together: ``decode_columns_many``)."""
+        self.frames += len(records)
+        return [[] if c is None else [c]
+                for c in self.inner.decode_columns_many([(r.key, r.payload) for r in records])]
+
     def flush(self) -> list[Sample]:
         return []
 

@@ -92,3 +92,33 @@ def unpack(payload, max_batch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray 
     te = np.frombuffer(payload, "<f8", (1 + N_SENSORS) * n, HEADER_BYTES + 8 * n).reshape(1 + N_SENSORS, n)
     fault = np.frombuffer(payload, "<u2", n, HEADER_BYTES + BYTES_PER_SAMPLE * n) if has_fault else None
     return seq, te, fault
+
+
+def plain_header(payload, max_batch: int) -> tuple[bytes, int, int] | None:
+    """(the header, the message's size, n) of a well-formed batch of ``payload``'s n samples
+    without a fault column, or None where ``payload``'s header is not one: the header a batch
+    must start with, byte for byte, to be read with ``unpack_plain``."""
+    if len(payload) < HEADER_BYTES:
+        return None
+    _, version, flags, res1, n, res2 = HEADER.unpack_from(payload)
+    if version != VERSION or flags or res1 or res2 or not 0 < n <= max_batch:
+        return None
+    return HEADER.pack(MAGIC, VERSION, 0, 0, n, 0), HEADER_BYTES + n * BYTES_PER_SAMPLE, n
+
+
+def unpack_plain(joined: bytes, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``unpack`` of k batches of n samples each, with the plain header (``plain_header``),
+    joined end to end: (seq [k, n] int64, te [k, 1 + sensors, n]), te a read-only view."""
+    rec = np.frombuffer(joined, _plain_dtype(n))
+    return rec["seq"] & _SEQ_MASK, rec["te"]
+
+
+_PLAIN: dict[int, np.dtype] = {}
+
+
+def _plain_dtype(n: int) -> np.dtype:
+    dt = _PLAIN.get(n)
+    if dt is None:
+        dt = _PLAIN[n] = np.dtype([("head", "V16"), ("seq", "<i8", (n,)),
+                                   ("te", "<f8", (1 + N_SENSORS, n))])
+    return dt

@@ -256,6 +256,43 @@ class TelemetryDecoder:
         samples = self._samples(key, *parsed)
         return columns_from_samples(parsed[0], samples) if samples else None
 
+    def decode_columns_many(self, messages: list[tuple[str, object]]) -> list[SampleColumns | None]:
+        """``decode_columns`` of each (key, payload) of ``messages``, in order: the same columns
+        and counts (tests/test_binary_batch.py). The binary batches of one size with the plain
+        header (no fault column) whose every value is in range, the common message of a fleet,
+        are read and checked together, a dozen numpy calls for all instead of for each; any
+        other message is taken as ``decode_columns`` takes it, in its turn."""
+        out: list[SampleColumns | None] = [None] * len(messages)
+        group: list[tuple[int, str, str]] = []  # (index, key, actuator)
+        head = None
+        parts = []
+        for i, (key, payload) in enumerate(messages):
+            if head is None and binary_batch.is_binary(payload):
+                head = binary_batch.plain_header(payload, self.max_batch)
+            actuator = actuator_from_key(key) if head is not None else None
+            if (actuator is not None and len(payload) == head[1] and payload[:16] == head[0]
+                    and head[1] <= self.max_bytes):
+                group.append((i, key, actuator))
+                parts.append(payload)
+        taken: set[int] = set()
+        if group:
+            seq, te = binary_batch.unpack_plain(b"".join(parts), head[2])
+            inr = (te >= self._te_lo) & (te <= self._te_hi)  # t and sensors: False where NaN
+            whole = (np.count_nonzero(inr.reshape(len(group), -1), axis=1) == inr[0].size).tolist()
+            si = te[:, 1:].transpose(0, 2, 1) * self._to_si
+            t = np.array(te[:, 0])
+            bad = np.zeros(si.shape, dtype=bool)
+            for j, (i, key, actuator) in enumerate(group):
+                if whole[j]:
+                    self.messages += 1
+                    self.accepted += len(seq[j])
+                    out[i] = SampleColumns(actuator, seq[j], t[j], si[j], bad[j], "sender")
+                    taken.add(i)
+        for i, (key, payload) in enumerate(messages):
+            if i not in taken:
+                out[i] = self.decode_columns(key, payload)
+        return out
+
     def _fast_parse(self, key: str, payload) -> tuple[str, object, str] | None:
         """(actuator, parsed, text) by the plain C parser, or None to take the strict path."""
         actuator = actuator_from_key(key)
