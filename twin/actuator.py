@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from hydrotwin.twin.blocks import N_CH, Block, BlockBuilder, BlockConfig, silent_block
+from hydrotwin.twin.blocks import N_CH, Block, BlockBuilder, BlockConfig, silent_block, whole_blocks
 from hydrotwin.twin.finite import json_number
 from hydrotwin.twin.envelope import EnvelopeConfig, EnvelopeMonitor, Event
 from hydrotwin.twin.estimator import IA, Baseline, Estimate, Estimator, EstimatorConfig
@@ -149,6 +149,23 @@ class SeqUnwrapper:
         seq = np.asarray(seq, dtype=np.int64)
         n = len(seq)
         if n and self.last is not None:
+            # the commonest case, every step 1 (a live message of consecutive samples): the
+            # numbers follow from the first step alone; scalar and two ufuncs, where the cumsum
+            # below costs numpy's Python-level diff
+            d0 = int(seq[0]) - self.last
+            if self.modulus:
+                d0 %= self.modulus
+            if 1 <= d0 <= self.max_skip:
+                step = seq[1:] - seq[:-1]
+                if self.modulus:
+                    step %= self.modulus
+                if not np.count_nonzero(step - 1):
+                    first = self.value + d0
+                    out = np.arange(first, first + n, dtype=np.int64)
+                    self._candidate = None
+                    self.last, self.value = int(seq[-1]), first + n - 1
+                    self.last_t = float(t_raw[-1]) if t_raw is not None else math.nan
+                    return out
             # the common case, every step 1..max_skip, as one cumsum; the loop below only for a
             # chunk holding a repeat or a jump (same results: the steps are taken as they come)
             d = np.diff(seq, prepend=self.last)
@@ -209,11 +226,17 @@ class ActuatorTwin:
                     faulty: np.ndarray | None = None, clock: str | None = None) -> list[Output]:
         """Consecutive samples: raw ``seq`` (wrapping), sender time, (n, channels) values.
         ``clock`` overrides the configured time base for this source ("seq" or "sender")."""
+        taken = self._take(seq, t_s, values, faulty, clock)
+        return [] if taken is None else self._run(self.blocks.feed(*taken))
+
+    def _take(self, seq, t_s, values, faulty, clock) -> tuple | None:
+        """``feed_arrays`` up to the blocks: the samples' unwrapped numbers, twin times, values
+        and fault bits (None if every sample was rejected), the silences' events pending."""
         t_all = np.asarray(t_s, dtype=float)
         u = self.seq.push_many(np.asarray(seq), t_all, self.rejects)
         keep = u >= 0
         if not keep.any():
-            return []
+            return None
         values = np.asarray(values, dtype=float).reshape(-1, N_CH)
         if faulty is not None:
             faulty = np.asarray(faulty, dtype=bool).reshape(-1, N_CH)
@@ -231,19 +254,22 @@ class ActuatorTwin:
         self._gap_events(t_raw, t_s)
         self.samples += len(u)
         self.last_t = float(t_s[-1])
-        return self._run(self.blocks.feed(u, t_s, values, faulty))
+        return u, t_s, values, faulty
 
     def _gap_events(self, t_raw: np.ndarray, t_twin: np.ndarray) -> None:
         """Silences longer than ``stale_s`` inside the data (a replayed outage) become a stale
         raise at its start plus ``stale_s`` and a clear when samples resume."""
-        if self._raw_last is not None:
-            t_raw = np.concatenate([[self._raw_last[0]], t_raw])
-            t_twin = np.concatenate([[self._raw_last[1]], t_twin])
+        stale_s = self.config.stale_s
+        gaps = []  # (twin time the silence began, its length): before the chunk, then in it
+        if self._raw_last is not None and float(t_raw[0]) - self._raw_last[0] > stale_s:
+            gaps.append((self._raw_last[1], float(t_raw[0]) - self._raw_last[0]))
         self._raw_last = (float(t_raw[-1]), float(t_twin[-1]))
-        for g in np.flatnonzero(np.diff(t_raw) > self.config.stale_s):
-            gap = float(t_raw[g + 1] - t_raw[g])
-            self._pending_events += self.monitor.stale(float(t_twin[g]) + self.config.stale_s, True)
-            self._pending_events += self.monitor.stale(float(t_twin[g]) + gap, False)
+        longer = t_raw[1:] - t_raw[:-1] > stale_s
+        if np.count_nonzero(longer):
+            gaps += [(float(t_twin[g]), float(t_raw[g + 1] - t_raw[g])) for g in np.flatnonzero(longer)]
+        for t0, gap in gaps:
+            self._pending_events += self.monitor.stale(t0 + stale_s, True)
+            self._pending_events += self.monitor.stale(t0 + gap, False)
 
     def feed(self, sample: Sample) -> list[Output]:
         vals = np.array([sample.values()], dtype=float)
@@ -375,6 +401,53 @@ class Twin:
 
     def feed_arrays(self, name: str, seq, t_s, values, faulty=None, clock=None) -> list[Output]:
         return self.actuator(name).feed_arrays(seq, t_s, values, faulty, clock)
+
+    def feed_many(self, chunks) -> list[list[Output]]:
+        """``feed_arrays`` of each of ``chunks`` (``SampleColumns``-like: actuator, seq, t_s,
+        values, faulty, clock), the outputs of each in a list of its own: the same outputs as
+        feeding them one by one (tests/test_feed_many.py). The chunks that are whole blocks of
+        an actuator with nothing buffered (a live worker's messages of 20 samples, one or a few
+        of each actuator a drain) have their blocks built together, grouped by their number
+        (``blocks.whole_blocks``); the rest as ``feed_arrays``
+        does. An actuator's second chunk first finishes the chunks before it."""
+        out: list[list[Output]] = []
+        taken: list[tuple[ActuatorTwin, tuple | None]] = []
+        whole: dict[tuple[int, int], list[tuple[int, ActuatorTwin, tuple]]] = {}
+        blocks: dict[int, list[Block]] = {}
+        names: set[str] = set()
+
+        def finish() -> None:
+            for group in whole.values():
+                u = np.stack([tk[0] for _, _, tk in group])
+                t = np.stack([tk[1] for _, _, tk in group])
+                v = np.stack([tk[2] for _, _, tk in group])
+                f = np.stack([np.zeros(tk[2].shape, dtype=bool) if tk[3] is None else tk[3]
+                              for _, _, tk in group])
+                built = whole_blocks([a.blocks for _, a, _ in group], u, t, v, f)
+                for (i, _, _), bl in zip(group, built):
+                    blocks[i] = bl
+            for i, (a, tk) in enumerate(taken[len(out):], start=len(out)):
+                out.append([] if tk is None else a._run(blocks.pop(i)))
+            whole.clear()
+            names.clear()
+
+        for c in chunks:
+            if c.actuator in names:
+                finish()
+            names.add(c.actuator)
+            a = self.actuator(c.actuator)
+            i = len(taken)
+            tk = a._take(c.seq, c.t_s, c.values, c.faulty, c.clock)
+            taken.append((a, tk))
+            if tk is None:
+                continue
+            m = a.blocks.takes_whole(tk[0])
+            if m:  # grouped by configuration and number of blocks
+                whole.setdefault((id(a.blocks.config), m), []).append((i, a, tk))
+            else:
+                blocks[i] = a.blocks.feed(*tk)
+        finish()
+        return out
 
     def tick(self, now_s: float) -> list[Output]:
         """Outputs of the time passing (``ActuatorTwin.tick``): stale raised, and the stale

@@ -184,6 +184,15 @@ class BlockBuilder:
         self._buf_v, self._buf_f = self._buf_v[k:], self._buf_f[k:]
         return out
 
+    def takes_whole(self, seq: np.ndarray) -> int:
+        """The number of whole blocks ``seq`` (unwrapped, increasing) is exactly, with nothing
+        buffered before it (what ``whole_blocks`` builds with other builders' blocks), else 0."""
+        n = self.config.block_samples
+        k = len(seq)
+        if len(self._buf_seq) or not k or k % n or seq[0] % n or seq[-1] - seq[0] != k - 1:
+            return 0
+        return k // n
+
     def flush(self) -> list[Block]:
         """Finish the partial block at the end of a stream."""
         if len(self._buf_seq) == 0:
@@ -195,80 +204,19 @@ class BlockBuilder:
         self._buf_f = np.empty((0, N_CH), dtype=bool)
         return out
 
-    def _stuck_flags(self, t: np.ndarray, v: np.ndarray, starts: np.ndarray,
-                     block_of: np.ndarray) -> np.ndarray:
-        """Per sample and channel: an exact repeat run longer than the channel's stuck time and
-        longer than its noise allows (see the module's docstring). ``starts`` are the rows the
-        blocks start at, ``block_of`` each row's block: a block is judged with the repeat rate
-        learned before its first sample, so blocks do not depend on how samples are chunked."""
-        c = self.config
-        spr = self._spr
-        reading = v == v
-        prev = np.concatenate([self._last_val[None, :], v[:-1]])
-        changed = ((v != prev) | (v == self._exempt)) & reading
-        # time of the last change at or before each sample, carried across chunks
-        rows = np.arange(len(t))[:, None]
-        last_idx = np.maximum.accumulate(np.where(changed, rows, -1), axis=0)
-        has_change = last_idx >= 0
-        t_change = np.where(has_change, t[last_idx], self._last_change_t)
-        long = (t[:, None] - t_change) > self._stuck_after
-        # reading rows in the current run (a 100 Hz drive frame is held over ten 1 kHz samples)
-        nread = np.cumsum(reading, axis=0)
-        # the repeat rate, learned from readings outside runs already longer than stuck_s
-        # (integer counts: exact whatever the chunking): changes per reading
-        any_long = bool(long.any())
-        calm = reading & ~long if any_long else reading
-        new_ch = calm & changed & (prev == prev)
-        tot0_ch, tot0_rd = self._tot_changes, self._tot_rows
-        self._tot_changes = tot0_ch + new_ch.sum(axis=0)
-        self._tot_rows = tot0_rd + calm.sum(axis=0)
-        stuck = long & reading if any_long else np.zeros(v.shape, dtype=bool)
-        if any_long and stuck.any():
-            run_rows = np.where(has_change, nread - np.take_along_axis(nread, last_idx, axis=0) + 1,
-                                nread + self._run_rows)
-            b_ch, b_rd = tot0_ch[None, :], tot0_rd[None, :]  # counts before each block's first row
-            if len(starts) > 1:  # running counts, only when a run is long enough to judge
-                cum_ch, cum_rd = np.cumsum(new_ch, axis=0), np.cumsum(calm, axis=0)
-                z = np.zeros((1, N_CH), np.int64)
-                b_ch = b_ch + np.concatenate([z, cum_ch[starts[1:] - 1]])
-                b_rd = b_rd + np.concatenate([z, cum_rd[starts[1:] - 1]])
-            r = 1.0 - ((1.0 - c.stuck_prior_repeat) * c.stuck_prior_readings + b_ch) / (
-                c.stuck_prior_readings + b_rd / spr)
-            limit = 1.0 + np.ceil(self._log_rate / np.log(np.clip(r, 1e-6, 1.0 - 1e-6)))
-            run = (run_rows + spr - 1) // spr  # the sensor's own readings in the run
-            stuck &= run >= limit[block_of]
-        # remember for the next chunk (the run of the last row)
-        li = last_idx[-1]
-        self._run_rows = np.where(li >= 0, nread[-1] - nread[li, np.arange(N_CH)] + 1,
-                                  nread[-1] + self._run_rows)
-        last_row = np.where(reading, rows, -1).max(axis=0)
-        has = last_row >= 0
-        self._last_val[has] = v[last_row[has], np.flatnonzero(has)]
-        self._last_change_t = t_change[-1].copy()
-        return stuck
+    def _state(self) -> dict[str, np.ndarray]:
+        """The stuck and dropout state, each channel array with a leading axis of one builder."""
+        return {name: getattr(self, name)[None] for name in _STATE}
+
+    def _set_state(self, st: dict[str, np.ndarray], i: int = 0) -> None:
+        for name in _STATE:
+            setattr(self, name, st[name][i])
 
     def repeat_rate(self) -> np.ndarray:
         """The repeat rate per channel learned so far (prior included)."""
         c = self.config
         return 1.0 - ((1.0 - c.stuck_prior_repeat) * c.stuck_prior_readings + self._tot_changes) / (
             c.stuck_prior_readings + self._tot_rows / self._spr)
-
-    def _dropout_flags(self, v: np.ndarray, f: np.ndarray) -> np.ndarray:
-        """Per sample and channel: ``dropout_samples`` received samples in a row without a
-        reading or a fault bit, on a channel that gave readings before."""
-        heard = ~np.isnan(v) | f
-        if heard.all():  # the common case: every channel heard on every sample
-            self._miss[:] = 0
-            self._seen[:] = True
-            return np.zeros(v.shape, dtype=bool)
-        rows = np.arange(len(v))[:, None]
-        last = np.maximum.accumulate(np.where(heard, rows, -1), axis=0)
-        seen = self._seen[None, :] | (np.maximum.accumulate(heard, axis=0))
-        since = np.where(last >= 0, rows - last, rows + 1 + self._miss[None, :])
-        dropped = seen & (since >= self.config.dropout_samples) & (self.config.dropout_samples > 0)
-        self._miss = since[-1].copy()
-        self._seen = seen[-1].copy()
-        return dropped
 
     def _make_blocks(self, seq, t, v, f) -> list[Block]:
         """All blocks of a run of samples at once: scatter into (blocks, slots, channels)."""
@@ -279,8 +227,9 @@ class BlockBuilder:
         np.not_equal(bid[1:], bid[:-1], out=new[1:])
         uniq, inv = bid[new], np.cumsum(new) - 1
         starts = np.flatnonzero(new)
-        stuck = self._stuck_flags(t, v, starts, inv)
-        dropped = self._dropout_flags(v, f)
+        st = self._state()
+        stuck, dropped = (a[0] for a in _flags(self, st, t[None], v[None], f[None], starts, inv))
+        self._set_state(st)
         bad = f | stuck
         nb = len(uniq)
         if len(seq) == nb * n and seq[0] % n == 0 and seq[-1] - seq[0] == len(seq) - 1:
@@ -289,65 +238,208 @@ class BlockBuilder:
         else:
             grid = np.full((nb, n, N_CH), np.nan)
             grid[inv, seq % n] = np.where(bad, np.nan, v)
-        med = nanmedian_axis1(grid)
-        dev = np.abs(grid - med[:, None, :])
-        # the MAD scale is never below the floor, so only a block with a reading beyond
-        # spike_sigma floors of its median can hold a spike: the MAD (a second sort) is taken
-        # for those blocks alone (about 1 in 100), with the same result for every block
-        floor = np.asarray(self.config.spike_floor)
-        sigma = self.config.spike_sigma
-        maybe = np.flatnonzero((dev > sigma * floor).any(axis=(1, 2)))
-        if len(maybe):
-            spike = np.zeros(grid.shape, dtype=bool)
-            d = dev[maybe]
-            mad = nanmedian_axis1(d) * 1.4826
-            scale = np.fmax(mad, floor)  # no MAD (no data): the floor
-            spike[maybe] = d > sigma * scale[:, None, :]
-            clean = np.where(spike, np.nan, grid)
-            nsp = spike.sum(axis=(1, 2))
-        else:
-            clean = grid
-            nsp = np.zeros(nb, dtype=np.int64)
-        missing = np.isnan(clean)
-        cnt = (~missing).sum(axis=1)
-        total = np.where(missing, 0.0, clean).sum(axis=1)  # np.nansum, without its overhead
-        mean = np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)
+        mean, cnt, nsp, missing = _robust_means(self.config, grid)
         self._spikes_total += int(nsp.sum())
         # per block: why (three ORs over each block's samples; none set in the common chunk)
         if f.any() or stuck.any() or dropped.any():
             why = np.logical_or.reduceat(np.concatenate([f, stuck, dropped], axis=1), starts, axis=0)
         else:
             why = np.zeros((nb, 3 * N_CH), dtype=bool)
-        any_f, any_stuck, any_drop = why[:, :N_CH], why[:, N_CH:2 * N_CH], why[:, 2 * N_CH:]
-        any_bad = any_f | any_stuck | any_drop
         received = np.bincount(inv, minlength=nb)
         last = np.append(np.flatnonzero(new[1:]), len(seq) - 1)
         t_mid = np.bincount(inv, weights=t, minlength=nb) / received
-        offsets = self._reading_offsets(seq, inv, nb, received, missing, cnt)
-        # per block: Python numbers from one tolist each, array rows by iterating (no indexing)
-        return [Block(t_s=ts, t_mid_s=tm, first_seq=fs, expected=n, received=rc, mean=mn, count=ct,
-                      faulty=fb, stuck=sk, spikes=sp, flagged=ff, stuck_any=sa, dropped=dr,
-                      t_offset_s=to)
-                for ts, tm, fs, rc, mn, ct, fb, sk, sp, ff, sa, dr, to in zip(
-                    t[last].tolist(), t_mid.tolist(), (uniq * n).tolist(), received.tolist(), mean,
-                    cnt, any_bad, stuck[last], nsp.tolist(), any_f, any_stuck, any_drop, offsets)]
+        offsets = _reading_offsets(self.config, seq, inv, nb, received, missing, cnt)
+        return _blocks(n, t[last], t_mid, uniq * n, received, mean, cnt, stuck[last], nsp, why,
+                       offsets)
 
-    def _reading_offsets(self, seq: np.ndarray, inv: np.ndarray, nb: int, received: np.ndarray,
-                         missing: np.ndarray, cnt: np.ndarray) -> list:
-        """Per block: each channel's mean reading time less the block's mean sample time (in
-        slots of ``sample_period_s``), or None where every channel was read on every sample
-        received (the common block: its means all belong to ``t_mid_s``)."""
-        short = (cnt != received[:, None]).any(axis=1)
-        if not short.any():
-            return [None] * nb
-        got = np.zeros(missing.shape[:2], dtype=bool)
-        got[inv, seq % self.config.block_samples] = True
-        idx = np.arange(missing.shape[1], dtype=float)[None, :]
-        mid = (got * idx).sum(axis=1) / received
-        read = ~missing
-        at = (read * idx[:, :, None]).sum(axis=1) / np.maximum(cnt, 1)
-        off = np.where(cnt > 0, at - mid[:, None], 0.0) * self.config.sample_period_s
-        return [o if s else None for o, s in zip(off, short.tolist())]
+
+# the builder's state carried from one chunk to the next, one array per channel each
+_STATE = ("_last_val", "_last_change_t", "_run_rows", "_tot_changes", "_tot_rows", "_miss", "_seen")
+
+
+def whole_blocks(builders: list[BlockBuilder], seq: np.ndarray, t: np.ndarray, v: np.ndarray,
+                 f: np.ndarray) -> list[list[Block]]:
+    """The same number m of whole blocks for each of ``builders`` (one configuration, each with
+    nothing buffered: ``takes_whole``) at once: ``seq`` [k, m n] unwrapped, each row m blocks'
+    consecutive slots; ``t`` [k, m n]; ``v``, ``f`` [k, m n, channels]. The same blocks, and the
+    same state after, as each builder's ``feed`` of its row (tests/test_feed_many.py): a live
+    worker gets a message or a few of each actuator a drain, and builds all their blocks in
+    one pass instead of one pass each."""
+    b0 = builders[0]
+    cfg = b0.config
+    n = cfg.block_samples
+    k, rows = seq.shape
+    m = rows // n
+    st = {name: np.stack([getattr(b, name) for b in builders]) for name in _STATE}
+    starts = np.arange(m) * n
+    stuck, dropped = _flags(b0, st, t, v, f, starts, np.repeat(np.arange(m), n))
+    for i, b in enumerate(builders):
+        b._set_state(st, i)
+    nb = k * m
+    grid = np.where(f | stuck, np.nan, v).reshape(nb, n, N_CH)
+    mean, cnt, nsp, missing = _robust_means(cfg, grid)
+    for b, sp in zip(builders, nsp.reshape(k, m).sum(axis=1).tolist()):
+        b._spikes_total += sp
+    if f.any() or stuck.any() or dropped.any():
+        why = np.concatenate([f, stuck, dropped], axis=2).reshape(nb, n, 3 * N_CH).any(axis=1)
+    else:
+        why = np.zeros((nb, 3 * N_CH), dtype=bool)
+    received = np.full(nb, n, dtype=np.int64)
+    inv = np.repeat(np.arange(nb), n)
+    # t's sum taken sample by sample, as np.bincount does in _make_blocks (a row's sum would
+    # be numpy's pairwise one: another last bit)
+    t_mid = np.bincount(inv, weights=t.ravel(), minlength=nb) / received
+    offsets = _reading_offsets(cfg, seq.ravel(), inv, nb, received, missing, cnt)
+    t_b, seq_b = t.reshape(nb, n), seq.reshape(nb, n)
+    out = _blocks(n, t_b[:, -1], t_mid, seq_b[:, 0], received, mean, cnt,
+                  stuck.reshape(nb, n, N_CH)[:, -1], nsp, why, offsets)
+    return [out[i * m:(i + 1) * m] for i in range(k)]
+
+
+
+
+def _blocks(n, t_last, t_mid, first_seq, received, mean, cnt, stuck_last, nsp, why,
+            offsets) -> list[Block]:
+    """Per block: Python numbers from one tolist each, array rows by iterating (no indexing)."""
+    any_f, any_stuck, any_drop = why[:, :N_CH], why[:, N_CH:2 * N_CH], why[:, 2 * N_CH:]
+    any_bad = any_f | any_stuck | any_drop
+    return [Block(t_s=ts, t_mid_s=tm, first_seq=fs, expected=n, received=rc, mean=mn, count=ct,
+                  faulty=fb, stuck=sk, spikes=sp, flagged=ff, stuck_any=sa, dropped=dr,
+                  t_offset_s=to)
+            for ts, tm, fs, rc, mn, ct, fb, sk, sp, ff, sa, dr, to in zip(
+                t_last.tolist(), t_mid.tolist(), first_seq.tolist(), received.tolist(), mean,
+                cnt, any_bad, stuck_last, nsp.tolist(), any_f, any_stuck, any_drop, offsets)]
+
+
+def _flags(b: BlockBuilder, st: dict[str, np.ndarray], t: np.ndarray, v: np.ndarray,
+           f: np.ndarray, starts: np.ndarray, block_of: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(stuck, dropped) per builder, sample and channel, for ``t`` [builders, rows] and ``v``,
+    ``f`` [builders, rows, channels], the builders' state ``st`` (``_STATE``, a leading axis of
+    builders) replaced by the state after. ``b``: one of the builders, for the configuration's
+    constants. ``starts``, ``block_of``: the rows the blocks start at, each row's block (the same
+    for every builder)."""
+    return (_stuck_flags(b, st, t, v, starts, block_of), _dropout_flags(b.config, st, v, f))
+
+
+def _stuck_flags(b: BlockBuilder, st: dict[str, np.ndarray], t: np.ndarray, v: np.ndarray,
+                 starts: np.ndarray, block_of: np.ndarray) -> np.ndarray:
+    """Per builder, sample and channel: an exact repeat run longer than the channel's stuck time
+    and longer than its noise allows (see the module's docstring). A block is judged with the
+    repeat rate learned before its first sample, so blocks do not depend on how samples are
+    chunked."""
+    c = b.config
+    spr = b._spr
+    a, r_n = t.shape
+    reading = v == v
+    prev = np.concatenate([st["_last_val"][:, None, :], v[:, :-1]], axis=1)
+    changed = ((v != prev) | (v == b._exempt)) & reading
+    # time of the last change at or before each sample, carried across chunks
+    rows = np.arange(r_n)[None, :, None]
+    last_idx = np.maximum.accumulate(np.where(changed, rows, -1), axis=1)
+    has_change = last_idx >= 0
+    t_change = np.where(has_change, t[np.arange(a)[:, None, None], last_idx], st["_last_change_t"][:, None, :])
+    long = (t[:, :, None] - t_change) > b._stuck_after
+    # reading rows in the current run (a 100 Hz drive frame is held over ten 1 kHz samples)
+    nread = np.cumsum(reading, axis=1)
+    # the repeat rate, learned from readings outside runs already longer than stuck_s
+    # (integer counts: exact whatever the chunking): changes per reading
+    any_long = bool(long.any())
+    calm = reading & ~long if any_long else reading
+    new_ch = calm & changed & (prev == prev)
+    tot0_ch, tot0_rd = st["_tot_changes"], st["_tot_rows"]
+    st["_tot_changes"] = tot0_ch + new_ch.sum(axis=1)
+    st["_tot_rows"] = tot0_rd + calm.sum(axis=1)
+    stuck = long & reading if any_long else np.zeros(v.shape, dtype=bool)
+    if any_long and stuck.any():
+        run_rows = np.where(has_change, nread - np.take_along_axis(nread, last_idx, axis=1) + 1,
+                            nread + st["_run_rows"][:, None, :])
+        b_ch, b_rd = tot0_ch[:, None, :], tot0_rd[:, None, :]  # counts before each block's first row
+        if len(starts) > 1:  # running counts, only when a run is long enough to judge
+            cum_ch, cum_rd = np.cumsum(new_ch, axis=1), np.cumsum(calm, axis=1)
+            z = np.zeros((a, 1, N_CH), np.int64)
+            b_ch = b_ch + np.concatenate([z, cum_ch[:, starts[1:] - 1]], axis=1)
+            b_rd = b_rd + np.concatenate([z, cum_rd[:, starts[1:] - 1]], axis=1)
+        r = 1.0 - ((1.0 - c.stuck_prior_repeat) * c.stuck_prior_readings + b_ch) / (
+            c.stuck_prior_readings + b_rd / spr)
+        limit = 1.0 + np.ceil(b._log_rate / np.log(np.clip(r, 1e-6, 1.0 - 1e-6)))
+        run = (run_rows + spr - 1) // spr  # the sensor's own readings in the run
+        stuck &= run >= limit[:, block_of]
+    # remember for the next chunk (the run of the last row)
+    li = last_idx[:, -1]
+    n_last = nread[:, -1]
+    st["_run_rows"] = np.where(li >= 0, n_last - np.take_along_axis(nread, li[:, None, :], axis=1)[:, 0] + 1,
+                               n_last + st["_run_rows"])
+    last_row = np.where(reading, rows, -1).max(axis=1)
+    seen = np.take_along_axis(v, np.maximum(last_row, 0)[:, None, :], axis=1)[:, 0]
+    st["_last_val"] = np.where(last_row >= 0, seen, st["_last_val"])
+    st["_last_change_t"] = t_change[:, -1].copy()
+    return stuck
+
+
+def _dropout_flags(c: BlockConfig, st: dict[str, np.ndarray], v: np.ndarray,
+                   f: np.ndarray) -> np.ndarray:
+    """Per builder, sample and channel: ``dropout_samples`` received samples in a row without a
+    reading or a fault bit, on a channel that gave readings before."""
+    heard = ~np.isnan(v) | f
+    if heard.all():  # the common case: every channel heard on every sample
+        st["_miss"] = np.zeros_like(st["_miss"])
+        st["_seen"] = np.ones_like(st["_seen"])
+        return np.zeros(v.shape, dtype=bool)
+    rows = np.arange(v.shape[1])[None, :, None]
+    last = np.maximum.accumulate(np.where(heard, rows, -1), axis=1)
+    seen = st["_seen"][:, None, :] | np.maximum.accumulate(heard, axis=1)
+    since = np.where(last >= 0, rows - last, rows + 1 + st["_miss"][:, None, :])
+    dropped = seen & (since >= c.dropout_samples) & (c.dropout_samples > 0)
+    st["_miss"] = since[:, -1].copy()
+    st["_seen"] = seen[:, -1].copy()
+    return dropped
+
+
+def _robust_means(c: BlockConfig, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per block [blocks, slots, channels] and channel: the robust mean, the readings it took,
+    the spikes dropped per block, and which readings are missing (NaN or a spike)."""
+    med = nanmedian_axis1(grid)
+    dev = np.abs(grid - med[:, None, :])
+    # the MAD scale is never below the floor, so only a block with a reading beyond
+    # spike_sigma floors of its median can hold a spike: the MAD (a second sort) is taken
+    # for those blocks alone (about 1 in 100), with the same result for every block
+    floor = np.asarray(c.spike_floor)
+    sigma = c.spike_sigma
+    maybe = np.flatnonzero((dev > sigma * floor).any(axis=(1, 2)))
+    if len(maybe):
+        spike = np.zeros(grid.shape, dtype=bool)
+        d = dev[maybe]
+        mad = nanmedian_axis1(d) * 1.4826
+        scale = np.fmax(mad, floor)  # no MAD (no data): the floor
+        spike[maybe] = d > sigma * scale[:, None, :]
+        clean = np.where(spike, np.nan, grid)
+        nsp = spike.sum(axis=(1, 2))
+    else:
+        clean = grid
+        nsp = np.zeros(len(grid), dtype=np.int64)
+    missing = np.isnan(clean)
+    cnt = (~missing).sum(axis=1)
+    total = np.where(missing, 0.0, clean).sum(axis=1)  # np.nansum, without its overhead
+    mean = np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)
+    return mean, cnt, nsp, missing
+
+
+def _reading_offsets(c: BlockConfig, seq: np.ndarray, inv: np.ndarray, nb: int,
+                     received: np.ndarray, missing: np.ndarray, cnt: np.ndarray) -> list:
+    """Per block: each channel's mean reading time less the block's mean sample time (in
+    slots of ``sample_period_s``), or None where every channel was read on every sample
+    received (the common block: its means all belong to ``t_mid_s``)."""
+    short = (cnt != received[:, None]).any(axis=1)
+    if not short.any():
+        return [None] * nb
+    got = np.zeros(missing.shape[:2], dtype=bool)
+    got[inv, seq % c.block_samples] = True
+    idx = np.arange(missing.shape[1], dtype=float)[None, :]
+    mid = (got * idx).sum(axis=1) / received
+    read = ~missing
+    at = (read * idx[:, :, None]).sum(axis=1) / np.maximum(cnt, 1)
+    off = np.where(cnt > 0, at - mid[:, None], 0.0) * c.sample_period_s
+    return [o if s else None for o, s in zip(off, short.tolist())]
 
 
 def silent_block(t_s: float) -> Block:

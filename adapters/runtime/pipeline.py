@@ -63,6 +63,15 @@ class Pipeline:
         self._emit(outs)
         return outs
 
+    def push_many(self, chunks: list[SampleColumns]) -> None:
+        """``push`` of each chunk in turn, the twin fed them together (``Twin.feed_many``: the
+        chunks that are one block of an actuator have their blocks built in one pass); every
+        sink sees the same calls as from ``push``."""
+        chunks = [c for c in chunks if len(c)]
+        for c, outs in zip(chunks, self.twin.feed_many(chunks)):
+            self.stats.samples += len(c)
+            self._emit(outs)
+
     def _emit(self, outs: list[Output]) -> None:
         if not outs:
             return

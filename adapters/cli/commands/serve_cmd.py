@@ -208,22 +208,30 @@ class Service:
 
     def _process(self, items) -> None:
         now = time.monotonic()
-        for kind, rec in items:
-            self.pipe.stats.frames += 1
-            if kind == "zenoh":  # a message (often a batch of samples) decoded as arrays
-                got = self.decoders[kind].feed_columns(rec)
+        ready: list = []
+        i = 0
+        while i < len(items):  # each run of one kind's records, in order
+            kind = items[i][0]
+            j = i + 1
+            while j < len(items) and items[j][0] == kind:
+                j += 1
+            recs = [rec for _, rec in items[i:j]]
+            i = j
+            self.pipe.stats.frames += len(recs)
+            if kind == "zenoh":  # messages (often batches of samples) decoded as arrays, together
+                gots = self.decoders[kind].feed_columns_many(recs)
             else:
-                got = self.decoders[kind].feed(rec)
-            for s in got:
-                if s.actuator not in self.last_rx:
-                    self._first_seen(s.actuator, kind)
-                self.last_rx[s.actuator] = now
-            for cols in self.batchers[kind].add(got):
-                self.pipe.push(cols)
+                gots = [self.decoders[kind].feed(rec) for rec in recs]
+            for got in gots:
+                for s in got:
+                    if s.actuator not in self.last_rx:
+                        self._first_seen(s.actuator, kind)
+                    self.last_rx[s.actuator] = now
+                ready += self.batchers[kind].add(got)
         # hand on partial batches at once: latency matters more than per-call overhead here
         for b in self.batchers.values():
-            for cols in b.drain():
-                self.pipe.push(cols)
+            ready += b.drain()
+        self.pipe.push_many(ready)
 
     def shutdown(self) -> None:
         for th in self.threads:
