@@ -189,6 +189,18 @@ def test_estimator_step_quick_times_the_step_alone_on_the_replays_blocks(results
     assert all(f["measured"] > 0 for f in doc["figures"])
 
 
+def test_worker_drain_quick_times_both_paths_to_the_same_state(results):
+    """The worker's main thread by drain size: the batched path and the one-by-one reference
+    leave the same service summaries, and each drain size has both figures."""
+    from benchmarks import worker_drain
+
+    worker_drain.main(["--quick"])
+    doc = _doc(results, "worker_drain")
+    assert doc["same_summaries"] is True and doc["actuators"] == 10
+    assert len(doc["figures"]) == len(worker_drain.DRAINS)
+    assert all(f["measured"] > 0 and f["reference"] > 0 for f in doc["figures"])
+
+
 def test_replay_budget_quick_parts_add_up(results):
     """The budget's parts are measured inside real replays: they add up to the replay's CPU,
     and the twin's parts (the filter above all) cost something on every recording."""
