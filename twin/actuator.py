@@ -408,8 +408,8 @@ class Twin:
         feeding them one by one (tests/test_feed_many.py). The chunks that are whole blocks of
         an actuator with nothing buffered (a live worker's messages of 20 samples, one or a few
         of each actuator a drain) have their blocks built together, grouped by their number
-        (``blocks.whole_blocks``); the rest as ``feed_arrays``
-        does. An actuator's second chunk first finishes the chunks before it."""
+        (``blocks.whole_blocks``); the rest as ``feed_arrays`` does. An actuator's second chunk
+        first finishes the chunks before it."""
         out: list[list[Output]] = []
         taken: list[tuple[ActuatorTwin, tuple | None]] = []
         whole: dict[tuple[int, int], list[tuple[int, ActuatorTwin, tuple]]] = {}
