@@ -93,6 +93,10 @@ def zenoh_decode(n_msgs: int = 2000) -> dict:
            "decode_columns_us": per_msg(lambda p: dec.decode_columns(key, p)),
            "decode_column_batch_us": per_msg(lambda p: dec.decode_columns(key, p), columns),
            "decode_binary_us": per_msg(lambda p: dec.decode_columns(key, p), binary),
+           # a live worker's drain: one message of each of 100 actuators, decoded together
+           "decode_binary_drain_us": per_msg(
+               lambda d: dec.decode_columns_many(d),
+               [[(f"hydraulics/site-a/a{j:03d}/telemetry", p) for j in range(100)] for p in binary[:200]]) / 100,
            "bytes_per_message": {"rows": sum(map(len, payloads)) / len(payloads),
                                  "columns": sum(map(len, columns)) / len(columns),
                                  "binary": sum(map(len, binary)) / len(binary)},
@@ -185,6 +189,9 @@ def main(argv=None) -> dict:
         C.figure("... the same samples as a binary batch", "-", zd["decode_binary_us"],
                  "us", None, reference=zd["decode_column_batch_us"],
                  ratio=zd["decode_binary_us"] / zd["decode_column_batch_us"]),
+        C.figure("... binary, a drain of 100 actuators' messages at once", "-",
+                 zd["decode_binary_drain_us"], "us", None, reference=zd["decode_binary_us"],
+                 ratio=zd["decode_binary_drain_us"] / zd["decode_binary_us"]),
         C.figure("... its JSON parse: stdlib json.loads", "-", zd["json_loads_us"], "us", None),
     ]
     if "orjson_loads_us" in zd:
