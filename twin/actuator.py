@@ -234,13 +234,14 @@ class ActuatorTwin:
         and fault bits (None if every sample was rejected), the silences' events pending."""
         t_all = np.asarray(t_s, dtype=float)
         u = self.seq.push_many(np.asarray(seq), t_all, self.rejects)
-        keep = u >= 0
-        if not keep.any():
+        dropped = np.count_nonzero(u < 0)  # one C call: the common chunk drops none
+        if dropped == len(u):
             return None
         values = np.asarray(values, dtype=float).reshape(-1, N_CH)
         if faulty is not None:
             faulty = np.asarray(faulty, dtype=bool).reshape(-1, N_CH)
-        if not keep.all():  # a repeat or a jump: drop those samples (the common chunk has none)
+        if dropped:  # a repeat or a jump: drop those samples
+            keep = u >= 0
             u, t_all, values = u[keep], t_all[keep], values[keep]
             if faulty is not None:
                 faulty = faulty[keep]
