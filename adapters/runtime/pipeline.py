@@ -65,7 +65,7 @@ class Pipeline:
 
     def push_many(self, chunks: list[SampleColumns]) -> None:
         """``push`` of each chunk in turn, the twin fed them together (``Twin.feed_many``: the
-        chunks that are one block of an actuator have their blocks built in one pass); every
+        chunks that are whole blocks of an actuator have their blocks built in one pass); every
         sink sees the same calls as from ``push``."""
         chunks = [c for c in chunks if len(c)]
         for c, outs in zip(chunks, self.twin.feed_many(chunks)):

@@ -270,7 +270,8 @@ class TelemetryDecoder:
             if head is None and binary_batch.is_binary(payload):
                 head = binary_batch.plain_header(payload, self.max_batch)
             actuator = actuator_from_key(key) if head is not None else None
-            if (actuator is not None and len(payload) == head[1] and payload[:16] == head[0]
+            if (actuator is not None and len(payload) == head[1]
+                    and payload[:binary_batch.HEADER_BYTES] == head[0]
                     and head[1] <= self.max_bytes):
                 group.append((i, key, actuator))
                 parts.append(payload)
