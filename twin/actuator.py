@@ -149,30 +149,23 @@ class SeqUnwrapper:
         seq = np.asarray(seq, dtype=np.int64)
         n = len(seq)
         if n and self.last is not None:
-            # the commonest case, every step 1 (a live message of consecutive samples): the
-            # numbers follow from the first step alone; scalar and two ufuncs, where the cumsum
-            # below costs numpy's Python-level diff
+            # the common case, every step 1..max_skip: the numbers from the first step and a
+            # cumsum of the rest (a live message's steps are all 1: no cumsum); the loop below
+            # only for a chunk holding a repeat or a jump (same results: the steps are taken as
+            # they come)
             d0 = int(seq[0]) - self.last
+            step = seq[1:] - seq[:-1]
             if self.modulus:
                 d0 %= self.modulus
+                step %= self.modulus
+            out = None
             if 1 <= d0 <= self.max_skip:
-                step = seq[1:] - seq[:-1]
-                if self.modulus:
-                    step %= self.modulus
+                first = self.value + d0
                 if not np.count_nonzero(step - 1):
-                    first = self.value + d0
                     out = np.arange(first, first + n, dtype=np.int64)
-                    self._candidate = None
-                    self.last, self.value = int(seq[-1]), first + n - 1
-                    self.last_t = float(t_raw[-1]) if t_raw is not None else math.nan
-                    return out
-            # the common case, every step 1..max_skip, as one cumsum; the loop below only for a
-            # chunk holding a repeat or a jump (same results: the steps are taken as they come)
-            d = np.diff(seq, prepend=self.last)
-            if self.modulus:
-                d %= self.modulus
-            if d.min() >= 1 and d.max() <= self.max_skip:
-                out = self.value + np.cumsum(d)
+                elif step.min() >= 1 and step.max() <= self.max_skip:
+                    out = first + np.concatenate(([0], np.cumsum(step)))
+            if out is not None:
                 self._candidate = None
                 self.last, self.value = int(seq[-1]), int(out[-1])
                 self.last_t = float(t_raw[-1]) if t_raw is not None else math.nan
