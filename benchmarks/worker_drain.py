@@ -57,13 +57,12 @@ def one_by_one(svc, items) -> None:
         pipe.push(cols)
 
 
-def run(n: int, seconds: float, per: int, batched: bool) -> tuple[float, dict]:
+def run(pay: list[bytes], n: int, seconds: float, per: int, batched: bool) -> tuple[float, dict]:
     """(CPU seconds a message, the service's summary) for drains of ``per`` messages of each
-    of ``n`` actuators over ``seconds`` of data (the first second not timed)."""
-    from benchmarks import fleet as F
+    of ``n`` actuators over ``seconds`` of data (the first second not timed), the messages
+    ``pay`` of the fleet's template."""
     from hydrotwin.adapters.zenoh.telemetry import ZenohRecord
 
-    pay = F.load_payloads(F.template(max(10.0, seconds + 1.0), "binary"))
     svc = _service([])
     try:
         keys = [f"hydraulics/site-a/a{j:03d}/telemetry" for j in range(n)]
@@ -97,13 +96,16 @@ def main(argv=None) -> dict:
     n = a.actuators or (10 if a.quick else 100)
     runs = a.runs or (1 if a.quick else 3)
     seconds = 2.0 if a.quick else 8.0
+    from benchmarks import fleet as F
+
+    pay = F.load_payloads(F.template(max(10.0, seconds + 1.0), "binary"))
     best = {(per, b): math.inf for per in DRAINS for b in (True, False)}
     same = True
     for _ in range(runs):
         for per in DRAINS:
             got = {}
             for b in (True, False):
-                cost, summary = run(n, seconds, per, b)
+                cost, summary = run(pay, n, seconds, per, b)
                 best[per, b] = min(best[per, b], cost)
                 got[b] = summary
             same = same and got[True] == got[False]

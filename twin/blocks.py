@@ -228,7 +228,8 @@ class BlockBuilder:
         uniq, inv = bid[new], np.cumsum(new) - 1
         starts = np.flatnonzero(new)
         st = self._state()
-        stuck, dropped = (a[0] for a in _flags(self, st, t[None], v[None], f[None], starts, inv))
+        stuck = _stuck_flags(self, st, t[None], v[None], starts, inv)[0]
+        dropped = _dropout_flags(self.config, st, v[None], f[None])[0]
         self._set_state(st)
         bad = f | stuck
         nb = len(uniq)
@@ -272,7 +273,8 @@ def whole_blocks(builders: list[BlockBuilder], seq: np.ndarray, t: np.ndarray, v
     m = rows // n
     st = {name: np.stack([getattr(b, name) for b in builders]) for name in _STATE}
     starts = np.arange(m) * n
-    stuck, dropped = _flags(b0, st, t, v, f, starts, np.repeat(np.arange(m), n))
+    stuck = _stuck_flags(b0, st, t, v, starts, np.repeat(np.arange(m), n))
+    dropped = _dropout_flags(cfg, st, v, f)
     for i, b in enumerate(builders):
         b._set_state(st, i)
     nb = k * m
@@ -311,22 +313,15 @@ def _blocks(n, t_last, t_mid, first_seq, received, mean, cnt, stuck_last, nsp, w
                 cnt, any_bad, stuck_last, nsp.tolist(), any_f, any_stuck, any_drop, offsets)]
 
 
-def _flags(b: BlockBuilder, st: dict[str, np.ndarray], t: np.ndarray, v: np.ndarray,
-           f: np.ndarray, starts: np.ndarray, block_of: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(stuck, dropped) per builder, sample and channel, for ``t`` [builders, rows] and ``v``,
-    ``f`` [builders, rows, channels], the builders' state ``st`` (``_STATE``, a leading axis of
-    builders) replaced by the state after. ``b``: one of the builders, for the configuration's
-    constants. ``starts``, ``block_of``: the rows the blocks start at, each row's block (the same
-    for every builder)."""
-    return (_stuck_flags(b, st, t, v, starts, block_of), _dropout_flags(b.config, st, v, f))
-
-
 def _stuck_flags(b: BlockBuilder, st: dict[str, np.ndarray], t: np.ndarray, v: np.ndarray,
                  starts: np.ndarray, block_of: np.ndarray) -> np.ndarray:
-    """Per builder, sample and channel: an exact repeat run longer than the channel's stuck time
-    and longer than its noise allows (see the module's docstring). A block is judged with the
-    repeat rate learned before its first sample, so blocks do not depend on how samples are
-    chunked."""
+    """Per builder, sample and channel, for ``t`` [builders, rows] and ``v`` [builders, rows,
+    channels]: an exact repeat run longer than the channel's stuck time and longer than its noise
+    allows (see the module's docstring). ``st``: the builders' state (``_STATE``, a leading axis
+    of builders), replaced by the state after; ``b``: one of the builders, for the
+    configuration's constants; ``starts``, ``block_of``: the rows the blocks start at and each
+    row's block (the same for every builder). A block is judged with the repeat rate learned
+    before its first sample, so blocks do not depend on how samples are chunked."""
     c = b.config
     spr = b._spr
     a, r_n = t.shape

@@ -275,7 +275,6 @@ class TelemetryDecoder:
                     and head[1] <= self.max_bytes):
                 group.append((i, key, actuator))
                 parts.append(payload)
-        taken: set[int] = set()
         if group:
             seq, te = binary_batch.unpack_plain(b"".join(parts), head[2])
             inr = (te >= self._te_lo) & (te <= self._te_hi)  # t and sensors: False where NaN
@@ -288,9 +287,8 @@ class TelemetryDecoder:
                     self.messages += 1
                     self.accepted += len(seq[j])
                     out[i] = SampleColumns(actuator, seq[j], t[j], si[j], bad[j], "sender")
-                    taken.add(i)
         for i, (key, payload) in enumerate(messages):
-            if i not in taken:
+            if out[i] is None:  # not read with the group: the one-message way, in its turn
                 out[i] = self.decode_columns(key, payload)
         return out
 

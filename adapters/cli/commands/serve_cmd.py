@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from itertools import groupby
+from operator import itemgetter
 
 from hydrotwin.adapters.address import parse_address
 from hydrotwin.adapters.runtime import stop_signals as signals
@@ -209,14 +211,8 @@ class Service:
     def _process(self, items) -> None:
         now = time.monotonic()
         ready: list = []
-        i = 0
-        while i < len(items):  # each run of one kind's records, in order
-            kind = items[i][0]
-            j = i + 1
-            while j < len(items) and items[j][0] == kind:
-                j += 1
-            recs = [rec for _, rec in items[i:j]]
-            i = j
+        for kind, run in groupby(items, key=itemgetter(0)):  # each run of one kind's records, in order
+            recs = [rec for _, rec in run]
             self.pipe.stats.frames += len(recs)
             if kind == "zenoh":  # messages (often batches of samples) decoded as arrays, together
                 gots = self.decoders[kind].feed_columns_many(recs)
