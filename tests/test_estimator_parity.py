@@ -267,7 +267,7 @@ def test_estimate_is_the_dataclass_it_stands_for():
     with pytest.raises(dataclasses.FrozenInstanceError):
         last.x_m = 0.0
     with pytest.raises(TypeError):
-        E._new_estimate(t_s=0.0)
+        E._new_estimate({"t_s": 0.0})
 
 
 def test_consider_update_takes_the_gain_as_known_and_keeps_its_uncertainty_in_ph():

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from hydrotwin.adapters.runtime.replay_source import ReplaySource
-from hydrotwin.twin.actuator import Twin, TwinConfig
+from hydrotwin.twin.actuator import ActuatorTwin, Twin, TwinConfig
 from hydrotwin.twin.blocks import N_CH, BlockBuilder, BlockConfig, whole_blocks
 from hydrotwin.twin.params import Params
 from hydrotwin.twin.sample import SampleColumns
@@ -58,20 +58,32 @@ def _chunks(streams, seed: int) -> list[SampleColumns]:
         lo = int(rng.integers(0, 3000))  # each its own stretch of the recording
         hi = len(s) - int(rng.integers(0, 8000)) if k in (1, 4) else len(s)  # two stop early
         seq, t, v, f = s.seq[lo:hi] - s.seq[lo], s.t_s[lo:hi] + 1000.0 + 0.37 * k, s.values[lo:hi], s.faulty[lo:hi]
-        if k == 2:  # a silence of 1.5 s (longer than stale_s), then the stream resumes
-            gap = (t > t[0] + 12.0) & (t < t[0] + 13.5)
+        if k == 2:  # a silence of 1.5 s (longer than stale_s), then the stream resumes; it
+            # starts where a chunk does (every other block boundary below), and so does the
+            # first chunk after it (1500 samples are whole blocks)
+            at = seq[np.flatnonzero(seq % 20 == 0)[::2]]
+            at = at[t[np.searchsorted(seq, at)] > t[0] + 12.0][0]
+            gap = (seq >= at) & (seq < at + 1500)
             seq, t, v, f = seq[~gap], t[~gap], v[~gap], f[~gap]
         if k == 3:  # a sample sent twice (a repeat the unwrapper rejects)
             i = 5003
             seq, t = np.insert(seq, i, seq[i - 1]), np.insert(t, i, t[i - 1])
             v, f = np.insert(v, i, v[i - 1], axis=0), np.insert(f, i, f[i - 1], axis=0)
+        if k == 5:  # two pauses of 0.8 s: no sample lost, the next ones sent late (the counter
+            # goes on, the sender's time jumps): one where a chunk starts, one inside a block
+            at = np.flatnonzero((t > t[0] + 9.0) & (seq % 40 == 0))[0]
+            t = np.where(np.arange(len(t)) >= at, t + 0.8, t)
+            t = np.where(t > t[0] + 20.011, t + 0.8, t)
         # cut at the block boundaries of the stream's own numbering, now and then off them
         cuts = np.flatnonzero(seq % 20 == 0)[::(1, 1, 2, 3, 1, 2)[k]]  # 1 to 3 blocks a chunk
         odd = rng.integers(1, len(seq), len(seq) // 400)
         cuts = np.unique(np.concatenate([cuts, odd, [len(seq)]]))
         cuts = cuts[cuts > 0]
         start = int(rng.integers(0, 40))  # rounds before this actuator's first chunk
-        per[f"m/a{k}"] = (start, [SampleColumns(f"m/a{k}", seq[a:b], t[a:b], v[a:b], f[a:b], "sender")
+        # two on the sequence clock, one of them with the wire's 8-bit counter (it wraps)
+        clock = "seq" if k in (4, 5) else "sender"
+        raw = seq % 256 if k == 5 else seq
+        per[f"m/a{k}"] = (start, [SampleColumns(f"m/a{k}", raw[a:b], t[a:b], v[a:b], f[a:b], clock)
                                    for a, b in zip(np.r_[0, cuts[:-1]], cuts) if b > a])
     out = []
     for r in range(max(s + len(c) for s, c in per.values())):
@@ -98,21 +110,30 @@ def _key(outs) -> list:
 @pytest.mark.slow
 @pytest.mark.parametrize("kernels", ["numpy", "numba"])
 @pytest.mark.parametrize("seed", [0, 1])
-def test_feed_many_gives_the_outputs_of_feed_arrays_one_by_one(streams, seed, kernels):
+def test_feed_many_gives_the_outputs_of_feed_arrays_one_by_one(streams, seed, kernels, monkeypatch):
     if kernels == "numba":
         pytest.importorskip("numba")
+    alone = []  # the chunks feed_many took one at a time (ActuatorTwin._take), not in its pass
+    take = ActuatorTwin._take
+    monkeypatch.setattr(ActuatorTwin, "_take", lambda self, *a: alone.append(1) or take(self, *a))
     chunks = _chunks(streams, seed)
     ref, batched = Twin(Params(), TwinConfig(kernels=kernels)), Twin(Params(), TwinConfig(kernels=kernels))
     want = [_key(ref.feed_arrays(c.actuator, c.seq, c.t_s, c.values, c.faulty, c.clock))
             for c in chunks]
     rng = np.random.default_rng(100 + seed)
     got, i, whole = [], 0, 0
+    alone.clear()
     while i < len(chunks):  # drains of 1 to 150 chunks: a worker's queue at any load
         n = int(rng.integers(1, 150))
         got += [_key(o) for o in batched.feed_many(chunks[i:i + n])]
         whole += sum(1 for c in chunks[i:i + n] if len(c) % 20 == 0 and c.seq[0] % 20 == 0)
         i += n
-    assert whole > 0.8 * len(chunks)  # most went the batched way
+    # most were whole blocks (counted by their raw numbers: the wrapped counter's are whole
+    # blocks of the twin's numbering without starting at a multiple of 20 on the wire), and
+    # nearly all were taken in feed_many's pass (the rest: a stream's first, a repeat, a jump;
+    # a counter's wrap at a chunk's start taken for a jump adds 0.35 %)
+    assert whole > 0.7 * len(chunks)
+    assert len(alone) < 0.0085 * len(chunks), len(alone) / len(chunks)  # 0.72 and 0.56 %
     assert len(got) == len(want)
     bad = [k for k, (g, w) in enumerate(zip(got, want)) if g != w]
     assert not bad, f"{len(bad)} of {len(want)} chunks differ, first {chunks[bad[0]].actuator} @ {bad[0]}"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -369,6 +370,84 @@ class ActuatorTwin:
 _f = json_number
 
 
+def _runs_of_distinct(chunks) -> Iterator[list]:
+    """``chunks`` in runs, in order, each run holding an actuator at most once."""
+    run: list = []
+    names: set[str] = set()
+    for c in chunks:
+        if c.actuator in names:
+            yield run
+            run, names = [], set()
+        run.append(c)
+        names.add(c.actuator)
+    if run:
+        yield run
+
+
+def _take_many(acts: list[ActuatorTwin], chunks: list) -> list[tuple | None]:
+    """``acts[i]._take`` of ``chunks[i]`` for chunks of distinct actuators, the same results
+    and the same state after. The common chunk (a live message: every sequence step 1 and none
+    the first of its stream, no silence longer than ``stale_s`` before or in it) is taken with
+    the others of its length and configuration in one pass over [chunks, samples] arrays: its
+    unwrapped numbers, twin times and the gap check are the same element-wise operations as
+    ``SeqUnwrapper.push_many``'s, ``_take``'s and ``_gap_events``' on its row. Any other chunk,
+    or one whose arrays are not (samples) and (samples, channels), goes through ``_take``."""
+    out: list[tuple | None] = [None] * len(chunks)
+    groups: dict[tuple, list[int]] = {}
+    for i, (a, c) in enumerate(zip(acts, chunks)):
+        n = len(c.seq)
+        clock = c.clock or a.config.clock
+        if (n < 2 or a.seq.last is None or (clock == "seq" and a._t0 is None)
+                or np.shape(c.values) != (n, N_CH)
+                or (c.faulty is not None and np.shape(c.faulty) != (n, N_CH))):
+            out[i] = a._take(c.seq, c.t_s, c.values, c.faulty, c.clock)
+            continue
+        u = a.seq
+        key = (n, clock, u.modulus, u.max_skip, a.config.stale_s, a.config.block.sample_period_s)
+        groups.setdefault(key, []).append(i)
+    for (n, clock, mod, max_skip, stale_s, period_s), idx in groups.items():
+        k = len(idx)
+        ga, gc = [acts[i] for i in idx], [chunks[i] for i in idx]
+        seq = np.concatenate([c.seq for c in gc]).astype(np.int64, copy=False).reshape(k, n)
+        t = np.concatenate([c.t_s for c in gc]).astype(float, copy=False).reshape(k, n)
+        # SeqUnwrapper.push_many's first step and the rest's, row by row
+        d0 = seq[:, 0] - np.array([a.seq.last for a in ga], dtype=np.int64)
+        step = seq[:, 1:] - seq[:, :-1]
+        if mod:
+            d0 %= mod
+            step %= mod
+        ok = (d0 >= 1) & (d0 <= max_skip) & ~np.any(step - 1, axis=1)
+        u = (np.array([a.seq.value for a in ga], dtype=np.int64) + d0)[:, None] + np.arange(n)
+        if clock == "seq":
+            t0 = np.array([a._t0 for a in ga])
+            u0 = np.array([a._u0 for a in ga], dtype=np.int64)
+            ts = t0[:, None] + (u - u0[:, None]) * period_s
+        else:
+            ts = t
+        # _gap_events: the silence before the row and those inside it
+        prev = np.array([math.nan if a._raw_last is None else a._raw_last[0] for a in ga])
+        gap = (t[:, 0] - prev > stale_s) | np.any(t[:, 1:] - t[:, :-1] > stale_s, axis=1)
+        values = np.concatenate([c.values for c in gc]).astype(float, copy=False).reshape(k, n, N_CH)
+        rows = zip(idx, ga, gc, ok.tolist(), gap.tolist(), seq[:, -1].tolist(), u[:, -1].tolist(),
+                   t[:, -1].tolist(), ts[:, -1].tolist(), u, t, ts, values)
+        for i, a, c, good, silent, s_last, u_last, t_last, ts_last, u_r, t_r, ts_r, v_r in rows:
+            if not good:  # a repeat, a jump or a skip: the unwrapper's own loop
+                out[i] = a._take(c.seq, c.t_s, c.values, c.faulty, c.clock)
+                continue
+            sq = a.seq
+            sq._candidate = None
+            sq.last, sq.value, sq.last_t = s_last, u_last, t_last
+            if silent:
+                a._gap_events(t_r, ts_r)
+            else:
+                a._raw_last = (t_last, ts_last)
+            a.samples += n
+            a.last_t = ts_last
+            f = None if c.faulty is None else np.asarray(c.faulty, dtype=bool)
+            out[i] = (u_r, ts_r, v_r, f)
+    return out
+
+
 class Twin:
     """Many actuators, each with its own filter, created on first sight."""
 
@@ -399,48 +478,42 @@ class Twin:
     def feed_many(self, chunks) -> list[list[Output]]:
         """``feed_arrays`` of each of ``chunks`` (``SampleColumns``-like: actuator, seq, t_s,
         values, faulty, clock), the outputs of each in a list of its own: the same outputs as
-        feeding them one by one (tests/test_feed_many.py). The chunks that are whole blocks of
-        an actuator with nothing buffered (a live worker's messages of 20 samples, one or a few
-        of each actuator a drain) have their blocks built together, grouped by their number
-        (``blocks.whole_blocks``); the rest as ``feed_arrays`` does. An actuator's second chunk
-        first finishes the chunks before it."""
+        feeding them one by one (tests/test_feed_many.py). The chunks are taken in runs that
+        hold each actuator once (an actuator's second chunk first finishes the run before it).
+        A run's chunks of consecutive samples are taken together (``_take_many``), and those
+        that are whole blocks of an actuator with nothing buffered (a live worker's messages
+        of 20 samples, one or a few of each actuator a drain) have their blocks built together,
+        grouped by their number (``blocks.whole_blocks``); the rest as ``feed_arrays`` does."""
         out: list[list[Output]] = []
-        taken: list[tuple[ActuatorTwin, tuple | None]] = []
-        whole: dict[tuple[int, int], list[tuple[int, ActuatorTwin, tuple]]] = {}
-        blocks: dict[int, list[Block]] = {}
-        names: set[str] = set()
-
-        def finish() -> None:
+        for run in _runs_of_distinct(chunks):
+            acts = [self.actuator(c.actuator) for c in run]
+            taken = _take_many(acts, run)
+            whole: dict[tuple[int, int], list[tuple[int, ActuatorTwin, tuple]]] = {}
+            blocks: dict[int, list[Block]] = {}
+            for i, (a, tk) in enumerate(zip(acts, taken)):
+                if tk is None:
+                    continue
+                m = a.blocks.takes_whole(tk[0])
+                if m:  # grouped by configuration and number of blocks
+                    whole.setdefault((id(a.blocks.config), m), []).append((i, a, tk))
+                else:
+                    blocks[i] = a.blocks.feed(*tk)
             for group in whole.values():
-                u = np.stack([tk[0] for _, _, tk in group])
-                t = np.stack([tk[1] for _, _, tk in group])
-                v = np.stack([tk[2] for _, _, tk in group])
-                f = np.stack([np.zeros(tk[2].shape, dtype=bool) if tk[3] is None else tk[3]
-                              for _, _, tk in group])
+                # [k, rows(, channels)] by one concatenate each (np.stack costs a Python call a row)
+                k = len(group)
+                u = np.concatenate([tk[0] for _, _, tk in group]).reshape(k, -1)
+                t = np.concatenate([tk[1] for _, _, tk in group]).reshape(k, -1)
+                v = np.concatenate([tk[2] for _, _, tk in group]).reshape(k, -1, N_CH)
+                if all(tk[3] is None for _, _, tk in group):
+                    f = np.zeros(v.shape, dtype=bool)
+                else:
+                    f = np.concatenate([np.zeros(tk[2].shape, dtype=bool) if tk[3] is None
+                                        else tk[3] for _, _, tk in group]).reshape(v.shape)
                 built = whole_blocks([a.blocks for _, a, _ in group], u, t, v, f)
                 for (i, _, _), bl in zip(group, built):
                     blocks[i] = bl
-            for i, (a, tk) in enumerate(taken[len(out):], start=len(out)):
-                out.append([] if tk is None else a._run(blocks.pop(i)))
-            whole.clear()
-            names.clear()
-
-        for c in chunks:
-            if c.actuator in names:
-                finish()
-            names.add(c.actuator)
-            a = self.actuator(c.actuator)
-            i = len(taken)
-            tk = a._take(c.seq, c.t_s, c.values, c.faulty, c.clock)
-            taken.append((a, tk))
-            if tk is None:
-                continue
-            m = a.blocks.takes_whole(tk[0])
-            if m:  # grouped by configuration and number of blocks
-                whole.setdefault((id(a.blocks.config), m), []).append((i, a, tk))
-            else:
-                blocks[i] = a.blocks.feed(*tk)
-        finish()
+            out += [[] if tk is None else a._run(blocks.pop(i))
+                    for i, (a, tk) in enumerate(zip(acts, taken))]
         return out
 
     def tick(self, now_s: float) -> list[Output]:

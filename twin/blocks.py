@@ -271,12 +271,14 @@ def whole_blocks(builders: list[BlockBuilder], seq: np.ndarray, t: np.ndarray, v
     n = cfg.block_samples
     k, rows = seq.shape
     m = rows // n
-    st = {name: np.stack([getattr(b, name) for b in builders]) for name in _STATE}
+    # one C call per state array each way (np.stack and row indexing cost a Python call a builder)
+    st = {name: np.concatenate([getattr(b, name) for b in builders]).reshape(k, N_CH)
+          for name in _STATE}
     starts = np.arange(m) * n
     stuck = _stuck_flags(b0, st, t, v, starts, np.repeat(np.arange(m), n))
     dropped = _dropout_flags(cfg, st, v, f)
-    for i, b in enumerate(builders):
-        b._set_state(st, i)
+    for b, rows in zip(builders, zip(*(list(st[name]) for name in _STATE))):
+        b.__dict__.update(zip(_STATE, rows))  # each builder's state: its rows of the arrays after
     nb = k * m
     grid = np.where(f | stuck, np.nan, v).reshape(nb, n, N_CH)
     mean, cnt, nsp, missing = _robust_means(cfg, grid)

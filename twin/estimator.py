@@ -396,15 +396,16 @@ class Estimate:
 _ESTIMATE_FIELDS = tuple(f.name for f in fields(Estimate))
 
 
-def _new_estimate(**values) -> Estimate:
-    """``Estimate(**values)`` given every field, named in declaration order: a frozen
-    dataclass's ``__init__`` sets each of the 30 through ``object.__setattr__`` (about 5 us a
-    block); this fills the instance's dict at once. Equal, field by field and in order, to the
-    constructed one (tests/test_estimator_parity.py)."""
+def _new_estimate(values: dict) -> Estimate:
+    """The ``Estimate`` whose fields are ``values`` (every field, keyed in declaration order):
+    a frozen dataclass's ``__init__`` sets each of the 30 through ``object.__setattr__`` (about
+    5 us a block), and a call by keywords builds its dict twice; this takes the caller's dict as
+    the instance's own. Equal, field by field and in order, to the constructed one
+    (tests/test_estimator_parity.py)."""
     if len(values) != len(_ESTIMATE_FIELDS):
         raise TypeError(f"Estimate takes {len(_ESTIMATE_FIELDS)} fields, got {len(values)}")
     e = object.__new__(Estimate)
-    e.__dict__.update(values)  # the caller names them in declaration order (test)
+    object.__setattr__(e, "__dict__", values)  # the caller's literal, in declaration order (test)
     return e
 
 
@@ -1185,18 +1186,19 @@ class Estimator:
         # payload: the cap-pressure gauge's class error is a force error A_p dp
         s_m = math.hypot(math.sqrt(d[IM]), self.area * c.class_p_pa / self.p.load.gravity_m_per_s2)
         s_lnct = math.hypot(math.sqrt(d[ICT]), c.class_ln_ct)
-        return _new_estimate(
-            t_s=b.t_mid_s, x_m=float(x[IX]), v_m_per_s=float(x[IV]), payload_kg=float(x[IM]),
-            payload_sigma_kg=s_m, leak_coeff=ct40 * r_mu, leak_coeff_40c=ct40,
-            leak_log_sigma=s_lnct, pump_leak_coeff_40c=cp40, eta_v=eta_v,
-            eta_v_sigma=s_ev, eta_m=float(em), eta_m_sigma=s_em, eta_o=eta_o, eta_o_sigma=s_eo,
-            flow_gain=float(x[IG]), p_pump_pa=float(p_s), p_cyl_pa=float(b.mean[C_PCYL]),
-            t_oil_c=float(t_oil), valve_cmd=float(valve),
-            loaded=bool(math.isfinite(p_s) and p_s > 100e5), informative_hold=informative,
-            rejected=rejected, x_sigma_m=math.sqrt(d[IX]), flow_gain_sigma=math.sqrt(d[IG]),
-            leak_coeff_40c_sigma=ct40 * s_lnct, flow_separation=sep,
-            delivery_informative=delivered, t_separated_s=max(self._t_piston, self._t_low_p),
-            eta_v_cause_sigma=cause)
+        return _new_estimate({
+            "t_s": b.t_mid_s, "x_m": float(x[IX]), "v_m_per_s": float(x[IV]),
+            "payload_kg": float(x[IM]), "payload_sigma_kg": s_m, "leak_coeff": ct40 * r_mu,
+            "leak_coeff_40c": ct40, "leak_log_sigma": s_lnct, "pump_leak_coeff_40c": cp40,
+            "eta_v": eta_v, "eta_v_sigma": s_ev, "eta_m": float(em), "eta_m_sigma": s_em,
+            "eta_o": eta_o, "eta_o_sigma": s_eo, "flow_gain": float(x[IG]),
+            "p_pump_pa": float(p_s), "p_cyl_pa": float(b.mean[C_PCYL]), "t_oil_c": float(t_oil),
+            "valve_cmd": float(valve), "loaded": bool(math.isfinite(p_s) and p_s > 100e5),
+            "informative_hold": informative, "rejected": rejected,
+            "x_sigma_m": math.sqrt(d[IX]), "flow_gain_sigma": math.sqrt(d[IG]),
+            "leak_coeff_40c_sigma": ct40 * s_lnct, "flow_separation": sep,
+            "delivery_informative": delivered, "t_separated_s": max(self._t_piston, self._t_low_p),
+            "eta_v_cause_sigma": cause})
 
 
 @dataclass
