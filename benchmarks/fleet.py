@@ -115,21 +115,31 @@ def publish_main(argv: list[str]) -> int:
 
 
 class StateWatch:
-    """Every state message seen (arrival wall time, actuator, t) on one client session."""
+    """Every state message seen (arrival wall time, actuator, t) on one client session. The
+    callback only keeps the arrival time and the payload: parsing 2,000 messages a second in
+    it took a few percent of a core from the workers it measures; ``states`` parses them."""
 
     def __init__(self, ep: str) -> None:
         from hydrotwin.adapters.zenoh.session import SessionOptions, open_session
 
-        self.states: list[tuple[float, str, float]] = []
+        self._raw: list[tuple[float, bytes]] = []
         self.s = open_session(SessionOptions(mode="client", connect=(ep,))).__enter__()
         self.sub = self.s.declare_subscriber("hydraulics/**/twin/state", self._on)
 
     def _on(self, sample) -> None:
-        try:
-            d = json.loads(bytes(sample.payload.to_bytes()))
-            self.states.append((time.time(), d["actuator"], float(d["t"])))
-        except (ValueError, KeyError, TypeError):
-            pass
+        self._raw.append((time.time(), sample.payload.to_bytes()))
+
+    @property
+    def states(self) -> list[tuple[float, str, float]]:
+        """(arrival wall time, actuator, t) of each state message seen so far, in order."""
+        out = []
+        for arrived, payload in self._raw[:]:
+            try:
+                d = json.loads(payload)
+                out.append((arrived, d["actuator"], float(d["t"])))
+            except (ValueError, KeyError, TypeError):
+                pass
+        return out
 
     def get(self, expr: str, timeout_s: float = 5.0) -> dict[str, dict]:
         out = {}
