@@ -191,7 +191,7 @@ class ActuatorTwin:
         self.name = name
         self.params = params
         self.config = config
-        self.blocks = BlockBuilder(config.block)
+        self.blocks = BlockBuilder(config.block, config.kernels)
         self.estimator = Estimator(params, config.estimator, config.block.sample_period_s,
                                    config.block.block_samples, config.kernels)
         fixed = config.baseline_leak_40c is not None

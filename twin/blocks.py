@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hydrotwin.twin import ekf_kernels
+
 from hydrotwin.twin.sample import SENSORS
 
 N_CH = len(SENSORS)
@@ -127,8 +129,12 @@ class BlockBuilder:
     """Feeds chunks of consecutive samples of one actuator, returns finished blocks."""
 
     config: BlockConfig = field(default_factory=BlockConfig)
+    # the per-sample loops' implementation (ekf_kernels.CHOICES): numba's compiled common case
+    # (blocks_numba) with this module's numpy code for the rest, or numpy's alone
+    kernels: str = "auto"
 
     def __post_init__(self) -> None:
+        self._k = ekf_kernels.load_blocks(self.kernels)
         self._buf_seq = np.empty(0, dtype=np.int64)
         self._buf_t = np.empty(0)
         self._buf_v = np.empty((0, N_CH))
@@ -145,6 +151,7 @@ class BlockBuilder:
         stuck_s = np.asarray(c.stuck_s, dtype=float)
         self._stuck_after = np.where(stuck_s > 0, stuck_s, np.inf)  # 0: never stuck
         self._exempt = np.asarray(c.stuck_exempt, dtype=float)
+        self._floor = np.asarray(c.spike_floor, dtype=float)
         self._log_rate = math.log(c.stuck_false_rate)
         self._miss = np.zeros(N_CH, dtype=np.int64)  # received samples since the last reading
         self._seen = np.zeros(N_CH, dtype=bool)  # the channel has given a reading
@@ -228,7 +235,7 @@ class BlockBuilder:
         uniq, inv = bid[new], np.cumsum(new) - 1
         starts = np.flatnonzero(new)
         st = self._state()
-        stuck = _stuck_flags(self, st, t[None], v[None], starts, inv)[0]
+        stuck = _stuck(self, st, t[None], v[None], starts, inv)[0]
         dropped = _dropout_flags(self.config, st, v[None], f[None])[0]
         self._set_state(st)
         bad = f | stuck
@@ -239,7 +246,7 @@ class BlockBuilder:
         else:
             grid = np.full((nb, n, N_CH), np.nan)
             grid[inv, seq % n] = np.where(bad, np.nan, v)
-        mean, cnt, nsp, missing = _robust_means(self.config, grid)
+        mean, cnt, nsp, missing = _means(self, grid)
         self._spikes_total += int(nsp.sum())
         # per block: why (three ORs over each block's samples; none set in the common chunk)
         if f.any() or stuck.any() or dropped.any():
@@ -275,13 +282,13 @@ def whole_blocks(builders: list[BlockBuilder], seq: np.ndarray, t: np.ndarray, v
     st = {name: np.concatenate([getattr(b, name) for b in builders]).reshape(k, N_CH)
           for name in _STATE}
     starts = np.arange(m) * n
-    stuck = _stuck_flags(b0, st, t, v, starts, np.repeat(np.arange(m), n))
+    stuck = _stuck(b0, st, t, v, starts, np.repeat(np.arange(m), n))
     dropped = _dropout_flags(cfg, st, v, f)
     for b, rows in zip(builders, zip(*(list(st[name]) for name in _STATE))):
         b.__dict__.update(zip(_STATE, rows))  # each builder's state: its rows of the arrays after
     nb = k * m
     grid = np.where(f | stuck, np.nan, v).reshape(nb, n, N_CH)
-    mean, cnt, nsp, missing = _robust_means(cfg, grid)
+    mean, cnt, nsp, missing = _means(b0, grid)
     for b, sp in zip(builders, nsp.reshape(k, m).sum(axis=1).tolist()):
         b._spikes_total += sp
     if f.any() or stuck.any() or dropped.any():
@@ -313,6 +320,36 @@ def _blocks(n, t_last, t_mid, first_seq, received, mean, cnt, stuck_last, nsp, w
             for ts, tm, fs, rc, mn, ct, fb, sk, sp, ff, sa, dr, to in zip(
                 t_last.tolist(), t_mid.tolist(), first_seq.tolist(), received.tolist(), mean,
                 cnt, any_bad, stuck_last, nsp.tolist(), any_f, any_stuck, any_drop, offsets)]
+
+
+# the state _stuck_flags carries (the rest of _STATE is _dropout_flags')
+_STUCK_STATE = ("_last_val", "_last_change_t", "_run_rows", "_tot_changes", "_tot_rows")
+
+
+def _stuck(b: BlockBuilder, st: dict[str, np.ndarray], t: np.ndarray, v: np.ndarray,
+           starts: np.ndarray, block_of: np.ndarray) -> np.ndarray:
+    """``_stuck_flags``, by ``b``'s compiled loop where no run is long enough to judge (no
+    sample stuck: the state moves on), else by ``_stuck_flags`` itself."""
+    if b._k is not None:
+        long, *after = b._k.stuck_common(t, v, b._exempt, b._stuck_after,
+                                         *(st[name] for name in _STUCK_STATE))
+        if not long:
+            st.update(zip(_STUCK_STATE, after))
+            return np.zeros(v.shape, dtype=bool)
+    return _stuck_flags(b, st, t, v, starts, block_of)
+
+
+def _means(b: BlockBuilder, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``_robust_means``, by ``b``'s compiled loop for the blocks where no spike is possible and
+    by ``_robust_means`` for the others (each block's figures are its own)."""
+    if b._k is None:
+        return _robust_means(b.config, grid)
+    mean, cnt, maybe, missing = b._k.robust_means_common(grid, b._floor, b.config.spike_sigma)
+    nsp = np.zeros(len(grid), dtype=np.int64)
+    idx = np.flatnonzero(maybe)
+    if len(idx):
+        mean[idx], cnt[idx], nsp[idx], missing[idx] = _robust_means(b.config, grid[idx])
+    return mean, cnt, nsp, missing
 
 
 def _stuck_flags(b: BlockBuilder, st: dict[str, np.ndarray], t: np.ndarray, v: np.ndarray,

@@ -4,7 +4,8 @@ name from one table.
 ``KERNELS`` maps a name to the module that implements the kernels (``ekf_numpy``'s
 docstring gives them): ``numpy``, the reference, always present; ``numba``, the same math
 compiled, with the ``fast`` extra (``pip install 'hydrotwin[fast]'``). ``auto`` is ``numba``
-where it imports and ``numpy`` otherwise.
+where it imports and ``numpy`` otherwise. The block builder's compiled loops
+(``BLOCK_KERNELS``: ``blocks_numba``) go with the same choice; its numpy code is its own.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from hydrotwin.twin.params import ConfigError
 
 KERNELS = {"numpy": "hydrotwin.twin.ekf_numpy", "numba": "hydrotwin.twin.ekf_numba"}
 CHOICES = ("auto", *KERNELS)
+BLOCK_KERNELS = {"numpy": None, "numba": "hydrotwin.twin.blocks_numba"}
 
 
 class KernelsUnavailable(ConfigError):
@@ -42,3 +44,10 @@ def load(name: str = "auto") -> ModuleType:
 def name_of(kernels: ModuleType) -> str:
     """The table's name of a loaded kernels' module."""
     return next(k for k, v in KERNELS.items() if v == kernels.__name__)
+
+
+def load_blocks(name: str = "auto") -> ModuleType | None:
+    """The block builder's compiled loops for the kernels ``name`` resolves to, or None (numpy:
+    ``blocks``' own code)."""
+    module = BLOCK_KERNELS[name_of(load(name))]
+    return None if module is None else importlib.import_module(module)
