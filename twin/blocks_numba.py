@@ -14,7 +14,8 @@ common case only, and the numpy code stays the reference and the rest:
 
 Same numbers, bit for bit, as the numpy code (tests/test_blocks_kernels.py): comparisons,
 integer counts, and each mean's sum taken from 0.0 a reading at a time, as numpy's reduction
-over the samples' axis takes it (a missing one adds 0.0; a block of -0.0 means 0.0). Compiled once and cached beside this file, as ``ekf_numba``.
+over the samples' axis takes it (a missing one adds 0.0; a block of -0.0 means 0.0). Compiled
+once and cached beside this file, as ``ekf_numba``.
 """
 
 from __future__ import annotations
