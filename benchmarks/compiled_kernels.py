@@ -7,7 +7,7 @@ call; and as ``innovation`` and ``apply``, the meter's two) of a Jacobian row wi
 covariance beside P (the flow meter between lifts, the most common update of the 10-minute
 replay: 114,456 of its 131,016), one of a Jacobian row alone, one of a state read directly (the
 position), a predict, a sanitise and a dp/dt window's push and fit; each checked to give the
-numpy kernels' numbers (to 1e-12 of the terms' scale). Then what numba costs: its import, the JIT of the kernels (a fresh ``NUMBA_CACHE_DIR``) and their load from the cache,
+numpy kernels' numbers (to 1e-12 of the terms' scale). Then what numba costs: its import, the JIT of the kernels and the block builder's loops (``blocks_numba``; a fresh ``NUMBA_CACHE_DIR``) and their load from the cache,
 each in a fresh process, and the installed size of numba and llvmlite. Last, the whole replay
 of ``benchmarks.speed_targets``'s row-1 recording (10 min at 1 kHz, events and summary) with
 ``--kernels numpy`` and ``--kernels numba``, the two taken in turn, least CPU of ``--runs``
@@ -31,6 +31,8 @@ from benchmarks import common as C
 from benchmarks.replay_throughput import replay_cmd
 
 EPS = np.finfo(float).eps
+# the compiled modules a numba twin loads: the EKF's kernels and the block builder's loops
+KERNEL_IMPORTS = "import hydrotwin.twin.ekf_numba, hydrotwin.twin.blocks_numba"
 ULPS = 256  # an element sums up to 64 products of three (A Ph A'): a few ulps each
 
 
@@ -179,10 +181,8 @@ def main(argv=None) -> dict:
     t_import = _fresh_process_s("import numba")
     with tempfile.TemporaryDirectory(prefix="ht-numba-cache-") as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        t_jit = _fresh_process_s("import numba\nt0 = time.perf_counter()\n"
-                                 "import hydrotwin.twin.ekf_numba", env)
-        t_load = _fresh_process_s("import numba\nt0 = time.perf_counter()\n"
-                                  "import hydrotwin.twin.ekf_numba", env)
+        t_jit = _fresh_process_s("import numba\nt0 = time.perf_counter()\n" + KERNEL_IMPORTS, env)
+        t_load = _fresh_process_s("import numba\nt0 = time.perf_counter()\n" + KERNEL_IMPORTS, env)
     size = _size_mb("numba") + _size_mb("llvmlite")
     figs += [
         C.figure("import numba (a fresh process)", "-", t_import, "s", None),

@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hydrotwin.twin import ekf_kernels
-
 from hydrotwin.twin.sample import SENSORS
 
 N_CH = len(SENSORS)
@@ -331,8 +330,9 @@ def _stuck(b: BlockBuilder, st: dict[str, np.ndarray], t: np.ndarray, v: np.ndar
     """``_stuck_flags``, by ``b``'s compiled loop where no run is long enough to judge (no
     sample stuck: the state moves on), else by ``_stuck_flags`` itself."""
     if b._k is not None:
-        long, *after = b._k.stuck_common(t, v, b._exempt, b._stuck_after,
-                                         *(st[name] for name in _STUCK_STATE))
+        state = (np.ascontiguousarray(st[name]) for name in _STUCK_STATE)
+        long, *after = b._k.stuck_common(np.ascontiguousarray(t), np.ascontiguousarray(v),
+                                         b._exempt, b._stuck_after, *state)
         if not long:
             st.update(zip(_STUCK_STATE, after))
             return np.zeros(v.shape, dtype=bool)
@@ -344,7 +344,8 @@ def _means(b: BlockBuilder, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     by ``_robust_means`` for the others (each block's figures are its own)."""
     if b._k is None:
         return _robust_means(b.config, grid)
-    mean, cnt, maybe, missing = b._k.robust_means_common(grid, b._floor, b.config.spike_sigma)
+    mean, cnt, maybe, missing = b._k.robust_means_common(np.ascontiguousarray(grid), b._floor,
+                                                         float(b.config.spike_sigma))
     nsp = np.zeros(len(grid), dtype=np.int64)
     idx = np.flatnonzero(maybe)
     if len(idx):

@@ -24,7 +24,12 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+_M = "float64[:, ::1]"
+_I = "int64[:, ::1]"
+
+
+@njit(f"({_M}, float64[:, :, ::1], float64[::1], float64[::1], {_M}, {_M}, {_I}, {_I}, {_I})",
+      cache=True)
 def stuck_common(t, v, exempt, stuck_after, last_val, last_change_t, run_rows, tot_changes,
                  tot_rows):  # pragma: no cover - compiled
     """(long, last_val, last_change_t, run_rows, tot_changes, tot_rows) for ``t`` [builders,
@@ -74,7 +79,7 @@ def stuck_common(t, v, exempt, stuck_after, last_val, last_change_t, run_rows, t
     return False, lv, lct, rr, tc, tr
 
 
-@njit(cache=True)
+@njit("(float64[:, :, ::1], float64[::1], float64)", cache=True)
 def robust_means_common(grid, floor, sigma):  # pragma: no cover - compiled
     """(mean, count, maybe, missing) of ``grid`` [blocks, slots, channels] (NaN: no reading):
     ``maybe`` per block, a reading beyond ``sigma`` times its channel's ``floor`` from its
