@@ -94,6 +94,12 @@ class Output:
                 f"events={len(self.events)}, estimate={'yes' if self.estimate else 'none'})")
 
 
+def seq_clock_times(t0, u0, u: np.ndarray, period_s: float) -> np.ndarray:
+    """Twin times on the sequence clock: ``t0`` at unwrapped number ``u0``, then one sample
+    period a number (scalars, or columns against rows of ``u``: the same operations)."""
+    return t0 + (u - u0) * period_s
+
+
 class SeqUnwrapper:
     """Wrapping sequence numbers to a monotonic sample count.
 
@@ -144,6 +150,12 @@ class SeqUnwrapper:
         self._candidate = (seq, t_raw)
         return "seq_jump"
 
+    def _advance(self, last: int, value: int, last_t: float) -> None:
+        """A run of samples taken, every step 1..max_skip: the last raw number, its unwrapped
+        one and its time (``push_many``'s common case, and ``_take_many``'s)."""
+        self._candidate = None
+        self.last, self.value, self.last_t = last, value, last_t
+
     def push_many(self, seq: np.ndarray, t_raw: np.ndarray | None = None,
                   rejects: Counter | None = None) -> np.ndarray:
         """``push`` over arrays: unwrapped numbers, -1 where a sample is rejected."""
@@ -167,9 +179,8 @@ class SeqUnwrapper:
                 elif step.min() >= 1 and step.max() <= self.max_skip:
                     out = first + np.concatenate(([0], np.cumsum(step)))
             if out is not None:
-                self._candidate = None
-                self.last, self.value = int(seq[-1]), int(out[-1])
-                self.last_t = float(t_raw[-1]) if t_raw is not None else math.nan
+                self._advance(int(seq[-1]), int(out[-1]),
+                              float(t_raw[-1]) if t_raw is not None else math.nan)
                 return out
         out = np.empty(n, dtype=np.int64)
         ts = t_raw.tolist() if t_raw is not None else [math.nan] * len(seq)
@@ -245,7 +256,7 @@ class ActuatorTwin:
                 # on the microsecond grid recordings store times on (candump writes 6 decimals),
                 # so a live run and the replay of its recording share one time base exactly
                 self._t0, self._u0 = round(float(t_raw[0]), 6), int(u[0])
-            t_s = self._t0 + (u - self._u0) * self.config.block.sample_period_s
+            t_s = seq_clock_times(self._t0, self._u0, u, self.config.block.sample_period_s)
         self._gap_events(t_raw, t_s)
         self.samples += len(u)
         self.last_t = float(t_s[-1])
@@ -421,7 +432,7 @@ def _take_many(acts: list[ActuatorTwin], chunks: list) -> list[tuple | None]:
         if clock == "seq":
             t0 = np.array([a._t0 for a in ga])
             u0 = np.array([a._u0 for a in ga], dtype=np.int64)
-            ts = t0[:, None] + (u - u0[:, None]) * period_s
+            ts = seq_clock_times(t0[:, None], u0[:, None], u, period_s)
         else:
             ts = t
         # _gap_events: the silence before the row and those inside it
@@ -434,9 +445,7 @@ def _take_many(acts: list[ActuatorTwin], chunks: list) -> list[tuple | None]:
             if not good:  # a repeat, a jump or a skip: the unwrapper's own loop
                 out[i] = a._take(c.seq, c.t_s, c.values, c.faulty, c.clock)
                 continue
-            sq = a.seq
-            sq._candidate = None
-            sq.last, sq.value, sq.last_t = s_last, u_last, t_last
+            a.seq._advance(s_last, u_last, t_last)
             if silent:
                 a._gap_events(t_r, ts_r)
             else:

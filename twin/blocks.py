@@ -210,14 +210,6 @@ class BlockBuilder:
         self._buf_f = np.empty((0, N_CH), dtype=bool)
         return out
 
-    def _state(self) -> dict[str, np.ndarray]:
-        """The stuck and dropout state, each channel array with a leading axis of one builder."""
-        return {name: getattr(self, name)[None] for name in _STATE}
-
-    def _set_state(self, st: dict[str, np.ndarray], i: int = 0) -> None:
-        for name in _STATE:
-            setattr(self, name, st[name][i])
-
     def repeat_rate(self) -> np.ndarray:
         """The repeat rate per channel learned so far (prior included)."""
         c = self.config
@@ -233,10 +225,10 @@ class BlockBuilder:
         np.not_equal(bid[1:], bid[:-1], out=new[1:])
         uniq, inv = bid[new], np.cumsum(new) - 1
         starts = np.flatnonzero(new)
-        st = self._state()
+        st = _gather_state([self])
         stuck = _stuck(self, st, t[None], v[None], starts, inv)[0]
         dropped = _dropout_flags(self.config, st, v[None], f[None])[0]
-        self._set_state(st)
+        _scatter_state([self], st)
         bad = f | stuck
         nb = len(uniq)
         if len(seq) == nb * n and seq[0] % n == 0 and seq[-1] - seq[0] == len(seq) - 1:
@@ -264,6 +256,21 @@ class BlockBuilder:
 _STATE = ("_last_val", "_last_change_t", "_run_rows", "_tot_changes", "_tot_rows", "_miss", "_seen")
 
 
+def _gather_state(builders: list[BlockBuilder]) -> dict[str, np.ndarray]:
+    """The builders' stuck and dropout state, each array [builders, channels] (one C call per
+    array: np.stack costs a Python call a builder). The state functions replace these arrays,
+    never write into them."""
+    k = len(builders)
+    return {name: np.concatenate([getattr(b, name) for b in builders]).reshape(k, N_CH)
+            for name in _STATE}
+
+
+def _scatter_state(builders: list[BlockBuilder], st: dict[str, np.ndarray]) -> None:
+    """Each builder's state after: its rows of ``st``'s arrays (row iteration, not indexing)."""
+    for b, rows in zip(builders, zip(*(list(st[name]) for name in _STATE))):
+        b.__dict__.update(zip(_STATE, rows))
+
+
 def whole_blocks(builders: list[BlockBuilder], seq: np.ndarray, t: np.ndarray, v: np.ndarray,
                  f: np.ndarray) -> list[list[Block]]:
     """The same number m of whole blocks for each of ``builders`` (one configuration, each with
@@ -277,14 +284,11 @@ def whole_blocks(builders: list[BlockBuilder], seq: np.ndarray, t: np.ndarray, v
     n = cfg.block_samples
     k, rows = seq.shape
     m = rows // n
-    # one C call per state array each way (np.stack and row indexing cost a Python call a builder)
-    st = {name: np.concatenate([getattr(b, name) for b in builders]).reshape(k, N_CH)
-          for name in _STATE}
+    st = _gather_state(builders)
     starts = np.arange(m) * n
     stuck = _stuck(b0, st, t, v, starts, np.repeat(np.arange(m), n))
     dropped = _dropout_flags(cfg, st, v, f)
-    for b, rows in zip(builders, zip(*(list(st[name]) for name in _STATE))):
-        b.__dict__.update(zip(_STATE, rows))  # each builder's state: its rows of the arrays after
+    _scatter_state(builders, st)
     nb = k * m
     grid = np.where(f | stuck, np.nan, v).reshape(nb, n, N_CH)
     mean, cnt, nsp, missing = _means(b0, grid)
