@@ -17,9 +17,9 @@ import pytest
 
 pytest.importorskip("numba")
 
-from hydrotwin.adapters.runtime.replay_source import ReplaySource  # noqa: E402
-from hydrotwin.twin import blocks as B  # noqa: E402
-from hydrotwin.twin.blocks import N_CH, BlockBuilder, BlockConfig  # noqa: E402
+from hydrotwin.adapters.runtime.replay_source import ReplaySource
+from hydrotwin.twin import blocks as B
+from hydrotwin.twin.blocks import N_CH, BlockBuilder, BlockConfig
 
 REC = Path(__file__).resolve().parents[1] / "recordings"
 
