@@ -152,6 +152,40 @@ def test_the_fused_update_is_innovation_then_apply_bit_for_bit(kernels):
     assert applied > 200 and gated > 50
 
 
+@pytest.mark.parametrize("kernels", [ekf_numpy, nb], ids=["numpy", "numba"])
+def test_the_fused_update_leaves_a_far_reading_to_its_caller(kernels):
+    """With ``far`` (the one-sided meter's test of a run), ``update`` applies a reading only
+    below the gate and not far (its NIS, or with ``far_by_s`` y^2 / S, at most ``far``), and
+    then exactly as ``innovation`` and ``apply`` do; a reading it leaves is left untouched (x,
+    P and Ph bit for bit), with the S and NIS its caller judges it by."""
+    rng = np.random.default_rng(12)
+    applied = far_left = 0
+    for _ in range(600):
+        P, Ph, H, j, consider, R, y, mls = _case(rng)
+        S, nis, _ = kernels.innovation(P.copy(), None if Ph is None else Ph.copy(), H, j,
+                                       consider, R, y)
+        by_s = bool(rng.random() < 0.5)
+        judged = y * y / S if by_s else nis
+        at = judged if math.isfinite(judged) else 1.0
+        far = float(rng.choice([math.inf, 1.0, 0.05, at, 0.5 * at]))  # (at: not far)
+        gate = float(rng.choice([math.inf, 9.0]))
+        x = rng.normal(size=8)
+        two = (x.copy(), P.copy(), None if Ph is None else Ph.copy())
+        ok = S > 0 and not nis > gate and not judged > far
+        if ok:
+            S2, _, pre2 = kernels.innovation(two[1], two[2], H, j, consider, R, y)
+            two = kernels.apply(*two, H, j, consider, y, R, mls, S2, pre2)
+        one = kernels.update(x.copy(), P.copy(), None if Ph is None else Ph.copy(), H, j,
+                             consider, y, R, mls, gate, far, by_s)
+        assert one[0] == ok
+        assert np.array_equal([one[1], one[2]], [S, nis], equal_nan=True)
+        for u, v in zip(one[3:], two):
+            assert (u is None and v is None) or np.array_equal(u, v)
+        applied += ok
+        far_left += S > 0 and not nis > gate and judged > far
+    assert applied > 150 and far_left > 100
+
+
 def test_the_windows_agree_bit_for_bit_and_fit_the_line():
     """The dp/dt windows in either implementation: the same pushes (dropouts empty them), the
     same full/not-full answers and the same fits to the last bit (the same sums in the same
@@ -187,6 +221,40 @@ def test_the_windows_agree_bit_for_bit_and_fit_the_line():
         assert not rings
         ring = k.window_fit(w[0], w[1] + np.where(np.arange(10) % 2, 1e5, -1e5), 1e3, 4.0)
         assert ring[3] and ring[1] > 100 * se
+
+
+def test_a_blocks_three_windows_in_one_call_are_the_calls_one_by_one():
+    """``block_windows`` (the cap's and the pump line's dp/dt, the positions' speed, pushed and
+    fitted in one call) gives, in either implementation, what ``window_push_fit`` on the two
+    pressure windows and ``window_push`` and ``window_fit`` on the positions' give one by one:
+    the same numbers and windows to the last bit, through dropouts of each reading apart."""
+    rng = np.random.default_rng(6)
+    n = 10
+
+    def windows():
+        return [(np.zeros(n), np.zeros(n), np.zeros(1, np.int64)) for _ in range(3)]
+
+    ref, w_np, w_nb = windows(), windows(), windows()
+    t, full = 1.8e9, 0
+    for i in range(600):
+        t += 0.02
+        p_cap, p_pump, x = (float(rng.normal(1e7, 1e5)), float(rng.normal(1.2e7, 1e5)),
+                            0.3 + 0.05 * math.sin(i / 9) + float(rng.normal(0, 1e-5)))
+        p_cap, p_pump, x = (v if rng.random() > 0.03 else math.nan for v in (p_cap, p_pump, x))
+        t_x = t + float(rng.choice([0.0, 1e-3]))
+        s0_p, s0_x = float(rng.choice([1e3, 1e5])), 2e-6
+        a = ekf_numpy.window_push_fit(*ref[0], t, p_cap, s0_p, 4.0)
+        b = ekf_numpy.window_push_fit(*ref[1], t, p_pump, s0_p, 4.0)
+        f = ekf_numpy.window_push(*ref[2], t_x, x)
+        v = ekf_numpy.window_fit(ref[2][0], ref[2][1], s0_x, 4.0)[:2] if f else (math.nan,) * 2
+        want = (*a, *b[:2], f, *v)
+        for k, w in ((ekf_numpy, w_np), (nb, w_nb)):
+            got = k.block_windows(*w, t, p_cap, p_pump, t_x, x, s0_p, s0_x, 4.0)
+            assert np.array_equal(got, want, equal_nan=True)
+            assert type(got[3]) is type(got[6]) is bool
+            assert all(np.array_equal(u, r) for ws, rs in zip(w, ref) for u, r in zip(ws, rs))
+        full += f and math.isfinite(a[0]) and math.isfinite(b[0])
+    assert full > 150
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -418,7 +486,7 @@ def test_the_compiled_kernels_round_alike_on_every_cpu(tmp_path):
     code = ("from hydrotwin.twin import ekf_numba as k\n"
             "import re\n"
             "for f in (k._predict, k._innovation, k._apply, k._update, k._sanitise,\n"
-            "          k.window_fit):\n"
+            "          k.window_fit, k._block_windows):\n"
             "    asm = ''.join(f.inspect_asm().values())\n"
             "    fused = len(re.findall(r'\\bv?f(n)?m(add|sub)\\w*', asm))\n"
             "    packed = len(re.findall(r'\\bv?(add|sub|mul|div)pd\\b', asm))\n"
@@ -430,7 +498,7 @@ def test_the_compiled_kernels_round_alike_on_every_cpu(tmp_path):
                        timeout=300)
     assert r.returncode == 0, r.stderr
     rows = [line.split() for line in r.stdout.strip().splitlines()]
-    assert len(rows) == 6
+    assert len(rows) == 7
     for name, fused, packed, scalar in rows:
         assert int(fused) == 0 and int(packed) == 0, (name, fused, packed)
         if name != "_sanitise":  # (it only compares, clamps and sets)

@@ -1,7 +1,8 @@
 """The filter's fast arithmetic against a straightforward reference of the same math.
 
-``Estimator`` computes its covariance algebra with ``ndarray.dot``, shares the time part of the
-two dp/dt regressions, passes the state to the measurement models as Python floats and builds
+``Estimator`` computes its covariance algebra with ``ndarray.dot``, pushes and fits a block's
+three windows (the cap's and the pump line's dp/dt, the positions' speed) in one kernel call,
+passes the state to the measurement models as Python floats and builds
 its ``Estimate`` without the frozen dataclass's ``__init__``. ``Reference`` below overrides the
 hot helpers with the plain textbook forms (``F @ P @ F.T + Q``; ``P @ H``, ``H P H' + R`` and
 ``P - (PH')(PH')'/S`` per scalar update; each regression's sums over its own window of (t, p)
@@ -152,30 +153,35 @@ class Reference(E.Estimator):
             d = self._Ph.diagonal()
             self._Ph = self._Ph + np.diag(np.where(d <= 0, 1e-12 - d, 0.0))
 
-    def _push(self, h, t, p):
+    def _window(self, h, t, p, noise):
+        """Push (t, p) on the plain window ``h`` and fit it: (full, slope, sigma, mean, rings)."""
         win = self._windows.setdefault(id(h), [])
         if not math.isfinite(p):  # a gap: the window starts again
             win.clear()
-            return False
+            return False, math.nan, math.nan, math.nan, False
         win.append((t, p))
         if len(win) > self.dpdt_n:
             del win[0]
-        return len(win) == self.dpdt_n
-
-    def _fit(self, h, noise=None):
-        win, n = self._windows[id(h)], self.dpdt_n
+        if len(win) < self.dpdt_n:
+            return False, math.nan, math.nan, math.nan, False
+        n = self.dpdt_n
         t_mean = sum(a for a, _ in win) / n
         p_mean = sum(b for _, b in win) / n
         sxx = sum((a - t_mean) ** 2 for a, _ in win)
         sxy = sum((a - t_mean) * (b - p_mean) for a, b in win)
         if sxx <= 0:
-            return math.nan, math.nan, math.nan, False
+            return True, math.nan, math.nan, math.nan, False
         slope = sxy / sxx
         # the slope's standard error: the larger of the noise's and the scatter's about the line
         rss = sum((b - p_mean - slope * (a - t_mean)) ** 2 for a, b in win)
-        noise = (self._sigma_block if noise is None else noise) ** 2
-        var = max(noise, rss / (n - 2))
-        return slope, math.sqrt(var / sxx), p_mean, var > E.RINGING_VAR_RATIO * noise
+        var = max(noise**2, rss / (n - 2))
+        return True, slope, math.sqrt(var / sxx), p_mean, var > E.RINGING_VAR_RATIO * noise**2
+
+    def _block_windows(self, t, p_cap, p_pump, t_x, x):
+        _, dpdt, s_dpdt, p_a, rings = self._window(self._p_hist, t, p_cap, self._sigma_block)
+        _, dps_dt, s_dps, _, _ = self._window(self._ps_hist, t, p_pump, self._sigma_block)
+        full, v, s_v, _, _ = self._window(self._x_hist, t_x, x, self._sigma_x_block)
+        return dpdt, s_dpdt, p_a, rings, dps_dt, s_dps, full, v, s_v
 
 
 def _family_blocks(kind: str, seed: int, duration_s: float):

@@ -15,7 +15,7 @@ from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from hydrotwin.twin.blocks import CH
-from hydrotwin.twin.estimator import IA, ICP, ICT, IEM, IG, IM, IV, IX, Estimator
+from hydrotwin.twin.estimator import IA, ICP, ICT, IEM, IG, IM, IV, IX, RINGING_VAR_RATIO, Estimator
 from hydrotwin.twin.params import Params
 
 # filterpy factors P by Cholesky each step: the UKF runs on states scaled to order one (mm, mm/s,
@@ -104,7 +104,9 @@ class UkfReference:
         ekf._valve_prev = valve
         r_mu = ekf._mu_ratio(t_oil) if math.isfinite(t_oil) else 1.0
         p_s = m[CH["p_pump_pa"]]
-        dpdt, s_dpdt, p_a, _ = ekf._dpdt(b.t_s, m[CH["p_cyl_pa"]])
+        # the EKF's cap-pressure window, through its kernels
+        dpdt, s_dpdt, p_a, _ = ekf._k.window_push_fit(*ekf._p_hist, b.t_s, m[CH["p_cyl_pa"]],
+                                                      ekf._sigma_block, RINGING_VAR_RATIO)
         x = self.ukf.x * SCALE
         stroke = self.p.cylinder.stroke_m
         x_now = m[CH["x_m"]] if math.isfinite(m[CH["x_m"]]) else x[IX]

@@ -157,10 +157,11 @@ def _apply(x, P, Ph, has_ph, H, j, consider, y, R, max_log_step):  # pragma: no 
 
 
 @njit(f"Tuple((boolean, float64, float64))({_V}, {_M}, {_M}, boolean, {_V}, int64, int64, "
-      "float64, float64, float64, float64)", cache=True)
-def _update(x, P, Ph, has_ph, H, j, consider, y, R, max_log_step, gate):  # pragma: no cover - compiled
+      "float64, float64, float64, float64, float64, boolean)", cache=True)
+def _update(x, P, Ph, has_ph, H, j, consider, y, R, max_log_step, gate, far,
+            far_by_s):  # pragma: no cover - compiled
     S, nis = _innovation(P, Ph, has_ph, H, j, consider, R, y)
-    if not S > 0 or nis > gate:
+    if not S > 0 or nis > gate or (y * y / S if far_by_s else nis) > far:
         return False, S, nis
     _apply(x, P, Ph, has_ph, H, j, consider, y, R, max_log_step)
     return True, S, nis
@@ -211,10 +212,11 @@ def apply(x, P, Ph, H, j, consider, y, R, max_log_step, S, pre):
     return x, P, Ph
 
 
-def update(x, P, Ph, H, j, consider, y, R, max_log_step, gate):
-    """(applied, S, NIS, x, P, Ph): ``innovation`` and, unless gated, ``apply``, in one call."""
+def update(x, P, Ph, H, j, consider, y, R, max_log_step, gate, far=math.inf, far_by_s=False):
+    """(applied, S, NIS, x, P, Ph): ``innovation`` and, unless gated or far, ``apply``, in one
+    call."""
     applied, S, nis = _update(x, P, _NO_PH if Ph is None else Ph, Ph is not None, H, j, consider,
-                              y, R, max_log_step, gate)
+                              y, R, max_log_step, gate, far, far_by_s)
     return applied, S, nis, x, P, Ph
 
 
@@ -285,3 +287,23 @@ def window_push_fit(t_buf, p_buf, count, t, p, s0, ringing_ratio):  # pragma: no
     if not window_push(t_buf, p_buf, count, t, p):
         return math.nan, math.nan, math.nan, False
     return window_fit(t_buf, p_buf, s0, ringing_ratio)
+
+
+@njit(f"Tuple((float64, float64, float64, boolean, float64, float64, boolean, float64, float64))"
+      f"({_V}, {_V}, int64[::1], {_V}, {_V}, int64[::1], {_V}, {_V}, int64[::1], float64, float64, "
+      "float64, float64, float64, float64, float64, float64)", cache=True)
+def _block_windows(ct, cp, cc, pt, pp, pc, xt, xp, xc, t, p_cap, p_pump, t_x, x, s0_p, s0_x,
+                   ringing_ratio):  # pragma: no cover - compiled
+    dpdt, s_dpdt, p_a, rings = window_push_fit(ct, cp, cc, t, p_cap, s0_p, ringing_ratio)
+    dps_dt, s_dps, _, _ = window_push_fit(pt, pp, pc, t, p_pump, s0_p, ringing_ratio)
+    full = window_push(xt, xp, xc, t_x, x)
+    v = s_v = math.nan
+    if full:
+        v, s_v, _, _ = window_fit(xt, xp, s0_x, ringing_ratio)
+    return dpdt, s_dpdt, p_a, rings, dps_dt, s_dps, full, v, s_v
+
+
+def block_windows(cap, pump, pos, t, p_cap, p_pump, t_x, x, s0_p, s0_x, ringing_ratio):
+    """A block's three windows in one call (``ekf_numpy.block_windows``)."""
+    return _block_windows(cap[0], cap[1], cap[2], pump[0], pump[1], pump[2], pos[0], pos[1],
+                          pos[2], t, p_cap, p_pump, t_x, x, s0_p, s0_x, ringing_ratio)

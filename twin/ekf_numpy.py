@@ -10,12 +10,19 @@ The kernels, the same in every implementation (``ekf_numba`` is the compiled one
 - ``apply(x, P, Ph, H, j, consider, y, R, max_log_step, S, pre)``: the update itself (the gain,
   the staged log step, the Joseph form of P and of Ph). ``pre=None``: S and P H' recomputed
   (P changed since ``innovation``).
-- ``update(x, P, Ph, H, j, consider, y, R, max_log_step, gate)``: ``innovation``, and ``apply``
-  unless S is not positive or the NIS is beyond ``gate``, in one call (a compiled
-  implementation saves a call a reading): (applied, S, NIS, x, P, Ph).
+- ``update(x, P, Ph, H, j, consider, y, R, max_log_step, gate, far=inf, far_by_s=False)``:
+  ``innovation``, and ``apply`` unless S is not positive, the NIS is beyond ``gate``, or the
+  reading is ``far`` (its NIS, or with ``far_by_s`` y^2 / S, beyond ``far``: the one-sided
+  meter's test of a run), in one call (a compiled implementation saves a call a reading):
+  (applied, S, NIS, x, P, Ph). Not applied, nothing has changed.
 - ``window_push(t_buf, p_buf, count, t, p)``, ``window_fit(t_buf, p_buf, s0, ringing_ratio)``
   and ``window_push_fit`` (the two in one call): the dp/dt windows' least-squares lines (their
-  docstrings here; the estimator's ``_dpdt`` gives the reasons).
+  docstrings here; the estimator's ``_block_windows`` gives the reasons).
+- ``block_windows(cap, pump, pos, t, p_cap, p_pump, t_x, x, s0_p, s0_x, ringing_ratio)``: a
+  block's three windows (each a (times, values, count) triple) in one call: the cap and the pump
+  line pressures' ``window_push_fit``, the positions' ``window_push`` and, once full, their
+  ``window_fit``: (dp_A/dt, its sigma, mean p_A, rings, dp_s/dt, its sigma, positions full,
+  speed, its sigma); NaN where a window is not full.
 - ``sanitise(x, P, Ph, lo, hi)``: x clamped to [lo, hi]; False if anything is not finite, else
   any variance <= 0 set to 1e-12.
 
@@ -78,11 +85,13 @@ def innovation(P: np.ndarray, Ph: np.ndarray | None, H: np.ndarray, j: int, cons
 
 
 def update(x: np.ndarray, P: np.ndarray, Ph: np.ndarray | None, H: np.ndarray, j: int,
-           consider: int, y: float, R: float, max_log_step: float, gate: float
+           consider: int, y: float, R: float, max_log_step: float, gate: float,
+           far: float = math.inf, far_by_s: bool = False
            ) -> tuple[bool, float, float, np.ndarray, np.ndarray, np.ndarray | None]:
-    """``innovation``, then ``apply`` with its P H' unless S <= 0 or NIS > ``gate``."""
+    """``innovation``, then ``apply`` with its P H' unless S <= 0, NIS > ``gate`` or the
+    reading is far (NIS, or y^2 / S with ``far_by_s``, > ``far``)."""
     S, nis, pre = innovation(P, Ph, H, j, consider, R, y)
-    if not S > 0 or nis > gate:
+    if not S > 0 or nis > gate or (y * y / S if far_by_s else nis) > far:
         return False, S, nis, x, P, Ph
     x, P, Ph = apply(x, P, Ph, H, j, consider, y, R, max_log_step, S, pre)
     return True, S, nis, x, P, Ph
@@ -248,3 +257,16 @@ def window_push_fit(t_buf: np.ndarray, p_buf: np.ndarray, count: np.ndarray, t: 
     if not window_push(t_buf, p_buf, count, t, p):
         return math.nan, math.nan, math.nan, False
     return window_fit(t_buf, p_buf, s0, ringing_ratio)
+
+
+def block_windows(cap: tuple, pump: tuple, pos: tuple, t: float, p_cap: float, p_pump: float,
+                  t_x: float, x: float, s0_p: float, s0_x: float, ringing_ratio: float
+                  ) -> tuple[float, float, float, bool, float, float, bool, float, float]:
+    """A block's three windows (the module docstring): the same calls one by one."""
+    dpdt, s_dpdt, p_a, rings = window_push_fit(*cap, t, p_cap, s0_p, ringing_ratio)
+    dps_dt, s_dps, _, _ = window_push_fit(*pump, t, p_pump, s0_p, ringing_ratio)
+    full = window_push(*pos, t_x, x)
+    v = s_v = math.nan
+    if full:
+        v, s_v, _, _ = window_fit(pos[0], pos[1], s0_x, ringing_ratio)
+    return dpdt, s_dpdt, p_a, rings, dps_dt, s_dps, full, v, s_v

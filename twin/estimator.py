@@ -474,7 +474,9 @@ class Estimator:
         self._q = np.zeros((8, 8))
         # (dt, F, F', Q) of the last predict in each regime (moving, held)
         self._pred = dict.fromkeys((False, True), (math.nan, None, None, None))
-        self._last_good = np.full(len(CH), np.nan)
+        # the last finite reading of each input, as Python floats (held over dropouts): numpy's
+        # scalars would carry into every product of the step at several times a float's cost
+        self._last_good = [math.nan] * len(CH)
         self._sigma_block = self.cfg.sigma_p_pa / math.sqrt(block_samples)  # a block mean's noise
         self._sigma_x_block = self.cfg.sigma_x_m / math.sqrt(block_samples)  # ... a position's
         self._cap_rings = False  # the cap pressure's dp/dt window rings, as of the last block
@@ -572,16 +574,18 @@ class Estimator:
         k = self._k
         cfg = self.cfg
         limit = cfg.gate if gate is None else gate
-        if not one_sided:
-            # the common case in one call: applied unless gated (then judged below)
-            applied, S, nis, self.x, self.P, self._Ph = k.update(
-                self.x, self.P, self._Ph, H, j, cons, y, R, cfg.max_log_step, limit)
-            if applied:
-                self._reject_run[name] = 0
-                return True
-            pre = None
-        else:
-            S, nis, pre = k.innovation(self.P, self._Ph, H, j, cons, R, y)
+        # the common case in one call: applied unless gated or, one-sided, far (either judged
+        # below; a reading applied here is not far, so it ends the meter's run)
+        far = cfg.meter_run_sigma ** 2 if one_sided else math.inf
+        applied, S, nis, self.x, self.P, self._Ph = k.update(
+            self.x, self.P, self._Ph, H, j, cons, y, R, cfg.max_log_step, limit, far,
+            one_sided and release)
+        if applied:
+            if one_sided:
+                self._meter_run = 0
+            self._reject_run[name] = 0
+            return True
+        pre = None
         if not S > 0:
             return False
         if nis > limit:
@@ -591,8 +595,8 @@ class Estimator:
             if not persists:
                 return False
         else:
-            # one-sided (any other reading below the gate was applied by ``update`` above): a
-            # disagreement below the gate that stays on one side, reading after reading, is
+            # one-sided and far (a reading below the gate and not far was applied by ``update``
+            # above): a disagreement below the gate that stays on one side, reading after reading, is
             # as persistent as one beyond it (by chance: 2.3 % a reading, to the power of the run)
             run, side = self._meter_run, (1 if y > 0 else -1)
             # (with ``release``: judged by the estimate's own covariance, the consider state
@@ -627,33 +631,25 @@ class Estimator:
         if not ok:
             self.started = False  # re-initialise on the next block with a position
 
-    def _dpdt(self, t: float, p: float, h: Window | None = None,
-              noise: float | None = None) -> tuple[float, float, float, bool]:
-        """Slope of the last blocks' cap pressure (least squares), its 1-sigma noise, the
-        mean pressure of the window, and whether the window rings (``_push`` then ``_fit``):
-        the slope belongs to the window's centre, and so does the mean, which keeps a fast
-        exponential decay (a big leak against a stop) unbiased. ``h``: the window's times and
-        pressures (default: the cap pressure's); ``noise``: a block mean's 1-sigma noise
-        (default the cap pressure's)."""
-        h = self._p_hist if h is None else h
-        s0 = self._sigma_block if noise is None else noise
-        return self._k.window_push_fit(h[0], h[1], h[2], t, p, s0, RINGING_VAR_RATIO)
-
-    def _push(self, h: Window, t: float, p: float) -> bool:
-        """Add a block's reading to window ``h``; True once it holds ``dpdt_n`` blocks. A block
-        without the reading (a dropout, a reading flagged by its sender) empties the window:
-        the slope is of the last blocks in a row, never of readings from before a gap taken as
-        this block's (a window kept over a dropout holds its old slope, and every block of the
-        dropout then used it again as new evidence)."""
-        return self._k.window_push(h[0], h[1], h[2], t, p)
-
-    def _fit(self, h: Window, noise: float | None = None) -> tuple[float, float, float, bool]:
-        """Least-squares line through the full window ``h``: slope, its standard error, the
-        mean, and whether the window rings (its scatter about the line beyond
-        ``RINGING_VAR_RATIO`` times its noise variance: a piston ringing on its oil column, a
-        transient; the window is then no line, and its slope no measurement of dp/dt)."""
-        s0 = self._sigma_block if noise is None else noise
-        return self._k.window_fit(h[0], h[1], s0, RINGING_VAR_RATIO)
+    def _block_windows(self, t: float, p_cap: float, p_pump: float, t_x: float, x: float
+                       ) -> tuple[float, float, float, bool, float, float, bool, float, float]:
+        """The block's three windows of the last ``dpdt_n`` blocks, pushed and fitted in one
+        kernel call (``block_windows``): the cap pressure's slope dp_A/dt (least squares), its
+        1-sigma noise, the window's mean pressure, and whether the window rings; the pump line's
+        slope and noise; whether the positions' window (at ``t_x``, the positions' mean time) is
+        full, and its slope (the piston's speed from kinematics alone) and noise. Each slope
+        belongs to its window's centre, and so does the mean, which keeps a fast exponential
+        decay (a big leak against a stop) unbiased. A window rings when its scatter about the
+        line is beyond ``RINGING_VAR_RATIO`` times its noise variance (a piston ringing on its
+        oil column, a transient: the window is then no line, and its slope no measurement). A
+        block without the reading (a dropout, a reading flagged by its sender) empties that
+        window: a slope is of the last blocks in a row, never of readings from before a gap
+        taken as this block's (a window kept over a dropout holds its old slope, and every
+        block of the dropout then used it again as new evidence). NaN where a window is not
+        full."""
+        return self._k.block_windows(self._p_hist, self._ps_hist, self._x_hist, t, p_cap, p_pump,
+                                     t_x, x, self._sigma_block, self._sigma_x_block,
+                                     RINGING_VAR_RATIO)
 
     # -- the step --------------------------------------------------------------------------
     def step(self, b: Block) -> Estimate | None:
@@ -688,7 +684,7 @@ class Estimator:
         closed = abs(valve) < c.closed_cmd and (b.t_s - self._t_valve_change) > c.settle_s
         # held: the valve closed and settled, the piston hanging on its trapped oil away from
         # the stops (near one it may meet it, and its speed then drops to zero within a block)
-        x_seen = m[C_X] if math.isfinite(m[C_X]) else self.x[IX]
+        x_seen = m[C_X] if math.isfinite(m[C_X]) else self.x.item(IX)
         # and not ringing: a heavy load on a long oil column, lightly damped, oscillates for
         # seconds after the valve closes, and a tight model would take the swing for payload
         # and creep (as of the last block's dp/dt window: the prediction comes before it)
@@ -713,7 +709,7 @@ class Estimator:
 
         r_mu = self._mu_ratio(t_oil) if math.isfinite(t_oil) else 1.0
         rejected: list[str] = []
-        x = self.x
+        x = self.x.tolist()  # after the predict, as Python floats
         stroke = cyl.stroke_m
         z = m[C_X] if not pump_only else math.nan
         x_seen_now = math.isfinite(z)
@@ -749,10 +745,10 @@ class Estimator:
         # innovation of the whole lowering speed put the piston 18 mm above the stop it sat on)
         if at_stop and not pump_only:
             if not x_seen_now:
-                self._update("stop", (stroke if at_top else 0.0) - self.x[IX], IX,
+                self._update("stop", (stroke if at_top else 0.0) - self.x.item(IX), IX,
                              c.stop_margin_m**2, (), math.inf)
-            self._update("stop", 0.0 - self.x[IV], IV, c.sigma_v_stop_m_per_s**2, (), math.inf)
-            self._update("stop", 0.0 - self.x[IA], IA, 1e-2, (), math.inf)
+            self._update("stop", 0.0 - self.x.item(IV), IV, c.sigma_v_stop_m_per_s**2, (), math.inf)
+            self._update("stop", 0.0 - self.x.item(IA), IA, 1e-2, (), math.inf)
 
         # 1. position, at the mean time of the block's position readings: d after the block's
         # mid-time where lost frames took some of them (h = x + v d + a d^2 / 2, Blocks'
@@ -763,7 +759,7 @@ class Estimator:
         d_x = 0.0 if b.t_offset_s is None or not x_ok else float(b.t_offset_s[C_X])
         if x_ok:
             if d_x == 0.0:
-                y_x, H_x = z - self.x[IX], IX
+                y_x, H_x = z - self.x.item(IX), IX
             else:
                 H_x = np.zeros(8)
                 H_x[IX], H_x[IV], H_x[IA] = 1.0, d_x, 0.5 * d_x * d_x
@@ -839,9 +835,12 @@ class Estimator:
 
         # 5. continuity while the valve is closed: Eqs. (1)+(2) with Q_A = 0
         p_now = m[C_PCYL] if not pump_only else math.nan
-        dpdt, s_dpdt, p_a, rings = self._dpdt(b.t_s, p_now)
+        # (the three windows of this block at once: the pump line's is stage 6's, the positions'
+        # speed stages 5-7's; none depends on the updates between)
+        dpdt, s_dpdt, p_a, rings, dps_dt, s_dps, x_full, v_x, s_v_x = self._block_windows(
+            b.t_s, p_now, p_s if not pump_only else math.nan, b.t_s + d_x,
+            m[C_X] if not pump_only else math.nan)
         self._cap_rings = rings
-        x_full = self._push(self._x_hist, b.t_s + d_x, m[C_X] if not pump_only else math.nan)
         informative = False
         window_s = self.dpdt_n * b.expected * self.sample_period_s
         # the dp_A/dt window must not straddle a change: the valve's, or the piston reaching a
@@ -855,7 +854,7 @@ class Estimator:
         # it creeps, the stop taking the load, and no swing)
         v_win = s_v_win = math.nan
         if (rings or c.speed_from_positions) and x_full and closed and not near_stop:
-            v_win, s_v_win, _, _ = self._fit(self._x_hist, self._sigma_x_block)
+            v_win, s_v_win = v_x, s_v_x
         if (closed and since > c.settle_s + window_s
                 and math.isfinite(p_a) and math.isfinite(dpdt) and p_a > 1e5
                 and (not rings or (math.isfinite(v_win) and not near_stop))):
@@ -876,7 +875,6 @@ class Estimator:
                 rejected.append("continuity")
 
         # 6. pump delivery while lifting with the relief shut: Eq. (6), the piston as flow meter
-        dps_dt, s_dps, _, _ = self._dpdt(b.t_s, p_s if not pump_only else math.nan, self._ps_hist)
         delivered = False
         settled = (b.t_s - self._t_valve_change) > c.settle_s + window_s
         was_lifting = self._lifting
@@ -884,7 +882,7 @@ class Estimator:
                          and math.isfinite(p_s) and math.isfinite(n_rad) and math.isfinite(dpdt)
                          and math.isfinite(dps_dt) and math.isfinite(p_a)
                          and p_s < self.p.relief.crack_pa - c.relief_margin_pa
-                         and self.x[IV] > c.min_lift_speed_m_per_s)
+                         and self.x.item(IV) > c.min_lift_speed_m_per_s)
         if was_lifting and not self._lifting and self._opened(b.t_s):
             self._end_of_lift()
         if self._lifting:
@@ -896,7 +894,7 @@ class Estimator:
             xs = self.x.tolist()
             v_lift = s_v_lift = math.nan
             if c.speed_from_positions and x_full:
-                v_lift, s_v_lift, _, _ = self._fit(self._x_hist, self._sigma_x_block)
+                v_lift, s_v_lift = v_x, s_v_x
                 xs[IV] = v_lift
             h, H = h_delivery(xs, self.area, cyl.dead_volume_m3, self.p.pump.line_volume_m3,
                               fl.bulk_modulus_pa, r_mu, q_th, p_s, p_a, dps_dt, dpdt)
@@ -944,7 +942,7 @@ class Estimator:
         # (the relief open: never where Eq. 6 applies, which needs it shut)
         lift = (witness and c.lift_witness and valve > c.closed_cmd
                 and math.isfinite(p_s) and p_s >= self.p.relief.crack_pa - c.relief_margin_pa)
-        v_pos = self._fit(self._x_hist, self._sigma_x_block)[0] if lowering or lift else math.nan
+        v_pos = v_x if lowering or lift else math.nan
         if lowering:
             p_t = m[C_PTANK]
             self._valve_witness(b.t_s, valve, p_a - (p_t if math.isfinite(p_t) else 0.0), p_a,
@@ -1187,13 +1185,15 @@ class Estimator:
         s_m = math.hypot(math.sqrt(d[IM]), self.area * c.class_p_pa / self.p.load.gravity_m_per_s2)
         s_lnct = math.hypot(math.sqrt(d[ICT]), c.class_ln_ct)
         return _new_estimate({
-            "t_s": b.t_mid_s, "x_m": float(x[IX]), "v_m_per_s": float(x[IV]),
-            "payload_kg": float(x[IM]), "payload_sigma_kg": s_m, "leak_coeff": ct40 * r_mu,
+            # (every number a Python float already: x and d from tolist(), the inputs from the
+            # step's lists)
+            "t_s": b.t_mid_s, "x_m": x[IX], "v_m_per_s": x[IV],
+            "payload_kg": x[IM], "payload_sigma_kg": s_m, "leak_coeff": ct40 * r_mu,
             "leak_coeff_40c": ct40, "leak_log_sigma": s_lnct, "pump_leak_coeff_40c": cp40,
-            "eta_v": eta_v, "eta_v_sigma": s_ev, "eta_m": float(em), "eta_m_sigma": s_em,
-            "eta_o": eta_o, "eta_o_sigma": s_eo, "flow_gain": float(x[IG]),
-            "p_pump_pa": float(p_s), "p_cyl_pa": float(b.mean[C_PCYL]), "t_oil_c": float(t_oil),
-            "valve_cmd": float(valve), "loaded": bool(math.isfinite(p_s) and p_s > 100e5),
+            "eta_v": eta_v, "eta_v_sigma": s_ev, "eta_m": em, "eta_m_sigma": s_em,
+            "eta_o": eta_o, "eta_o_sigma": s_eo, "flow_gain": x[IG],
+            "p_pump_pa": p_s, "p_cyl_pa": b.mean.item(C_PCYL), "t_oil_c": t_oil,
+            "valve_cmd": valve, "loaded": math.isfinite(p_s) and p_s > 100e5,
             "informative_hold": informative, "rejected": rejected,
             "x_sigma_m": math.sqrt(d[IX]), "flow_gain_sigma": math.sqrt(d[IG]),
             "leak_coeff_40c_sigma": ct40 * s_lnct, "flow_separation": sep,
