@@ -657,7 +657,7 @@ class Estimator:
         # scalars from here on: Python floats are cheaper than numpy's. A reading outside
         # PLAUSIBLE_LO..HI is missing (NaN compares False: it stays NaN)
         m = [math.nan if v < lo or v > hi else v for v, (lo, hi) in zip(b.mean.tolist(), PLAUSIBLE)]
-        cnt = [max(k, 1) for k in b.count.tolist()]  # at least 1 (Python ints: exact)
+        cnt = [k or 1 for k in b.count.tolist()]  # at least 1 (counts are >= 0; Python ints: exact)
         pump_only = c.circuit == "pump"
         if not self.started:
             if not pump_only and not math.isfinite(m[C_X]):
