@@ -123,6 +123,26 @@ def test_update_reuses_innovation_products_as_it_recomputes_them():
             assert (u is None and v is None) or np.array_equal(u, v)
 
 
+def _fused_against_two_calls(kernels, case, x, gate, far=math.inf, far_by_s=False) -> bool:
+    """``update`` of ``case`` against ``innovation`` and, where it should apply, ``apply``: the
+    same decision, S, NIS and x, P, Ph bits (asserted). Returns whether it applied."""
+    P, Ph, H, j, consider, R, y, mls = case
+    S, nis, _ = kernels.innovation(P.copy(), None if Ph is None else Ph.copy(), H, j, consider,
+                                   R, y)
+    ok = S > 0 and not nis > gate and not (y * y / S if far_by_s else nis) > far
+    two = (x.copy(), P.copy(), None if Ph is None else Ph.copy())
+    if ok:
+        S2, _, pre2 = kernels.innovation(two[1], two[2], H, j, consider, R, y)
+        two = kernels.apply(*two, H, j, consider, y, R, mls, S2, pre2)
+    one = kernels.update(x.copy(), P.copy(), None if Ph is None else Ph.copy(), H, j, consider,
+                         y, R, mls, gate, far, far_by_s)
+    assert one[0] == ok
+    assert np.array_equal([one[1], one[2]], [S, nis], equal_nan=True)
+    for u, v in zip(one[3:], two):
+        assert (u is None and v is None) or np.array_equal(u, v)
+    return ok
+
+
 @pytest.mark.parametrize("kernels", [ekf_numpy, nb], ids=["numpy", "numba"])
 def test_the_fused_update_is_innovation_then_apply_bit_for_bit(kernels):
     """``update`` (one call) gives exactly what ``innovation`` and, unless gated, ``apply`` give
@@ -131,22 +151,11 @@ def test_the_fused_update_is_innovation_then_apply_bit_for_bit(kernels):
     rng = np.random.default_rng(11)
     applied = gated = 0
     for _ in range(600):
-        P, Ph, H, j, consider, R, y, mls = _case(rng)
-        S, nis, _ = kernels.innovation(P.copy(), None if Ph is None else Ph.copy(), H, j,
-                                       consider, R, y)
+        case = _case(rng)
+        P, Ph, H, j, consider, R, y, _ = case
+        S, nis, _ = kernels.innovation(P, Ph, H, j, consider, R, y)
         gate = float(rng.choice([math.inf, 9.0, 1.0, 0.01, nis if math.isfinite(nis) else 1.0]))
-        x = rng.normal(size=8)
-        two = (x.copy(), P.copy(), None if Ph is None else Ph.copy())
-        ok = S > 0 and not nis > gate
-        if ok:
-            S2, _, pre2 = kernels.innovation(two[1], two[2], H, j, consider, R, y)
-            two = kernels.apply(*two, H, j, consider, y, R, mls, S2, pre2)
-        one = kernels.update(x.copy(), P.copy(), None if Ph is None else Ph.copy(), H, j,
-                             consider, y, R, mls, gate)
-        assert one[0] == ok
-        assert np.array_equal([one[1], one[2]], [S, nis], equal_nan=True)
-        for u, v in zip(one[3:], two):
-            assert (u is None and v is None) or np.array_equal(u, v)
+        ok = _fused_against_two_calls(kernels, case, rng.normal(size=8), gate)
         applied += ok
         gated += S > 0 and not ok
     assert applied > 200 and gated > 50
@@ -161,26 +170,15 @@ def test_the_fused_update_leaves_a_far_reading_to_its_caller(kernels):
     rng = np.random.default_rng(12)
     applied = far_left = 0
     for _ in range(600):
-        P, Ph, H, j, consider, R, y, mls = _case(rng)
-        S, nis, _ = kernels.innovation(P.copy(), None if Ph is None else Ph.copy(), H, j,
-                                       consider, R, y)
+        case = _case(rng)
+        P, Ph, H, j, consider, R, y, _ = case
+        S, nis, _ = kernels.innovation(P, Ph, H, j, consider, R, y)
         by_s = bool(rng.random() < 0.5)
         judged = y * y / S if by_s else nis
         at = judged if math.isfinite(judged) else 1.0
         far = float(rng.choice([math.inf, 1.0, 0.05, at, 0.5 * at]))  # (at: not far)
         gate = float(rng.choice([math.inf, 9.0]))
-        x = rng.normal(size=8)
-        two = (x.copy(), P.copy(), None if Ph is None else Ph.copy())
-        ok = S > 0 and not nis > gate and not judged > far
-        if ok:
-            S2, _, pre2 = kernels.innovation(two[1], two[2], H, j, consider, R, y)
-            two = kernels.apply(*two, H, j, consider, y, R, mls, S2, pre2)
-        one = kernels.update(x.copy(), P.copy(), None if Ph is None else Ph.copy(), H, j,
-                             consider, y, R, mls, gate, far, by_s)
-        assert one[0] == ok
-        assert np.array_equal([one[1], one[2]], [S, nis], equal_nan=True)
-        for u, v in zip(one[3:], two):
-            assert (u is None and v is None) or np.array_equal(u, v)
+        ok = _fused_against_two_calls(kernels, case, rng.normal(size=8), gate, far, by_s)
         applied += ok
         far_left += S > 0 and not nis > gate and judged > far
     assert applied > 150 and far_left > 100
