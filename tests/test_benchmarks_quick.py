@@ -201,6 +201,36 @@ def test_worker_drain_quick_times_both_paths_to_the_same_state(results):
     assert all(f["measured"] > 0 and f["reference"] > 0 for f in doc["figures"])
 
 
+def test_step_stages_quick_times_every_stage_of_the_package_step(results):
+    """The step by stage: the marked copy finds every stage of ``Estimator.step`` and gives each
+    a time; it computes what the package's step computes (every estimate of a recording's
+    blocks equal, field by field); the twin has the package's own ``Estimator`` back after; a
+    boundary the estimator no longer has is one clear error, not a silent missing stage."""
+    from benchmarks import estimator_step, step_stages
+    from hydrotwin.twin import actuator, estimator
+    from hydrotwin.twin.params import Params
+
+    step_stages.main(["--quick"])
+    doc = _doc(results, "step_stages")
+    figs = {f["name"]: f["measured"] for f in doc["figures"]}
+    assert [f"step stage: {k}" for k in step_stages.STAGES] == list(figs)[:-1]
+    assert all(v > 0 for v in figs.values())
+    assert figs["the step, its stages summed"] == pytest.approx(sum(list(figs.values())[:-1]),
+                                                                 rel=1e-3)
+    assert actuator.Estimator is estimator.Estimator
+
+    blocks = estimator_step.blocks_of(C.bench_log(60.0))[:1500]
+    mod = step_stages.marked_module()
+    marked, plain = mod.Estimator(Params()), estimator.Estimator(Params())
+    for b in blocks:
+        e1, e2 = marked.step(b), plain.step(b)
+        assert type(e1) is type(e2) and repr(e1) == repr(e2)
+    assert set(mod._STAGE_NS) == set(step_stages.STAGES)  # every mark on the path stepped
+
+    with pytest.raises(SystemExit, match="no stage boundary"):
+        step_stages.marked_source("class Estimator:\n    pass\n")
+
+
 def test_replay_budget_quick_parts_add_up(results):
     """The budget's parts are measured inside real replays: they add up to the replay's CPU,
     and the twin's parts (the filter above all) cost something on every recording."""
