@@ -117,16 +117,9 @@ def stages(pay: list[bytes], n: int, seconds: float) -> tuple[dict[str, float], 
 
 
 def main(argv=None) -> dict:
-    ap = C.argparser(__doc__.splitlines()[0])
-    ap.add_argument("--actuators", type=int)
-    ap.add_argument("--runs", type=int)
-    a = ap.parse_args(argv)
-    n = a.actuators or (10 if a.quick else 100)
-    runs = a.runs or (1 if a.quick else 4)
-    seconds = 2.0 if a.quick else 6.0
-    from benchmarks import fleet as F
+    from benchmarks.worker_drain import drain_options
 
-    pay = F.load_payloads(F.template(max(10.0, seconds + 1.0), "binary"))
+    a, n, runs, seconds, pay, command = drain_options("step_stages", __doc__, argv, 4, 6.0)
     best = dict.fromkeys(STAGES, math.inf)
     blocks = 0
     for _ in range(runs):
@@ -134,9 +127,7 @@ def main(argv=None) -> dict:
         best = {k: min(best[k], got[k]) for k in STAGES}
     figs = [C.figure(f"step stage: {k}", "-", v, "us", None) for k, v in best.items()]
     figs.append(C.figure("the step, its stages summed", "-", sum(best.values()), "us", None))
-    doc = {"command": "python -m benchmarks.step_stages" + (" --quick" if a.quick else "")
-           + (f" --actuators {a.actuators}" if a.actuators else ""),
-           "actuators": n, "seconds": seconds, "runs": runs, "blocks_timed": blocks,
+    doc = {"command": command, "actuators": n, "seconds": seconds, "runs": runs, "blocks_timed": blocks,
            "figures": figs}
     return C.publish("step_stages", "The filter's step by stage in a fleet's drains (us a block)",
                      doc, a.quick)

@@ -88,17 +88,27 @@ def run(pay: list[bytes], n: int, seconds: float, per: int, batched: bool) -> tu
         release(session=svc.session)
 
 
-def main(argv=None) -> dict:
-    ap = C.argparser(__doc__.splitlines()[0])
+def drain_options(name: str, doc: str, argv, runs: int, seconds: float):
+    """A drain benchmark's options (``--quick``: 1 run, 10 actuators, 2 s of data; else 100
+    actuators, ``runs`` runs, ``seconds`` of data) and the fleet's binary messages:
+    (args, actuators, runs, seconds, payloads, the command as typed)."""
+    ap = C.argparser(doc.splitlines()[0])
     ap.add_argument("--actuators", type=int)
     ap.add_argument("--runs", type=int)
     a = ap.parse_args(argv)
     n = a.actuators or (10 if a.quick else 100)
-    runs = a.runs or (1 if a.quick else 3)
-    seconds = 2.0 if a.quick else 8.0
+    runs = a.runs or (1 if a.quick else runs)
+    seconds = 2.0 if a.quick else seconds
     from benchmarks import fleet as F
 
     pay = F.load_payloads(F.template(max(10.0, seconds + 1.0), "binary"))
+    command = (f"python -m benchmarks.{name}" + (" --quick" if a.quick else "")
+               + (f" --actuators {a.actuators}" if a.actuators else ""))
+    return a, n, runs, seconds, pay, command
+
+
+def main(argv=None) -> dict:
+    a, n, runs, seconds, pay, command = drain_options("worker_drain", __doc__, argv, 3, 8.0)
     best = {(per, b): math.inf for per in DRAINS for b in (True, False)}
     same = True
     for _ in range(runs):
@@ -115,9 +125,7 @@ def main(argv=None) -> dict:
         figs.append(C.figure(f"{per} message(s) of each a drain: us a message", "-", 1e6 * new, "us",
                              None, reference=1e6 * ref, ratio=new / ref,
                              core_at_100=new * 100 * 50, core_at_100_one_by_one=ref * 100 * 50))
-    doc = {"command": "python -m benchmarks.worker_drain" + (" --quick" if a.quick else "")
-           + (f" --actuators {a.actuators}" if a.actuators else ""),
-           "actuators": n, "seconds": seconds, "runs": runs, "same_summaries": same,
+    doc = {"command": command, "actuators": n, "seconds": seconds, "runs": runs, "same_summaries": same,
            "figures": figs}
     return C.publish("worker_drain", "A live worker's main thread by drain size (batched vs one by one)",
                      doc, a.quick)
