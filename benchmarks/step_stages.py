@@ -2,25 +2,28 @@
 
     python -m benchmarks.step_stages [--quick] [--actuators N] [--runs N]
 
-``Estimator.step`` runs its measurement stages in order (the paper's models and the
-estimator's own: predict, end stops, position, cap pressure, the meter, torque, the windows and
-continuity, Eq. 6, the valve's witnesses, then sanitising and the estimate). This builds a copy
-of ``hydrotwin.twin.estimator`` with a ``perf_counter_ns`` mark between those stages (found by
-the comments that open each one; a stage that cannot be found is an error naming it), puts its
-``Estimator`` into the twin, and feeds it ``benchmarks.worker_drain.run``'s drains: N actuators
-(default 100) of the fleet's binary batches, one message of each a drain, as a live worker takes
-them. The figures are us a block per stage, least of ``--runs`` (quick: 1 run, 10 actuators, 2 s
-of data). The marks add about 0.2 us each: the stages sum to more than the step costs unmarked
-(``benchmarks.estimator_step`` times it alone). The copy runs the same code; nothing of the
-package is changed.
+``Estimator.step`` runs its measurement stages in order (the paper's models and the estimator's
+own: predict, end stops, position, cap pressure, the meter, torque, the windows and continuity,
+Eq. 6, the valve's witnesses, then sanitising and the estimate). This builds a copy of
+``hydrotwin.twin.estimator`` with a ``perf_counter_ns`` mark between those stages (found by the
+comments that open each one; a stage that cannot be found is an error naming it), imports it
+from a temporary directory, puts its ``Estimator`` into the twin, and feeds it
+``benchmarks.worker_drain.run``'s drains: N actuators (default 100) of the fleet's binary
+batches, one message of each a drain, as a live worker takes them. The figures are us a block
+per stage, least of ``--runs`` (quick: 1 run, 10 actuators, 2 s of data). The marks add about
+0.2 us each: the stages sum to more than the step costs unmarked (``benchmarks.estimator_step``
+times it alone). The copy runs the same code; nothing of the package is changed.
 """
 
 from __future__ import annotations
 
+import importlib
 import math
 import re
 import sys
+import tempfile
 import types
+from pathlib import Path
 
 from benchmarks import common as C
 
@@ -80,20 +83,28 @@ def marked_source(src: str) -> str:
     return src.replace("\nclass Estimator:", _CLOCK + "class Estimator:", 1)
 
 
+_MODULE = "_hydrotwin_estimator_stages"
+
+
 def marked_module() -> types.ModuleType:
-    """A module like ``hydrotwin.twin.estimator`` whose ``Estimator.step`` is marked."""
+    """A fresh module like ``hydrotwin.twin.estimator`` whose ``Estimator.step`` is marked: the
+    marked source written as a module file into a private temporary directory and imported
+    from there (the import system's own loading: nothing is evaluated from a string)."""
     from hydrotwin.twin import estimator
 
-    with open(estimator.__file__, encoding="utf-8") as f:
-        src = marked_source(f.read())
-    mod = types.ModuleType("hydrotwin.twin._estimator_stages")
-    mod.__file__ = estimator.__file__
-    sys.modules[mod.__name__] = mod  # dataclasses look their module up by name
-    exec(compile(src, estimator.__file__, "exec"), mod.__dict__)
+    src = marked_source(Path(estimator.__file__).read_text(encoding="utf-8"))
+    sys.modules.pop(_MODULE, None)
+    with tempfile.TemporaryDirectory() as d:
+        (Path(d) / f"{_MODULE}.py").write_text(src, encoding="utf-8")
+        sys.path.insert(0, d)
+        try:
+            mod = importlib.import_module(_MODULE)
+        finally:
+            sys.path.remove(d)
     # everything but the marked class is the package's own (its Estimate, its configs), so the
     # twin and its sinks get the objects they always get
-    mod.__dict__.update({k: v for k, v in vars(estimator).items()
-                         if k != "Estimator" and not k.startswith("__")})
+    vars(mod).update({k: v for k, v in vars(estimator).items()
+                      if k != "Estimator" and not k.startswith("__")})
     return mod
 
 

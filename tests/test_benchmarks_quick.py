@@ -220,7 +220,8 @@ def test_step_stages_quick_times_every_stage_of_the_package_step(results):
     assert actuator.Estimator is estimator.Estimator
 
     blocks = estimator_step.blocks_of(C.bench_log(60.0))[:1500]
-    mod = step_stages.marked_module()
+    mod = step_stages.marked_module()  # a fresh copy: no marks yet
+    assert not mod._STAGE_NS and mod.Estimator is not estimator.Estimator
     marked, plain = mod.Estimator(Params()), estimator.Estimator(Params())
     for b in blocks:
         e1, e2 = marked.step(b), plain.step(b)
