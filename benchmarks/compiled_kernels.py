@@ -29,10 +29,13 @@ import numpy as np
 
 from benchmarks import common as C
 from benchmarks.replay_throughput import replay_cmd
+from hydrotwin.twin import ekf_kernels
 
 EPS = np.finfo(float).eps
-# the compiled modules a numba twin loads: the EKF's kernels and the block builder's loops
-KERNEL_IMPORTS = "import hydrotwin.twin.ekf_numba, hydrotwin.twin.blocks_numba"
+# the compiled modules a numba twin loads: the EKF's kernels and the block builder's loops,
+# as the kernels' tables name them
+KERNEL_IMPORTS = "import " + ", ".join((ekf_kernels.KERNELS["numba"],
+                                        ekf_kernels.BLOCK_KERNELS["numba"]))
 ULPS = 256  # an element sums up to 64 products of three (A Ph A'): a few ulps each
 
 

@@ -29,20 +29,20 @@ from benchmarks import common as C
 
 # (pattern before which a mark goes, the stage that ends there), in the step's order
 MARKS = (
-    (r"\n(        )self\._predict\(dt, held\)\n", "readings, held inputs, valve, hold"),
-    (r"\n(        )sep_now = self\.separation", "predict"),
-    (r"\n(        )r_mu = self\._mu_ratio", "what separates the meter's gain"),
-    (r"\n(        )# 0\. on an end stop", "viscosity, end stops, near a stop"),
-    (r"\n(        )# 1\. position", "0. on an end stop"),
-    (r"\n(        )# 2\. cap pressure", "1. position"),
-    (r"\n(        )# 3\. pump flow", "2. cap pressure"),
-    (r"\n(        )# 4\. shaft torque", "3. pump flow (the meter)"),
-    (r"\n(        )# 5\. continuity", "4. shaft torque"),
-    (r"\n(        )# 6\. pump delivery", "5. the windows, continuity"),
-    (r"\n(        )# 7\. the valve", "6. delivery"),
-    (r"\n(        )self\._learn_floors\(b\.t_s\)\n", "7. the valve's witnesses"),
-    (r"\n(        )self\._sanitise\(\)\n        if not self\.started", "leakage floors"),
-    (r"\n(        )return self\._estimate\(", "sanitise"),
+    (r"\n        self\._predict\(dt, held\)\n", "readings, held inputs, valve, hold"),
+    (r"\n        sep_now = self\.separation", "predict"),
+    (r"\n        r_mu = self\._mu_ratio", "what separates the meter's gain"),
+    (r"\n        # 0\. on an end stop", "viscosity, end stops, near a stop"),
+    (r"\n        # 1\. position", "0. on an end stop"),
+    (r"\n        # 2\. cap pressure", "1. position"),
+    (r"\n        # 3\. pump flow", "2. cap pressure"),
+    (r"\n        # 4\. shaft torque", "3. pump flow (the meter)"),
+    (r"\n        # 5\. continuity", "4. shaft torque"),
+    (r"\n        # 6\. pump delivery", "5. the windows, continuity"),
+    (r"\n        # 7\. the valve", "6. delivery"),
+    (r"\n        self\._learn_floors\(b\.t_s\)\n", "7. the valve's witnesses"),
+    (r"\n        self\._sanitise\(\)\n        if not self\.started", "leakage floors"),
+    (r"\n        return self\._estimate\(", "sanitise"),
 )
 ESTIMATE = "the estimate"
 STAGES = tuple(name for _, name in MARKS) + (ESTIMATE,)

@@ -576,9 +576,9 @@ class Estimator:
         limit = cfg.gate if gate is None else gate
         # the common case in one call: applied unless gated or, one-sided, far (either judged
         # below; a reading applied here is not far, so it ends the meter's run)
-        far = cfg.meter_run_sigma ** 2 if one_sided else math.inf
+        far_limit = cfg.meter_run_sigma ** 2 if one_sided else math.inf
         applied, S, nis, self.x, self.P, self._Ph = k.update(
-            self.x, self.P, self._Ph, H, j, cons, y, R, cfg.max_log_step, limit, far,
+            self.x, self.P, self._Ph, H, j, cons, y, R, cfg.max_log_step, limit, far_limit,
             one_sided and release)
         if applied:
             if one_sided:
