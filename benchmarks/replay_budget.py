@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import sys
+import sysconfig
 import tempfile
 import time
 from pathlib import Path
@@ -78,8 +79,20 @@ def _install_timers(acc: dict[str, float]) -> None:
             setattr(cls, name, timed(part, getattr(cls, name)))
 
 
+def third_party_modules() -> list[str]:
+    """The top-level packages in ``sys.modules`` loaded from site-packages, in import order."""
+    roots = {sysconfig.get_paths()[k] for k in ("purelib", "platlib")}
+    names = []
+    for name, mod in list(sys.modules.items()):
+        f = getattr(mod, "__file__", None)
+        if "." not in name and not name.startswith("_") and f and any(f.startswith(r) for r in roots):
+            names.append(name)
+    return [n for n in names if n != "hydrotwin"]
+
+
 def child(argv: list[str]) -> int:
-    """Run ``hydrotwin`` with the timers; print the parts as one JSON line on stderr."""
+    """Run ``hydrotwin`` with the timers; print the parts (and the third-party packages the run
+    imported) as one JSON line on stderr."""
     acc = dict.fromkeys(PARTS, 0.0)
     _install_timers(acc)
     from hydrotwin.adapters.cli.main import main
@@ -87,8 +100,18 @@ def child(argv: list[str]) -> int:
     rc = main(argv)
     acc["main_thread"] = time.thread_time()
     acc["process"] = time.process_time()
+    acc["modules"] = third_party_modules()
     print("BUDGET " + json.dumps(acc), file=sys.stderr)
     return rc
+
+
+_FLOOR = """import importlib, sys
+for name in sys.argv[2:]:
+    importlib.import_module(name)
+from hydrotwin.twin import ekf_kernels
+ekf_kernels.load(sys.argv[1])
+ekf_kernels.load_blocks(sys.argv[1])
+"""
 
 
 def _parts(stderr: str) -> dict[str, float]:
@@ -101,7 +124,15 @@ def _timed_run(log: Path, out: Path) -> dict[str, float]:
               every_s=1.0)
     parts = _parts(r.stderr)
     parts["total"] = r.cpu_s  # the whole process, from wait4's rusage
+    summary = json.loads((out / "summary.json").read_text())
+    parts["n_blocks"] = sum(a["blocks"] for a in summary["actuators"].values())
     return parts
+
+
+def floor_cmd(modules: list[str], kernels: str = "auto") -> list[str]:
+    """The floor's process: ``modules`` imported in turn and the kernels' compiled code loaded as
+    a replay loads it; nothing else."""
+    return [C.PY, "-c", _FLOOR, kernels, *modules]
 
 
 def measure(log: Path, short: Path, runs: int, out: Path) -> dict:
@@ -109,7 +140,7 @@ def measure(log: Path, short: Path, runs: int, out: Path) -> dict:
     read of ``log``, alternating. Each part's row is what ``log`` costs beyond ``short``, and
     the start-up row is the whole of ``short``: the rows add up to the replay's CPU."""
     best: dict[str, dict[str, float]] = {}
-    read_cpu = plain_cpu = float("inf")
+    read_cpu = plain_cpu = floor_cpu = float("inf")
     loads = []
     for _ in range(runs):
         loads.append(C.loadavg())
@@ -119,6 +150,7 @@ def measure(log: Path, short: Path, runs: int, out: Path) -> dict:
                 best[name] = parts
         plain_cpu = min(plain_cpu, C.run(replay_cmd(log, out), every_s=1.0).cpu_s)
         read_cpu = min(read_cpu, C.run(read_floor_cmd(log), every_s=1.0).cpu_s)
+        floor_cpu = min(floor_cpu, C.run(floor_cmd(best["short"]["modules"]), every_s=1.0).cpu_s)
     lg, sh = best["long"], best["short"]
 
     def other(d: dict[str, float]) -> float:
@@ -131,10 +163,16 @@ def measure(log: Path, short: Path, runs: int, out: Path) -> dict:
     rows.update((label, lg[p] - sh[p]) for p, label in zip(PARTS, LABELS))
     rows["Rerun's threads"] = threads(lg) - threads(sh)
     rows["read, decode, other"] = other(lg) - other(sh)
+    budget = 0.4 * read_cpu
+    blocks = lg["n_blocks"]
+    floor = {"modules": sh["modules"], "cpu_s": floor_cpu,
+             # what the target leaves the pipeline a block, against what it costs now
+             "budget_left_us_per_block": (budget - floor_cpu) / blocks * 1e6,
+             "replay_us_per_block": (plain_cpu - floor_cpu) / blocks * 1e6}
     return {"total_cpu_s": lg["total"], "plain_cpu_s": plain_cpu, "read_cpu_s": read_cpu,
             "timers_cpu_s": lg["total"] - plain_cpu, "parts_cpu_s": rows,
-            "budget_cpu_s": 0.4 * read_cpu, "loadavg": loads, "runs": runs,
-            "raw": {"long": lg, "short": sh}}
+            "budget_cpu_s": budget, "blocks": blocks, "floor": floor, "loadavg": loads,
+            "runs": runs, "raw": {"long": lg, "short": sh}}
 
 
 def figures(label: str, doc: dict) -> list[dict]:
@@ -148,6 +186,15 @@ def figures(label: str, doc: dict) -> list[dict]:
     for name, s in doc["parts_cpu_s"].items():
         figs.append(C.figure(f"... without {name} ({s / total:.0%})", "<= 0.4x", plain - s, "s",
                              None, reference=read, ratio=(plain - s) / read, part_cpu_s=s))
+    fl = doc["floor"]
+    figs += [C.figure("... the floor: third-party imports and the kernels' cache alone", "-",
+                      fl["cpu_s"], "s", None, reference=doc["budget_cpu_s"],
+                      ratio=fl["cpu_s"] / doc["budget_cpu_s"]),
+             C.figure(f"... the pipeline a block beyond the floor ({doc['blocks']} blocks)",
+                      "<= what 0.4x leaves", fl["replay_us_per_block"], "us",
+                      fl["replay_us_per_block"] <= fl["budget_left_us_per_block"],
+                      reference=fl["budget_left_us_per_block"],
+                      ratio=fl["replay_us_per_block"] / fl["budget_left_us_per_block"])]
     return figs
 
 

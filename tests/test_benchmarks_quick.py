@@ -244,9 +244,16 @@ def test_replay_budget_quick_parts_add_up(results):
         parts = run["parts_cpu_s"]
         assert list(parts)[0] == "start-up (a 2 s replay)" and len(parts) == 8
         assert sum(parts.values()) == pytest.approx(run["total_cpu_s"], rel=1e-9)
+        assert all(v < run["total_cpu_s"] for v in parts.values()), parts  # CPU seconds, each a part
         assert run["plain_cpu_s"] > 0 and run["timers_cpu_s"] == pytest.approx(run["total_cpu_s"] - run["plain_cpu_s"])
         assert parts["EKF step"] > 0 and parts["blocks"] > 0 and run["read_cpu_s"] > 0
         assert run["raw"]["long"]["ekf"] > run["raw"]["short"]["ekf"] > 0
+        # the floor: the third-party packages the replay imported, alone, in a process of its own
+        floor = run["floor"]
+        assert {"numpy", "can", "cantools", "rerun"} <= set(floor["modules"])
+        assert "hydrotwin" not in floor["modules"] and floor["cpu_s"] > 0
+        assert run["blocks"] > 0 and floor["budget_left_us_per_block"] == pytest.approx(
+            (run["budget_cpu_s"] - floor["cpu_s"]) / run["blocks"] * 1e6)
 
 
 def test_a_childs_wall_time_is_taken_when_it_ends_not_at_the_next_sample():
