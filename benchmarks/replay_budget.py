@@ -210,7 +210,8 @@ def main(argv=None) -> dict:
     if quick:
         for f in figs:
             f["pass"] = None  # a minute is mostly start-up: the targets are for 10 min
-    doc = {"command": "python -m benchmarks.replay_budget" + (" --quick" if quick else ""),
+    doc = {"command": " ".join(["python -m benchmarks.replay_budget", *(argv if argv is not None
+                                                                        else sys.argv[1:])]),
            "one_actuator": t1, "ten_actuators": t2, "figures": figs}
     return C.publish("replay_budget", "Where a replay's CPU goes (speed targets 1 and 2)", doc,
                      quick)
