@@ -32,6 +32,7 @@ timed replay's CPU less the plain one's.
 from __future__ import annotations
 
 import json
+import math
 import sys
 import sysconfig
 import tempfile
@@ -187,14 +188,14 @@ def figures(label: str, doc: dict) -> list[dict]:
         figs.append(C.figure(f"... without {name} ({s / total:.0%})", "<= 0.4x", plain - s, "s",
                              None, reference=read, ratio=(plain - s) / read, part_cpu_s=s))
     fl = doc["floor"]
+    left, per_block = fl["budget_left_us_per_block"], fl["replay_us_per_block"]
     figs += [C.figure("... the floor: third-party imports and the kernels' cache alone", "-",
                       fl["cpu_s"], "s", None, reference=doc["budget_cpu_s"],
                       ratio=fl["cpu_s"] / doc["budget_cpu_s"]),
+             # (the floor above the budget leaves nothing: no pipeline is fast enough, ratio inf)
              C.figure(f"... the pipeline a block beyond the floor ({doc['blocks']} blocks)",
-                      "<= what 0.4x leaves", fl["replay_us_per_block"], "us",
-                      fl["replay_us_per_block"] <= fl["budget_left_us_per_block"],
-                      reference=fl["budget_left_us_per_block"],
-                      ratio=fl["replay_us_per_block"] / fl["budget_left_us_per_block"])]
+                      "<= what 0.4x leaves", per_block, "us", per_block <= left,
+                      reference=left, ratio=per_block / left if left > 0 else math.inf)]
     return figs
 
 

@@ -256,6 +256,19 @@ def test_replay_budget_quick_parts_add_up(results):
             (run["budget_cpu_s"] - floor["cpu_s"]) / run["blocks"] * 1e6)
 
 
+def test_replay_budget_a_floor_above_the_budget_leaves_no_pipeline_fast_enough():
+    """Where the imports alone cost more than 0.4x the read, the per-block figure fails with no
+    ratio (the budget left is negative: a negative ratio would read as met)."""
+    from benchmarks import replay_budget
+
+    doc = {"total_cpu_s": 4.0, "plain_cpu_s": 3.9, "read_cpu_s": 4.0, "budget_cpu_s": 1.6,
+           "blocks": 1000, "parts_cpu_s": {"start-up (a 2 s replay)": 2.0},
+           "floor": {"cpu_s": 1.8, "budget_left_us_per_block": -200.0,
+                     "replay_us_per_block": 2100.0}}
+    last = replay_budget.figures("T", doc)[-1]
+    assert last["pass"] is False and last["ratio"] is None and last["reference"] == -200.0
+
+
 def test_a_childs_wall_time_is_taken_when_it_ends_not_at_the_next_sample():
     """The wall time of a child comes from its reaping, not from the poll after it: a poll
     between samples made every wall time a multiple of the sampling period (a replay's read
