@@ -18,6 +18,7 @@ import sys
 
 from hydrotwin.twin.params import ConfigError
 
+from hydrotwin.adapters.runtime import heap
 from hydrotwin.adapters.runtime import stop_signals as signals
 from hydrotwin.adapters.errors import UserError
 
@@ -60,16 +61,19 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
             continue
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
         mod.add_arguments(p)
-        p.set_defaults(_run=mod.run, _stops_on_signal=getattr(mod, "STOPS_ON_SIGNAL", False))
+        p.set_defaults(_run=mod.run, _stops_on_signal=getattr(mod, "STOPS_ON_SIGNAL", False),
+                       _settles_heap=getattr(mod, "SETTLES_HEAP", False))
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     # a SIGTERM while importing must not tear the outputs (see hydrotwin.adapters.runtime.stop_signals)
     early = signals.install_early() or signals.installed()
+    heap.hold()  # no cyclic collections over the imports (hydrotwin.adapters.runtime.heap)
     try:
         return _main(argv, early)
     finally:
+        heap.release()
         if early:
             signals.restore()
 
@@ -89,6 +93,8 @@ def _main(argv: list[str] | None, early: bool) -> int:
             signal.raise_signal(signal.SIGTERM)
         if first == signal.SIGINT:
             return 130
+    if not args._settles_heap:
+        heap.release()  # a command that does not say when its start-up ends: the usual collector
     try:
         return int(args._run(args) or 0)
     except (UserError, ConfigError) as exc:

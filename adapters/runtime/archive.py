@@ -41,13 +41,15 @@ def replay_file(path: str | Path, *, config: str | None = None, baseline: str | 
                 rrd: str | None = None, summary: str | None = None,
                 save_baseline: str | None = None, speed: float | None = None,
                 progress: bool | None = False, overwrite: bool = False,
-                observe: Iterable = (), kernels: str | None = None) -> tuple[dict, list]:
+                observe: Iterable = (), kernels: str | None = None,
+                ready: Callable[[], None] | None = None) -> tuple[dict, list]:
     """Replay one recording through the twin and its file sinks: (summary, damage).
 
     ``speed`` None is as fast as possible; ``observe`` are extra sinks (the archive's verdict
-    tally); ``kernels`` the EKF's (``twin.ekf_kernels``; None: the config's). The summary is
-    written to ``summary`` if given. Raises ``UserError`` for a file
-    that cannot be read at all; damage is returned, not raised.
+    tally); ``kernels`` the EKF's (``twin.ekf_kernels``; None: the config's); ``ready`` is
+    called once the twin, the source and the sinks are built, before the first record (the
+    CLI's ``heap.settle``). The summary is written to ``summary`` if given. Raises
+    ``UserError`` for a file that cannot be read at all; damage is returned, not raised.
     """
     from hydrotwin.adapters.cli.twin_options import build_file_sinks, build_twin, write_baseline
     from hydrotwin.adapters.runtime.pipeline import Pacer, Pipeline, Progress, write_json
@@ -62,6 +64,8 @@ def replay_file(path: str | Path, *, config: str | None = None, baseline: str | 
     pipe = Pipeline(twin, build_file_sinks(args, twin, source=str(path), replay=True) + list(observe))
     pacer = Pacer(speed)
     bar = None
+    if ready is not None:
+        ready()
     try:
         for t_rec, cols in src:
             if bar is None:

@@ -11,9 +11,11 @@ from pathlib import Path
 
 from hydrotwin.adapters.errors import DamagedInput, UserError
 from hydrotwin.adapters.recording_base import damage_summary
+from hydrotwin.adapters.runtime import heap
 from hydrotwin.adapters.runtime.pipeline import add_speed_arguments, speed_of
 from hydrotwin.adapters.cli.twin_options import add_twin_arguments
 
+SETTLES_HEAP = True  # a single recording's start-up is frozen once built (runtime.heap)
 HELP = ("Run a recording (.log, .asc, .blf, .mf4, .jsonl) through the twin; many recordings "
         "(files, directories, globs) in parallel on Dask with one summary table.")
 
@@ -52,6 +54,7 @@ def is_archive(args) -> bool:
 def run(args) -> int:
     speed = speed_of(args)
     if is_archive(args):
+        heap.release()  # many jobs in this process: never frozen (hydrotwin.adapters.runtime.heap)
         return run_archive(args)
     from hydrotwin.adapters.runtime.archive import replay_file
     from hydrotwin.adapters.cli.twin_options import check_twin_args
@@ -63,7 +66,7 @@ def run(args) -> int:
                                   summary=args.summary, save_baseline=args.save_baseline,
                                   speed=speed, progress=args.progress,
                                   overwrite=bool(getattr(args, "overwrite", False)),
-                                  kernels=args.kernels)
+                                  kernels=args.kernels, ready=heap.settle)
     if not args.quiet:
         print_result(summary)
         if args.rrd:  # as demo does

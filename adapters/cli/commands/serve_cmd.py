@@ -9,6 +9,7 @@ from itertools import groupby
 from operator import itemgetter
 
 from hydrotwin.adapters.address import parse_address
+from hydrotwin.adapters.runtime import heap
 from hydrotwin.adapters.runtime import stop_signals as signals
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.runtime.decode import Batcher, CanDecoder, ColumnBatcher, ZenohDecoder
@@ -21,6 +22,7 @@ from hydrotwin.adapters.cli.commands.replay_cmd import print_result
 
 HELP = "Run the twin live on CAN buses or Zenoh topics (until SIGINT/SIGTERM)."
 STOPS_ON_SIGNAL = True  # see hydrotwin.adapters.runtime.stop_signals
+SETTLES_HEAP = True  # the service's start-up is frozen once built (hydrotwin.adapters.runtime.heap)
 
 
 def add_arguments(p) -> None:
@@ -273,6 +275,7 @@ def _open_recorder(path: str, addrs, overwrite: bool = False):
 
 def run(args) -> int:
     svc = Service(args)
+    heap.settle()  # everything the service runs on is built: the run's collections skip it
     put_back = signals.install_stop(svc.stop)
     try:
         svc.announce()
