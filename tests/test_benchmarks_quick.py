@@ -244,7 +244,11 @@ def test_replay_budget_quick_parts_add_up(results):
         parts = run["parts_cpu_s"]
         assert list(parts)[0] == "start-up (a 2 s replay)" and len(parts) == 8
         assert sum(parts.values()) == pytest.approx(run["total_cpu_s"], rel=1e-9)
-        assert all(v < run["total_cpu_s"] for v in parts.values()), parts  # CPU seconds, each a part
+        # each timed part is main-thread CPU of the long replay less the short one's: within the
+        # long replay's main thread (the start-up, another process, may exceed a short recording's
+        # whole replay in a slow spell)
+        long_main = run["raw"]["long"]["main_thread"]
+        assert all(parts[label] <= long_main for label in replay_budget.LABELS), parts
         assert run["plain_cpu_s"] > 0 and run["timers_cpu_s"] == pytest.approx(run["total_cpu_s"] - run["plain_cpu_s"])
         assert parts["EKF step"] > 0 and parts["blocks"] > 0 and run["read_cpu_s"] > 0
         assert run["raw"]["long"]["ekf"] > run["raw"]["short"]["ekf"] > 0
