@@ -235,3 +235,33 @@ def test_pacer_keeps_record_time_and_stops_on_the_event():
     t = time.monotonic()
     assert p.wait(1100.0) is False  # would be 500 s; the stop ends it
     assert time.monotonic() - t < 5.0
+
+
+def test_a_bus_with_a_socket_gets_the_deep_receive_buffer_through_its_descriptor():
+    """``deepen_bus_buffer`` works on a duplicate of the bus's public ``fileno()``: the bus's own
+    socket gets the buffer (as large as the kernel grants: rmem_max caps it unless forced), the
+    bus keeps working, and a bus without a descriptor (virtual) is left alone."""
+    from hydrotwin.adapters.can.bus import deepen_bus_buffer
+
+    group = "239.74.163.41"
+    rx = open_bus(f"can:udp_multicast:{group}")
+    tx = open_bus(f"can:udp_multicast:{group}")
+    try:
+        sock = rx.socket
+        before = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # shrink it, then deepen it
+        small = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        granted = deepen_bus_buffer(rx)
+        assert granted == sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) > small
+        assert granted >= before  # as deep as open_bus made it
+        tx.send(can.Message(arbitration_id=0x123, data=b"\x01\x02", is_extended_id=False))
+        m = rx.recv(2.0)  # the descriptor is still the bus's: the duplicate was closed alone
+        assert m is not None and m.arbitration_id == 0x123
+    finally:
+        rx.shutdown()
+        tx.shutdown()
+    virt = can.Bus(interface="virtual", channel="deepen-test")
+    try:
+        assert deepen_bus_buffer(virt) is None
+    finally:
+        virt.shutdown()

@@ -13,6 +13,7 @@ group on 127.0.0.1 only, and binds to the group address. Only IPv4 multicast gro
 from __future__ import annotations
 
 import errno
+import os
 import ipaddress
 import socket
 import struct
@@ -26,7 +27,9 @@ from hydrotwin.adapters.errors import UserError
 
 LOOPBACK = "127.0.0.1"
 DEFAULT_UDP_PORT = 43113
-RCVBUF_BYTES = 4 << 20  # asked for; the kernel caps it at net.core.rmem_max (and doubles it)
+# a receive buffer asked for (the kernel doubles it, and caps SO_RCVBUF at net.core.rmem_max;
+# SO_RCVBUFFORCE passes the cap when run as root): seconds of a busy bus instead of the default
+# fraction of one, so that a reader stalled by a loaded machine or the GIL loses nothing
 RCVBUF_BYTES = 16 << 20
 
 
@@ -43,10 +46,6 @@ class _LoopbackMulticast(_udp.GeneralPurposeUdpMulticastBus):
             sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, lo)
             sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            try:  # ~4 s of a busy bus instead of the default ~0.1 s: a stalled reader loses nothing
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
-            except OSError:
-                pass
             if hasattr(socket, "SO_REUSEPORT"):
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
             try:
@@ -54,16 +53,7 @@ class _LoopbackMulticast(_udp.GeneralPurposeUdpMulticastBus):
                 self.timestamp_nanosecond = True
             except OSError:
                 self.timestamp_nanosecond = False
-            # a deep receive buffer: a receiver stalled for a second (a loaded machine, the GIL)
-            # must not lose a 1 kHz stream; SO_RCVBUFFORCE passes rmem_max when run as root
-            for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
-                if opt is None:
-                    continue
-                try:
-                    sock.setsockopt(socket.SOL_SOCKET, opt, RCVBUF_BYTES)
-                    break
-                except OSError:
-                    continue
+            deepen_receive_buffer(sock)
             sock.bind((self.group, self.port))
             sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
                             socket.inet_aton(self.group) + lo)
@@ -88,6 +78,41 @@ class LoopbackUdpMulticastBus(_udp.UdpMulticastBus):
     @property
     def socket(self) -> socket.socket:
         return self._multicast._socket
+
+
+def deepen_receive_buffer(sock: socket.socket) -> int:
+    """Ask for ``RCVBUF_BYTES`` of receive buffer (forced where permitted); the size granted."""
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        if opt is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, RCVBUF_BYTES)
+            break
+        except OSError:
+            continue
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+
+
+def deepen_bus_buffer(bus: BusABC) -> int | None:
+    """The same for a python-can bus that has a socket (SocketCAN's raw socket: its default
+    buffer holds about 280 frames, a third of a second of a 1 kHz actuator's stream), through
+    its public ``fileno()`` on a duplicate of the descriptor; None for a bus without one."""
+    try:
+        fd = bus.fileno()
+    except (NotImplementedError, AttributeError, OSError, ValueError):
+        return None
+    if not isinstance(fd, int) or fd < 0:
+        return None
+    try:
+        dup = socket.socket(fileno=os.dup(fd))
+    except OSError:
+        return None
+    try:
+        return deepen_receive_buffer(dup)
+    except OSError:
+        return None
+    finally:
+        dup.close()
 
 
 def check_ipv4_multicast(channel: str) -> str:
@@ -121,9 +146,12 @@ def open_bus(address: str | Address, **kwargs) -> BusABC:
         raise UserError(f"{addr}: unknown python-can interface {iface!r} "
                         f"(known: {', '.join(sorted(can.interfaces.VALID_INTERFACES))})")
     try:
-        return can.Bus(interface=iface, channel=channel, **kwargs)
+        bus = can.Bus(interface=iface, channel=channel, **kwargs)
     except Exception as exc:  # python-can raises many kinds (CanError, OSError, ImportError, ...)
         raise UserError(f"{addr}: cannot open: {_one_line(exc)}") from None
+    if iface == "socketcan":
+        deepen_bus_buffer(bus)
+    return bus
 
 
 def _one_line(exc: BaseException) -> str:

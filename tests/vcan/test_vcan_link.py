@@ -207,3 +207,16 @@ def test_serve_through_vcan_down_and_up(tmp_path, vcan_channel, capfd):
     assert any(t.startswith("stale cleared") for t in texts), texts
     print(f"vcan down/up: {len(msgs)} of {n_frames} frames recorded ({failed} refused while down), "
           f"first frame {after[0] - t_up:.3f} s after the link came up")
+
+
+def test_open_bus_gives_socketcan_the_deep_receive_buffer(vcan_channel):
+    """serve, record and play open SocketCAN through ``open_bus``: its raw socket gets
+    ``RCVBUF_BYTES`` (forced as root; the kernel doubles it), where the default holds about 280
+    frames and a receiver stalled for a third of a second lost frames of a 1 kHz stream."""
+    from hydrotwin.adapters.can.bus import RCVBUF_BYTES, open_bus
+
+    bus = open_bus(f"can:socketcan:{vcan_channel}")
+    try:
+        assert bus.socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) >= RCVBUF_BYTES
+    finally:
+        bus.shutdown()
