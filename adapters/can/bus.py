@@ -17,6 +17,7 @@ import os
 import ipaddress
 import socket
 import struct
+import sys
 
 import can
 from can import BusABC, CanProtocol
@@ -31,6 +32,8 @@ DEFAULT_UDP_PORT = 43113
 # SO_RCVBUFFORCE passes the cap when run as root): seconds of a busy bus instead of the default
 # fraction of one, so that a reader stalled by a loaded machine or the GIL loses nothing
 RCVBUF_BYTES = 16 << 20
+# Linux's SO_RCVBUFFORCE (asm-generic/socket.h), which Python's socket module does not name
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33 if sys.platform.startswith("linux") else None)
 
 
 class _LoopbackMulticast(_udp.GeneralPurposeUdpMulticastBus):
@@ -82,7 +85,7 @@ class LoopbackUdpMulticastBus(_udp.UdpMulticastBus):
 
 def deepen_receive_buffer(sock: socket.socket) -> int:
     """Ask for ``RCVBUF_BYTES`` of receive buffer (forced where permitted); the size granted."""
-    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+    for opt in (SO_RCVBUFFORCE, socket.SO_RCVBUF):
         if opt is None:
             continue
         try:
