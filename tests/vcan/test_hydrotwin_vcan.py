@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import threading
@@ -27,6 +26,7 @@ import can
 import cantools
 import pytest
 
+from hydrotwin.adapters.can.bus import deepen_bus_buffer
 from hydrotwin.adapters.can.layout import DBC_PATH
 from hydrotwin.adapters.runtime.decode import CanDecoder
 
@@ -83,12 +83,6 @@ def _bench_cmd(argv: list[str]) -> int:
     p = argparse.ArgumentParser()
     bench_cmd.add_arguments(p)
     return bench_cmd.run(p.parse_args(argv))
-
-
-def _big_rcvbuf(bus: can.BusABC, nbytes: int = 16 << 20) -> None:
-    """Root in the VM: a receive buffer big enough that a slow guest Python drops nothing."""
-    so_rcvbufforce = getattr(socket, "SO_RCVBUFFORCE", 33)
-    bus.socket.setsockopt(socket.SOL_SOCKET, so_rcvbufforce, nbytes)
 
 
 # ------------------------------------------------------------------------------ (a)
@@ -217,7 +211,7 @@ def test_our_log_played_by_canplayer(tmp_path, vcan_bus, candump, vcan_channel):
     assert len(ours) == 2100
     ifnames = {ln.split()[1] for ln in log.read_text().splitlines() if ln.strip()}
     assert ifnames == {"can0"}  # the interface name our writer puts in; canplayer maps it
-    _big_rcvbuf(vcan_bus)
+    deepen_bus_buffer(vcan_bus)  # root in the VM: a slow guest Python drops nothing
     got: list[can.Message] = []
     done = threading.Event()
 

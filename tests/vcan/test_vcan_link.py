@@ -137,9 +137,7 @@ def test_serve_through_vcan_down_and_up(tmp_path, vcan_channel, capfd):
     args = p.parse_args(["--from", f"can:socketcan:{vcan_channel}", "--events", str(ev),
                          "--rrd", str(rrd), "--record", str(rec), "--quiet"])
     svc = serve_cmd.Service(args)
-    src = svc.sources[0]
-    # root in the VM: a receive buffer big enough that the slow guest Python drops nothing
-    src.bus.socket.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_RCVBUFFORCE", 33), 16 << 20)
+    src = svc.sources[0]  # (its bus opened by open_bus, with the deep receive buffer)
     out: dict = {}
     th = threading.Thread(target=lambda: out.update(svc.run()), daemon=True)
     th.start()
