@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -406,11 +407,10 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.skipif(not RERUN.exists(), reason="rerun CLI not installed")
-def test_grpc_stream_to_loopback_server(tmp_path):
-    """``url=`` mode against ``rerun --serve-grpc --bind 127.0.0.1`` that saves what it receives."""
+@contextlib.contextmanager
+def loopback_server(saved: Path):
+    """``rerun --serve-grpc --bind 127.0.0.1`` saving what it receives to ``saved``: its URL."""
     port = _free_port()
-    saved = tmp_path / "server.rrd"
     env = {**os.environ, "RERUN_ANALYTICS": "0"}
     import rerun_cli  # the binary, not bin/rerun's wrapper: stopping that would orphan the server
 
@@ -430,23 +430,7 @@ def test_grpc_stream_to_loopback_server(tmp_path):
                                    text=True).stdout if shutil.which("ss") else ""
         for line in listening.splitlines():  # local address column: loopback only
             assert line.split()[3].startswith("127.0.0.1:"), line
-        outs = [make_output(k) for k in range(100)]
-        outs[10].events.append(Event(0.22, NAME, "efficiency", "raised", "alarm", 0.7, 0.82, "eta_o low"))
-        with RerunDashboard(url=f"rerun+http://127.0.0.1:{port}/proxy", source="grpc-test") as s:
-            s.push_many(outs)
-        temporal = {}
-        for _ in range(100):  # the server writes as it receives
-            time.sleep(0.1)
-            try:
-                temporal, _ = read_rrd(saved)
-            except Exception:  # noqa: BLE001 - partially written
-                continue
-            if f"{ROOT}/payload/estimated" in temporal and f"{ROOT}/events" in temporal:
-                break
-        t, y = scalars(temporal, f"{ROOT}/payload/estimated")
-        keep = expected_slots([o.block.t_s for o in outs], 10.0)
-        np.testing.assert_allclose(y, [outs[i].estimate.payload_kg for i in keep])
-        assert temporal[f"{ROOT}/events"]["TextLog:level"][0][0] == "ERROR"
+        yield f"rerun+http://127.0.0.1:{port}/proxy"
     finally:
         srv.send_signal(signal.SIGINT)
         try:
@@ -454,6 +438,120 @@ def test_grpc_stream_to_loopback_server(tmp_path):
         except subprocess.TimeoutExpired:
             srv.kill()
             srv.wait()
+
+
+def read_saved(saved: Path, done) -> tuple[dict, rr.chunk.RrdReader]:
+    """What the server has written once ``done(temporal)`` holds (it writes as it receives)."""
+    temporal: dict = {}
+    for _ in range(100):
+        time.sleep(0.1)
+        try:
+            temporal, _ = read_rrd(saved)
+        except Exception:  # noqa: BLE001 - partially written
+            continue
+        if done(temporal):
+            break
+    return temporal, rr.chunk.RrdReader(str(saved))
+
+
+def blueprint_text(reader, store) -> str:
+    """Every value of one blueprint store's chunks, as text (its tabs' names and origins)."""
+    return " ".join(str(c.to_record_batch().to_pylist()) for c in reader.stream(store=store))
+
+
+@pytest.mark.skipif(not RERUN.exists(), reason="rerun CLI not installed")
+def test_grpc_stream_to_loopback_server(tmp_path):
+    """``url=`` mode against ``rerun --serve-grpc --bind 127.0.0.1`` that saves what it receives."""
+    saved = tmp_path / "server.rrd"
+    with loopback_server(saved) as url:
+        outs = [make_output(k) for k in range(100)]
+        outs[10].events.append(Event(0.22, NAME, "efficiency", "raised", "alarm", 0.7, 0.82, "eta_o low"))
+        with RerunDashboard(url=url, source="grpc-test") as s:
+            s.push_many(outs)
+        temporal, _ = read_saved(saved, lambda tp: f"{ROOT}/payload/estimated" in tp
+                                 and f"{ROOT}/events" in tp)
+        t, y = scalars(temporal, f"{ROOT}/payload/estimated")
+        keep = expected_slots([o.block.t_s for o in outs], 10.0)
+        np.testing.assert_allclose(y, [outs[i].estimate.payload_kg for i in keep])
+        assert temporal[f"{ROOT}/events"]["TextLog:level"][0][0] == "ERROR"
+
+
+@pytest.mark.skipif(not RERUN.exists(), reason="rerun CLI not installed")
+def test_a_viewer_gets_few_blueprints_as_a_fleet_joins(tmp_path):
+    """Actuators joining a viewer one block after another share blueprints: one at a flush,
+    at most every 20 times the last one's cost (one sent at each new actuator, each with every
+    tab so far, took 27 s of CPU as 100 joined). The last has every actuator's tab, and every
+    actuator's data arrives, paced flushes and all."""
+    saved = tmp_path / "server.rrd"
+    n = 40
+    names = [f"site/a{i:02d}" for i in range(n)]
+    with loopback_server(saved) as url:
+        with RerunDashboard(url=url, source="fleet-test") as s:
+            for k in range(2 * n):  # actuator i joins at block i; 1.6 s of data
+                o = make_output(k)
+                s.push_many(Output(a, o.block, o.estimate, [], 0, 1e-12, 0.82, o.derived)
+                            for a in names[:k + 1])
+        rows = [len(expected_slots([0.02 * (k + 1) for k in range(i, 2 * n)], 10.0)) for i in range(n)]
+        last = f"/actuators/{names[-1]}/payload/estimated"
+        temporal, reader = read_saved(saved, lambda tp: last in tp and len(tp[last]["t"]) == rows[-1])
+    stores = reader.blueprints()
+    assert 1 <= len(stores) <= 4, len(stores)
+    # (the reader lists the stores in no particular order: the last sent has every tab)
+    texts = [blueprint_text(reader, st) for st in stores]
+    assert any(all(f"/actuators/{a}/" in text for a in names) for text in texts)
+    for a, want in zip(names, rows):  # 10 Hz series from its first block (t = 0.02 (i + 1) s)
+        t, _ = scalars(temporal, f"/actuators/{a}/payload/estimated")
+        assert len(t) == want, a
+
+
+def test_a_live_sink_paces_its_flushes_by_their_cost(tmp_path):
+    """Live (``flush_wall_s`` finite), a flush waits until the last one took at most
+    ``flush_share`` of the time since it: asked to flush at every output (``flush_wall_s=0``),
+    200 outputs pushed at once go out in a few chunks, none lost; without pacing, 200."""
+    class Timed(RerunDashboard):
+        def flush(self, rotate: bool = True) -> None:
+            t0 = time.monotonic()
+            super().flush(rotate)
+            spans.append((t0, time.monotonic()))
+
+    spans: list[tuple[float, float]] = []
+    path = tmp_path / "paced.rrd"
+    s = Timed(path=path, flush_wall_s=0.0, full_rate=True)
+    assert s.flush_share == rs.FLUSH_SHARE == 0.2
+    for k in range(200):
+        s.push(make_output(k))
+    s.close()
+    assert _chunks_of(path, f"{ROOT}/payload/estimated") < 50
+    t, y = scalars(read_rrd(path)[0], f"{ROOT}/payload/estimated")
+    np.testing.assert_allclose(y, [make_output(k).estimate.payload_kg for k in range(200)])
+    for (a0, a1), (b0, _) in zip(spans, spans[1:-1]):  # (the last is close's)
+        # the sink's own measure lies inside (a0, a1): the wait is at least 5x its flush
+        assert b0 - a1 >= 0.9 * (a1 - a0) / 0.2 - 1e-3
+    # a replay's file sink is never paced: its flushes are by data time alone
+    assert RerunDashboard(path=tmp_path / "r.rrd", flush_wall_s=math.inf).flush_share is None
+
+
+def test_a_paced_flush_is_spread_over_the_calls_after(tmp_path):
+    """A paced flush of many actuators goes a slice (``FLUSH_SLICE_S``) of actuators a
+    ``push_many`` call, the rest in the calls after: 100 actuators' flush at once held a worker
+    0.5-0.9 s, its states and the twin with it. Every row still lands."""
+    n = 40
+    names = [f"a{i:02d}" for i in range(n)]
+    path = tmp_path / "sliced.rrd"
+    s = RerunDashboard(path=path, flush_wall_s=0.0)
+    rounds = []  # the actuators left in the round after each call
+    for k in range(50):
+        o = make_output(k)
+        s.push_many(Output(a, o.block, o.estimate, [], 0, 1e-12, 0.82, o.derived) for a in names)
+        rounds.append(len(s._round))
+    s.close()
+    assert 0 < rounds[0] < n  # the first call began a round and sent a slice of it
+    assert 0 in rounds  # the calls after finished it
+    temporal, _ = read_rrd(path)
+    want = len(expected_slots([0.02 * (k + 1) for k in range(50)], 10.0))
+    for a in names:
+        t, _ = scalars(temporal, f"/actuators/{a}/payload/estimated")
+        assert len(t) == want, a
 
 
 def test_close_does_not_hang_without_server():
@@ -487,7 +585,7 @@ def test_flush_by_data_span_wall_time_or_rows(tmp_path, span_s, wall_s, rows, ch
     chunks; what a replay of many actuators buffers is bounded), or at close."""
     path = tmp_path / "f.rrd"
     s = RerunDashboard(path=path, flush_span_s=span_s, flush_wall_s=wall_s, flush_rows=rows,
-                       full_rate=True)
+                       full_rate=True, flush_share=None)
     for k in range(200):  # t = 0.02 .. 4.0 s
         s.push(make_output(k))
     s.close()
@@ -530,7 +628,7 @@ def test_file_rotates_into_segments_of_one_recording(tmp_path):
     hold exactly the data of one unrotated file."""
     whole = tmp_path / "whole.rrd"
     path = tmp_path / "run.rrd"
-    kw = dict(params=P, source="rotation-test", flush_span_s=1.0, full_rate=True)
+    kw = dict(params=P, source="rotation-test", flush_span_s=1.0, full_rate=True, flush_share=None)
     one = RerunDashboard(path=whole, rotate_chunks=None, **kw)
     rot = RerunDashboard(path=path, rotate_chunks=100, **kw)
     for k in range(600):  # 12 s of data

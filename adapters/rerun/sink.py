@@ -43,6 +43,13 @@ stays flat and the viewer shows the segments as one recording). Series are decim
 3-D scene to ``spatial_hz``, the loss bars to ``bars_hz`` (a BarChart row costs ~0.4 ms to
 build: no columnar form for tensors). Events are logged at once.
 
+A live sink (``flush_wall_s`` finite) paces itself: a flush waits until the last one's cost is
+at most ``flush_share`` (a fifth) of the time since it, so a fleet's viewer gets its data later
+instead of the worker falling behind (every 0.5 s, 100 actuators' flushes needed 2.2 cores).
+The blueprint (one tab an actuator) goes out at the first flush after new actuators come, and
+at most once every 20 times the last one's cost: one sent at each new actuator took 27 s of CPU
+as 100 joined a viewer.
+
 The expected readings and the loss split are the twin's (``Output.derived``, computed by
 ``hydrotwin.twin.derived`` with the filter's Eq. (3) when the sink first asks, i.e. only for the
 rows it keeps); the sink only converts units and logs them.
@@ -50,6 +57,7 @@ rows it keeps); the sink only converts units and logs them.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
@@ -141,6 +149,14 @@ POINT_SERIES = {"efficiency/departure"}
 # alarm markers (``alarms/<kind>``): 2 alarm raised, 1 warning raised, 0 cleared
 ALARM_LEVEL = {"alarm": 2.0, "warning": 1.0}
 _KIND_COLOURS = (_RED, _ORANGE, _PURPLE, _BLUE, _GREEN, (240, 220, 60), (0, 200, 200), (255, 120, 200))
+
+# the most of a live sink's wall time its flushes may take (what a viewer's latency gives way
+# to), and the blueprints of actuators joining one by one
+FLUSH_SHARE = 0.2
+# the longest a paced flush holds its caller at once (a push_many): the rest of the round's
+# actuators go in the calls after (100 actuators' flush at once held a worker 0.5-0.9 s)
+FLUSH_SLICE_S = 0.01
+BLUEPRINT_SHARE = 0.05
 
 LEVELS = {"warning": rr.TextLogLevel.WARN, "alarm": rr.TextLogLevel.ERROR}
 
@@ -256,6 +272,15 @@ def derived_row(out: Output, params: Params, eff_tol: float = 0.03) -> tuple[lis
     return row, extra
 
 
+@functools.cache
+def _series_styles() -> tuple[tuple[str, rr.SeriesLines | rr.SeriesPoints], ...]:
+    """Each series' line or marker style, built once: every actuator logs the same ones (their
+    construction was half of an actuator's static scene)."""
+    return tuple((path, rr.SeriesPoints(names=name, colors=[color], markers="cross", marker_sizes=width)
+                  if path in POINT_SERIES else rr.SeriesLines(names=name, colors=[color], widths=width))
+                 for path, name, color, width in SERIES)
+
+
 def fill_map_columns(data: np.ndarray, params: Params) -> None:
     """Map eta_v / eta_m (Eqs. 7-9) at each row's pump pressure and oil temperature, in place;
     NaN outside the map's 100-220 bar x 25-70 C."""
@@ -306,7 +331,7 @@ class RerunDashboard:
                  series_hz: float = 10.0, spatial_hz: float = 5.0, bars_hz: float = 1.0,
                  full_rate: bool = False,
                  flush_span_s: float | None = None, flush_wall_s: float | None = None,
-                 flush_rows: int = 6000,
+                 flush_rows: int = 6000, flush_share: float | None = FLUSH_SHARE,
                  trail_points: int = 50, rotate_chunks: int | None = 20_000,
                  actuators: Iterable[str] = (), flush_timeout_s: float = 5.0,
                  eff_tol: float | None = None) -> None:
@@ -336,7 +361,10 @@ class RerunDashboard:
         src = source or self.path or self.url or ""
         self.recording_id = recording_id or str(uuid.uuid5(uuid.NAMESPACE_URL, f"hydrotwin:{src}"))
         self._acts: dict[str, _Actuator] = {}
-        self._blueprint_due = False  # a file's blueprint lags its actuators until the next flush
+        # the blueprint lags new actuators until the next flush, and comes at most once every
+        # 1 / BLUEPRINT_SHARE times the last one's cost (monotonic time of the next allowed)
+        self._blueprint_due = False
+        self._blueprint_next = 0.0
         self._buf_t0: float | None = None  # data time of the first output since the last flush
         self.flush_rows = int(flush_rows)
         self._buf_rows = 0  # series rows buffered since the last flush, all actuators
@@ -348,6 +376,14 @@ class RerunDashboard:
             eff_tol = EnvelopeConfig().eff_tol
         self.eff_tol = float(eff_tol)
         self._wall0 = time.monotonic()
+        # live (flush_wall_s finite), the next flush waits 1 / flush_share times the last one's
+        # cost: a flush costs a few ms an actuator (47 columns), and every 0.5 s it took 2.2
+        # cores for 100 actuators; paced, the viewer's latency grows with the fleet instead
+        self.flush_share = flush_share if flush_share and math.isfinite(self.flush_wall_s) else None
+        self._flush_gap_s = 0.0
+        self._round: deque[_Actuator] = deque()  # a paced flush's actuators still to send
+        self._round_cost = 0.0
+        self._round_rows = 0
         self._closed = False
         self.outputs = 0
         self.events_logged = 0
@@ -357,21 +393,44 @@ class RerunDashboard:
         self.rec = self._open(self.path)
         for a in actuators:
             self._actuator(a, send_blueprint=False)
-        self._send_blueprint()
+        if self._acts:  # (with none yet, the first actuator's flush sends it)
+            self._send_blueprint()
 
     # -- public API ------------------------------------------------------------------------
     def push(self, out: Output) -> None:
         """Buffer one output (its events are logged at once)."""
+        t = self._buffer(out)
+        if t is not None:
+            self._maybe_flush(t)
+
+    def push_many(self, outs: Iterable[Output]) -> None:
+        """Buffer outputs. Paced (live), the flush they make due is then done a slice at a time
+        (``FLUSH_SLICE_S`` of actuators' columns a call), so the caller is never held longer."""
+        if not self.flush_share:
+            for o in outs:
+                self.push(o)
+            return
+        last = None
+        for o in outs:
+            t = self._buffer(o)
+            last = t if t is not None else last
+        if last is not None:
+            self._maybe_flush(last)
+        elif self._round:
+            self._flush_slice()
+
+    def _buffer(self, out: Output) -> float | None:
+        """Buffer one output's rows; its data time (None if it has none, or the sink is closed)."""
         if self._closed:
             self.dropped_after_close += 1
-            return
+            return None
         act = self._acts.get(out.actuator) or self._actuator(out.actuator)
         self.outputs += 1
         if out.events:
             self.log_events(out.events)
         t = out.block.t_s
         if not math.isfinite(t):
-            return
+            return None
         if self.t_origin is None:
             self.t_origin = float(math.floor(t))
         t_rel = t - self.t_origin
@@ -395,13 +454,49 @@ class RerunDashboard:
                 self._buffer_spatial(act, t_rel, out, extra)
         if self._buf_t0 is None:
             self._buf_t0 = t
-        if (t - self._buf_t0 >= self.flush_span_s or self._buf_rows >= self.flush_rows
-                or time.monotonic() - self._wall0 >= self.flush_wall_s):
-            self.flush()
+        return t
 
-    def push_many(self, outs: Iterable[Output]) -> None:
-        for o in outs:
-            self.push(o)
+    def _maybe_flush(self, t: float) -> None:
+        """Flush if due at data time ``t``: every actuator at once, or paced, a round of slices
+        (``flush_rows`` then begins one whatever the gap: flushed at once, 100 actuators' 6,000
+        rows held the worker 1-2 s, and the gap after it outlasted the next 6,000)."""
+        if self._round:
+            self._flush_slice()
+            return
+        full = self._buf_rows >= self.flush_rows
+        if full and not self.flush_share:
+            self.flush()
+            return
+        since = time.monotonic() - self._wall0
+        if full or ((t - self._buf_t0 >= self.flush_span_s or since >= self.flush_wall_s)
+                    and since >= self._flush_gap_s):
+            if not self.flush_share:
+                self.flush()
+                return
+            if self._blueprint_due and time.monotonic() >= self._blueprint_next:
+                self._send_blueprint()
+            self._round.extend(self._acts.values())
+            self._round_cost = 0.0
+            self._round_rows = self._buf_rows  # what the round sends (rows come on meanwhile)
+            self._flush_slice()
+
+    def _flush_slice(self) -> None:
+        """Flush the round's next actuators for up to ``FLUSH_SLICE_S``; the round's end sets
+        the gap to the next (its cost / flush_share) and may start the next segment."""
+        t0 = time.monotonic()
+        while self._round:
+            self._flush_actuator(self._round.popleft())
+            if time.monotonic() - t0 >= FLUSH_SLICE_S:
+                break
+        now = time.monotonic()
+        self._round_cost += now - t0
+        if not self._round:
+            self._buf_t0 = None
+            self._buf_rows = max(0, self._buf_rows - self._round_rows)
+            self._wall0 = now
+            self._flush_gap_s = self._round_cost / self.flush_share
+            if self.rotate_chunks and self._chunks >= self.rotate_chunks:
+                self._rotate()
 
     def log_events(self, events: Iterable[Event]) -> None:
         """Log events as TextLog rows under the actuator's ``events`` entity, now."""
@@ -433,13 +528,17 @@ class RerunDashboard:
     def flush(self, rotate: bool = True) -> None:
         """Send the buffered series and 3-D rows as columns (then start the next segment if
         this one holds ``rotate_chunks``)."""
-        if self._blueprint_due:
+        t0 = time.monotonic()
+        if self._blueprint_due and t0 >= self._blueprint_next:
             self._send_blueprint()
+        self._round.clear()  # (a paced round's rest goes now)
         for act in list(self._acts.values()):
             self._flush_actuator(act)
         self._buf_t0 = None
         self._buf_rows = 0
         self._wall0 = time.monotonic()
+        if self.flush_share:
+            self._flush_gap_s = (self._wall0 - t0) / self.flush_share
         if rotate and self.rotate_chunks and self._chunks >= self.rotate_chunks:
             self._rotate()
 
@@ -449,6 +548,8 @@ class RerunDashboard:
             return
         self._closed = True
         try:
+            if self._blueprint_due:  # the last actuators' tabs, whatever the rate
+                self._send_blueprint()
             self.flush(rotate=False)
         finally:
             self._finish(self.rec)
@@ -479,12 +580,11 @@ class RerunDashboard:
             act.trail = deque(maxlen=max(2, self.trail_points))
             self._acts[name] = act
             self._log_static(act)
-            if send_blueprint and self.path is not None:
-                # a file is read later: one blueprint with every actuator that has come, at the
-                # next flush (a 10-actuator replay sent ten, at ~50 ms each)
-                self._blueprint_due = True
-            elif send_blueprint:
-                self._send_blueprint()  # a viewer shows the new actuator at once
+            # one blueprint with every actuator that has come, at the next flush (a viewer's
+            # within flush_wall_s, 0.5 s): a blueprint of n tabs costs about 4 ms a tab, and
+            # sent at each new actuator, 100 joining a viewer at once took 27 s of CPU, the
+            # data behind them waiting (a 10-actuator replay's file had ten)
+            self._blueprint_due = self._blueprint_due or send_blueprint
         return act
 
     def _open(self, path: str | None) -> rr.RecordingStream:
@@ -522,15 +622,18 @@ class RerunDashboard:
         self._send_blueprint()
 
     def _send_blueprint(self) -> None:
+        t0 = time.monotonic()
         self._blueprint_due = False
         bp = dashboard([(a.name, a.root) for a in self._acts.values()])
         self.rec.send_blueprint(bp, make_active=True, make_default=True)
+        # actuators that keep joining one by one get a blueprint at most this often: each costs
+        # more than the last, and together they stay BLUEPRINT_SHARE of the sink's time
+        now = time.monotonic()
+        self._blueprint_next = now + (now - t0) / BLUEPRINT_SHARE
 
     def _log_static(self, act: _Actuator) -> None:
         rec, root = self.rec, act.root
-        for path, name, color, width in SERIES:
-            style = (rr.SeriesPoints(names=name, colors=[color], markers="cross", marker_sizes=width)
-                     if path in POINT_SERIES else rr.SeriesLines(names=name, colors=[color], widths=width))
+        for path, style in _series_styles():
             rec.log(f"{root}/{path}", style, static=True)
         act.alarm_kinds.clear()  # a new segment logs the alarm styles again
         verts, tris, colors, _ = efficiency_mesh(act.params)
@@ -592,13 +695,17 @@ class RerunDashboard:
             data = np.asarray(act.rows, dtype=float)
             act.t, act.rows = [], []
             fill_map_columns(data, act.params)
+            every_row = rr.TimeColumn(TIMELINE, duration=t)  # most series have every row
             for j, (path, *_rest) in enumerate(SERIES):
                 col = data[:, j]
                 ok = np.isfinite(col)
-                if not ok.any():
+                if ok.all():
+                    times = every_row
+                elif ok.any():
+                    times, col = rr.TimeColumn(TIMELINE, duration=t[ok]), col[ok]
+                else:
                     continue
-                self._send(f"{root}/{path}", indexes=[rr.TimeColumn(TIMELINE, duration=t[ok])],
-                           columns=rr.Scalars.columns(scalars=col[ok]))
+                self._send(f"{root}/{path}", indexes=[times], columns=rr.Scalars.columns(scalars=col))
         if act.sp_t:
             t = np.asarray(act.sp_t)
             z = np.asarray(act.sp_x)
