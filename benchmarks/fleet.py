@@ -1,7 +1,7 @@
 """Benchmark 3: one twin worker fed over Zenoh by many actuators, then two behind a router.
 
     python -m benchmarks.fleet [--quick] [--actuators N] [--duration S] [--layout binary|columns|rows]
-                               [--congestion block|drop] [--kernels auto|numpy|numba]
+                               [--congestion block|drop] [--kernels auto|numpy|numba] [--viewer]
 
 Topology (all loopback, scouting off): ``benchmarks/zenoh_router.py`` (the Python package's router
 mode on tcp/127.0.0.1:PORT); workers ``hydrotwin serve --zenoh-mode client --zenoh-connect
@@ -9,7 +9,10 @@ ROUTER --from zenoh:hydraulics/site-a/**/telemetry --to zenoh:hydraulics/**`` (w
 site-b), each pinned to its own core with ``taskset`` where present; one publisher process
 (``python -m benchmarks.fleet publish``) putting every actuator's samples in batches of 20 at
 1 kHz real time, binary batches unless ``--layout`` says otherwise, its puts waiting where the
-transport's queue is full (``--congestion drop`` for Zenoh's default). The publisher replays one
+transport's queue is full (``--congestion drop`` for Zenoh's default). With ``--viewer`` each
+worker also streams its dashboard (``hydrotwin serve --viewer``) to a Rerun gRPC server of its own
+on loopback (``rerun --serve-grpc --bind 127.0.0.1``), as a fleet's condition-monitoring viewer
+would get it. The publisher replays one
 ``hydrotwin bench --batch 20`` recording (nominal, made once) on every actuator's key: one light
 process instead of N benches, so the two cores go to the twins, not to N plant simulations.
 
@@ -26,10 +29,12 @@ from __future__ import annotations
 
 import json
 import shutil
+import signal
 import sys
 import tempfile
 import threading
 import time
+import warnings
 from pathlib import Path
 
 from benchmarks import common as C
@@ -164,31 +169,69 @@ def start_router() -> tuple[C.Child, str]:
     return r, f"tcp/127.0.0.1:{port}"
 
 
+def start_viewer(save: Path) -> tuple[C.Child, str]:
+    """A Rerun gRPC server on loopback (the viewer's end of ``serve --viewer``), saving what it
+    receives to ``save``: its URL."""
+    import rerun_cli  # the binary itself: stopping bin/rerun's wrapper would orphan the server
+
+    port = C.free_port()
+    v = C.Child([str(Path(rerun_cli.__file__).with_name("rerun")), "--serve-grpc", "--bind",
+                 "127.0.0.1", "--port", str(port), "--save", str(save)])
+    from benchmarks.live_latency import wait_listening
+
+    if not wait_listening(port, 30):
+        raise RuntimeError(f"rerun server did not start: {v.output()[1][-500:]}")
+    return v, f"rerun+http://127.0.0.1:{port}/proxy"
+
+
+def viewer_actuators(saved: Path) -> int:
+    """How many actuators' payload series a viewer's server saved (read with Rerun's reader)."""
+    import rerun as rr
+
+    if not saved.exists():
+        return 0
+    with warnings.catch_warnings():  # a server's saved stream has no footer: read by a scan
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        reader = rr.chunk.RrdReader(str(saved))
+    return len({str(c.entity_path) for c in reader.stream()
+                if str(c.entity_path).endswith("/payload/estimated") and not c.is_static})
+
+
 def worker_cmd(ep: str, site: str, summary: Path, core: int | None,
-               kernels: str | None = None) -> list[str]:
+               kernels: str | None = None, viewer: str | None = None) -> list[str]:
     cmd = C.HYDROTWIN + ["serve", "--zenoh-mode", "client", "--zenoh-connect", ep,
                          "--from", f"zenoh:hydraulics/{site}/**/telemetry",
                          "--to", "zenoh:hydraulics/**", "--summary", str(summary), "--quiet", "--overwrite"]
     if kernels:
         cmd += ["--kernels", kernels]
+    if viewer:
+        cmd += ["--viewer", viewer]
     if core is not None and shutil.which("taskset") and (C.machine()["cores"] or 1) > core:
         cmd = ["taskset", "-c", str(core)] + cmd
     return cmd
 
 
 def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = True,
-              layout: str = "binary", kernels: str | None = None, block: bool = True) -> dict:
-    """Router, one worker per site, one publisher for all keys (its puts waiting where the
-    transport is full, unless not ``block``); returns per-worker figures."""
+              layout: str = "binary", kernels: str | None = None, block: bool = True,
+              viewer: bool = False) -> dict:
+    """Router, one worker per site (each streaming to a Rerun server of its own if ``viewer``),
+    one publisher for all keys (its puts waiting where the transport is full, unless not
+    ``block``); returns per-worker figures."""
     tpl = template(max(duration_s, 10.0), layout)
     router, ep = start_router()
     watch = None
     workers = []
+    viewers: list[C.Child] = []
     with tempfile.TemporaryDirectory(prefix="ht-fleet-") as tmp:
         try:
             for i, site in enumerate(sites):
                 summ = Path(tmp) / f"{site}.json"
-                workers.append((site, summ, C.Child(worker_cmd(ep, site, summ, i if pin else None, kernels))))
+                url = None
+                if viewer:
+                    v, url = start_viewer(Path(tmp) / f"{site}.rrd")
+                    viewers.append(v)
+                workers.append((site, summ, C.Child(worker_cmd(ep, site, summ, i if pin else None,
+                                                               kernels, url))))
             watch = StateWatch(ep)
             time.sleep(4.0)  # workers import and subscribe
             keys = [f"hydraulics/{site}/a{j:02d}/telemetry" for site in sites for j in range(n_per_site)]
@@ -212,11 +255,18 @@ def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = 
             for site, summ, _ in workers:  # a worker killed at the timeout writes none
                 summaries[site] = json.loads(summ.read_text()) if summ.exists() else {
                     "error": f"no summary (rc {runs[site].rc}): {runs[site].stderr.strip()[-300:]}"}
+            for v in viewers:  # what each server got: stopped (SIGINT), it has written it all
+                v.stop(signal.SIGINT)
+                v.wait(timeout=30)
+            shown = {site: viewer_actuators(Path(tmp) / f"{site}.rrd") for site in sites} if viewer else {}
         finally:
             if watch is not None:
                 watch.close()
             for _, _, w in workers:
                 w.stop()
+            for v in viewers:
+                v.stop(signal.SIGINT)
+                v.wait(timeout=30)
             router.stop()
             router.wait(timeout=10)
     # keeping up: each actuator's newest state t at the end of publishing vs the newest sample
@@ -238,7 +288,7 @@ def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = 
             "received": s.get("received"), "samples": s.get("samples"), "rejected": s.get("rejected"),
             "actuators": len(acts), "cpu_frac": (cpu1[site] - cpu0[site]) / (w1 - w0),
             "rc": runs[site].rc, "error": s.get("error"),
-            "stop_s": runs[site].wall_s,
+            "stop_s": runs[site].wall_s, "viewer_actuators": shown.get(site),
         }
     sent = pubd["sent"]
     received = sum(p["received"] or 0 for p in per_site.values())
@@ -256,7 +306,7 @@ def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = 
         "lag_s_median": C.median(lags.values()),
         "kept_up": all(v <= 0.5 for v in lags.values()),
         "throughput_act_s_per_s": done_s / (pubd["wall_end"] - pubd["wall_start"]),
-        "workers": per_site, "loadavg": load,
+        "workers": per_site, "loadavg": load, "viewer": viewer,
         "commands": {"router": " ".join(ROUTER + ["PORT"]),
                      "worker": " ".join(worker_cmd("tcp/127.0.0.1:PORT", "SITE", Path("S.json"), 0)),
                      "publisher": f"python -m benchmarks.fleet publish ENDPOINT {tpl} {duration_s:g} KEYS..."},
@@ -278,16 +328,18 @@ def main(argv=None) -> dict:
                     "(default, as hydrotwin's own publisher does) or dropped (Zenoh's default)")
     ap.add_argument("--result", default="fleet", metavar="NAME",
                     help="write benchmarks/results/NAME.json (default fleet)")
+    ap.add_argument("--viewer", action="store_true",
+                    help="each worker also streams its dashboard to a loopback Rerun server")
     a = ap.parse_args(argv)
     quick = a.quick
     n = a.actuators or (4 if quick else 20)
     dur = a.duration or (8.0 if quick else 60.0)
     runs = a.runs or (1 if quick else 3)
     block = a.congestion == "block"
-    one = [fleet_run(["site-a"], n, dur, layout=a.layout, kernels=a.kernels, block=block)
-           for _ in range(runs)]
-    two = [fleet_run(["site-a", "site-b"], n, dur, layout=a.layout, kernels=a.kernels, block=block)
-           for _ in range(runs)]
+    one = [fleet_run(["site-a"], n, dur, layout=a.layout, kernels=a.kernels, block=block,
+                     viewer=a.viewer) for _ in range(runs)]
+    two = [fleet_run(["site-a", "site-b"], n, dur, layout=a.layout, kernels=a.kernels, block=block,
+                     viewer=a.viewer) for _ in range(runs)]
     thr1 = C.median(r["throughput_act_s_per_s"] for r in one)
     thr2 = C.median(r["throughput_act_s_per_s"] for r in two)
     ok1 = all(r["dropped"] == 0 and r["queue_full"] == 0 and r["kept_up"] and r["estimated_once"]
@@ -301,9 +353,11 @@ def main(argv=None) -> dict:
 
     per_core1, per_core2 = per_core(one), per_core(two)
     figs = [
-        C.figure(f"1 worker: {n} actuators real time, no drops", f">= {max(n, 20)} act, 0 lost", n,
+        C.figure(f"1 worker: {n} actuators real time, no drops" + (" (and a viewer)" if a.viewer else ""),
+                 f">= {max(n, 20)} act, 0 lost", n,
                  "actuators", ok1 and (n >= 20 or quick), throughput=thr1,
-                 lag_s_max=max(r["lag_s_max"] for r in one)),
+                 lag_s_max=max(r["lag_s_max"] for r in one),
+                 viewer_actuators=[r["workers"]["site-a"]["viewer_actuators"] for r in one]),
         C.figure("1 worker: CPU (fraction of a core)", "< 1", cpu1, "core", cpu1 < 1.0),
         C.figure(f"2 workers (router, {n}+{n}): real time, no drops", "0 lost, kept up", 2 * n,
                  "actuators", ok2, lag_s_max=max(r["lag_s_max"] for r in two)),
@@ -318,7 +372,7 @@ def main(argv=None) -> dict:
     doc = {"command": "python -m benchmarks.fleet" + (" --quick" if quick else "")
            + (f" --actuators {n}" if a.actuators else "") + (f" --duration {dur:g}" if a.duration else "")
            + f" --layout {a.layout}" + (f" --kernels {a.kernels}" if a.kernels else "")
-           + ("" if block else " --congestion drop"),
+           + ("" if block else " --congestion drop") + (" --viewer" if a.viewer else ""),
            "runs": runs, "layout": a.layout, "kernels": a.kernels or "auto",
            "one_worker": one, "two_workers": two, "figures": figs}
     C.write_result(a.result, doc, quick)

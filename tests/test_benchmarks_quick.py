@@ -107,6 +107,33 @@ def test_fleet_quick(results):
     assert two["workers"]["site-a"]["actuators"] == two["workers"]["site-b"]["actuators"] == 4
 
 
+def test_fleet_quick_with_a_viewer(results):
+    """Each worker also streams its dashboard to a loopback Rerun server of its own, which gets
+    every one of its actuators (read back from what the server saved)."""
+    from benchmarks import fleet
+
+    fleet.main(["--quick", "--viewer", "--result", "fleet_viewer"])
+    doc = _doc(results, "fleet_viewer")
+    (one,), (two,) = doc["one_worker"], doc["two_workers"]
+    assert one["viewer"] and one["estimated_once"] and two["estimated_once"]
+    assert one["workers"]["site-a"]["viewer_actuators"] == 4
+    assert [w["viewer_actuators"] for w in two["workers"].values()] == [4, 4]
+    assert doc["command"].endswith(" --viewer")
+
+
+def test_viewer_sink_quick_streams_every_actuator_in_real_time(results):
+    """The dashboard alone, 4 actuators of the template's real outputs, to a loopback Rerun
+    server in real time: it keeps up, flushes by the viewer's half second (paced: each after
+    the last's cost five times over), and the server saved every actuator's series."""
+    from benchmarks import viewer_sink
+
+    viewer_sink.main(["--quick"])
+    doc = _doc(results, "viewer_sink")
+    assert doc["actuators"] == 4 and doc["outputs_per_actuator"] == 300  # 6 s of 20 ms blocks
+    assert doc["viewer_actuators"] == 4 and doc["rounds"] >= 5
+    assert doc["flush_interval_s"] >= 0.5 and doc["flush_interval_s"] >= 5 * doc["flush_cost_s"]
+
+
 def test_memory_quick(results):
     from benchmarks import memory
 
