@@ -507,26 +507,30 @@ def test_a_viewer_gets_few_blueprints_as_a_fleet_joins(tmp_path):
 def test_a_live_sink_paces_its_flushes_by_their_cost(tmp_path):
     """Live (``flush_wall_s`` finite), a flush waits until the last one took at most
     ``flush_share`` of the time since it: asked to flush at every output (``flush_wall_s=0``),
-    200 outputs pushed at once go out in a few chunks, none lost; without pacing, 200."""
+    500 outputs, one every 2 ms, go out in far fewer chunks, none lost; unpaced, one each."""
     class Timed(RerunDashboard):
-        def flush(self, rotate: bool = True) -> None:
-            t0 = time.monotonic()
-            super().flush(rotate)
-            spans.append((t0, time.monotonic()))
+        def _flush_slice(self) -> None:
+            if self._round_cost == 0.0:  # a round's first slice
+                starts.append(time.monotonic())
+            super()._flush_slice()
+            if not self._round:
+                ends.append((time.monotonic(), self._round_cost))
 
-    spans: list[tuple[float, float]] = []
+    starts: list[float] = []
+    ends: list[tuple[float, float]] = []
     path = tmp_path / "paced.rrd"
     s = Timed(path=path, flush_wall_s=0.0, full_rate=True)
     assert s.flush_share == rs.FLUSH_SHARE == 0.2
-    for k in range(200):
+    for k in range(500):  # an output every 2 ms: 1 s
         s.push(make_output(k))
+        time.sleep(0.002)
     s.close()
-    assert _chunks_of(path, f"{ROOT}/payload/estimated") < 50
+    chunks = _chunks_of(path, f"{ROOT}/payload/estimated")
+    assert 3 <= len(ends) and chunks <= len(ends) + 1 < 250
     t, y = scalars(read_rrd(path)[0], f"{ROOT}/payload/estimated")
-    np.testing.assert_allclose(y, [make_output(k).estimate.payload_kg for k in range(200)])
-    for (a0, a1), (b0, _) in zip(spans, spans[1:-1]):  # (the last is close's)
-        # the sink's own measure lies inside (a0, a1): the wait is at least 5x its flush
-        assert b0 - a1 >= 0.9 * (a1 - a0) / 0.2 - 1e-3
+    np.testing.assert_allclose(y, [make_output(k).estimate.payload_kg for k in range(500)])
+    for (end, cost), start in zip(ends, starts[1:]):  # the next round waited 5x this one's cost
+        assert start - end >= cost / 0.2 - 1e-6
     # a replay's file sink is never paced: its flushes are by data time alone
     assert RerunDashboard(path=tmp_path / "r.rrd", flush_wall_s=math.inf).flush_share is None
 
