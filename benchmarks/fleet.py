@@ -308,7 +308,11 @@ def fleet_run(sites: list[str], n_per_site: int, duration_s: float, pin: bool = 
         "throughput_act_s_per_s": done_s / (pubd["wall_end"] - pubd["wall_start"]),
         "workers": per_site, "loadavg": load, "viewer": viewer,
         "commands": {"router": " ".join(ROUTER + ["PORT"]),
-                     "worker": " ".join(worker_cmd("tcp/127.0.0.1:PORT", "SITE", Path("S.json"), 0)),
+                     "worker": " ".join(worker_cmd("tcp/127.0.0.1:PORT", "SITE", Path("S.json"), 0,
+                                                   kernels, "rerun+http://127.0.0.1:VPORT/proxy"
+                                                   if viewer else None)),
+                     **({"viewer": "rerun --serve-grpc --bind 127.0.0.1 --port VPORT --save SITE.rrd"}
+                        if viewer else {}),
                      "publisher": f"python -m benchmarks.fleet publish ENDPOINT {tpl} {duration_s:g} KEYS..."},
     }
 
