@@ -376,9 +376,8 @@ class RerunDashboard:
             eff_tol = EnvelopeConfig().eff_tol
         self.eff_tol = float(eff_tol)
         self._wall0 = time.monotonic()
-        # live (flush_wall_s finite), the next flush waits 1 / flush_share times the last one's
-        # cost: a flush costs a few ms an actuator (47 columns), and every 0.5 s it took 2.2
-        # cores for 100 actuators; paced, the viewer's latency grows with the fleet instead
+        # paced only live (flush_wall_s finite; the module's docstring): the next flush waits
+        # 1 / flush_share times the last one's cost
         self.flush_share = flush_share if flush_share and math.isfinite(self.flush_wall_s) else None
         self._flush_gap_s = 0.0
         self._round: deque[_Actuator] = deque()  # a paced flush's actuators still to send
@@ -463,22 +462,19 @@ class RerunDashboard:
         if self._round:
             self._flush_slice()
             return
-        full = self._buf_rows >= self.flush_rows
-        if full and not self.flush_share:
+        since = time.monotonic() - self._wall0  # (the gap is 0 unpaced)
+        if not (self._buf_rows >= self.flush_rows
+                or ((t - self._buf_t0 >= self.flush_span_s or since >= self.flush_wall_s)
+                    and since >= self._flush_gap_s)):
+            return
+        if not self.flush_share:
             self.flush()
             return
-        since = time.monotonic() - self._wall0
-        if full or ((t - self._buf_t0 >= self.flush_span_s or since >= self.flush_wall_s)
-                    and since >= self._flush_gap_s):
-            if not self.flush_share:
-                self.flush()
-                return
-            if self._blueprint_due and time.monotonic() >= self._blueprint_next:
-                self._send_blueprint()
-            self._round.extend(self._acts.values())
-            self._round_cost = 0.0
-            self._round_rows = self._buf_rows  # what the round sends (rows come on meanwhile)
-            self._flush_slice()
+        self._blueprint_if_due()
+        self._round.extend(self._acts.values())
+        self._round_cost = 0.0
+        self._round_rows = self._buf_rows  # what the round sends (rows come on meanwhile)
+        self._flush_slice()
 
     def _flush_slice(self) -> None:
         """Flush the round's next actuators for up to ``FLUSH_SLICE_S``; the round's end sets
@@ -488,15 +484,26 @@ class RerunDashboard:
             self._flush_actuator(self._round.popleft())
             if time.monotonic() - t0 >= FLUSH_SLICE_S:
                 break
-        now = time.monotonic()
-        self._round_cost += now - t0
+        self._round_cost += time.monotonic() - t0
         if not self._round:
-            self._buf_t0 = None
-            self._buf_rows = max(0, self._buf_rows - self._round_rows)
-            self._wall0 = now
-            self._flush_gap_s = self._round_cost / self.flush_share
-            if self.rotate_chunks and self._chunks >= self.rotate_chunks:
-                self._rotate()
+            self._flushed(self._round_cost, self._round_rows, rotate=True)
+
+    def _flushed(self, cost_s: float, rows: int, rotate: bool) -> None:
+        """After a flush (or a paced round) that took ``cost_s`` and sent ``rows``: the buffer's
+        counts, the gap to the next flush, and the next segment if this one is full."""
+        self._buf_t0 = None
+        self._buf_rows = max(0, self._buf_rows - rows)
+        self._wall0 = time.monotonic()
+        if self.flush_share:
+            self._flush_gap_s = cost_s / self.flush_share
+        if rotate and self.rotate_chunks and self._chunks >= self.rotate_chunks:
+            self._rotate()
+
+    def _blueprint_if_due(self, force: bool = False) -> None:
+        """The blueprint, if actuators came since the last one and (unless ``force``) its
+        rate allows it."""
+        if self._blueprint_due and (force or time.monotonic() >= self._blueprint_next):
+            self._send_blueprint()
 
     def log_events(self, events: Iterable[Event]) -> None:
         """Log events as TextLog rows under the actuator's ``events`` entity, now."""
@@ -529,18 +536,11 @@ class RerunDashboard:
         """Send the buffered series and 3-D rows as columns (then start the next segment if
         this one holds ``rotate_chunks``)."""
         t0 = time.monotonic()
-        if self._blueprint_due and t0 >= self._blueprint_next:
-            self._send_blueprint()
+        self._blueprint_if_due()
         self._round.clear()  # (a paced round's rest goes now)
         for act in list(self._acts.values()):
             self._flush_actuator(act)
-        self._buf_t0 = None
-        self._buf_rows = 0
-        self._wall0 = time.monotonic()
-        if self.flush_share:
-            self._flush_gap_s = (self._wall0 - t0) / self.flush_share
-        if rotate and self.rotate_chunks and self._chunks >= self.rotate_chunks:
-            self._rotate()
+        self._flushed(time.monotonic() - t0, self._buf_rows, rotate)
 
     def close(self) -> None:
         """Flush, finish the file / stream and disconnect. Safe to call twice or from a handler."""
@@ -548,8 +548,7 @@ class RerunDashboard:
             return
         self._closed = True
         try:
-            if self._blueprint_due:  # the last actuators' tabs, whatever the rate
-                self._send_blueprint()
+            self._blueprint_if_due(force=True)  # the last actuators' tabs, whatever the rate
             self.flush(rotate=False)
         finally:
             self._finish(self.rec)
