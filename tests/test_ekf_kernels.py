@@ -467,6 +467,29 @@ def test_a_workers_warm_up_loads_the_kernels_its_jobs_use(tmp_path):
     assert r.returncode == 0 and r.stdout.strip() == "False", r.stderr
 
 
+def test_loading_the_compiled_kernels_leaves_scipy_linalg_unloaded_and_importable():
+    """In a fresh process, numba's BLAS probe at its target's set-up finds no ``scipy.linalg``
+    while the kernels load (0.2 s of a replay's start-up). Afterwards ``scipy.linalg`` imports,
+    and numba code calling ``np.dot`` still compiles with its BLAS and gives the right answer.
+    Where ``scipy.linalg`` is loaded first, it is left as it is."""
+    code = ("import sys\n"
+            "from hydrotwin.twin import ekf_kernels\n"
+            "ekf_kernels.load('numba'); ekf_kernels.load_blocks('numba')\n"
+            "print('scipy.linalg' in sys.modules, 'numba.np.arraymath' in sys.modules)\n"
+            "import numpy as np, numba, scipy.linalg\n"
+            "f = numba.njit(lambda a, b: np.dot(a, b))\n"
+            "a = np.arange(12.0).reshape(3, 4)\n"
+            "print(np.array_equal(f(a, a.T), a @ a.T), float(scipy.linalg.det(np.eye(3) * 2)))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["False", "True", "True", "8.0"], r.stdout
+    first = ("import sys, scipy.linalg\nlinalg = scipy.linalg\n"
+             "from hydrotwin.twin import ekf_kernels\nekf_kernels.load('numba')\n"
+             "print(sys.modules['scipy.linalg'] is linalg)\n")
+    r = subprocess.run([sys.executable, "-c", first], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "True", r.stderr
+
+
 def _no_numba(tmp_path: Path) -> Path:
     """A directory whose ``numba`` package raises ImportError: first on a child's path, an
     install without the fast extra."""
