@@ -225,6 +225,46 @@ def test_log_arrays_in_small_blocks_equal_the_whole(tmp_path):
     assert log_span_s(tmp_path / "none.log") is None
 
 
+def test_log_arrays_of_one_line_length_equal_the_reader_path(tmp_path):
+    """Chunks whose lines all have one length (a logger's usual output) are parsed as the bytes
+    of the chunk reshaped. The arrays equal the line-by-line reader's, clean or with lines of
+    the same length damaged anywhere (a paren, a digit, the dot, the interface, an id or data
+    nibble, the R/T suffix): those go to the reader's parser and are named by line."""
+    import random
+
+    import numpy as np
+
+    from hydrotwin.adapters.can.frame_batch import flags_of
+    from hydrotwin.adapters.can.recordings import iter_log_arrays
+
+    rng = random.Random(7)
+    lines = [f"({1800000000 + i * 1e-3:.6f}) can0 {rng.choice((0x181, 0x281, 0x7FF, 0x0A0)):03X}#"
+             f"{rng.getrandbits(64):016X} {rng.choice('RT')}".encode() for i in range(3000)]
+    assert len({len(ln) for ln in lines}) == 1
+    clean = tmp_path / "clean.log"
+    clean.write_bytes(b"\n".join(lines) + b"\n")
+    bad = list(lines)
+    spots = {}  # line index -> the column damaged, a byte the reader refuses there
+    for k in rng.sample(range(len(lines)), 40):
+        col, byte = rng.choice(((0, b"["), (5, b"x"), (11, b","), (19, b"]"), (21, b" "),
+                                (27, b"G"), (30, b"g"), (45, b"Q"), (46, b"-")))
+        bad[k] = bad[k][:col] + byte + bad[k][col + 1:]
+        spots[k] = col
+    damaged = tmp_path / "damaged.log"
+    damaged.write_bytes(b"\n".join(bad) + b"\n")
+    for p in (clean, damaged):
+        for chunk in (1 << 20, 4000):  # one chunk; many, each of one line length
+            dmg: list = []
+            parts = list(iter_log_arrays(p, dmg, chunk_bytes=chunk))
+            got = [np.concatenate([q[i] for q in parts]) for i in range(5)]
+            reader = open_reader(p)
+            want = flags_of(list(reader))
+            assert all(np.array_equal(a, b) and a.dtype == b.dtype for a, b in zip(got, want)), p
+            assert dmg == reader.damage
+    assert len(got[0]) == len(lines) - len(dmg) and len(dmg) > 0
+    assert {d.where for d in dmg} <= {f"{damaged}:{k + 1}" for k in spots}
+
+
 def test_read_log_arrays_equals_reader_path(tmp_path):
     import numpy as np
 

@@ -730,11 +730,18 @@ def _hex_lut():
     return _HEX_LUT
 
 
-def _parse_fixed(arr, starts, L):
+def _each_row_all(cond):
+    """``cond.all(axis=1)`` of a 2-D mask, or True where the whole mask is: a reduction over the
+    whole is some 20 times cheaper than one per row, and in a logger's file every row passes."""
+    return True if cond.all() else cond.all(axis=1)
+
+
+def _parse_fixed(arr, starts, L, M=None):
     """Vectorised parse of candump lines that all have length ``L`` and the layout of the first
     one: ``(secs.frac) iface iii#hexdata[ R|T]`` (or an 8-digit 29-bit id). Returns (ok mask,
     ts, ids, data[n,8], dlc, extended); rows that do not match exactly are left to the
-    line-by-line parser."""
+    line-by-line parser. ``M``, the lines as rows of bytes, if the caller has them (a chunk of
+    lines of one length is ``arr`` reshaped, without a copy)."""
     import numpy as np
 
     n = len(starts)
@@ -750,29 +757,33 @@ def _parse_fixed(arr, starts, L):
             or hsh - sp2 - 1 not in (3, 8) or ndata % 2 or ndata > 16 or first[hsh + 1:hsh + 2] in (b"#", b"R", b"r")
             or close - dot - 1 < 1):
         return np.zeros(n, bool), None, None, None, None, False
-    M = arr[starts[:, None] + np.arange(L)[None, :]]
+    if M is None:
+        M = arr[starts[:, None] + np.arange(L)[None, :]]
     ok = (M[:, 0] == 40) & (M[:, close] == 41) & (M[:, dot] == 46) & (M[:, sp1] == 32) \
         & (M[:, sp2] == 32) & (M[:, hsh] == 35)
     if sp2 - sp1 > 1:
-        ok &= (M[:, sp1 + 1:sp2] > 32).all(axis=1)
+        ok &= _each_row_all(M[:, sp1 + 1:sp2] > 32)
     else:
         ok &= False
     if suffix:
         ok &= (M[:, L - 2] == 32) & ((M[:, L - 1] == 82) | (M[:, L - 1] == 84))
-    digits = np.concatenate([M[:, 1:dot], M[:, dot + 1:close]], axis=1).astype(np.int64) - 48
-    ok &= ((digits >= 0) & (digits <= 9)).all(axis=1)
+    # each digit's value; a byte that is no digit wraps past 9 (uint8) and fails the row
+    digits = np.concatenate([M[:, 1:dot], M[:, dot + 1:close]], axis=1) - np.uint8(48)
+    ok &= _each_row_all(digits <= 9)
     lut = _hex_lut()
-    hexes = lut[M[:, sp2 + 1:hsh]]
-    dat = lut[M[:, hsh + 1:hsh + 1 + ndata]]
-    ok &= (hexes < 16).all(axis=1) & (dat < 16).all(axis=1)
+    hexes = np.take(lut, M[:, sp2 + 1:hsh])
+    dat = np.take(lut, M[:, hsh + 1:hsh + 1 + ndata])
+    ok &= _each_row_all(hexes < 16)
+    ok &= _each_row_all(dat < 16)
     nd = digits.shape[1]
     if nd > 17:  # beyond what int64 holds exactly: leave to the line parser
         return np.zeros(n, bool), None, None, None, None, False
+    # integer products, exact (a failed row's value, at most 255 a digit, stays below 2**63)
     weights = 10 ** np.arange(nd - 1, -1, -1, dtype=np.int64)
-    whole = (np.clip(digits, 0, 9) * weights).sum(axis=1)
+    whole = digits.astype(np.int64) @ weights
     ts = whole.astype(np.float64) / float(10 ** (close - dot - 1))  # = float("secs.frac")
     nid = hsh - sp2 - 1
-    ids = (hexes.astype(np.int64) * (16 ** np.arange(nid - 1, -1, -1, dtype=np.int64))).sum(axis=1)
+    ids = hexes.astype(np.int64) @ (16 ** np.arange(nid - 1, -1, -1, dtype=np.int64))
     ok &= ids <= (0x7FF if nid == 3 else 0x1FFFFFFF)
     data = np.zeros((n, 8), np.uint8)
     nb = ndata // 2
@@ -818,6 +829,13 @@ def iter_log_arrays(path: str | Path, damage: list[Damage], chunk_bytes: int = 4
             starts = np.r_[0, nl[:-1] + 1]
             lengths = nl - starts
             n = len(starts)
+            L = int(lengths[0])
+            if L >= 10 and lengths.min() == lengths.max():
+                # one line length (a logger's usual output): the chunk is its rows of bytes
+                o, t_, i_, d_, c_, ext = _parse_fixed(arr, starts, L, arr.reshape(n, L + 1))
+                if t_ is not None and o.all():
+                    yield i_, d_, c_, t_, np.full(n, FLAG_EXTENDED if ext else 0, np.uint8)
+                    continue
             ok = np.zeros(n, bool)
             ts = np.zeros(n)
             ids = np.zeros(n, np.int64)
