@@ -134,6 +134,22 @@ def test_viewer_sink_quick_streams_every_actuator_in_real_time(results):
     assert doc["flush_interval_s"] >= 0.5 and doc["flush_interval_s"] >= 5 * doc["flush_cost_s"]
 
 
+def test_interleave_cost_quick_replays_the_same_frames_three_ways(results):
+    """The interleaved log, its nodes' logs one by one and one actuator's log of their length,
+    replayed in one process: every case holds the same number of frames, and the figures are
+    the cases' CPU and its ratios."""
+    from benchmarks import interleave_cost
+
+    interleave_cost.main(["--quick"])
+    doc = _doc(results, "interleave_cost")
+    assert doc["nodes"] == 3 and doc["seconds_per_node"] == 10.0
+    assert doc["frames"]["merged"] == doc["frames"]["separate"] > 0
+    assert abs(doc["frames"]["one"] - doc["frames"]["merged"]) <= 0.01 * doc["frames"]["merged"]
+    assert all(v > 0 for v in doc["cpu_s"].values())
+    ratio = doc["figures"][2]
+    assert ratio["ratio"] == pytest.approx(doc["cpu_s"]["merged"] / doc["cpu_s"]["separate"], rel=1e-3)
+
+
 def test_memory_quick(results):
     from benchmarks import memory
 
