@@ -474,6 +474,7 @@ def test_loading_the_compiled_kernels_leaves_scipy_linalg_unloaded_and_importabl
     Where ``scipy.linalg`` is loaded first, it is left as it is."""
     code = ("import sys\n"
             "from hydrotwin.twin import ekf_kernels\n"
+            "print(ekf_kernels.name_of(ekf_kernels.load('auto')))\n"
             "ekf_kernels.load('numba'); ekf_kernels.load_blocks('numba')\n"
             "print('scipy.linalg' in sys.modules, 'numba.np.arraymath' in sys.modules)\n"
             "import numpy as np, numba, scipy.linalg\n"
@@ -482,7 +483,7 @@ def test_loading_the_compiled_kernels_leaves_scipy_linalg_unloaded_and_importabl
             "print(np.array_equal(f(a, a.T), a @ a.T), float(scipy.linalg.det(np.eye(3) * 2)))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.split() == ["False", "True", "True", "8.0"], r.stdout
+    assert r.stdout.split() == ["numba", "False", "True", "True", "8.0"], r.stdout
     first = ("import sys, scipy.linalg\nlinalg = scipy.linalg\n"
              "from hydrotwin.twin import ekf_kernels\nekf_kernels.load('numba')\n"
              "print(sys.modules['scipy.linalg'] is linalg)\n")

@@ -40,7 +40,11 @@ class KernelsUnavailable(ConfigError):
 @contextlib.contextmanager
 def _blas_probe_answered_absent() -> Iterator[None]:
     """``scipy.linalg`` unimportable for the block's duration, unless it is loaded already or
-    numba's target is set up already (its probe has run: nothing to save)."""
+    numba's target is set up already (its probe has run: nothing to save). Process-wide for
+    that moment: a command loads its kernels before it starts threads of its own, a
+    LocalCluster's worker in its warm-up; the jobs a worker of another cluster runs side by
+    side import nothing of scipy.linalg (and one that loads the kernels meanwhile finds the
+    entry there and leaves it to the first)."""
     if "scipy.linalg" in sys.modules or "numba.np.arraymath" in sys.modules:
         yield
         return
