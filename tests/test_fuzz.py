@@ -402,3 +402,40 @@ def test_telemetry_bad_key():
                 "hydraulics//boom/telemetry", ""):
         assert dec.decode(key, json.dumps(GOOD).encode()) == []
     assert dec.rejected == Counter({"bad_key": 5})
+
+
+_LOG_LINE = st.tuples(st.integers(0, 10**6 - 1), st.sampled_from([0x181, 0x281, 0x7FF, 0x000]),
+                      st.binary(min_size=8, max_size=8), st.sampled_from("RT"))
+
+
+@FUZZ
+@given(st.lists(_LOG_LINE, min_size=1, max_size=120),
+       st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 46),
+                          st.sampled_from(b"0123456789afAFgG()#. -_RTrx\t\x00\xff")), max_size=12),
+       st.sampled_from([60, 500, 1 << 20]), st.booleans())
+def test_log_arrays_equal_the_reader_on_damaged_lines_of_one_length(tmp_path_factory, lines, hits, chunk, gz):
+    """candump lines of one length (the `.log` fast path parses such a chunk as its bytes
+    reshaped), any byte of any of them replaced: the frame arrays and the damage equal the
+    line-by-line reader's, whatever the chunks' cut."""
+    import gzip
+
+    from hydrotwin.adapters.can.frame_batch import flags_of
+    from hydrotwin.adapters.can.recordings import iter_log_arrays, open_reader
+
+    text = [bytearray(f"(1800000000.{us:06d}) can0 {cid:03X}#{data.hex().upper()} {rt}".encode())
+            for us, cid, data, rt in lines]
+    for row, col, byte in hits:
+        text[row % len(text)][col] = byte
+    path = tmp_path_factory.mktemp("log") / ("f.log.gz" if gz else "f.log")
+    body = b"\n".join(bytes(t) for t in text) + b"\n"
+    path.write_bytes(gzip.compress(body) if gz else body)
+    damage: list = []
+    parts = list(iter_log_arrays(path, damage, chunk_bytes=chunk))
+    got = [np.concatenate([q[i] for q in parts]) if parts else None for i in range(5)]
+    reader = open_reader(path)
+    want = flags_of(list(reader))
+    assert damage == reader.damage
+    if parts:
+        assert all(np.array_equal(a, b) and a.dtype == b.dtype for a, b in zip(got, want))
+    else:
+        assert len(want[0]) == 0
