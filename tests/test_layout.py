@@ -77,8 +77,10 @@ def wheel(tmp_path_factory) -> Path:
     shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(
         ".git", ".venv*", "build", "*.egg-info", "__pycache__", ".pytest_cache"))
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
-                        "-q", "-w", str(out), str(src)], capture_output=True, text=True)
+                        "-v", "-w", str(out), str(src)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
+    # a data folder setuptools keeps only for now, with a warning, is a package of its own
+    assert "is absent from the `packages` configuration" not in r.stdout + r.stderr, r.stdout[-3000:]
     (whl,) = out.glob("hydrotwin-*.whl")
     return whl
 
