@@ -21,34 +21,27 @@ without the start-up. Quick: 3 nodes of 10 s, one run.
 from __future__ import annotations
 
 import gc
+import json
 import tempfile
 import time
 from pathlib import Path
 
 from benchmarks import common as C
+from benchmarks.replay_throughput import replay_cmd
 
 
-def frames(path: Path) -> int:
-    """The frames of a candump ``.log``: one a line."""
-    n = 0
-    with open(path, "rb") as f:
-        while chunk := f.read(1 << 22):
-            n += chunk.count(b"\n")
-    return n
-
-
-def replay_cpu(log: Path, out: Path) -> float:
-    """CPU of one in-process ``hydrotwin replay`` of ``log`` with events, summary and ``.rrd``."""
+def replay(log: Path, out: Path) -> tuple[float, int]:
+    """CPU and frames of one in-process ``hydrotwin replay`` of ``log`` (events, summary and
+    ``.rrd``: the speed targets' command)."""
     from hydrotwin.adapters.cli.main import main
 
     gc.collect()
     t0 = time.process_time()
-    rc = main(["replay", str(log), "--fast", "--quiet", "--overwrite",
-               "--events", str(out / "events.jsonl"), "--summary", str(out / "summary.json"),
-               "--rrd", str(out / "replay.rrd")])
+    rc = main(replay_cmd(log, out)[len(C.HYDROTWIN):])
+    cpu = time.process_time() - t0
     if rc != 0:
         raise RuntimeError(f"hydrotwin replay {log} exited {rc}")
-    return time.process_time() - t0
+    return cpu, json.loads((out / "summary.json").read_text())["frames"]
 
 
 def main(argv=None) -> dict:
@@ -65,16 +58,17 @@ def main(argv=None) -> dict:
     one = C.bench_log(k * s)
     cases = {"merged": [merged], "separate": separate, "one": [one]}
     best = dict.fromkeys(cases, float("inf"))
+    n_frames: dict[str, int] = {}
     loads = []
     with tempfile.TemporaryDirectory(prefix="ht-interleave-") as tmp:
         out = Path(tmp)
-        replay_cpu(C.bench_log(2.0), out)  # the imports and the kernels' cache, paid once
+        replay(C.bench_log(2.0), out)  # the imports and the kernels' cache, paid once
         for _ in range(runs):
             loads.append(C.loadavg())
             for name, logs in cases.items():
-                best[name] = min(best[name], sum(replay_cpu(p, out) for p in logs))
-    n_frames = {"merged": frames(merged), "separate": sum(frames(p) for p in separate),
-                "one": frames(one)}
+                done = [replay(p, out) for p in logs]
+                best[name] = min(best[name], sum(cpu for cpu, _ in done))
+                n_frames[name] = sum(n for _, n in done)
     per_frame_us = {name: best[name] / n_frames[name] * 1e6 for name in cases}
     figs = [C.figure(f"{k} actuators x {s:g} s interleaved, CPU (imports apart)", "-",
                      best["merged"], "s", None, frames=n_frames["merged"]),
