@@ -829,27 +829,31 @@ def iter_log_arrays(path: str | Path, damage: list[Damage], chunk_bytes: int = 4
             starts = np.r_[0, nl[:-1] + 1]
             lengths = nl - starts
             n = len(starts)
-            L = int(lengths[0])
-            if L >= 10 and lengths.min() == lengths.max():
-                # one line length (a logger's usual output): the chunk is its rows of bytes
-                o, t_, i_, d_, c_, ext = _parse_fixed(arr, starts, L, arr.reshape(n, L + 1))
-                if t_ is not None and o.all():
-                    yield i_, d_, c_, t_, np.full(n, FLAG_EXTENDED if ext else 0, np.uint8)
+            # each line length's lines parsed at once; a chunk of one length (a logger's usual
+            # output) is its bytes reshaped into rows, and taken whole where every row passes
+            uniform = bool(lengths.min() == lengths.max())
+            groups = ([(int(lengths[0]), None)] if uniform
+                      else [(int(L), np.flatnonzero(lengths == L)) for L in np.unique(lengths)])
+            parsed = []
+            for L, sel in groups:
+                if L < 10:
                     continue
+                rows = arr.reshape(n, L + 1) if sel is None else None
+                o, t_, i_, d_, c_, ext = _parse_fixed(arr, starts if sel is None else starts[sel], L, rows)
+                if t_ is not None and o.any():
+                    parsed.append((sel, o, t_, i_, d_, c_, ext))
+            if uniform and parsed and parsed[0][1].all():
+                _, _, t_, i_, d_, c_, ext = parsed[0]
+                yield i_, d_, c_, t_, np.full(n, FLAG_EXTENDED if ext else 0, np.uint8)
+                continue
             ok = np.zeros(n, bool)
             ts = np.zeros(n)
             ids = np.zeros(n, np.int64)
             data = np.zeros((n, 8), np.uint8)
             dlc = np.zeros(n, np.int64)
             fl = np.zeros(n, np.uint8)
-            for L in np.unique(lengths):
-                if L < 10:
-                    continue
-                sel = np.flatnonzero(lengths == L)
-                o, t_, i_, d_, c_, ext = _parse_fixed(arr, starts[sel], int(L))
-                if t_ is None or not o.any():
-                    continue
-                s2 = sel[o]
+            for sel, o, t_, i_, d_, c_, ext in parsed:
+                s2 = np.flatnonzero(o) if sel is None else sel[o]
                 ok[s2] = True
                 ts[s2], ids[s2], data[s2], dlc[s2] = t_[o], i_[o], d_[o], c_[o]
                 if ext:
