@@ -23,10 +23,14 @@ installed before the CLI starts (a part's figure is its own, without the parts i
 Each row is what the recording costs beyond the replay of a 2 s one, and the start-up row is
 the whole of that 2 s replay (imports, the DBC, the sinks' set-up, opening and closing the
 files): the rows add up to the replay's CPU. Beside each part, the replay's ratio to the read
-if that part cost nothing (the replay without the timers, less the part): whether a rewrite of
-that part alone could reach 0.4x. The timed replay, the plain one and the read alternate (least
-CPU of ``--runs``, default 3: another job's load only ever adds); the timers' own cost is the
-timed replay's CPU less the plain one's.
+if that part cost nothing (the replay without the timers, less the part's share of the timed
+one: they are separate runs, and a slow spell in one would carry over): whether a rewrite of
+that part alone could reach 0.4x. And the same without the twin's four parts together (the
+filter, the monitor, the blocks and the twin's rest beyond the 2 s replay: a twin that cost
+nothing, better than any compiled one could do), which leaves the read, the decode, the sinks
+and the imports. The timed replay, the plain one and the read alternate (least CPU of
+``--runs``, default 3: another job's load only ever adds); the timers' own cost is the timed
+replay's CPU less the plain one's.
 """
 
 from __future__ import annotations
@@ -45,6 +49,8 @@ from benchmarks.speed_targets import target_runs
 
 PARTS = ("ekf", "envelope", "blocks", "twin", "rrd")
 LABELS = ("EKF step", "envelope monitor", "blocks", "twin, rest", "rrd, Python side")
+# the twin's parts (twin/): what a compiled twin could take away; the rest is I/O and imports
+TWIN_LABELS = LABELS[:4]
 
 
 def _install_timers(acc: dict[str, float]) -> None:
@@ -184,9 +190,18 @@ def figures(label: str, doc: dict) -> list[dict]:
                      reference=read, ratio=plain / read),
             C.figure("... the same with the timers (their cost)", "-", total, "s", None,
                      reference=plain, ratio=total / plain)]
-    for name, s in doc["parts_cpu_s"].items():
-        figs.append(C.figure(f"... without {name} ({s / total:.0%})", "<= 0.4x", plain - s, "s",
-                             None, reference=read, ratio=(plain - s) / read, part_cpu_s=s))
+    def without(label: str, s: float) -> dict:
+        # the part's share of the timed replay taken off the plain one: the two are separate
+        # runs, and seconds of one taken off the other would carry a slow spell across
+        rest = plain * (1.0 - s / total)
+        return C.figure(f"... without {label} ({s / total:.0%})", "<= 0.4x", rest, "s", None,
+                        reference=read, ratio=rest / read, part_cpu_s=s)
+
+    figs += [without(name, s) for name, s in doc["parts_cpu_s"].items()]
+    # the twin's four parts together: what the replay would cost were the whole twin free (a
+    # compiled twin's best case), the read, the decode, the sinks and the imports left
+    twin = sum(doc["parts_cpu_s"].get(label, 0.0) for label in TWIN_LABELS)
+    figs.append(without(f"the whole twin ({' + '.join(TWIN_LABELS)})", twin))
     fl = doc["floor"]
     left, per_block = fl["budget_left_us_per_block"], fl["replay_us_per_block"]
     figs += [C.figure("... the floor: third-party imports and the kernels' cache alone", "-",

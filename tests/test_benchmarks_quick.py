@@ -282,6 +282,8 @@ def test_replay_budget_quick_parts_add_up(results):
 
     replay_budget.main(["--quick"])
     doc = _doc(results, "replay_budget")
+    frees = [f for f in doc["figures"] if "without the whole twin" in f["name"]]
+    assert len(frees) == 2
     for key in ("one_actuator", "ten_actuators"):
         run = doc[key]
         parts = run["parts_cpu_s"]
@@ -301,6 +303,8 @@ def test_replay_budget_quick_parts_add_up(results):
         assert "hydrotwin" not in floor["modules"] and floor["cpu_s"] > 0
         assert run["blocks"] > 0 and floor["budget_left_us_per_block"] == pytest.approx(
             (run["budget_cpu_s"] - floor["cpu_s"]) / run["blocks"] * 1e6)
+        free = frees[("one_actuator", "ten_actuators").index(key)]
+        assert free["part_cpu_s"] == pytest.approx(sum(parts[k] for k in replay_budget.TWIN_LABELS))
 
 
 def test_replay_budget_a_floor_above_the_budget_leaves_no_pipeline_fast_enough():
@@ -314,6 +318,29 @@ def test_replay_budget_a_floor_above_the_budget_leaves_no_pipeline_fast_enough()
                      "replay_us_per_block": 2100.0}}
     last = replay_budget.figures("T", doc)[-1]
     assert last["pass"] is False and last["ratio"] is None and last["reference"] == -200.0
+
+
+def test_replay_budget_the_whole_twin_free_takes_its_four_parts_and_nothing_else():
+    """The bound a compiled twin could at best reach: the replay less the filter's, the
+    monitor's, the blocks' and the twin's rest's share, against the read; the start-up, the
+    sink, Rerun's threads and the decode stay in it."""
+    from benchmarks import replay_budget
+
+    parts = {"start-up (a 2 s replay)": 1.5, "EKF step": 1.0, "envelope monitor": 0.25,
+             "blocks": 0.5, "twin, rest": 0.125, "rrd, Python side": 0.5, "Rerun's threads": 0.25,
+             "read, decode, other": 0.5}
+    doc = {"total_cpu_s": 4.625, "plain_cpu_s": 4.5, "read_cpu_s": 5.0, "budget_cpu_s": 2.0,
+           "blocks": 1000, "parts_cpu_s": parts,
+           "floor": {"cpu_s": 1.25, "budget_left_us_per_block": 750.0, "replay_us_per_block": 3250.0}}
+    fig = next(f for f in replay_budget.figures("T", doc) if "without the whole twin" in f["name"])
+    assert replay_budget.TWIN_LABELS == ("EKF step", "envelope monitor", "blocks", "twin, rest")
+    # its share of the timed replay (1.875 of 4.625 s) off the plain replay's 4.5 s
+    rest = 4.5 * (1 - 1.875 / 4.625)
+    assert fig["measured"] == pytest.approx(rest, rel=1e-4) and fig["reference"] == 5.0
+    assert fig["ratio"] == pytest.approx(rest / 5.0, rel=1e-4)
+    assert fig["part_cpu_s"] == 1.875 and fig["pass"] is None
+    ekf = next(f for f in replay_budget.figures("T", doc) if f["name"].startswith("... without EKF step"))
+    assert ekf["measured"] == pytest.approx(4.5 * (1 - 1.0 / 4.625), rel=1e-4)
 
 
 def test_a_childs_wall_time_is_taken_when_it_ends_not_at_the_next_sample():
