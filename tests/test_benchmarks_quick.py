@@ -299,7 +299,9 @@ def test_replay_budget_quick_parts_add_up(results):
         assert run["raw"]["long"]["ekf"] > run["raw"]["short"]["ekf"] > 0
         # the floor: the third-party packages the replay imported, alone, in a process of its own
         floor = run["floor"]
-        assert {"numpy", "can", "cantools", "rerun"} <= set(floor["modules"])
+        # (a .log replay reads arrays and the DBC's kept parse: neither python-can nor cantools)
+        assert {"numpy", "rerun"} <= set(floor["modules"])
+        assert not {"can", "cantools", "asammdf"} & set(floor["modules"]), floor["modules"]
         assert "hydrotwin" not in floor["modules"] and floor["cpu_s"] > 0
         assert run["blocks"] > 0 and floor["budget_left_us_per_block"] == pytest.approx(
             (run["budget_cpu_s"] - floor["cpu_s"]) / run["blocks"] * 1e6)

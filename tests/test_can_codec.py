@@ -16,7 +16,7 @@ from hydrotwin.adapters.can.assembler import REASONS, SampleAssembler
 from hydrotwin.adapters.can.frame_batch import decode_frame_batch, flags_of
 from hydrotwin.adapters.can.codec import (TwinState, decode_physical, decode_twin_state, encode, encode_drive,
                                 encode_twin_state)
-from hydrotwin.adapters.can.layout import DBC_PATH, LAYOUT, MESSAGES
+from hydrotwin.adapters.can.layout import DBC_PATH, LAYOUT, MESSAGES, PRESSURE
 from hydrotwin.twin.sample import SENSOR_BITS, SENSORS, Sample
 from hydrotwin.twin.units import M3S_PER_LPM, RAD_S_PER_RPM
 
@@ -226,3 +226,50 @@ def test_frame_batch_decoder_equals_streaming(seed):
     for a, b in zip(got, out):
         assert a.t_s == b.t_s and a.seq == b.seq and a.fault == b.fault and a.actuator == b.actuator
         np.testing.assert_allclose(a.values(), b.values(), rtol=1e-12, equal_nan=True)
+
+
+def test_the_kept_parse_of_the_dbc_is_cantools_own():
+    """``hydrotwin.dbc.json`` holds what cantools parses from the DBC's present bytes (after an
+    edit of the DBC: python -m hydrotwin.adapters.can.layout), and the tables built from it are
+    the tables built from cantools' parse."""
+    import json
+
+    from hydrotwin.adapters.can import layout
+
+    kept = json.loads(layout.PARSE_PATH.read_text(encoding="utf-8"))
+    assert kept == {"dbc": "hydrotwin.dbc", "dbc_sha256": layout.dbc_sha256(),
+                    "messages": layout.cantools_parse()}, "run: python -m hydrotwin.adapters.can.layout"
+    fresh = layout.layouts(layout.cantools_parse())
+    for name in MESSAGES:
+        a, b = LAYOUT[name], fresh[name]
+        assert (a.name, a.base_id, a.length, a.signals, a.fmt.format, a.index) == \
+               (b.name, b.base_id, b.length, b.signals, b.fmt.format, b.index)
+
+
+def test_a_kept_parse_of_other_bytes_or_a_damaged_one_is_not_used(tmp_path):
+    """An edited DBC is parsed by cantools, not taken from a parse kept for its old bytes; a kept
+    file that is not JSON, or lacks the hash, is passed over the same way."""
+    from hydrotwin.adapters.can import layout
+
+    dbc = tmp_path / "hydrotwin.dbc"
+    text = DBC_PATH.read_text()
+    assert ' SG_ p_pump : 0|16@1+ (0.01,0) [0|655.35] "bar" TWIN' in text
+    dbc.write_text(text.replace(' SG_ p_pump : 0|16@1+ (0.01,0) [0|655.35] "bar" TWIN',
+                                ' SG_ p_pump : 0|16@1+ (0.02,0) [0|1310.7] "bar" TWIN'))
+    kept = tmp_path / "hydrotwin.dbc.json"
+    kept.write_text(layout.PARSE_PATH.read_text())  # the shipped DBC's parse, beside an edited DBC
+    for content in (None, "{not json", '{"messages": {}}'):
+        if content is not None:
+            kept.write_text(content)
+        tables = layout.layouts(layout.parse(dbc, kept))
+        assert tables[PRESSURE].sig("p_pump").scale == 0.02 and tables[PRESSURE].sig("p_pump").maximum == 1310.7
+    layout.write_parse(dbc, kept)  # kept again for the edited bytes
+    assert layout.parse(dbc, kept) == layout.cantools_parse(dbc)
+    # and it is what is used for them (not cantools again): a kept scale of 0.03 comes back
+    import json
+
+    doc = json.loads(kept.read_text())
+    doc["messages"][PRESSURE]["signals"][0].update(scale=0.03)
+    kept.write_text(json.dumps(doc))
+    assert layout.layouts(layout.parse(dbc, kept))[PRESSURE].sig("p_pump").scale == 0.03
+

@@ -29,6 +29,34 @@ def test_report_loads_no_bus_no_dashboard_no_solver():
     assert _probe("report") == (0, [])
 
 
+def test_a_log_replay_loads_neither_python_can_nor_cantools(tmp_path):
+    """A .log replay reads frame arrays and the DBC's kept parse: python-can (and with it its MF4
+    support's asammdf and pandas' import) and cantools stay unloaded. The same frames as .asc,
+    read as can.Messages, load python-can: the probe sees it."""
+    import gzip
+    from pathlib import Path
+
+    from hydrotwin.adapters.can.recordings import CanRecordingWriter, open_reader
+
+    rec = Path(__file__).resolve().parents[1] / "recordings" / "nominal.log.gz"
+    log = tmp_path / "nominal.log"
+    log.write_bytes(gzip.decompress(rec.read_bytes())[:200_000].rsplit(b"\n", 1)[0] + b"\n")
+
+    def outputs(stem: str) -> list[str]:
+        return ["--fast", "--quiet", "--events", str(tmp_path / f"{stem}.jsonl"),
+                "--summary", str(tmp_path / f"{stem}.json"), "--rrd", str(tmp_path / f"{stem}.rrd")]
+
+    rc, heavy = _probe("replay", str(log), *outputs("log"))
+    assert rc == 0 and "rerun" in heavy and "can" not in heavy and "cantools" not in heavy, heavy
+    asc = tmp_path / "nominal.asc"
+    with CanRecordingWriter(asc) as w:
+        for msg in open_reader(log):
+            w.write(msg)
+    rc, heavy = _probe("replay", str(asc), *outputs("asc"))
+    assert rc == 0 and "can" in heavy, heavy
+    assert (tmp_path / "asc.json").read_text().count("actuator") == (tmp_path / "log.json").read_text().count("actuator")
+
+
 @pytest.mark.parametrize("name", COMMANDS)
 def test_each_command_parses_alone(name):
     # a fresh interpreter with only this command's module: its help must build on its own

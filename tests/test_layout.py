@@ -92,6 +92,7 @@ def test_wheel_holds_one_top_level_name(wheel):
     assert {t for t in tops if not t.endswith(".dist-info")} == {"hydrotwin"}
     for must in ("hydrotwin/__main__.py", "hydrotwin/twin/estimator.py",
                  "hydrotwin/twin/plant/scenarios/nominal.toml", "hydrotwin/adapters/can/hydrotwin.dbc",
+                 "hydrotwin/adapters/can/hydrotwin.dbc.json",
                  "hydrotwin/adapters/cli/commands/serve_cmd.py"):
         assert must in names, must
     assert not any(n.startswith(("hydrotwin/tests/", "hydrotwin/benchmarks/")) for n in names)

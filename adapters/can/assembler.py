@@ -33,12 +33,14 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Iterable, Iterator
-
-import can
+from typing import TYPE_CHECKING
 
 from hydrotwin.twin.sample import SENSOR_BITS, Sample
 
 from hydrotwin.adapters.can.layout import DRIVE, LAYOUT, MOTION, NODE_MAX, NODE_MIN, PRESSURE, SENSOR_SIGNALS, TWIN_STATE, classify_id
+
+if TYPE_CHECKING:  # the messages' type only: a .log replay decodes arrays, never imports python-can
+    import can
 
 NAN = math.nan
 _EMPTY: tuple = ()

@@ -1,23 +1,31 @@
 """The CAN layout, read once from ``hydrotwin.dbc`` (the only place it is written down).
 
-At import the cantools database is turned into a fixed table per message: byte offsets,
-``struct`` codes, scales, signedness and the raw limits of each signal's physical range.
-Decoders use this table with ``struct``/numpy; cantools is never called per frame.
+At import the DBC's messages, as cantools parses them, are turned into a fixed table per
+message: byte offsets, ``struct`` codes, scales, signedness and the raw limits of each signal's
+physical range. Decoders use this table with ``struct``/numpy; cantools is never called per
+frame.
+
+cantools' parse is kept beside the DBC in ``hydrotwin.dbc.json`` with the DBC's SHA-256, and
+used where the hash is the DBC's own: ``import cantools`` imports python-can, and with it its
+MF4 support (asammdf, pandas), a fifth of a replay's start-up that a ``.log`` replay has no other
+use for. A DBC whose bytes differ from the hash is parsed by cantools as before; ``python -m
+hydrotwin.adapters.can.layout`` writes the file again, and a test holds it to cantools' parse.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import struct
+import sys
 from dataclasses import dataclass
 from pathlib import Path
-
-import cantools
 
 from hydrotwin.twin.units import M3S_PER_LPM, PA_PER_BAR, RAD_S_PER_RPM, UNITS
 
 DBC_PATH = Path(__file__).with_name("hydrotwin.dbc")
-DB = cantools.database.load_file(str(DBC_PATH))
+PARSE_PATH = DBC_PATH.with_name(DBC_PATH.name + ".json")
 
 # Message names and their per-node id base (DBC holds node 1: base + 1).
 PRESSURE, MOTION, DRIVE, TWIN_STATE = "HYD_PRESSURE", "HYD_MOTION", "HYD_DRIVE", "TWIN_STATE"
@@ -75,6 +83,51 @@ class MessageLayout:
         return self.signals[self.index[name]]
 
 
+def cantools_parse(dbc_path: Path = DBC_PATH) -> dict:
+    """MESSAGES' fields as cantools parses ``dbc_path``: plain numbers and strings (JSON)."""
+    import cantools
+
+    db = cantools.database.load_file(str(dbc_path))
+    out = {}
+    for name in MESSAGES:
+        m = db.get_message_by_name(name)
+        out[name] = {"frame_id": m.frame_id, "length": m.length, "is_extended_frame": bool(m.is_extended_frame),
+                     "signals": [{"name": g.name, "start": g.start, "length": g.length,
+                                  "byte_order": g.byte_order, "is_signed": bool(g.is_signed),
+                                  "scale": g.scale, "offset": g.offset, "minimum": g.minimum,
+                                  "maximum": g.maximum, "unit": g.unit} for g in m.signals]}
+    return out
+
+
+def dbc_sha256(dbc_path: Path = DBC_PATH) -> str:
+    return hashlib.sha256(dbc_path.read_bytes()).hexdigest()
+
+
+def parse(dbc_path: Path = DBC_PATH, parse_path: Path = PARSE_PATH) -> dict:
+    """cantools' parse of ``dbc_path``: the one kept in ``parse_path`` if it was made from these
+    bytes, else cantools' own."""
+    try:
+        kept = json.loads(parse_path.read_text(encoding="utf-8"))
+        if kept["dbc_sha256"] == dbc_sha256(dbc_path):
+            return kept["messages"]
+    except (OSError, ValueError, KeyError, TypeError):
+        pass  # no file, or not one of ours: the DBC itself
+    return cantools_parse(dbc_path)
+
+
+def write_parse(dbc_path: Path = DBC_PATH, parse_path: Path = PARSE_PATH) -> None:
+    """Keep cantools' parse of ``dbc_path`` in ``parse_path``, with the DBC's hash."""
+    doc = {"dbc": dbc_path.name, "dbc_sha256": dbc_sha256(dbc_path), "messages": cantools_parse(dbc_path)}
+    parse_path.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+
+
+class _Fields:
+    """A message or signal of the parse, by attribute as cantools names them."""
+
+    def __init__(self, d: dict) -> None:
+        self.__dict__.update(d)
+
+
 def _signal(sig) -> SignalLayout:
     if sig.byte_order != "little_endian" or sig.start % 8 or (sig.length, sig.is_signed) not in _CODES:
         raise ValueError(f"{DBC_PATH.name}: signal {sig.name} is not a byte-aligned Intel 8/16/32-bit field")
@@ -96,11 +149,11 @@ def _signal(sig) -> SignalLayout:
                         lo, hi, unit, DBC_UNIT_TO_SI[unit], rmin, rmax, tmin, tmax)
 
 
-def _message(name: str) -> MessageLayout:
-    msg = DB.get_message_by_name(name)
+def _message(name: str, fields: dict) -> MessageLayout:
+    msg = _Fields(fields)
     if msg.is_extended_frame or msg.length != 8 or (msg.frame_id & 0x7F) != 1:
         raise ValueError(f"{DBC_PATH.name}: {name} must be an 8-byte standard frame of node 1")
-    sigs = tuple(sorted((_signal(s) for s in msg.signals), key=lambda s: s.byte))
+    sigs = tuple(sorted((_signal(_Fields(s)) for s in msg.signals), key=lambda s: s.byte))
     fmt, pos = "<", 0
     for s in sigs:
         if s.byte < pos:
@@ -112,7 +165,12 @@ def _message(name: str) -> MessageLayout:
                          {s.name: i for i, s in enumerate(sigs)})
 
 
-LAYOUT: dict[str, MessageLayout] = {name: _message(name) for name in MESSAGES}
+def layouts(messages: dict) -> dict[str, MessageLayout]:
+    """The tables of a parse (``parse()``'s)."""
+    return {name: _message(name, messages[name]) for name in MESSAGES}
+
+
+LAYOUT: dict[str, MessageLayout] = layouts(parse())
 BASE_IDS: dict[int, str] = {m.base_id: m.name for m in LAYOUT.values()}
 
 
@@ -123,3 +181,8 @@ def classify_id(can_id: int) -> tuple[str, int] | None:
     if name is None or node < NODE_MIN:
         return None
     return name, node
+
+
+if __name__ == "__main__":  # python -m hydrotwin.adapters.can.layout: keep the DBC's parse again
+    write_parse()
+    print(f"{PARSE_PATH}: cantools' parse of {DBC_PATH.name}", file=sys.stderr)

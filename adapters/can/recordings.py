@@ -24,6 +24,7 @@ and reading goes on) or ``file@byte offset`` (binary and gzip; reading stops the
 
 from __future__ import annotations
 
+import functools
 import gzip
 import io
 import os
@@ -35,16 +36,19 @@ import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
-import can
-from can.io.asc import ASCWriter
-from can.io.canutils import CanutilsLogWriter
+from typing import TYPE_CHECKING
 
 from hydrotwin.adapters import recording_base
 from hydrotwin.adapters.address import CAN_FORMATS, file_format
-from hydrotwin.adapters.can import vector_blf
-from hydrotwin.adapters.can.vector_asc import AscLineParser
 from hydrotwin.adapters.errors import UserError
 from hydrotwin.adapters.recording_base import Damage
+
+if TYPE_CHECKING:
+    import can
+
+# python-can (and the Vector formats' modules, which use it) is imported where a format needs
+# it, not here: its import brings its MF4 support's asammdf and pandas, and a .log replay reads
+# frame arrays (iter_log_arrays) without a can.Message
 
 CAN_ERR_FLAG = 0x20000000
 _CHUNK = 64 * 1024
@@ -85,11 +89,17 @@ def require_mf4(path: str | Path, verb: str = "writing") -> None:
         raise UserError(f"{path}: {verb} .mf4 needs asammdf: pip install 'hydrotwin[mf4]'")
 
 
-class _AscWriter(ASCWriter):
-    """python-can's ASCWriter with the dates' milliseconds in three digits: 4.6.1 writes 5 ms
-    as ``.5``, which every reader (python-can's, ours, Vector's) takes for 500 ms."""
+@functools.cache
+def _asc_writer() -> type:
+    from can.io.asc import ASCWriter
 
-    FORMAT_DATE = "%a %b %d %H:%M:%S.{:03d} %Y"
+    class _AscWriter(ASCWriter):
+        """python-can's ASCWriter with the dates' milliseconds in three digits: 4.6.1 writes
+        5 ms as ``.5``, which every reader (python-can's, ours, Vector's) takes for 500 ms."""
+
+        FORMAT_DATE = "%a %b %d %H:%M:%S.{:03d} %Y"
+
+    return _AscWriter
 
 
 class _Segment:
@@ -109,6 +119,8 @@ class _Segment:
         except OSError as exc:
             raise UserError(f"{path}: cannot write: {exc.strerror}") from None
         self.gz = None
+        if fmt in ("log", "log.gz"):
+            from can.io.canutils import CanutilsLogWriter
         if fmt == "log":
             self.text = io.TextIOWrapper(self.raw, encoding="ascii", newline="\n")
             self.writer = CanutilsLogWriter(self.text, channel="can0")
@@ -118,8 +130,10 @@ class _Segment:
             self.writer = CanutilsLogWriter(self.text, channel="can0")
         elif fmt == "asc":
             self.text = io.TextIOWrapper(self.raw, encoding="ascii", newline="\n")
-            self.writer = _AscWriter(self.text, channel=1)
+            self.writer = _asc_writer()(self.text, channel=1)
         elif fmt == "blf":
+            from hydrotwin.adapters.can import vector_blf
+
             self.writer = vector_blf.BlfWriter(self.raw)  # ours: it has a public flush
         elif fmt == "mf4":
             try:
@@ -278,6 +292,8 @@ _HEX_RE = re.compile(r"^(?:[0-9A-Fa-f]{2})*$")
 def parse_log_line(line: str) -> can.Message:
     """One candump ``-L`` line (as python-can's CanutilsLogWriter and can-utils write it);
     ValueError says what is wrong."""
+    import can
+
     m = _LOG_RE.match(line)
     if m is None:
         raise ValueError("not a candump -L line '(time) iface id#data'")
@@ -446,6 +462,8 @@ class AscFileReader(_FileReader):
     def __iter__(self) -> Iterator[can.Message]:
         from collections import Counter
 
+        from hydrotwin.adapters.can.vector_asc import AscLineParser
+
         self.events: Counter = getattr(self, "events", None) or Counter()
         self.notes: list[str] = getattr(self, "notes", None) or []
         try:
@@ -516,6 +534,8 @@ class BlfFileReader(_FileReader):
     is reported with its byte offset, and reading stops there."""
 
     def __iter__(self) -> Iterator[can.Message]:
+        from hydrotwin.adapters.can import vector_blf
+
         try:
             f = open(self.path, "rb")
         except OSError as exc:
