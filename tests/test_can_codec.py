@@ -272,4 +272,8 @@ def test_a_kept_parse_of_other_bytes_or_a_damaged_one_is_not_used(tmp_path):
     doc["messages"][PRESSURE]["signals"][0].update(scale=0.03)
     kept.write_text(json.dumps(doc))
     assert layout.layouts(layout.parse(dbc, kept))[PRESSURE].sig("p_pump").scale == 0.03
+    # the same DBC checked out with CRLF line ends has the kept parse's hash
+    crlf = tmp_path / "crlf.dbc"
+    crlf.write_bytes(DBC_PATH.read_bytes().replace(b"\n", b"\r\n"))
+    assert layout.dbc_sha256(crlf) == layout.dbc_sha256() != layout.dbc_sha256(dbc)
 

@@ -7,9 +7,10 @@ frame.
 
 cantools' parse is kept beside the DBC in ``hydrotwin.dbc.json`` with the DBC's SHA-256, and
 used where the hash is the DBC's own: ``import cantools`` imports python-can, and with it its
-MF4 support (asammdf, pandas), a fifth of a replay's start-up that a ``.log`` replay has no other
-use for. A DBC whose bytes differ from the hash is parsed by cantools as before; ``python -m
-hydrotwin.adapters.can.layout`` writes the file again, and a test holds it to cantools' parse.
+MF4 support (asammdf, pandas), about 0.2 s of CPU of a replay's 1.5 s start-up that a ``.log``
+replay has no other use for. A DBC whose text differs from the hash (its line ends aside) is
+parsed by cantools as before; ``python -m hydrotwin.adapters.can.layout`` writes the file again,
+and a test holds it to cantools' parse.
 """
 
 from __future__ import annotations
@@ -100,7 +101,8 @@ def cantools_parse(dbc_path: Path = DBC_PATH) -> dict:
 
 
 def dbc_sha256(dbc_path: Path = DBC_PATH) -> str:
-    return hashlib.sha256(dbc_path.read_bytes()).hexdigest()
+    """The DBC's SHA-256, its line ends as LF (a checkout with CRLF parses the same)."""
+    return hashlib.sha256(dbc_path.read_bytes().replace(b"\r\n", b"\n")).hexdigest()
 
 
 def parse(dbc_path: Path = DBC_PATH, parse_path: Path = PARSE_PATH) -> dict:

@@ -35,7 +35,6 @@ import time
 import zlib
 from collections.abc import Iterator
 from pathlib import Path
-
 from typing import TYPE_CHECKING
 
 from hydrotwin.adapters import recording_base
