@@ -22,6 +22,7 @@ import struct
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 from hydrotwin.twin.units import M3S_PER_LPM, PA_PER_BAR, RAD_S_PER_RPM, UNITS
 
@@ -123,13 +124,6 @@ def write_parse(dbc_path: Path = DBC_PATH, parse_path: Path = PARSE_PATH) -> Non
     parse_path.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
 
 
-class _Fields:
-    """A message or signal of the parse, by attribute as cantools names them."""
-
-    def __init__(self, d: dict) -> None:
-        self.__dict__.update(d)
-
-
 def _signal(sig) -> SignalLayout:
     if sig.byte_order != "little_endian" or sig.start % 8 or (sig.length, sig.is_signed) not in _CODES:
         raise ValueError(f"{DBC_PATH.name}: signal {sig.name} is not a byte-aligned Intel 8/16/32-bit field")
@@ -152,10 +146,10 @@ def _signal(sig) -> SignalLayout:
 
 
 def _message(name: str, fields: dict) -> MessageLayout:
-    msg = _Fields(fields)
+    msg = SimpleNamespace(**fields)  # the parse's fields by the names cantools gives them
     if msg.is_extended_frame or msg.length != 8 or (msg.frame_id & 0x7F) != 1:
         raise ValueError(f"{DBC_PATH.name}: {name} must be an 8-byte standard frame of node 1")
-    sigs = tuple(sorted((_signal(_Fields(s)) for s in msg.signals), key=lambda s: s.byte))
+    sigs = tuple(sorted((_signal(SimpleNamespace(**s)) for s in msg.signals), key=lambda s: s.byte))
     fmt, pos = "<", 0
     for s in sigs:
         if s.byte < pos:
