@@ -249,13 +249,15 @@ def test_the_kept_parse_of_the_dbc_is_cantools_own():
 def test_a_kept_parse_of_other_bytes_or_a_damaged_one_is_not_used(tmp_path):
     """An edited DBC is parsed by cantools, not taken from a parse kept for its old bytes; a kept
     file that is not JSON, or lacks the hash, is passed over the same way."""
+    import json
+
     from hydrotwin.adapters.can import layout
 
     dbc = tmp_path / "hydrotwin.dbc"
     text = DBC_PATH.read_text()
-    assert ' SG_ p_pump : 0|16@1+ (0.01,0) [0|655.35] "bar" TWIN' in text
-    dbc.write_text(text.replace(' SG_ p_pump : 0|16@1+ (0.01,0) [0|655.35] "bar" TWIN',
-                                ' SG_ p_pump : 0|16@1+ (0.02,0) [0|1310.7] "bar" TWIN'))
+    p_pump = ' SG_ p_pump : 0|16@1+ (0.01,0) [0|655.35] "bar" TWIN'
+    assert p_pump in text
+    dbc.write_text(text.replace(p_pump, ' SG_ p_pump : 0|16@1+ (0.02,0) [0|1310.7] "bar" TWIN'))
     kept = tmp_path / "hydrotwin.dbc.json"
     kept.write_text(layout.PARSE_PATH.read_text())  # the shipped DBC's parse, beside an edited DBC
     for content in (None, "{not json", '{"messages": {}}'):
@@ -266,8 +268,6 @@ def test_a_kept_parse_of_other_bytes_or_a_damaged_one_is_not_used(tmp_path):
     layout.write_parse(dbc, kept)  # kept again for the edited bytes
     assert layout.parse(dbc, kept) == layout.cantools_parse(dbc)
     # and it is what is used for them (not cantools again): a kept scale of 0.03 comes back
-    import json
-
     doc = json.loads(kept.read_text())
     doc["messages"][PRESSURE]["signals"][0].update(scale=0.03)
     kept.write_text(json.dumps(doc))
